@@ -1,0 +1,77 @@
+/* sampling.h - the one sampling library: warps of uniform numbers and MIS weights.
+ * Every pdf here is returned beside its sample so the pairing cannot drift. */
+#ifndef CLCACHE_SAMPLING_H
+#define CLCACHE_SAMPLING_H
+
+#define PI_F 3.14159265358979323846f
+#define INV_PI_F 0.31830988618379067154f
+
+/* Orthonormal basis around unit n (Duff et al. 2017, branchless). */
+inline void onb(float3 n, float3 *s, float3 *t)
+{
+    float sign = copysign(1.0f, n.z);
+    float a = -1.0f / (sign + n.z);
+    float b = n.x * n.y * a;
+    *s = (float3)(1.0f + sign * n.x * n.x * a, sign * b, -sign * n.x);
+    *t = (float3)(b, sign + n.y * n.y * a, -n.y);
+}
+
+/* Concentric map of [0,1)^2 to the unit disk (Shirley & Chiu). */
+inline float2 sample_disk_concentric(float2 u)
+{
+    float2 o = 2.0f * u - 1.0f;
+    if (o.x == 0.0f && o.y == 0.0f)
+        return (float2)(0.0f, 0.0f);
+    float r, theta;
+    if (fabs(o.x) > fabs(o.y)) {
+        r = o.x;
+        theta = (PI_F / 4.0f) * (o.y / o.x);
+    } else {
+        r = o.y;
+        theta = (PI_F / 2.0f) - (PI_F / 4.0f) * (o.x / o.y);
+    }
+    return r * (float2)(cos(theta), sin(theta));
+}
+
+/* Cosine-weighted direction about unit n; pdf = cos / pi (solid angle). */
+inline float3 sample_cosine_hemisphere(float3 n, float2 u, float *pdf)
+{
+    float2 d = sample_disk_concentric(u);
+    float z = sqrt(fmax(0.0f, 1.0f - d.x * d.x - d.y * d.y));
+    float3 s, t;
+    onb(n, &s, &t);
+    *pdf = z * INV_PI_F;
+    return d.x * s + d.y * t + z * n;
+}
+
+/* Uniform barycentrics (b1, b2) on a triangle (pbrt-v4's square-root warp). */
+inline float2 sample_triangle(float2 u)
+{
+    float su = sqrt(u.x);
+    return (float2)(u.y * su, 1.0f - su);
+}
+
+/* Index i with cdf[i] <= u < cdf[i+1] for a normalised cdf of n+1 entries (cdf[0] = 0). */
+inline int sample_cdf(__global const float *cdf, int n, float u)
+{
+    int lo = 0, hi = n;
+    while (hi - lo > 1) {
+        int mid = (lo + hi) >> 1;
+        if (cdf[mid] <= u)
+            lo = mid;
+        else
+            hi = mid;
+    }
+    return lo;
+}
+
+/* Power heuristic (beta = 2) weight of a strategy with pdf a against one with pdf b. */
+inline float power_heuristic(float a, float b)
+{
+    if (!(a > 0.0f))
+        return 0.0f;
+    float r = b / a; /* ratio form: a*a would overflow for pdfs beyond 1e19 */
+    return 1.0f / (1.0f + r * r);
+}
+
+#endif

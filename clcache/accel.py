@@ -1,0 +1,94 @@
+"""Ray-triangle acceleration: builds the BVH on the host, uploads it, and answers ray queries
+with the same OpenCL traversal (``cl/traverse.h``) the renderer uses."""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pyopencl as cl
+
+from .bvh import build_bvh_triangles
+from .device import Device, get_device
+
+
+def check_finite_vertices(vertices: np.ndarray, what: str = "mesh") -> None:
+    """Raise ValueError naming the first vertex with a NaN or Inf coordinate."""
+    bad = ~np.isfinite(vertices).all(axis=1)
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise ValueError(f"{what}: vertex {i} has a non-finite coordinate {vertices[i].tolist()}")
+
+
+def stack_size(depth: int) -> int:
+    """Traversal stack entries for a tree of ``depth`` levels, rounded to limit recompiles."""
+    return max(32, -(-depth // 16) * 16)
+
+
+class Accel:
+    """A triangle mesh in a device BVH.
+
+    ``intersect`` and ``occluded`` take (N,3) origins and directions (any length; ``t`` is in
+    units of the direction's length) and run the renderer's traversal kernels.
+    """
+
+    def __init__(self, vertices, faces, device: Device | None = None, max_leaf: int = 4,
+                 bins: int = 16):
+        self.device = device or get_device()
+        v = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
+        f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+        check_finite_vertices(v)
+        if f.size and (f.min() < 0 or f.max() >= len(v)):
+            raise ValueError(f"faces index vertices outside [0, {len(v)})")
+        t0 = time.perf_counter()
+        self.bvh = build_bvh_triangles(v, f, max_leaf=max_leaf, bins=bins)
+        self.build_s = time.perf_counter() - t0
+        self.prim_order = self.bvh.prim_order.astype(np.int64)
+        tri = np.zeros((len(f), 3, 4), np.float32)
+        tri[:, :, :3] = v[f[self.prim_order]]
+        self.tris_host = tri
+        d = self.device
+        self.nodes = d.to_device(self.bvh.nodes.view(np.float32).reshape(-1, 4))
+        self.tris = d.to_device(tri.reshape(-1, 4))
+        self.num_triangles = len(f)
+        self.defines = {"BVH_STACK": stack_size(self.bvh.depth)}
+        self.nbytes = self.bvh.nodes.nbytes + tri.nbytes
+
+    def _rays(self, origins, directions, tmax):
+        o = np.asarray(origins, dtype=np.float32).reshape(-1, 3)
+        dr = np.asarray(directions, dtype=np.float32).reshape(-1, 3)
+        if o.shape != dr.shape:
+            raise ValueError("origins and directions must have the same shape")
+        n = len(o)
+        o4 = np.empty((n, 4), np.float32)
+        o4[:, :3] = o
+        o4[:, 3] = np.broadcast_to(np.asarray(tmax, np.float32), (n,))
+        d4 = np.zeros((n, 4), np.float32)
+        d4[:, :3] = dr
+        return n, self.device.to_device(o4), self.device.to_device(d4)
+
+    def intersect(self, origins, directions, tmax=np.inf):
+        """Closest hit: ``(t, prim)`` with ``t = inf`` and ``prim = -1`` on a miss."""
+        n, ob, db = self._rays(origins, directions, tmax)
+        d = self.device
+        t = np.empty(n, np.float32)
+        slot = np.empty(n, np.int32)
+        if n:
+            tb, sb = d.empty(4 * n), d.empty(4 * n)
+            k = d.kernel("accel.cl", "intersect_rays", self.defines)
+            d.run(k, n, ob, db, self.nodes, self.tris, tb, sb, np.int32(n))
+            cl.enqueue_copy(d.queue, t, tb)
+            cl.enqueue_copy(d.queue, slot, sb)
+        lookup = np.append(self.prim_order, -1)  # slot -1 (miss) reads the appended -1
+        return t, lookup[slot]
+
+    def occluded(self, origins, directions, tmax=np.inf):
+        """Any hit within ``(0, tmax)``: a bool per ray."""
+        n, ob, db = self._rays(origins, directions, tmax)
+        d = self.device
+        out = np.empty(n, np.uint8)
+        if n:
+            buf = d.empty(n)
+            k = d.kernel("accel.cl", "occluded_rays", self.defines)
+            d.run(k, n, ob, db, self.nodes, self.tris, buf, np.int32(n))
+            cl.enqueue_copy(d.queue, out, buf)
+        return out.astype(bool)

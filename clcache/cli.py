@@ -1,0 +1,166 @@
+"""The ``clcache`` command: ``render`` and ``devices``.
+
+Depth convention: ``--max-depth`` counts scattering events as pbrt does (1 = direct light
+only); Mitsuba's ``max_depth`` is one more.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import sys
+import time
+from pathlib import Path
+
+EXIT_USAGE = 2
+
+
+def parse_resolution(text: str) -> tuple[int, int]:
+    m = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*", text)
+    if not m or int(m.group(1)) < 1 or int(m.group(2)) < 1:
+        raise argparse.ArgumentTypeError(
+            f"invalid resolution {text!r}: expected WxH with W, H >= 1 (e.g. 256x256)")
+    return int(m.group(1)), int(m.group(2))
+
+
+def positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        v = 0
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text!r}")
+    return v
+
+
+def nonneg_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        v = -1
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text!r}")
+    return v
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="clcache", description=__doc__.split("\n")[0])
+    sub = p.add_subparsers(dest="command", required=True)
+    r = sub.add_parser("render", help="render a scene to EXR + PNG preview")
+    r.add_argument("scene", nargs="?", default=None,
+                   help="scene file, or a builtin name (default: the embedded Cornell box)")
+    r.add_argument("--spp", type=positive_int, help="samples per pixel (default: the scene's)")
+    r.add_argument("--max-depth", type=nonneg_int,
+                   help="maximum scattering events, pbrt's convention: 1 = direct light only "
+                        "(Mitsuba's max_depth is one more)")
+    r.add_argument("--resolution", type=parse_resolution, help="WxH (default: the scene's)")
+    r.add_argument("--seed", type=nonneg_int, default=0, help="random seed (default 0)")
+    r.add_argument("-o", "--output", default="render.exr",
+                   help="output EXR; a PNG preview is written beside it (default render.exr)")
+    r.add_argument("--stats", help="write render statistics as JSON to this file")
+    r.add_argument("--device", help="OpenCL device: P:D index or name substring "
+                                    "(default: $CLCACHE_DEVICE, else PoCL's CPU device)")
+    r.add_argument("--max-paths", type=positive_int, default=None,
+                   help="paths in flight per wave (default 2^20)")
+    r.add_argument("--quiet", action="store_true", help="no progress bar")
+    sub.add_parser("devices", help="list OpenCL devices")
+    return p
+
+
+def cmd_devices(args) -> int:
+    from .device import DeviceError, list_devices, select_device
+    lines = list_devices()
+    if not lines:
+        raise DeviceError("no OpenCL platform found")
+    default = select_device(None)
+    for line in lines:
+        print(line)
+    print(f"default: {default.platform.name} / {default.name}")
+    return 0
+
+
+def cmd_render(args) -> int:
+    from .device import get_device
+    from .film import Film
+    from .images import write_exr, write_png
+    from .integrator import DEFAULT_MAX_PATHS, Renderer, RenderSettings
+    from .progress import Progress
+    from .scene import load_scene
+
+    t_start = time.perf_counter()
+    device = get_device(args.device)
+    t0 = time.perf_counter()
+    scene = load_scene(args.scene)
+    t_load = time.perf_counter() - t0
+    for w in scene.warnings:
+        print(f"clcache: warning: {w}", file=sys.stderr)
+    settings = RenderSettings(spp=args.spp or scene.spp,
+                              max_depth=scene.max_depth if args.max_depth is None
+                              else args.max_depth,
+                              resolution=args.resolution or scene.resolution,
+                              seed=args.seed).validate()
+    renderer = Renderer(scene, device, max_paths=args.max_paths or DEFAULT_MAX_PATHS)
+    w, h = settings.resolution
+    print(f"clcache: {scene.name}: {scene.num_triangles} triangles, {w}x{h}, "
+          f"{settings.spp} spp, max depth {settings.max_depth} (scattering events, pbrt "
+          f"convention), device {device.name}, features {' '.join(renderer.features)}",
+          file=sys.stderr)
+    film = Film(w, h)
+    bar = Progress("rendering", w * h * settings.spp, enabled=not args.quiet)
+    interrupted = False
+    t0 = time.perf_counter()
+    try:
+        renderer.render(settings, film, progress=bar)
+    except KeyboardInterrupt:
+        interrupted = True
+    t_render = time.perf_counter() - t0
+    bar.close()
+    total = time.perf_counter() - t_start
+    stats = {
+        "scene": scene.source or scene.name,
+        "resolution": [w, h],
+        "spp": settings.spp,
+        "spp_completed": film.complete_spp,
+        "max_depth": settings.max_depth,
+        "depth_convention": "scattering events (pbrt); Mitsuba max_depth = this + 1",
+        "seed": settings.seed,
+        "device": device.name,
+        "features": renderer.features,
+        "triangles": scene.num_triangles,
+        "samples": film.samples,
+        "samples_per_s": film.samples / t_render if t_render > 0 else 0.0,
+        "interrupted": interrupted,
+        "time_s": {"load": t_load, "bvh": renderer.timings["bvh"],
+                   "build_kernels": renderer.timings["build_kernels"], "preprocess": 0.0,
+                   "render": t_render, "total": total},
+    }
+    out = Path(args.output)
+    write_exr(out, film.image(), stats)
+    write_png(out.with_suffix(".png"), film.image())
+    if args.stats:
+        Path(args.stats).write_text(json.dumps(stats, indent=2) + "\n")
+    msg = "interrupted: wrote the samples accumulated so far to" if interrupted else "wrote"
+    print(f"clcache: {msg} {out} and {out.with_suffix('.png')} "
+          f"({stats['samples_per_s'] / 1e6:.2f} M samples/s, render {t_render:.2f} s)",
+          file=sys.stderr)
+    return 130 if interrupted else 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    from .device import DeviceError, KernelBuildError
+    from .scene import SceneError
+    args = build_parser().parse_args(argv)
+    try:
+        if args.command == "devices":
+            return cmd_devices(args)
+        return cmd_render(args)
+    except (DeviceError, SceneError, ValueError) as e:
+        print(f"clcache: error: {e}", file=sys.stderr)
+        return EXIT_USAGE
+    except KernelBuildError as e:
+        print(f"clcache: error: {e}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,180 @@
+"""The wavefront path tracer's host side: uploads a scene and sequences the kernels of
+``cl/wavefront.cl`` wave by wave.
+
+A wave is a block of (pixel, sample) pairs small enough to bound the paths in flight
+(``max_paths``, 2^20 by default): either all pixels for several samples, or a range of pixels
+for one sample. Per bounce the host reads back two queue counters (8 bytes), so launches are
+sized to the live paths and dead paths cost nothing.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import pyopencl as cl
+import pyopencl.cltypes as clt
+
+from .accel import Accel
+from .device import Device, get_device
+from .film import Film
+from .lights import build_light_table
+from .materials import material_defines, pack_materials
+from .scene.model import Scene
+
+DEFAULT_MAX_PATHS = 1 << 20
+PATH_BYTES = 4 * 16 + 8 + 4 * 2 + 3 * 16  # ray o/d, beta, L, hit; rng; 2 queues; shadow ray
+
+
+def check_int(name: str, value, lo: int, hi: int | None = None) -> int:
+    """Validate an integer parameter; the message names it and its valid range."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < lo or \
+            (hi is not None and value > hi):
+        rng = f"[{lo}, {hi}]" if hi is not None else f">= {lo}"
+        raise ValueError(f"{name} must be an integer {rng}, got {value!r}")
+    return int(value)
+
+
+@dataclass
+class RenderSettings:
+    spp: int
+    max_depth: int
+    resolution: tuple[int, int]
+    seed: int = 0
+
+    def validate(self) -> "RenderSettings":
+        check_int("spp", self.spp, 1)
+        check_int("max_depth", self.max_depth, 0)
+        w, h = self.resolution
+        check_int("resolution width", w, 1, 1 << 15)
+        check_int("resolution height", h, 1, 1 << 15)
+        check_int("seed", self.seed, 0, (1 << 63) - 1)
+        return self
+
+
+def screen_scale(fov_deg: float, width: int, height: int) -> tuple[float, float]:
+    """Half extents of the screen window at unit distance (pbrt: fov spans the shorter axis)."""
+    t = math.tan(math.radians(fov_deg) / 2)
+    aspect = width / height
+    return (t * aspect, t) if aspect >= 1 else (t, t / aspect)
+
+
+class Renderer:
+    """A scene on a device, ready to render any number of times."""
+
+    def __init__(self, scene: Scene, device: Device | None = None,
+                 max_paths: int = DEFAULT_MAX_PATHS):
+        self.scene = scene
+        self.device = d = device or get_device()
+        self.max_paths = check_int("max_paths", max_paths, 1, 1 << 26)
+        self.timings: dict[str, float] = {}
+        t0 = time.perf_counter()
+        self.accel = Accel(scene.vertices, scene.faces, d)
+        self.timings["bvh"] = time.perf_counter() - t0
+        order = self.accel.prim_order
+        info = np.stack([scene.face_material[order], scene.face_emitter[order]], axis=1)
+        self.tri_info = d.to_device(info.astype(np.int32))
+        self.materials = d.to_device(pack_materials(scene))
+        self.lights = build_light_table(scene, order, self.accel.tris_host[:, :, :3])
+        self.emitters = d.to_device(self.lights.emitters)
+        self.light_slots = d.to_device(self.lights.slots)
+        self.light_cdf = d.to_device(self.lights.cdf)
+        self.defines = {**self.accel.defines, **material_defines(scene)}
+        extent = scene.extent()
+        self.scene_eps = np.float32(max(extent, 1e-30) * 2.0 ** -16)
+        self._buffers_for = 0
+        t0 = time.perf_counter()
+        for k in ("generate", "extend", "shade", "shadow", "accumulate"):
+            self._k(k)
+        self.timings["build_kernels"] = time.perf_counter() - t0
+
+    @property
+    def features(self) -> list[str]:
+        return sorted(self.defines)
+
+    def _k(self, name: str) -> cl.Kernel:
+        return self.device.kernel("wavefront.cl", name, self.defines)
+
+    def _alloc(self, n: int) -> None:
+        if self._buffers_for >= n:
+            return
+        d = self.device
+        e = d.empty
+        self.ray_o, self.ray_d, self.beta, self.L, self.hit = (e(16 * n) for _ in range(5))
+        self.rng = e(8 * n)
+        self.queues = [e(4 * n), e(4 * n)]
+        self.shadow_o, self.shadow_d, self.shadow_c = (e(16 * n) for _ in range(3))
+        self.wave_out = e(16 * n)
+        self.counters = e(8)
+        self._buffers_for = n
+
+    def waves(self, spp: int, npix: int):
+        """(p0, npix_wave, s0, ns) blocks in sample-major order, each <= max_paths paths."""
+        m = self.max_paths
+        if npix <= m:
+            per = max(1, m // npix)
+            for s0 in range(0, spp, per):
+                yield 0, npix, s0, min(per, spp - s0)
+        else:
+            for s0 in range(spp):
+                for p0 in range(0, npix, m):
+                    yield p0, min(m, npix - p0), s0, 1
+
+    def render(self, settings: RenderSettings, film: Film | None = None, progress=None,
+               sample_offset: int = 0) -> Film:
+        """Render ``settings.spp`` samples per pixel into ``film`` (a new one by default).
+
+        ``sample_offset`` starts the sample indices later, so successive calls continue one
+        progressive render. ``progress(done_paths, total_paths)`` is called after each wave;
+        the film is complete for every wave that finished, so an interrupt loses only the
+        wave in flight.
+        """
+        s = settings.validate()
+        w, h = s.resolution
+        film = film or Film(w, h)
+        npix = w * h
+        d, q = self.device, self.device.queue
+        self._alloc(min(self.max_paths, npix * s.spp))
+        cam = self.scene.camera.to_world.astype(np.float32)
+        sx, sy = screen_scale(self.scene.camera.fov, w, h)
+        cols = [clt.make_float4(*cam[:3, c], 0.0) for c in range(4)]
+        screen = clt.make_float2(sx, sy)
+        counts = np.zeros(2, np.int32)
+        zero = np.zeros(2, np.int32)
+        total, done = npix * s.spp, 0
+        k_gen, k_ext, k_sh, k_shadow, k_acc = (self._k(n) for n in
+                                               ("generate", "extend", "shade", "shadow",
+                                                "accumulate"))
+        for p0, nw, s0, ns in self.waves(s.spp, npix):
+            n = nw * ns
+            d.run(k_gen, n, np.int32(w), np.int32(h), np.int32(p0), np.int32(nw),
+                  np.int32(s0 + sample_offset), np.int32(n), np.uint64(s.seed), *cols, screen,
+                  self.ray_o, self.ray_d, self.beta, self.L, self.rng, self.queues[0])
+            active, cur = n, 0
+            for depth in range(s.max_depth + 1):
+                if active == 0:
+                    break
+                qin, qout = self.queues[cur], self.queues[1 - cur]
+                d.run(k_ext, active, qin, np.int32(active), self.ray_o, self.ray_d,
+                      self.accel.nodes, self.accel.tris, self.hit)
+                cl.enqueue_copy(q, self.counters, zero)
+                d.run(k_sh, active, qin, np.int32(active), np.int32(depth),
+                      np.int32(s.max_depth), self.scene_eps, self.accel.tris, self.tri_info,
+                      self.materials, self.emitters, self.light_slots, self.light_cdf,
+                      np.int32(self.lights.count), self.hit, self.ray_o, self.ray_d, self.beta,
+                      self.L, self.rng, qout, self.counters, self.shadow_o, self.shadow_d,
+                      self.shadow_c)
+                cl.enqueue_copy(q, counts, self.counters)
+                active, nshadow = int(counts[0]), int(counts[1])
+                d.run(k_shadow, nshadow, np.int32(nshadow), self.shadow_o, self.shadow_d,
+                      self.shadow_c, self.accel.nodes, self.accel.tris, self.L)
+                cur = 1 - cur
+            d.run(k_acc, nw, np.int32(nw), np.int32(ns), self.L, self.wave_out)
+            out = np.empty((nw, 4), np.float32)
+            cl.enqueue_copy(q, out, self.wave_out)
+            film.add(p0, out, ns)
+            done += n
+            if progress:
+                progress(done, total)
+        return film

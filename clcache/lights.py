@@ -1,0 +1,54 @@
+"""Emitter packing and the power-proportional light-selection cdf (see ``cl/lights.h``)."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .scene.model import Scene
+
+LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
+
+
+def triangle_areas(tris: np.ndarray) -> np.ndarray:
+    """Areas of (F,3,3) triangles, in float64."""
+    t = tris.astype(np.float64)
+    return 0.5 * np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1)
+
+
+@dataclass
+class LightTable:
+    emitters: np.ndarray     # (2E, 4) float32: (L, twosided), (pdf_area, 0, 0, 0)
+    slots: np.ndarray        # (N,) int32 BVH slots of emissive triangles with power > 0
+    cdf: np.ndarray          # (N+1,) float32, cdf[0] = 0, cdf[N] = 1
+    power: np.ndarray        # (N,) float64 power (luminance x area x sides x pi) per triangle
+    total_power: float
+
+    @property
+    def count(self) -> int:
+        return len(self.slots)
+
+
+def build_light_table(scene: Scene, slot_face: np.ndarray, slot_tris: np.ndarray) -> LightTable:
+    """Lights from the faces in BVH slot order (``slot_face[s]`` is the scene face of slot s)."""
+    ne = len(scene.emitters)
+    emit = np.zeros((max(2 * ne, 2), 4), np.float32)
+    radiance = np.array([e.radiance for e in scene.emitters], np.float64).reshape(-1, 3)
+    sides = np.array([2.0 if e.twosided else 1.0 for e in scene.emitters]).reshape(-1)
+    for i, e in enumerate(scene.emitters):
+        emit[2 * i, :3] = e.radiance
+        emit[2 * i, 3] = 1.0 if e.twosided else 0.0
+    fe = scene.face_emitter[slot_face]
+    cand = np.nonzero(fe >= 0)[0]
+    lum = (radiance @ LUMINANCE) * sides if ne else np.zeros(0)
+    power = lum[fe[cand]] * triangle_areas(slot_tris[cand]) * np.pi if len(cand) else np.zeros(0)
+    keep = power > 0
+    slots, power = cand[keep].astype(np.int32), power[keep]
+    total = float(power.sum())
+    if total > 0:
+        emit[1::2, 0][:ne] = lum * np.pi / total
+        cdf = np.concatenate([[0.0], np.cumsum(power) / total])
+        cdf[-1] = 1.0
+    else:
+        cdf = np.zeros(1)
+    return LightTable(emit, slots, cdf.astype(np.float32), power, total)

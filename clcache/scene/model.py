@@ -1,0 +1,97 @@
+"""The in-memory scene every loader produces and every later stage consumes.
+
+Geometry is one triangle soup with per-face material and emitter indices; the camera follows
+pbrt's conventions (camera space: +x right in the image, +y up, +z forward; ``fov`` spans the
+shorter image axis). ``max_depth`` counts scattering events as pbrt does (1 = direct light
+only; Mitsuba's ``max_depth`` is one more).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass
+class Material:
+    name: str
+    kind: str = "diffuse"
+    reflectance: tuple[float, float, float] = (0.5, 0.5, 0.5)
+
+
+@dataclass
+class Emitter:
+    """Diffuse area emitter: constant radiance on the side of the geometric normal, or both."""
+    radiance: tuple[float, float, float]
+    twosided: bool = False
+
+
+@dataclass
+class Camera:
+    to_world: np.ndarray  # 4x4 camera-to-world
+    fov: float            # degrees, along the shorter image axis
+
+    @property
+    def position(self) -> np.ndarray:
+        return self.to_world[:3, 3]
+
+
+def look_at(eye, target, up) -> np.ndarray:
+    """Camera-to-world matrix of pbrt's ``LookAt`` (right = up x dir, as pbrt computes it)."""
+    eye, target, up = (np.asarray(a, np.float64) for a in (eye, target, up))
+    d = target - eye
+    d /= np.linalg.norm(d)
+    right = np.cross(up / np.linalg.norm(up), d)
+    n = np.linalg.norm(right)
+    if n == 0:
+        raise ValueError("look_at: up vector is parallel to the viewing direction")
+    right /= n
+    new_up = np.cross(d, right)
+    m = np.eye(4)
+    m[:3, 0], m[:3, 1], m[:3, 2], m[:3, 3] = right, new_up, d, eye
+    return m
+
+
+@dataclass
+class Scene:
+    name: str
+    vertices: np.ndarray          # (V,3) float64
+    faces: np.ndarray             # (F,3) int64
+    face_material: np.ndarray     # (F,) int32 into materials
+    face_emitter: np.ndarray      # (F,) int32 into emitters, -1 for none
+    materials: list[Material]
+    emitters: list[Emitter]
+    camera: Camera
+    resolution: tuple[int, int] = (256, 256)
+    spp: int = 64
+    max_depth: int = 7
+    source: str = ""
+    warnings: list[str] = field(default_factory=list)
+
+    @property
+    def num_triangles(self) -> int:
+        return len(self.faces)
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        if len(self.vertices) == 0:
+            return np.zeros(3), np.zeros(3)
+        used = self.vertices[np.unique(self.faces)] if len(self.faces) else self.vertices
+        return used.min(axis=0), used.max(axis=0)
+
+    def extent(self) -> float:
+        """Largest side of the geometry's bounding box (0 for an empty scene)."""
+        lo, hi = self.bounds()
+        return float(np.max(hi - lo))
+
+    def features(self) -> list[str]:
+        """Material kinds used by at least one face: these, and only these, get compiled."""
+        used = np.unique(self.face_material) if len(self.face_material) else []
+        return sorted({self.materials[i].kind for i in used})
+
+    def transformed(self, scale: float) -> "Scene":
+        """This scene uniformly scaled about the origin (geometry and camera alike)."""
+        cam = self.camera.to_world.copy()
+        cam[:3, 3] *= scale
+        return Scene(**{**self.__dict__, "vertices": self.vertices * scale,
+                        "camera": Camera(cam, self.camera.fov),
+                        "warnings": list(self.warnings)})
