@@ -68,10 +68,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def cmd_devices(args) -> int:
-    from .device import DeviceError, list_devices, select_device
+    from .device import INSTALL_HINT, DeviceError, list_devices, select_device
     lines = list_devices()
     if not lines:
-        raise DeviceError("no OpenCL platform found")
+        raise DeviceError(INSTALL_HINT)
     default = select_device(None)
     for line in lines:
         print(line)

@@ -149,19 +149,21 @@ class Device:
         return int(self.device.max_mem_alloc_size)
 
     def program(self, source_name: str, defines: dict | None = None) -> cl.Program:
+        """``cl/<source_name>`` built with ``defines``, once per device and option set."""
         opts = tuple(define_options(defines or {}))
         key = (source_name, opts)
-        prg = self._programs.get(key)
-        if prg is None:
-            src = assemble_source(source_name)
-            try:
-                prg = cl.Program(self.ctx, src).build(options=list(opts))
-            except cl.RuntimeError as e:
-                raise KernelBuildError(
-                    f"building cl/{source_name} with {' '.join(opts) or 'no options'} failed "
-                    f"on {self.name}:\n{e}") from None
-            self._programs[key] = prg
-        return prg
+        if key not in self._programs:
+            self._programs[key] = self.build(assemble_source(source_name), opts, source_name)
+        return self._programs[key]
+
+    def build(self, source: str, options=(), what: str = "program") -> cl.Program:
+        """Build OpenCL source; a failure raises KernelBuildError carrying the build log."""
+        try:
+            return cl.Program(self.ctx, source).build(options=list(options))
+        except cl.RuntimeError as e:
+            raise KernelBuildError(
+                f"building {what} with {' '.join(options) or 'no options'} failed on "
+                f"{self.name}:\n{e}") from None
 
     def kernel(self, source_name: str, kernel_name: str, defines: dict | None = None) -> cl.Kernel:
         key = (source_name, tuple(define_options(defines or {})), kernel_name)

@@ -1,0 +1,103 @@
+"""The command line: outputs, stats, exit codes, Ctrl-C, build errors, kernel cache."""
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from clcache import cli
+from clcache.device import KernelBuildError, assemble_source
+from clcache.images import read_image
+
+STATS_KEYS = {"scene", "resolution", "spp", "max_depth", "seed", "device", "triangles",
+              "samples_per_s", "time_s"}
+TIME_KEYS = {"load", "bvh", "preprocess", "render", "total"}
+
+
+def test_render_writes_exr_png_and_stats(tmp_path):
+    out, st = tmp_path / "img.exr", tmp_path / "s.json"
+    rc = cli.main(["render", "--spp", "2", "--resolution", "24x16", "--max-depth", "3",
+                   "--seed", "5", "-o", str(out), "--stats", str(st), "--quiet"])
+    assert rc == 0 and out.exists() and out.with_suffix(".png").exists()
+    stats = json.loads(st.read_text())
+    assert STATS_KEYS <= set(stats) and TIME_KEYS <= set(stats["time_s"])
+    assert stats["resolution"] == [24, 16] and stats["spp"] == 2 and stats["max_depth"] == 3
+    px, meta = read_image(out)
+    assert px.shape == (16, 24, 3) and np.isfinite(px).all() and px.mean() > 0
+    assert meta["seed"] == 5 and meta["max_depth"] == 3 and "scattering" in meta["depth_convention"]
+
+
+def exit_code(argv):
+    """cli.main's exit status, whether argparse exits or main returns."""
+    try:
+        return cli.main(argv)
+    except SystemExit as e:
+        return e.code
+
+
+@pytest.mark.parametrize("args,word", [(["--spp", "0"], "spp"), (["--spp", "x"], "spp"),
+                                       (["--resolution", "0x5"], "resolution"),
+                                       (["--resolution", "12"], "resolution"),
+                                       (["--max-depth", "-2"], "max-depth"),
+                                       (["--device", "no-such-device"], "device")])
+def test_invalid_arguments_exit_2(args, word, capsys, tmp_path):
+    assert exit_code(["render", "--quiet", "-o", str(tmp_path / "x.exr")] + args) == 2
+    err = capsys.readouterr().err
+    assert word in err and len(err.strip().splitlines()) <= 8
+
+
+def test_no_opencl_platform_is_one_clear_line(monkeypatch, capsys):
+    import clcache.device as dev
+    monkeypatch.setattr(dev, "_all_devices", lambda: [])
+    assert cli.main(["devices"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "pyopencl[pocl]" in err
+
+
+def test_build_failure_shows_log_with_cl_file_and_line(device, tmp_path):
+    (tmp_path / "inc.h").write_text("#define OK 1\n")
+    (tmp_path / "bad.cl").write_text('#include "inc.h"\n\n__kernel void f(__global int *a)\n'
+                                     '{ a[0] = not_declared; }\n')
+    with pytest.raises(KernelBuildError) as e:
+        device.build(assemble_source("bad.cl", tmp_path), ["-DFOO=1"], "bad.cl")
+    msg = str(e.value)
+    assert f"{tmp_path / 'bad.cl'}:4:" in msg and "not_declared" in msg and "-DFOO=1" in msg
+
+
+def test_ctrl_c_writes_what_was_accumulated(tmp_path):
+    out = tmp_path / "partial.exr"
+    p = subprocess.Popen([sys.executable, "-m", "clcache.cli", "render", "--spp", "1000000",
+                          "--resolution", "16x16", "--max-paths", "256", "-o", str(out)],
+                         stderr=subprocess.PIPE, text=True)
+    seen = ""
+    deadline = time.time() + 120
+    while "rendering [" not in seen and time.time() < deadline:
+        seen += p.stderr.read(1)
+    time.sleep(0.5)
+    p.send_signal(signal.SIGINT)
+    rest = p.communicate(timeout=60)[1]
+    assert p.returncode == 130, seen + rest
+    px, meta = read_image(out)
+    assert meta["interrupted"] is True and 0 < meta["samples"] < 16 * 16 * 1000000
+    assert np.isfinite(px).all() and px.mean() > 0
+    assert out.with_suffix(".png").exists()
+
+
+def test_second_run_uses_pocl_kernel_cache(tmp_path):
+    """A fresh process building the same kernels adds nothing to PoCL's kernel cache."""
+    env = dict(os.environ, POCL_CACHE_DIR=str(tmp_path / "kc"), PYOPENCL_NO_CACHE="1")
+    code = ("from clcache import Renderer; from clcache.scene import load_scene; "
+            "Renderer(load_scene(None))")
+
+    def files():  # compiled programs (PoCL also leaves unrelated tempfile_* entries)
+        return sorted(str(p) for p in (tmp_path / "kc").rglob("program.bc"))
+
+    subprocess.run([sys.executable, "-c", code], env=env, check=True)
+    first = files()
+    subprocess.run([sys.executable, "-c", code], env=env, check=True)
+    assert first and files() == first

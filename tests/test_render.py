@@ -1,0 +1,77 @@
+"""The path tracer against analytic oracles, and the default render's basic guarantees."""
+import numpy as np
+import pytest
+
+from clcache import Renderer, RenderSettings
+from clcache.scene import load_scene
+from clcache.scene.builtin import furnace_box
+from oracles import furnace_radiance
+
+
+def mean_and_se(img):
+    """Image mean and its standard error (pixels are independent estimates)."""
+    px = img.reshape(-1, 3).mean(axis=1)
+    return px.mean(), px.std(ddof=1) / np.sqrt(len(px))
+
+
+@pytest.mark.parametrize("rho,depth", [(0.0, 3), (0.3, 0), (0.3, 1), (0.5, 2), (0.7, 5),
+                                       (0.9, 9), (0.95, 3)])
+def test_furnace_matches_analytic(device, rho, depth):
+    scene = furnace_box(le=1.5, rho=rho)
+    img = Renderer(scene, device).render(
+        RenderSettings(spp=16, max_depth=depth, resolution=(32, 32), seed=1)).image()
+    expect = furnace_radiance(1.5, rho, depth)
+    m, se = mean_and_se(img)
+    assert np.isfinite(img).all()
+    assert abs(m - expect) <= 5 * se + 1e-5 * expect, (m, expect, se)
+
+
+def test_furnace_depth_changes_the_answer(device):
+    """Guards the oracle test itself: depth 2 and depth 3 differ by far more than the noise."""
+    scene = furnace_box(le=1.0, rho=0.5)
+    r = Renderer(scene, device)
+    a = r.render(RenderSettings(spp=8, max_depth=2, resolution=(16, 16), seed=1)).image().mean()
+    b = r.render(RenderSettings(spp=8, max_depth=3, resolution=(16, 16), seed=1)).image().mean()
+    assert b - a == pytest.approx(0.5 ** 3, rel=0.2)
+
+
+@pytest.fixture(scope="module")
+def cornell(device):
+    return Renderer(load_scene(None), device)
+
+
+def test_default_render_finite_and_deterministic(cornell):
+    s = RenderSettings(spp=4, max_depth=5, resolution=(64, 48), seed=7)
+    a = cornell.render(s).image()
+    b = cornell.render(s).image()
+    assert np.isfinite(a).all() and a.mean() > 0.05
+    np.testing.assert_array_equal(a, b)
+    c = cornell.render(RenderSettings(spp=4, max_depth=5, resolution=(64, 48), seed=8)).image()
+    assert not np.array_equal(a, c)
+
+
+def test_wave_split_does_not_change_the_image(device):
+    """Paths in flight bounded by max_paths: same seed gives the same image however split."""
+    scene = load_scene(None)
+    s = RenderSettings(spp=3, max_depth=3, resolution=(20, 10), seed=3)
+    a = Renderer(scene, device).render(s).image()
+    b = Renderer(scene, device, max_paths=77).render(s).image()  # pixel-range waves
+    c = Renderer(scene, device, max_paths=450).render(s).image()  # 2 spp, then 1 spp
+    np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(a, c, rtol=1e-6, atol=1e-7)
+
+
+def test_direct_light_only_is_darker_and_ceiling_light_visible(cornell):
+    s1 = RenderSettings(spp=8, max_depth=1, resolution=(64, 64), seed=0)
+    s5 = RenderSettings(spp=8, max_depth=5, resolution=(64, 64), seed=0)
+    a, b = cornell.render(s1).image(), cornell.render(s5).image()
+    assert b.mean() > 1.2 * a.mean()
+    assert a.max() >= 4.0  # the light (L = 17, 12, 4) is seen directly at depth 0
+
+
+@pytest.mark.parametrize("bad", [dict(spp=0), dict(max_depth=-1), dict(resolution=(0, 4)),
+                                 dict(seed=-1)])
+def test_invalid_settings_name_the_parameter(cornell, bad):
+    s = dict(spp=1, max_depth=1, resolution=(4, 4), seed=0) | bad
+    with pytest.raises(ValueError, match=list(bad)[0].split("_")[0]):
+        cornell.render(RenderSettings(**s))
