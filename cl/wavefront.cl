@@ -9,11 +9,17 @@
  * owns its radiance slot L[pid] and at most one shadow ray per bounce, so no two work-items
  * ever write the same slot: no float atomics, and the image does not depend on queue order.
  * All paths in a bounce share its depth, passed as an argument. Depth counts scattering
- * events (pbrt's convention): at depth == max_depth a path only collects emission. */
+ * events (pbrt's convention): at depth == max_depth a path only collects emission.
+ *
+ * With CACHE, the first diffuse hit at depth >= cutoff ends the path with the cache's
+ * outgoing radiance (plus NEE in CACHE_INDIRECT mode); non-diffuse hits scatter on. */
 #include "traverse.h"
 #include "rng.h"
 #include "bsdf.h"
 #include "lights.h"
+#if CACHE
+#include "cache.h"
+#endif
 
 #define RR_START_DEPTH 3
 #define RR_MAX_SURVIVAL 0.95f
@@ -67,7 +73,13 @@ __kernel void shade(__global const int *queue, int n, int depth, int max_depth, 
                     __global float4 *ray_d, __global float4 *beta, __global float4 *L,
                     __global ulong *rng, __global int *next_queue, __global int *counters,
                     __global float4 *shadow_o, __global float4 *shadow_d,
-                    __global float4 *shadow_c)
+                    __global float4 *shadow_c
+#if CACHE
+                    , int cutoff, __global const uint *cache_start,
+                    __global const uint *cache_count, __global const float4 *cache_pos,
+                    __global const float4 *cache_flux, float4 cache_params, uint cache_buckets
+#endif
+                    )
 {
     int i = get_global_id(0);
     if (i >= n)
@@ -110,11 +122,19 @@ __kernel void shade(__global const int *queue, int n, int depth, int max_depth, 
     float4 m = materials[info.x];
     int kind = (int)m.w;
 
+#if CACHE
+    bool at_cache = depth >= cutoff && bsdf_is_diffuse(kind);
+    bool nee = !at_cache || CACHE_INDIRECT;
+#else
+    bool at_cache = false, nee = true;
+#endif
+
     /* next-event estimation */
     float ul = rng_float(&st);
     float2 ut = rng_float2(&st);
     LightSample ls;
-    if (sample_light(tris, tri_info, emitters, light_slots, light_cdf, num_lights, ul, ut, &ls)) {
+    if (nee &&
+        sample_light(tris, tri_info, emitters, light_slots, light_cdf, num_lights, ul, ut, &ls)) {
         float3 to = ls.p - p;
         float d2 = dot(to, to);
         float3 wi = to * rsqrt(d2);
@@ -125,7 +145,9 @@ __kernel void shade(__global const int *queue, int n, int depth, int max_depth, 
         float3 f = bsdf_eval(kind, m, ns, wo, wi, &pdf_b);
         if (lit && cos_l > 0.0f && pdf_b > 0.0f) {
             float pdf_l = ls.pdf_area * d2 / cos_l;
-            float3 c = b * f * ls.le * (dot(ns, wi) * power_heuristic(pdf_l, pdf_b) / pdf_l);
+            /* no BSDF-sampled continuation at a cache vertex: NEE takes all the weight */
+            float w = at_cache ? 1.0f : power_heuristic(pdf_l, pdf_b);
+            float3 c = b * f * ls.le * (dot(ns, wi) * w / pdf_l);
             if (any(c > 0.0f)) {
                 float3 o = offset_ray_origin(p, ns, scene_eps);
                 float3 tgt = offset_ray_origin(ls.p, dot(ls.n, wi) > 0.0f ? -ls.n : ls.n,
@@ -137,6 +159,15 @@ __kernel void shade(__global const int *queue, int n, int depth, int max_depth, 
             }
         }
     }
+
+#if CACHE
+    if (at_cache) {
+        Cache c = {cache_start, cache_count, cache_pos, cache_flux, cache_params, cache_buckets};
+        acc.xyz += b * cache_radiance(&c, p, ns, m.xyz);
+        L[pid] = acc;
+        return;
+    }
+#endif
 
     /* BSDF sampling and Russian roulette */
     float2 ub = rng_float2(&st);

@@ -93,8 +93,14 @@ class Renderer:
     def features(self) -> list[str]:
         return sorted(self.defines)
 
-    def _k(self, name: str) -> cl.Kernel:
-        return self.device.kernel("wavefront.cl", name, self.defines)
+    def _k(self, name: str, cache=None) -> cl.Kernel:
+        defines = {**self.defines, **cache.settings.defines()} if cache else self.defines
+        return self.device.kernel("wavefront.cl", name, defines)
+
+    def build_cache(self, settings, seed: int = 0):
+        """Trace and sort the photon cache for this scene (see clcache/cache.py)."""
+        from .cache import PhotonCache
+        return PhotonCache(self, settings, seed)
 
     def _alloc(self, n: int) -> None:
         if self._buffers_for >= n:
@@ -122,13 +128,14 @@ class Renderer:
                     yield p0, min(m, npix - p0), s0, 1
 
     def render(self, settings: RenderSettings, film: Film | None = None, progress=None,
-               sample_offset: int = 0) -> Film:
+               sample_offset: int = 0, cache=None) -> Film:
         """Render ``settings.spp`` samples per pixel into ``film`` (a new one by default).
 
         ``sample_offset`` starts the sample indices later, so successive calls continue one
         progressive render. ``progress(done_paths, total_paths)`` is called after each wave;
         the film is complete for every wave that finished, so an interrupt loses only the
-        wave in flight.
+        wave in flight. ``cache`` (a PhotonCache) is read at its cut-off depth; one whose
+        cut-off is >= max_depth could never be read, so it is not used at all.
         """
         s = settings.validate()
         w, h = s.resolution
@@ -143,9 +150,12 @@ class Renderer:
         counts = np.zeros(2, np.int32)
         zero = np.zeros(2, np.int32)
         total, done = npix * s.spp, 0
-        k_gen, k_ext, k_sh, k_shadow, k_acc = (self._k(n) for n in
-                                               ("generate", "extend", "shade", "shadow",
-                                                "accumulate"))
+        if cache is not None and cache.settings.cutoff >= s.max_depth:
+            cache = None
+        cache_args = [np.int32(cache.settings.cutoff), *cache.kernel_args()] if cache else []
+        k_gen, k_ext, k_shadow, k_acc = (self._k(n) for n in
+                                         ("generate", "extend", "shadow", "accumulate"))
+        k_sh = self._k("shade", cache)
         for p0, nw, s0, ns in self.waves(s.spp, npix):
             n = nw * ns
             d.run(k_gen, n, np.int32(w), np.int32(h), np.int32(p0), np.int32(nw),
@@ -164,7 +174,7 @@ class Renderer:
                       self.materials, self.emitters, self.light_slots, self.light_cdf,
                       np.int32(self.lights.count), self.hit, self.ray_o, self.ray_d, self.beta,
                       self.L, self.rng, qout, self.counters, self.shadow_o, self.shadow_d,
-                      self.shadow_c)
+                      self.shadow_c, *cache_args)
                 cl.enqueue_copy(q, counts, self.counters)
                 active, nshadow = int(counts[0]), int(counts[1])
                 d.run(k_shadow, nshadow, np.int32(nshadow), self.shadow_o, self.shadow_d,

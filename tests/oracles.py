@@ -43,3 +43,48 @@ def furnace_radiance(le: float, rho: float, depth: int) -> float:
     if rho == 1.0:
         return le * (depth + 1)
     return le * (1 - rho ** (depth + 1)) / (1 - rho)
+
+
+def count_sort_reference(keys, num_buckets, empty=0xFFFFFFFF):
+    """(perm, start, count) of a stable counting sort, from np.argsort and np.bincount."""
+    keys = np.asarray(keys, np.uint32)
+    idx = np.nonzero(keys != empty)[0]
+    perm = idx[np.argsort(keys[idx], kind="stable")]
+    count = np.bincount(keys[idx], minlength=num_buckets).astype(np.uint32)
+    start = (np.cumsum(count) - count).astype(np.uint32)
+    return perm.astype(np.uint32), start, count
+
+
+def cache_radiance_reference(x, n, rho, pos, nrm, flux, voxel, h, plane, gather, normal_cos=0.9):
+    """Numpy twin of cache_radiance in cl/cache.h (flux already divided by N)."""
+    inv_w = np.float32(1.0 / voxel)
+    cells = np.floor(pos.astype(np.float32) * inv_w).astype(np.int64)
+    out = np.zeros((len(x), 3))
+    for q in range(len(x)):
+        g = np.float32(x[q]).astype(np.float32) * inv_w
+        c0 = np.floor(g).astype(np.int64)
+        if gather == "voxel":
+            ok = (cells == c0).all(axis=1)
+        else:
+            lo = c0 - (g - np.floor(g) < 0.5)
+            ok = ((cells >= lo) & (cells <= lo + 1)).all(axis=1)
+        d = pos - x[q]
+        ok &= np.abs(d @ n[q]) <= plane
+        ok &= nrm @ n[q] >= normal_cos
+        r2 = (d * d).sum(1) / h ** 2
+        ok &= r2 < 1
+        k = (1 - r2[ok]) ** 2
+        out[q] = rho[q] * (k[:, None] * flux[ok]).sum(0) * 3 / (np.pi ** 2 * h ** 2)
+    return out
+
+
+def truncated_kernel_mass(samples=400):
+    """Mean over points x of a voxel's square face of the Silverman kernel mass (h = sqrt(2) w)
+    that lies inside that face: the factor by which the seed's voxel-only gather under-
+    estimates a uniform irradiance on an axis-aligned plane. Midpoint rule, both integrals."""
+    u = (np.arange(samples) + 0.5) / samples
+    xs = np.stack(np.meshgrid(u[::8], u[::8]), -1).reshape(-1, 2)
+    ys = np.stack(np.meshgrid(u[::4], u[::4]), -1).reshape(-1, 2)
+    r2 = ((xs[:, None] - ys[None]) ** 2).sum(-1) / 2.0
+    k = 3 / np.pi * np.maximum(0, 1 - r2) ** 2 / 2.0
+    return float(k.mean(axis=1).mean())

@@ -1,0 +1,85 @@
+/* photons.cl - the photon pass of the ambient light cache (host: clcache/cache.py).
+ *
+ * Photon path i is emitted from a light chosen by power, at a uniform point, in a cosine
+ * direction (either side, for two-sided lights), carrying flux Phi = Le * pi * sides / pdf_area
+ * (sum over photons / N estimates the lights' power). It is traced through the BVH for up to
+ * PHOTON_DEPTH surface hits with Russian roulette. Each diffuse hit k may store a photon in the
+ * fixed slot i * PHOTON_DEPTH + k (the incident flux, the normal turned towards the arriving
+ * photon); unused slots keep the key GRID_EMPTY. Fixed slots make
+ * the stored set and its order independent of scheduling, so the cache is deterministic.
+ * CACHE_STORE_FIRST (cache mode "full") also stores the first hit from the light. */
+#include "traverse.h"
+#include "rng.h"
+#include "bsdf.h"
+#include "lights.h"
+#include "hashgrid.h"
+
+#define PHOTON_STREAM 0x9E3779B97F4A7C15UL /* keeps photon and camera RNG streams apart */
+
+__kernel void trace_photons(int n, int depth, ulong seed, float scene_eps,
+                            __global const float4 *nodes,
+                            __global const float4 *tris, __global const int2 *tri_info,
+                            __global const float4 *materials, __global const float4 *emitters,
+                            __global const int *light_slots, __global const float *light_cdf,
+                            int num_lights, __global float4 *ph_pos, __global float4 *ph_flux,
+                            __global uint *ph_key, __global uint *stored)
+{
+    int i = get_global_id(0);
+    if (i >= n)
+        return;
+    for (int k = 0; k < depth; ++k)
+        ph_key[i * depth + k] = GRID_EMPTY;
+    ulong st = rng_seed(seed, PHOTON_STREAM, (ulong)i);
+    float ul = rng_float(&st);
+    float2 ut = rng_float2(&st);
+    LightSample ls;
+    if (!sample_light(tris, tri_info, emitters, light_slots, light_cdf, num_lights, ul, ut, &ls))
+        return;
+    float sides = ls.twosided ? 2.0f : 1.0f;
+    float3 nl = (ls.twosided && rng_float(&st) < 0.5f) ? -ls.n : ls.n;
+    float pdf_dir;
+    float3 d = sample_cosine_hemisphere(nl, rng_float2(&st), &pdf_dir);
+    float3 flux = ls.le * (PI_F * sides / ls.pdf_area);
+    float3 o = offset_ray_origin(ls.p, nl, scene_eps);
+    for (int k = 0; k < depth; ++k) {
+        Ray r = make_ray(o, d);
+        Hit h;
+        h.t = INFINITY;
+        h.slot = -1;
+        if (!trace_closest(nodes, tris, &r, &h))
+            return;
+        float3 v0 = tris[3 * h.slot].xyz, v1 = tris[3 * h.slot + 1].xyz,
+               v2 = tris[3 * h.slot + 2].xyz;
+        float3 p = (1.0f - h.bary.x - h.bary.y) * v0 + h.bary.x * v1 + h.bary.y * v2;
+        float3 ng = cross(v1 - v0, v2 - v0);
+        float len = length(ng);
+        if (!(len > 0.0f))
+            return;
+        ng /= len;
+        float3 wo = -d;
+        float3 ns = dot(ng, wo) < 0.0f ? -ng : ng;
+        float4 m = materials[tri_info[h.slot].x];
+        int kind = (int)m.w;
+#if CACHE_STORE_FIRST
+        bool store = bsdf_is_diffuse(kind);
+#else
+        bool store = bsdf_is_diffuse(kind) && k > 0;
+#endif
+        if (store) {
+            int s = i * depth + k;
+            ph_pos[s] = (float4)(p, as_float(oct_encode(ns)));
+            ph_flux[s] = (float4)(flux, 0.0f);
+            ph_key[s] = 0u; /* bucket assigned once the grid size is known */
+            atomic_inc(stored);
+        }
+        float pdf;
+        float3 wi;
+        float3 wgt = bsdf_sample(kind, m, ns, wo, rng_float2(&st), &wi, &pdf);
+        float q = fmin(0.95f, fmax(wgt.x, fmax(wgt.y, wgt.z)));
+        if (!(rng_float(&st) < q))
+            return;
+        flux *= wgt / q;
+        o = offset_ray_origin(p, dot(ng, wi) < 0.0f ? -ng : ng, scene_eps);
+        d = wi;
+    }
+}

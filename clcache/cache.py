@@ -1,0 +1,228 @@
+"""The ambient light cache: photons traced from the lights and count-sorted into a hashed
+voxel grid on the device (``cl/photons.cl``, ``cl/hashgrid.cl``), read by the path tracer at
+the cut-off depth (``cl/cache.h``).
+
+Estimate and its normalisation. N photon paths are emitted; path i leaves light point y with
+flux Phi_i = Le cos / (N p_A(y) p_w) = Le pi sides / (N p_A) (cosine directions, p_A the light
+area pdf), so sum_i Phi_i is an unbiased estimate of the lights' power, and every later
+surface hit carries the flux arriving there. The irradiance at x is the area density of the
+arriving flux, estimated with a 2-D kernel of radius h:
+
+    E(x) = 1/h^2 * sum_i k(|x - p_i| / h) Phi_i,    k(t) = 3/pi (1 - t^2)^2,  t < 1,
+
+where k integrates to 1 over the unit disk (int_0^1 3/pi (1-t^2)^2 2 pi t dt = 1), so a
+uniform flux density F gives E = F: the estimate is consistent as N grows and h shrinks. A
+diffuse surface of reflectance rho turns irradiance into outgoing radiance L = rho/pi * E.
+The kernel stores the 1/N-free flux Le pi sides / p_A, so all constants - 1/N, 1/h^2, 3/pi
+and 1/pi - are one multiplication after the sum: L = rho * sum * (1/h^2) * 3/(pi^2 N).
+
+Gather modes: "voxel" (the seed paper) sums the photons of the query's voxel with h = sqrt(2) w;
+"neighbours" sums the 2x2x2 voxels nearest the query with h = w/2, the radius that block
+always covers, so no photon of positive weight is missed and voxel faces leave no seams.
+Cache modes: "full" stores every diffuse hit and replaces all light at the cut-off; "indirect"
+stores hits after at least one bounce and adds next-event estimation at the cut-off.
+A photon counts only on the query's plane: normals within ~26 degrees (both turned to the side
+the light arrived from / the viewer is on, so the far side of a thin wall never counts) and a
+distance from the plane of at most PLANE_FRACTION * w.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import pyopencl as cl
+import pyopencl.array as cla
+import pyopencl.cltypes as clt
+from pyopencl.scan import ExclusiveScanKernel
+
+from .device import Device
+
+PLANE_FRACTION = 0.1
+DEFAULT_VOXELS_PER_EXTENT = 16
+MAX_BUCKETS = 1 << 30
+GATHERS = ("voxel", "neighbours")
+MODES = ("full", "indirect")
+
+
+@dataclass
+class CacheSettings:
+    """User-facing cache parameters (``--cutoff`` ... ``--hash-buckets`` of ``clcache render``)."""
+    cutoff: int = 3
+    photons: int = 1000
+    photon_depth: int = 3
+    voxel: float | None = None        # None: scene extent / DEFAULT_VOXELS_PER_EXTENT
+    gather: str = "voxel"
+    mode: str = "full"
+    buckets: int | None = None        # None: power of two >= 2 * stored photons
+
+    def validate(self) -> "CacheSettings":
+        from .integrator import check_int
+        check_int("cutoff", self.cutoff, 0)
+        check_int("photons", self.photons, 0, 1 << 27)
+        check_int("photon_depth", self.photon_depth, 1, 64)
+        if self.voxel is not None and not (isinstance(self.voxel, (int, float)) and
+                                           math.isfinite(self.voxel) and self.voxel > 0):
+            raise ValueError(f"voxel width must be a finite number > 0, got {self.voxel!r}")
+        if self.gather not in GATHERS:
+            raise ValueError(f"cache gather must be one of {', '.join(GATHERS)}, "
+                             f"got {self.gather!r}")
+        if self.mode not in MODES:
+            raise ValueError(f"cache mode must be one of {', '.join(MODES)}, got {self.mode!r}")
+        if self.buckets is not None:
+            check_int("hash_buckets", self.buckets, 1, MAX_BUCKETS)
+        return self
+
+    def voxel_width(self, extent: float) -> float:
+        if self.voxel is not None:
+            return float(self.voxel)
+        return max(extent, 1e-30) / DEFAULT_VOXELS_PER_EXTENT
+
+    def defines(self) -> dict[str, int]:
+        return {"CACHE": 1, "CACHE_GATHER_NEIGHBOURS": int(self.gather == "neighbours"),
+                "CACHE_INDIRECT": int(self.mode == "indirect"),
+                "CACHE_STORE_FIRST": int(self.mode == "full")}
+
+
+def _scan_kernel(device: Device) -> ExclusiveScanKernel:
+    k = getattr(device, "_uint_scan", None)
+    if k is None:
+        k = device._uint_scan = ExclusiveScanKernel(device.ctx, np.uint32, "a+b", neutral="0")
+    return k
+
+
+def count_sort(device: Device, keys: cla.Array, num_buckets: int):
+    """Stable counting sort of uint32 ``keys`` (0xFFFFFFFF = skip) into ``num_buckets``.
+
+    Returns device arrays ``(perm, start, count)``: ``perm`` lists the indices of non-skipped
+    keys ordered by key, ties in index order (= ``np.argsort(keys, kind="stable")``).
+    """
+    q = device.queue
+    n = keys.size
+    count = cla.zeros(q, num_buckets, np.uint32)
+    d = device
+    d.run(d.kernel("hashgrid.cl", "count_keys"), n, keys.data, np.int32(n), count.data)
+    start = cla.empty_like(count)
+    _scan_kernel(d)(count, start)
+    last = np.empty(2, np.uint32)
+    cl.enqueue_copy(q, last[:1], start.data, src_offset=4 * (num_buckets - 1))
+    cl.enqueue_copy(q, last[1:], count.data, src_offset=4 * (num_buckets - 1))
+    m = int(last[0]) + int(last[1])
+    perm = cla.empty(q, max(m, 1), np.uint32)
+    fill = cla.zeros(q, num_buckets, np.uint32)
+    d.run(d.kernel("hashgrid.cl", "scatter_keys"), n, keys.data, np.int32(n), start.data,
+          fill.data, perm.data)
+    d.run(d.kernel("hashgrid.cl", "sort_segments"), num_buckets, start.data, count.data,
+          np.uint32(num_buckets), perm.data)
+    return perm[:m] if m else perm[:0], start, count
+
+
+class PhotonCache:
+    """Photons traced for one renderer's scene and sorted into the hash grid, on the device."""
+
+    def __init__(self, renderer, settings: CacheSettings, seed: int = 0):
+        self.settings = s = settings.validate()
+        d = self.device = renderer.device
+        q = d.queue
+        self.voxel = s.voxel_width(renderer.scene.extent())
+        self.h = math.sqrt(2) * self.voxel if s.gather == "voxel" else 0.5 * self.voxel
+        n, depth = s.photons, s.photon_depth
+        slots = n * depth
+        defines = {**renderer.defines, **s.defines()}
+        k_trace = d.kernel("photons.cl", "trace_photons", defines)  # built before timing
+        for name in ("assign_buckets", "count_keys", "scatter_keys", "sort_segments",
+                     "gather_photons"):
+            d.kernel("hashgrid.cl", name)
+        _scan_kernel(d)
+        t0 = time.perf_counter()
+        pos, flux = d.empty(16 * slots), d.empty(16 * slots)
+        keys = cla.empty(q, max(slots, 1), np.uint32)
+        stored = cla.zeros(q, 1, np.uint32)
+        if n:
+            lt = renderer.lights
+            d.run(k_trace, n, np.int32(n),
+                  np.int32(depth), np.uint64(seed), renderer.scene_eps, renderer.accel.nodes,
+                  renderer.accel.tris, renderer.tri_info, renderer.materials, renderer.emitters,
+                  renderer.light_slots, renderer.light_cdf, np.int32(lt.count), pos, flux,
+                  keys.data, stored.data)
+        self.photons_stored = int(stored.get()[0]) if n else 0
+        q.finish()
+        t1 = time.perf_counter()
+        self.num_buckets = s.buckets or max(1, 1 << max(0, 2 * self.photons_stored - 1).bit_length())
+        need = 8 * self.num_buckets
+        if need > d.max_alloc:
+            raise ValueError(f"hash_buckets {self.num_buckets} needs {need} bytes of bucket "
+                             f"arrays, beyond the device's largest allocation "
+                             f"({d.max_alloc} bytes): use at most {d.max_alloc // 8}")
+        inv_w = np.float32(1.0 / self.voxel)
+        if slots:
+            d.run(d.kernel("hashgrid.cl", "assign_buckets"), slots, np.int32(slots), inv_w,
+                  np.uint32(self.num_buckets), pos, keys.data)
+        perm, self.start, self.count = count_sort(d, keys[:slots], self.num_buckets)
+        m = self.photons_stored
+        self.pos, self.flux = d.empty(16 * m), d.empty(16 * m)
+        if m:
+            d.run(d.kernel("hashgrid.cl", "gather_photons"), m, perm.data, np.int32(m), pos, flux,
+                  self.pos, self.flux)
+        q.finish()
+        t2 = time.perf_counter()
+        self.timings = {"photon_trace": t1 - t0, "photon_sort": t2 - t1}
+        norm = 3.0 / (math.pi ** 2 * max(n, 1))
+        self.params = clt.make_float4(inv_w, 1.0 / self.h ** 2, norm, PLANE_FRACTION * self.voxel)
+        self.photons_traced = n
+        self.nbytes = 32 * m + 8 * self.num_buckets
+
+    def kernel_args(self) -> list:
+        """Arguments the shade and lookup kernels take for the cache, in their order."""
+        return [self.start.data, self.count.data, self.pos, self.flux, self.params,
+                np.uint32(self.num_buckets)]
+
+    def stats(self) -> dict:
+        return {**asdict(self.settings), "voxel": self.voxel, "kernel_radius": self.h,
+                "photons_traced": self.photons_traced, "photons_stored": self.photons_stored,
+                "cache_buckets": self.num_buckets, "cache_bytes": self.nbytes}
+
+    def photons(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Stored photons in bucket order: positions (M,3), normals (M,3), flux (M,3) with
+        the 1/N of the estimate applied (so flux sums to the stored power)."""
+        m = self.photons_stored
+        pos = np.empty((m, 4), np.float32)
+        flux = np.empty((m, 4), np.float32)
+        if m:
+            cl.enqueue_copy(self.device.queue, pos, self.pos)
+            cl.enqueue_copy(self.device.queue, flux, self.flux)
+        return pos[:, :3], oct_decode(pos[:, 3].view(np.uint32)), \
+            flux[:, :3] / max(self.photons_traced, 1)
+
+    def lookup(self, points, normals, reflectance) -> np.ndarray:
+        """Cache radiance at points with unit normals (facing the viewer): (M,3) float32."""
+        p = _float4(points)
+        k = len(p)
+        out = np.empty((k, 4), np.float32)
+        if k:
+            d = self.device
+            ob = d.empty(16 * k)
+            kern = d.kernel("hashgrid.cl", "lookup_points", self.settings.defines())
+            d.run(kern, k, np.int32(k), d.to_device(p), d.to_device(_float4(normals)),
+                  d.to_device(_float4(np.broadcast_to(reflectance, (k, 3)))),
+                  *self.kernel_args(), ob)
+            cl.enqueue_copy(d.queue, out, ob)
+        return out[:, :3]
+
+
+def _float4(a) -> np.ndarray:
+    a = np.asarray(a, np.float32).reshape(-1, 3)
+    out = np.zeros((len(a), 4), np.float32)
+    out[:, :3] = a
+    return out
+
+
+def oct_decode(v: np.ndarray) -> np.ndarray:
+    """Numpy twin of ``oct_decode`` in ``cl/hashgrid.h``."""
+    e = np.stack([(v & 0xFFFF).astype(np.float32), (v >> 16).astype(np.float32)], 1)
+    e = e * np.float32(2.0 / 65535.0) - 1
+    n = np.concatenate([e, (1 - np.abs(e).sum(1))[:, None]], 1)
+    t = np.maximum(-n[:, 2], 0)[:, None]
+    n[:, :2] += np.where(n[:, :2] >= 0, -t, t)
+    return n / np.linalg.norm(n, axis=1, keepdims=True)

@@ -1,0 +1,147 @@
+"""The ambient light cache: counting sort, lookup and furnace oracles."""
+import numpy as np
+import pyopencl.array as cla
+import pytest
+
+from clcache import Renderer, RenderSettings
+from clcache.cache import CacheSettings, count_sort
+from clcache.scene import load_scene
+from clcache.scene.builtin import furnace_box
+from oracles import (cache_radiance_reference, count_sort_reference, furnace_radiance,
+                     truncated_kernel_mass)
+
+EMPTY = 0xFFFFFFFF
+
+
+def run_sort(device, keys, nb):
+    perm, start, count = count_sort(device, cla.to_device(device.queue, keys), nb)
+    return perm.get(), start.get(), count.get()
+
+
+@pytest.mark.parametrize("n,nb,kind", [(0, 8, "random"), (1, 8, "random"),
+                                       (100_000, 1 << 17, "random"),
+                                       (1_000_000, 1 << 21, "random"),
+                                       (200_000, 4096, "one bucket"), (50_000, 1, "random"),
+                                       (100_000, 1000, "with empties")])
+def test_count_sort_equals_stable_argsort(device, n, nb, kind):
+    rng = np.random.default_rng(n + nb)
+    keys = rng.integers(0, nb, max(n, 0), dtype=np.uint32)
+    if kind == "one bucket":
+        keys[:] = 17
+    if kind == "with empties":
+        keys[rng.random(n) < 0.3] = EMPTY
+    if n == 0:
+        keys = np.full(1, EMPTY, np.uint32)  # a grid with no photon stored
+    perm, start, count = run_sort(device, keys, nb)
+    rp, rs, rc = count_sort_reference(keys, nb)
+    np.testing.assert_array_equal(perm, rp)
+    np.testing.assert_array_equal(start, rs)
+    np.testing.assert_array_equal(count, rc)
+
+
+@pytest.fixture(scope="module")
+def cornell(device):
+    return Renderer(load_scene(None), device)
+
+
+def surface_points(scene, n, rng):
+    """Random points on the scene's non-emissive faces, with unit normals towards +side."""
+    v = scene.vertices[scene.faces]
+    keep = np.nonzero(scene.face_emitter < 0)[0]
+    f = rng.choice(keep, n)
+    b = rng.dirichlet([1, 1, 1], n)
+    x = np.einsum("rk,rkj->rj", b, v[f])
+    nrm = np.cross(v[f, 1] - v[f, 0], v[f, 2] - v[f, 0])
+    return x, nrm / np.linalg.norm(nrm, axis=1, keepdims=True), f
+
+
+@pytest.mark.parametrize("gather", ["voxel", "neighbours"])
+def test_lookup_equals_numpy_reimplementation(cornell, gather):
+    c = cornell.build_cache(CacheSettings(photons=20000, gather=gather, voxel=0.25), seed=3)
+    pos, nrm, flux = c.photons()
+    rng = np.random.default_rng(4)
+    x, n, _ = surface_points(cornell.scene, 300, rng)
+    # the photons' normals face the side light came from: query from both sides
+    n = np.where(rng.random((300, 1)) < 0.5, n, -n)
+    rho = rng.uniform(0.2, 0.9, (300, 3))
+    got = c.lookup(x, n, rho)
+    ref = cache_radiance_reference(x.astype(np.float32), n, rho, pos, nrm, flux, c.voxel, c.h,
+                                   0.1 * c.voxel, gather)
+    assert (ref > 0).any(axis=1).mean() > 0.3
+    np.testing.assert_allclose(got, ref, rtol=2e-4, atol=1e-6 * ref.max())
+
+
+def test_stats_and_memory_bound(cornell):
+    c = cornell.build_cache(CacheSettings(photons=5000, photon_depth=4))
+    st = c.stats()
+    assert st["photons_traced"] == 5000 and 0 < st["photons_stored"] <= 5000 * 4
+    assert st["cache_buckets"] >= 2 * st["photons_stored"]
+    assert st["cache_buckets"] & (st["cache_buckets"] - 1) == 0
+    assert st["cache_bytes"] <= 48 * st["photons_stored"] + 8 * st["cache_buckets"]
+    assert set(c.timings) == {"photon_trace", "photon_sort"}
+
+
+def test_zero_photons_or_no_light_adds_nothing(device):
+    scene = load_scene(None)
+    r = Renderer(scene, device)
+    s = RenderSettings(spp=2, max_depth=5, resolution=(24, 24), seed=1)
+    c = r.build_cache(CacheSettings(photons=0, cutoff=1))
+    assert c.photons_stored == 0
+    img = r.render(s, cache=c).image()
+    pt1 = r.render(RenderSettings(spp=2, max_depth=1, resolution=(24, 24), seed=1)).image()
+    assert np.isfinite(img).all()
+    np.testing.assert_allclose(img, pt1, rtol=1e-5, atol=1e-6)  # cache at c=1 adds zero
+    scene.emitters[0] = type(scene.emitters[0])((0.0, 0.0, 0.0))  # a light emitting nothing
+    r0 = Renderer(scene, device)
+    c0 = r0.build_cache(CacheSettings(photons=1000, cutoff=1))
+    img0 = r0.render(s, cache=c0).image()
+    assert c0.photons_stored == 0 and np.isfinite(img0).all() and img0.max() == 0
+
+
+def test_photon_behind_thin_wall_is_not_gathered(cornell):
+    """Photons lit from one side of a wall never count for a query on the other side."""
+    c = cornell.build_cache(CacheSettings(photons=20000, voxel=0.3), seed=1)
+    # the red wall (x = -1) is lit from inside (+x side); query it from outside (-x side)
+    x = np.array([[-1.0, 1.0, 0.0], [-1.0, 0.7, 0.3]])
+    inside = c.lookup(x, [[1, 0, 0]] * 2, [1, 1, 1])
+    outside = c.lookup(x, [[-1, 0, 0]] * 2, [1, 1, 1])
+    assert (inside > 0).all() and (outside == 0).all()
+
+
+def test_cutoff_at_or_beyond_max_depth_equals_no_cache(cornell):
+    s = RenderSettings(spp=2, max_depth=3, resolution=(20, 20), seed=2)
+    c = cornell.build_cache(CacheSettings(photons=2000, cutoff=3))
+    np.testing.assert_array_equal(cornell.render(s, cache=c).image(), cornell.render(s).image())
+
+
+def furnace_cache_mean(device, photons, voxel, gather, seed=0, mode="full"):
+    le, rho = 1.0, 0.5
+    r = Renderer(furnace_box(le=le, rho=rho, size=1.0), device)
+    c = r.build_cache(CacheSettings(cutoff=1, photons=photons, photon_depth=40, voxel=voxel,
+                                    gather=gather, mode=mode), seed=seed)
+    img = r.render(RenderSettings(spp=4, max_depth=50, resolution=(32, 32), seed=seed),
+                   cache=c).image()
+    return img.mean(), le / (1 - rho), le * (1 + rho)  # mean, infinite bounce, up to x1
+
+
+def test_furnace_cache_converges_with_neighbours_gather(device):
+    """Consistent estimator: error shrinks as N grows and w shrinks; matches within 3%."""
+    errs = []
+    for photons, voxel in [(2000, 0.6), (20000, 0.3), (200000, 0.15)]:
+        m, exact, _ = furnace_cache_mean(device, photons, voxel * 0.97, "neighbours")
+        errs.append(abs(m - exact) / exact)
+    assert errs[2] < errs[0] and errs[2] < 0.03, errs
+
+
+def test_furnace_seed_voxel_gather_bias_is_the_truncated_kernel(device):
+    """The seed's voxel-only gather loses the kernel mass outside the voxel: on a plane the
+    cached reflected radiance is the truncated-kernel fraction (~0.34) of the truth."""
+    m, exact, direct = furnace_cache_mean(device, 200000, 0.3 * 0.97, "voxel")
+    frac = (m - direct) / (exact - direct)  # cached part over its analytic value
+    assert frac == pytest.approx(truncated_kernel_mass(), abs=0.03)
+
+
+def test_indirect_mode_matches_full_mode_in_the_furnace(device):
+    full, exact, _ = furnace_cache_mean(device, 100000, 0.3 * 0.97, "neighbours")
+    ind, _, _ = furnace_cache_mean(device, 100000, 0.3 * 0.97, "neighbours", mode="indirect")
+    assert ind == pytest.approx(exact, rel=0.04) and full == pytest.approx(exact, rel=0.04)
