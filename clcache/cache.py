@@ -27,9 +27,11 @@ distance from the plane of at most PLANE_FRACTION * w.
 """
 from __future__ import annotations
 
+import copy
 import math
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
 
 import numpy as np
 import pyopencl as cl
@@ -172,6 +174,24 @@ class PhotonCache:
         self.params = clt.make_float4(inv_w, 1.0 / self.h ** 2, norm, PLANE_FRACTION * self.voxel)
         self.photons_traced = n
         self.nbytes = 32 * m + 8 * self.num_buckets
+
+    def at_cutoff(self, cutoff: int) -> "PhotonCache":
+        """The same photons, read at another cut-off depth (e.g. 0 for the cache AOV)."""
+        view = copy.copy(self)
+        view.settings = replace(self.settings, cutoff=cutoff)
+        return view
+
+    def export_ply(self, path) -> None:
+        """Stored photons as a PLY point cloud coloured by flux (sRGB, the 99th percentile
+        of the brightest channel maps to white)."""
+        import trimesh
+        from .images import to_srgb8
+        pos, nrm, flux = self.photons()
+        scale = np.percentile(flux.max(axis=1), 99) if len(flux) else 1.0
+        rgb = to_srgb8(flux / (scale or 1.0))
+        colors = np.concatenate([rgb, np.full((len(rgb), 1), 255, np.uint8)], axis=1)
+        cloud = trimesh.PointCloud(pos, colors=colors)
+        Path(path).write_bytes(trimesh.exchange.ply.export_ply(cloud))
 
     def kernel_args(self) -> list:
         """Arguments the shade and lookup kernels take for the cache, in their order."""

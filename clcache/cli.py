@@ -7,10 +7,13 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import re
 import sys
 import time
 from pathlib import Path
+
+from .cache import DEFAULT_VOXELS_PER_EXTENT, GATHERS, MODES
 
 EXIT_USAGE = 2
 
@@ -43,9 +46,26 @@ def nonneg_int(text: str) -> int:
     return v
 
 
+def positive_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        v = float("nan")
+    if not (math.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text!r}")
+    return v
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse that reports a bad argument in one line (plus where to find help)."""
+
+    def error(self, message):
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see `{self.prog} --help`)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="clcache", description=__doc__.split("\n")[0])
-    sub = p.add_subparsers(dest="command", required=True)
+    p = Parser(prog="clcache", description=__doc__.split("\n")[0])
+    sub = p.add_subparsers(dest="command", required=True, parser_class=Parser)
     r = sub.add_parser("render", help="render a scene to EXR + PNG preview")
     r.add_argument("scene", nargs="?", default=None,
                    help="scene file, or a builtin name (default: the embedded Cornell box)")
@@ -63,6 +83,32 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--max-paths", type=positive_int, default=None,
                    help="paths in flight per wave (default 2^20)")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
+    c = r.add_argument_group("ambient light cache (on unless --no-cache)")
+    c.add_argument("--no-cache", action="store_true",
+                   help="plain path tracing, the baseline")
+    c.add_argument("--cutoff", type=nonneg_int, default=3,
+                   help="depth (scattering events) at whose first diffuse hit the cache is "
+                        "read (default 3); >= --max-depth means never")
+    c.add_argument("--photons", type=nonneg_int, default=1000,
+                   help="photon paths traced from the lights (default 1000)")
+    c.add_argument("--photon-depth", type=positive_int, default=3,
+                   help="surface hits per photon path (default 3)")
+    c.add_argument("--voxel", type=positive_float, default=None,
+                   help="voxel width in scene units (default: scene extent / "
+                        f"{DEFAULT_VOXELS_PER_EXTENT})")
+    c.add_argument("--cache-gather", choices=GATHERS, default="voxel",
+                   help="voxel: the query's voxel, h = sqrt(2) w (the seed paper); "
+                        "neighbours: the 2x2x2 nearest voxels, h = w/2 (no seams)")
+    c.add_argument("--cache-mode", choices=MODES, default="full",
+                   help="full: the cache replaces all light at the cut-off (the seed); "
+                        "indirect: NEE at the cut-off plus a cache of bounced photons")
+    c.add_argument("--hash-buckets", type=positive_int, default=None,
+                   help="hash-grid buckets (default: a power of two >= 2 x stored photons)")
+    c.add_argument("--aov", choices=["cache"], action="append", default=[],
+                   help="cache: also write OUT.cache.exr, the cache's value at each pixel's "
+                        "first diffuse hit (directly seen emitters included)")
+    c.add_argument("--export-photons", metavar="PLY",
+                   help="write the stored photons as a point cloud coloured by flux")
     sub.add_parser("devices", help="list OpenCL devices")
     return p
 
@@ -83,6 +129,7 @@ def cmd_render(args) -> int:
     from .device import get_device
     from .film import Film
     from .images import write_exr, write_png
+    from .cache import CacheSettings
     from .integrator import DEFAULT_MAX_PATHS, Renderer, RenderSettings
     from .progress import Progress
     from .scene import load_scene
@@ -105,16 +152,33 @@ def cmd_render(args) -> int:
           f"{settings.spp} spp, max depth {settings.max_depth} (scattering events, pbrt "
           f"convention), device {device.name}, features {' '.join(renderer.features)}",
           file=sys.stderr)
+    cache, cache_stats = None, {}
+    if not args.no_cache:
+        cs = CacheSettings(cutoff=args.cutoff, photons=args.photons,
+                           photon_depth=args.photon_depth, voxel=args.voxel,
+                           gather=args.cache_gather, mode=args.cache_mode,
+                           buckets=args.hash_buckets).validate()
+        if cs.cutoff >= settings.max_depth:
+            print(f"clcache: cut-off {cs.cutoff} >= max depth {settings.max_depth}: the cache "
+                  f"would never be read; rendering without it", file=sys.stderr)
+        else:
+            cache = renderer.build_cache(cs, seed=settings.seed)
+            cache_stats = cache.stats()
+            print("clcache: cache: " + ", ".join(f"{k} {v:.4g}" if isinstance(v, float) else
+                                                 f"{k} {v}" for k, v in cache_stats.items()) +
+                  f"; preprocessing {1e3 * sum(cache.timings.values()):.2f} ms",
+                  file=sys.stderr)
     film = Film(w, h)
     bar = Progress("rendering", w * h * settings.spp, enabled=not args.quiet)
     interrupted = False
     t0 = time.perf_counter()
     try:
-        renderer.render(settings, film, progress=bar)
+        renderer.render(settings, film, progress=bar, cache=cache)
     except KeyboardInterrupt:
         interrupted = True
     t_render = time.perf_counter() - t0
     bar.close()
+    pre = cache.timings if cache else {"photon_trace": 0.0, "photon_sort": 0.0}
     total = time.perf_counter() - t_start
     stats = {
         "scene": scene.source or scene.name,
@@ -130,8 +194,14 @@ def cmd_render(args) -> int:
         "samples": film.samples,
         "samples_per_s": film.samples / t_render if t_render > 0 else 0.0,
         "interrupted": interrupted,
+        "cache": cache_stats or None,
+        "photons_traced": cache_stats.get("photons_traced", 0),
+        "photons_stored": cache_stats.get("photons_stored", 0),
+        "cache_buckets": cache_stats.get("cache_buckets", 0),
+        "cache_bytes": cache_stats.get("cache_bytes", 0),
         "time_s": {"load": t_load, "bvh": renderer.timings["bvh"],
-                   "build_kernels": renderer.timings["build_kernels"], "preprocess": 0.0,
+                   "build_kernels": renderer.timings["build_kernels"],
+                   "preprocess": sum(pre.values()), **pre,
                    "render": t_render, "total": total},
     }
     out = Path(args.output)
@@ -139,6 +209,14 @@ def cmd_render(args) -> int:
     write_png(out.with_suffix(".png"), film.image())
     if args.stats:
         Path(args.stats).write_text(json.dumps(stats, indent=2) + "\n")
+    if cache is not None and "cache" in args.aov and not interrupted:
+        aov = renderer.render(RenderSettings(settings.spp, max(settings.max_depth, 1),
+                                             settings.resolution, settings.seed),
+                              cache=cache.at_cutoff(0)).image()
+        write_exr(out.with_suffix(".cache.exr"), aov, {**stats, "aov": "cache"})
+        write_png(out.with_suffix(".cache.png"), aov)
+    if cache is not None and args.export_photons:
+        cache.export_ply(args.export_photons)
     msg = "interrupted: wrote the samples accumulated so far to" if interrupted else "wrote"
     print(f"clcache: {msg} {out} and {out.with_suffix('.png')} "
           f"({stats['samples_per_s'] / 1e6:.2f} M samples/s, render {t_render:.2f} s)",

@@ -48,7 +48,7 @@ def exit_code(argv):
 def test_invalid_arguments_exit_2(args, word, capsys, tmp_path):
     assert exit_code(["render", "--quiet", "-o", str(tmp_path / "x.exr")] + args) == 2
     err = capsys.readouterr().err
-    assert word in err and len(err.strip().splitlines()) <= 8
+    assert word in err and len(err.strip().splitlines()) <= 3
 
 
 def test_no_opencl_platform_is_one_clear_line(monkeypatch, capsys):
@@ -101,3 +101,41 @@ def test_second_run_uses_pocl_kernel_cache(tmp_path):
     first = files()
     subprocess.run([sys.executable, "-c", code], env=env, check=True)
     assert first and files() == first
+
+
+def test_cache_options_stats_aov_and_photon_export(tmp_path):
+    out, st, ply = tmp_path / "c.exr", tmp_path / "s.json", tmp_path / "ph.ply"
+    rc = cli.main(["render", "--spp", "2", "--resolution", "32x32", "--cutoff", "1",
+                   "--photons", "3000", "--photon-depth", "4", "--voxel", "0.2",
+                   "--cache-gather", "neighbours", "--cache-mode", "indirect",
+                   "--hash-buckets", "1000", "--aov", "cache", "--export-photons", str(ply),
+                   "-o", str(out), "--stats", str(st), "--quiet"])
+    assert rc == 0
+    stats = json.loads(st.read_text())
+    assert stats["photons_traced"] == 3000 and stats["photons_stored"] > 0
+    assert stats["cache_buckets"] == 1000 and stats["cache_bytes"] > 0
+    assert {"photon_trace", "photon_sort"} <= set(stats["time_s"])
+    assert stats["time_s"]["preprocess"] == pytest.approx(
+        stats["time_s"]["photon_trace"] + stats["time_s"]["photon_sort"])
+    _, meta = read_image(out)
+    assert meta["cache"]["gather"] == "neighbours" and meta["cache"]["voxel"] == 0.2
+    aov, ameta = read_image(out.with_suffix(".cache.exr"))
+    assert ameta["aov"] == "cache" and np.isfinite(aov).all() and aov.mean() > 0
+    import trimesh
+    assert len(trimesh.load(ply).vertices) == stats["photons_stored"]
+
+
+def test_no_cache_and_cutoff_beyond_depth_render_the_same(tmp_path):
+    a, b = tmp_path / "a.exr", tmp_path / "b.exr"
+    base = ["render", "--spp", "1", "--resolution", "16x16", "--max-depth", "2", "--quiet"]
+    assert cli.main(base + ["--no-cache", "-o", str(a)]) == 0
+    assert cli.main(base + ["--cutoff", "2", "-o", str(b)]) == 0
+    np.testing.assert_array_equal(read_image(a)[0], read_image(b)[0])
+
+
+@pytest.mark.parametrize("args,word", [(["--voxel", "0"], "voxel"), (["--voxel", "nan"], "voxel"),
+                                       (["--cache-gather", "x"], "gather"),
+                                       (["--hash-buckets", "0"], "hash-buckets")])
+def test_invalid_cache_arguments_exit_2(args, word, capsys, tmp_path):
+    assert exit_code(["render", "--quiet", "-o", str(tmp_path / "x.exr")] + args) == 2
+    assert word in capsys.readouterr().err
