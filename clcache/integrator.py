@@ -91,7 +91,8 @@ class Renderer:
 
     @property
     def features(self) -> list[str]:
-        return sorted(self.defines)
+        """Scene features compiled into the kernels (material kinds)."""
+        return sorted(k for k in self.defines if k.startswith("MAT_"))
 
     def _k(self, name: str, cache=None) -> cl.Kernel:
         defines = {**self.defines, **cache.settings.defines()} if cache else self.defines
