@@ -4,7 +4,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from .builtin import cornell_box
-from .model import Camera, Emitter, Material, Scene, look_at
+from .model import Camera, Emitter, Material, Scene, Texture, look_at
 
 BUILTIN = {"cornell": cornell_box}
 
@@ -23,4 +23,5 @@ def load_scene(spec: str | None = None) -> Scene:
     raise SceneError(f"{spec}: unsupported scene format {path.suffix!r}")
 
 
-__all__ = ["Camera", "Emitter", "Material", "Scene", "SceneError", "look_at", "load_scene"]
+__all__ = ["Camera", "Emitter", "Material", "Scene", "SceneError", "Texture", "look_at",
+           "load_scene"]

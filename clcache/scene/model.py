@@ -13,10 +13,42 @@ import numpy as np
 
 
 @dataclass
+class Texture:
+    """A reflectance source. ``kind``: "constant" (``value``), "image" (``filename``, sRGB
+    decoded when ``srgb``), "checkerboard" (``tex1``/``tex2`` alternating on a uv grid), each
+    with uv ``uscale``/``vscale``/``udelta``/``vdelta`` and an optional constant ``scale``."""
+    kind: str
+    value: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    filename: str = ""
+    srgb: bool = True
+    tex1: "Texture | None" = None
+    tex2: "Texture | None" = None
+    uscale: float = 1.0
+    vscale: float = 1.0
+    udelta: float = 0.0
+    vdelta: float = 0.0
+    scale: float = 1.0
+
+
+@dataclass
 class Material:
+    """A surface. ``kind`` and its ``params`` (pbrt-v4 names; colours are RGB tuples or
+    Textures):
+    - diffuse: reflectance
+    - dielectric: eta (float), roughness (float, 0 = smooth)
+    - mirror: reflectance
+    - conductor: eta (rgb), k (rgb), uroughness, vroughness (alpha, already remapped),
+      distribution ("ggx" | "beckmann"), reflectance (multiplier, default 1)
+    - substrate (pbrt-v3 FresnelBlend): Kd, Ks, uroughness, vroughness (alpha)
+    - uber (pbrt-v3, as the bedroom uses it): Kd, opacity (rgb; 1 - opacity passes straight
+      through)
+    ``twosided``: Mitsuba's twosided wrapper (the back face shades like the front); pbrt
+    materials are two-sided already. ``reflectance`` is kept for the diffuse case."""
     name: str
     kind: str = "diffuse"
     reflectance: tuple[float, float, float] = (0.5, 0.5, 0.5)
+    params: dict = field(default_factory=dict)
+    twosided: bool = True
 
 
 @dataclass
@@ -67,6 +99,8 @@ class Scene:
     max_depth: int = 7
     source: str = ""
     warnings: list[str] = field(default_factory=list)
+    uv: np.ndarray | None = None        # (V,2) per-vertex texture coordinates, if any
+    normals: np.ndarray | None = None   # (V,3) per-vertex shading normals, if any
 
     @property
     def num_triangles(self) -> int:
