@@ -11,14 +11,14 @@
 #define MAT_KIND_DIFFUSE 0
 
 /* Is this a surface at which the ambient light cache may be read (issue: diffuse only)? */
-inline bool bsdf_is_diffuse(int kind)
+ALWAYS_INLINE bool bsdf_is_diffuse(int kind)
 {
     return kind == MAT_KIND_DIFFUSE;
 }
 
-inline float3 bsdf_eval(int kind, float4 m, float3 ns, float3 wo, float3 wi, float *pdf)
+ALWAYS_INLINE float3 bsdf_eval(int kind, float4 m, float3 ns, float3 wo, float3 wi, float *pdf)
 {
-    float c = dot(ns, wi);
+    float c = dot3(ns, wi);
     *pdf = 0.0f;
 #if MAT_DIFFUSE
     if (kind == MAT_KIND_DIFFUSE) {
@@ -32,7 +32,7 @@ inline float3 bsdf_eval(int kind, float4 m, float3 ns, float3 wo, float3 wi, flo
 }
 
 /* Samples wi; returns f*cos/pdf, sets *pdf (0 for a delta lobe: no MIS on the next hit). */
-inline float3 bsdf_sample(int kind, float4 m, float3 ns, float3 wo, float2 u, float3 *wi,
+ALWAYS_INLINE float3 bsdf_sample(int kind, float4 m, float3 ns, float3 wo, float2 u, float3 *wi,
                           float *pdf)
 {
 #if MAT_DIFFUSE

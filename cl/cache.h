@@ -23,19 +23,20 @@ typedef struct {
     uint num_buckets;
 } Cache;
 
-inline float3 cache_gather_cell(const Cache *c, long3 cell, float3 x, float3 n)
+ALWAYS_INLINE float3 cache_gather_cell(const Cache *c, long3 cell, float3 x, float3 n)
 {
     uint b = grid_bucket(cell, c->num_buckets);
     uint s = c->start[b], e = s + c->count[b];
     float3 sum = (float3)(0.0f);
     for (uint j = s; j < e; ++j) {
         float4 q = c->pos[j];
-        if (any(grid_cell(q.xyz, c->params.x) != cell))
+        long3 qc = grid_cell(q.xyz, c->params.x);
+        if (qc.x != cell.x || qc.y != cell.y || qc.z != cell.z)
             continue; /* another cell hashed to this bucket */
         float3 d = q.xyz - x;
-        if (fabs(dot(d, n)) > c->params.w || dot(oct_decode(as_uint(q.w)), n) < CACHE_NORMAL_COS)
+        if (absf(dot3(d, n)) > c->params.w || dot3(oct_decode(as_uint(q.w)), n) < CACHE_NORMAL_COS)
             continue; /* not on the query's plane */
-        float r2 = dot(d, d) * c->params.y;
+        float r2 = dot3(d, d) * c->params.y;
         if (r2 < 1.0f) {
             float k = 1.0f - r2;
             sum += (k * k) * c->flux[j].xyz;
@@ -45,15 +46,17 @@ inline float3 cache_gather_cell(const Cache *c, long3 cell, float3 x, float3 n)
 }
 
 /* Cached outgoing radiance at x (unit normal n on the viewer's side, reflectance rho). */
-inline float3 cache_radiance(const Cache *c, float3 x, float3 n, float3 rho)
+ALWAYS_INLINE float3 cache_radiance(const Cache *c, float3 x, float3 n, float3 rho)
 {
     float3 sum;
 #if CACHE_GATHER_NEIGHBOURS
     /* the 2x2x2 block nearest x covers every point within w/2 of it, so with h = w/2 no
      * photon of positive weight is missed: no seams at voxel faces */
     float3 g = x * c->params.x;
-    long3 lo = grid_cell(x, c->params.x) +
-               convert_long3(isless(g - floor(g), (float3)(0.5f))); /* -1 where true */
+    long3 lo = grid_cell(x, c->params.x);
+    lo.x -= g.x - FLOOR(g.x) < 0.5f;
+    lo.y -= g.y - FLOOR(g.y) < 0.5f;
+    lo.z -= g.z - FLOOR(g.z) < 0.5f;
     sum = (float3)(0.0f);
     for (int k = 0; k < 8; ++k)
         sum += cache_gather_cell(c, lo + (long3)(k & 1, (k >> 1) & 1, k >> 2), x, n);

@@ -6,15 +6,19 @@
  *   is z and sheared; edge functions use an FMA difference of products. Rays through shared
  *   edges or vertices cannot slip between triangles.
  * - Box tests clamp zero direction components (of either sign) to a tiny magnitude so 0 * inf
- *   never makes a NaN, and widen the far distance by 2*gamma(3) so flat boxes are hit.
+ *   never makes a NaN (so plain comparisons are exact min/max there), and widen the far
+ *   distance by 2*gamma(3) so flat boxes are hit.
  * - New rays leave a surface from a point offset along the geometric normal by a distance
  *   relative to the point's own coordinates (256 ulps, Waechter & Binder 2019), and by a
  *   fraction of the scene size near the origin, so the offset scales with the scene: a scene
  *   scaled by 1e-4 or 1e6 self-intersects no more than at scale 1.
+ * - Denormals are flushed (-cl-denorms-are-zero, clcache/device.py): integer fields stored in
+ *   float4 w lanes would otherwise put denormals through the float3 SIMD lanes.
  * - Divisions: 1/d.z in the shear is safe because |d.z| is the largest component of a
  *   non-zero direction; 1/det is taken only after det != 0 is checked. */
 #ifndef CLCACHE_GEOMETRY_H
 #define CLCACHE_GEOMETRY_H
+#include "math.h"
 
 #define GAMMA3 (3.0f * 0x1p-24f / (1.0f - 3.0f * 0x1p-24f))
 
@@ -24,18 +28,21 @@ typedef struct {
     int kz;      /* axis of the largest |d| component */
 } Ray;
 
-inline float3 permute_kz(float3 v, int kz)
+ALWAYS_INLINE float3 permute_kz(float3 v, int kz)
 {
     return kz == 0 ? v.yzx : (kz == 1 ? v.zxy : v);
 }
 
-inline Ray make_ray(float3 o, float3 d)
+ALWAYS_INLINE Ray make_ray(float3 o, float3 d)
 {
     Ray r;
     r.o = o;
     r.d = d;
-    float3 a = fabs(d);
-    float3 dc = select(d, copysign((float3)(1e-30f), d), a < (float3)(1e-30f));
+    float3 a = abs3(d);
+    /* the sign bit keeps -0 negative: a -0 component becomes -1e-30 */
+    float3 dc = (float3)(a.x < 1e-30f ? (as_int(d.x) < 0 ? -1e-30f : 1e-30f) : d.x,
+                         a.y < 1e-30f ? (as_int(d.y) < 0 ? -1e-30f : 1e-30f) : d.y,
+                         a.z < 1e-30f ? (as_int(d.z) < 0 ? -1e-30f : 1e-30f) : d.z);
     r.inv_d = 1.0f / dc;
     r.kz = (a.x > a.y) ? (a.x > a.z ? 0 : 2) : (a.y > a.z ? 1 : 2);
     float3 dp = permute_kz(d, r.kz);
@@ -45,27 +52,26 @@ inline Ray make_ray(float3 o, float3 d)
 }
 
 /* Entry distance of the ray into box [lo, hi] within (0, tmax], or INFINITY on a miss. */
-inline float box_hit(const Ray *r, float3 lo, float3 hi, float tmax)
+ALWAYS_INLINE float box_hit(const Ray *r, float3 lo, float3 hi, float tmax)
 {
     float3 t0 = (lo - r->o) * r->inv_d;
     float3 t1 = (hi - r->o) * r->inv_d;
-    float3 tn = fmin(t0, t1), tf = fmax(t0, t1);
-    float tnear = fmax(fmax(tn.x, tn.y), fmax(tn.z, 0.0f));
-    float tfar = fmin(fmin(tf.x, tf.y), fmin(tf.z, tmax)) * (1.0f + 2.0f * GAMMA3);
-    return tnear <= tfar ? tnear : INFINITY;
+    float tnear = mx(mx(mn(t0.x, t1.x), mn(t0.y, t1.y)), mx(mn(t0.z, t1.z), 0.0f));
+    float tfar = mn(mn(mx(t0.x, t1.x), mx(t0.y, t1.y)), mn(mx(t0.z, t1.z), tmax));
+    return tnear <= tfar * (1.0f + 2.0f * GAMMA3) ? tnear : INFINITY;
 }
 
-inline float diff_of_products(float a, float b, float c, float d)
+ALWAYS_INLINE float diff_of_products(float a, float b, float c, float d)
 {
     float cd = c * d;
-    float err = fma(-c, d, cd);
-    float dop = fma(a, b, -cd);
+    float err = FMA(-c, d, cd);
+    float dop = FMA(a, b, -cd);
     return dop + err;
 }
 
 /* Watertight ray/triangle test. On a hit with 0 < t < *tmax, sets *tmax = t and the
  * barycentrics (b1, b2) of v1 and v2, and returns true. */
-inline bool tri_hit(const Ray *r, float3 v0, float3 v1, float3 v2, float *tmax, float2 *bary)
+ALWAYS_INLINE bool tri_hit(const Ray *r, float3 v0, float3 v1, float3 v2, float *tmax, float2 *bary)
 {
     float3 p0 = permute_kz(v0 - r->o, r->kz);
     float3 p1 = permute_kz(v1 - r->o, r->kz);
@@ -95,17 +101,23 @@ inline bool tri_hit(const Ray *r, float3 v0, float3 v1, float3 v2, float *tmax, 
     return true;
 }
 
+/* x moved by 256 n ulps of its own magnitude, towards the sign of n. */
+ALWAYS_INLINE float offset_ulps(float x, float n)
+{
+    int o = (int)(256.0f * n);
+    return as_float(as_int(x) + (x < 0.0f ? -o : o));
+}
+
 /* Origin for a ray leaving point p on the side of unit normal n (n already faces the new
  * direction). scene_eps is the absolute offset used near the origin (a fraction of the
  * scene size, set by the host). */
-inline float3 offset_ray_origin(float3 p, float3 n, float scene_eps)
+ALWAYS_INLINE float3 offset_ray_origin(float3 p, float3 n, float scene_eps)
 {
-    int3 oi = convert_int3(256.0f * n);
-    int3 pi = as_int3(p);
-    pi = select(pi + oi, pi - oi, p < (float3)(0.0f));
-    float3 pf = as_float3(pi);
-    float3 near_origin = p + scene_eps * n;
-    return select(pf, near_origin, fabs(p) < (float3)(scene_eps * 2048.0f));
+    float3 q = p + scene_eps * n; /* near the origin: an absolute offset */
+    float lim = scene_eps * 2048.0f;
+    return (float3)(absf(p.x) < lim ? q.x : offset_ulps(p.x, n.x),
+                    absf(p.y) < lim ? q.y : offset_ulps(p.y, n.y),
+                    absf(p.z) < lim ? q.z : offset_ulps(p.z, n.z));
 }
 
 #endif

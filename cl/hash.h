@@ -6,8 +6,9 @@
  * spatial hashing in the project trace back to this one function. */
 #ifndef CLCACHE_HASH_H
 #define CLCACHE_HASH_H
+#include "math.h"
 
-inline ulong hash64(ulong x)
+ALWAYS_INLINE ulong hash64(ulong x)
 {
     x += 0x9E3779B97F4A7C15UL;
     x = (x ^ (x >> 30)) * 0xBF58476D1CE4E5B9UL;
@@ -16,7 +17,7 @@ inline ulong hash64(ulong x)
 }
 
 /* Hash of three 64-bit words, order-sensitive. */
-inline ulong hash3(ulong a, ulong b, ulong c)
+ALWAYS_INLINE ulong hash3(ulong a, ulong b, ulong c)
 {
     return hash64(a ^ hash64(b ^ hash64(c)));
 }

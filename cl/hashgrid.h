@@ -10,37 +10,48 @@
 #ifndef CLCACHE_HASHGRID_H
 #define CLCACHE_HASHGRID_H
 #include "hash.h"
+#include "math.h"
 
 #define GRID_EMPTY 0xFFFFFFFFu /* key of an unused photon slot */
 
-inline long3 grid_cell(float3 p, float inv_w)
+/* floor(x) as a 64-bit integer, saturated (no float-to-integer overflow for any finite x). */
+ALWAYS_INLINE long floor_sat(float x)
 {
-    return convert_long3_sat_rtn(p * inv_w);
+    float f = FLOOR(x);
+    return (long)mn(mx(f, -9.2e18f), 9.2e18f);
 }
 
-inline uint grid_bucket(long3 c, uint num_buckets)
+ALWAYS_INLINE long3 grid_cell(float3 p, float inv_w)
+{
+    float3 g = p * inv_w;
+    return (long3)(floor_sat(g.x), floor_sat(g.y), floor_sat(g.z));
+}
+
+ALWAYS_INLINE uint grid_bucket(long3 c, uint num_buckets)
 {
     return (uint)(hash3((ulong)c.x, (ulong)c.y, (ulong)c.z) % (ulong)num_buckets);
 }
 
 /* Octahedral unit-vector encoding, 16 bits per coordinate (error < 1e-4 rad). */
-inline uint oct_encode(float3 n)
+ALWAYS_INLINE uint oct_encode(float3 n)
 {
-    float s = fabs(n.x) + fabs(n.y) + fabs(n.z);
+    float s = absf(n.x) + absf(n.y) + absf(n.z);
     float2 e = n.xy / (s > 0.0f ? s : 1.0f);
     if (n.z < 0.0f)
-        e = (1.0f - fabs(e.yx)) * copysign((float2)(1.0f), e);
-    uint2 q = convert_uint2_sat_rte((e * 0.5f + 0.5f) * 65535.0f);
-    return q.x | (q.y << 16);
+        e = (float2)((1.0f - absf(e.y)) * (e.x < 0.0f ? -1.0f : 1.0f),
+                     (1.0f - absf(e.x)) * (e.y < 0.0f ? -1.0f : 1.0f));
+    float2 u = (e * 0.5f + 0.5f) * 65535.0f + 0.5f; /* round to nearest, within [0, 65535] */
+    return (uint)mn(mx(u.x, 0.0f), 65535.0f) | ((uint)mn(mx(u.y, 0.0f), 65535.0f) << 16);
 }
 
-inline float3 oct_decode(uint v)
+ALWAYS_INLINE float3 oct_decode(uint v)
 {
     float2 e = (float2)((float)(v & 0xFFFFu), (float)(v >> 16)) * (2.0f / 65535.0f) - 1.0f;
-    float3 n = (float3)(e, 1.0f - fabs(e.x) - fabs(e.y));
-    float t = fmax(-n.z, 0.0f);
-    n.xy += select((float2)(t), (float2)(-t), isgreaterequal(n.xy, (float2)(0.0f)));
-    return normalize(n);
+    float3 n = (float3)(e, 1.0f - absf(e.x) - absf(e.y));
+    float t = mx(-n.z, 0.0f);
+    n.x += n.x >= 0.0f ? -t : t;
+    n.y += n.y >= 0.0f ? -t : t;
+    return unit3(n);
 }
 
 #endif

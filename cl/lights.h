@@ -10,10 +10,10 @@
 #include "sampling.h"
 
 /* Radiance leaving the emitter towards wo from a surface with unit geometric normal ng. */
-inline float3 emitted(__global const float4 *emitters, int e, float3 ng, float3 wo)
+ALWAYS_INLINE float3 emitted(__global const float4 *emitters, int e, float3 ng, float3 wo)
 {
     float4 le = emitters[2 * e];
-    bool front = dot(ng, wo) > 0.0f;
+    bool front = dot3(ng, wo) > 0.0f;
     return (front || le.w != 0.0f) ? le.xyz : (float3)(0.0f);
 }
 
@@ -24,7 +24,7 @@ typedef struct {
 } LightSample;
 
 /* Samples a point on an emissive triangle; false when the scene has no usable light. */
-inline bool sample_light(__global const float4 *tris, __global const int2 *tri_info,
+ALWAYS_INLINE bool sample_light(__global const float4 *tris, __global const int2 *tri_info,
                          __global const float4 *emitters, __global const int *light_slots,
                          __global const float *light_cdf, int num_lights, float u, float2 ut,
                          LightSample *ls)
@@ -35,8 +35,8 @@ inline bool sample_light(__global const float4 *tris, __global const int2 *tri_i
     float3 a = tris[3 * slot].xyz, b = tris[3 * slot + 1].xyz, c = tris[3 * slot + 2].xyz;
     float2 bc = sample_triangle(ut);
     ls->p = (1.0f - bc.x - bc.y) * a + bc.x * b + bc.y * c;
-    float3 n = cross(b - a, c - a);
-    float len = length(n);
+    float3 n = cross3(b - a, c - a);
+    float len = length3(n);
     if (!(len > 0.0f))
         return false;
     ls->n = n / len;

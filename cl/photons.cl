@@ -51,13 +51,13 @@ __kernel void trace_photons(int n, int depth, ulong seed, float scene_eps,
         float3 v0 = tris[3 * h.slot].xyz, v1 = tris[3 * h.slot + 1].xyz,
                v2 = tris[3 * h.slot + 2].xyz;
         float3 p = (1.0f - h.bary.x - h.bary.y) * v0 + h.bary.x * v1 + h.bary.y * v2;
-        float3 ng = cross(v1 - v0, v2 - v0);
-        float len = length(ng);
+        float3 ng = cross3(v1 - v0, v2 - v0);
+        float len = length3(ng);
         if (!(len > 0.0f))
             return;
         ng /= len;
         float3 wo = -d;
-        float3 ns = dot(ng, wo) < 0.0f ? -ng : ng;
+        float3 ns = dot3(ng, wo) < 0.0f ? -ng : ng;
         float4 m = materials[tri_info[h.slot].x];
         int kind = (int)m.w;
 #if CACHE_STORE_FIRST
@@ -75,11 +75,11 @@ __kernel void trace_photons(int n, int depth, ulong seed, float scene_eps,
         float pdf;
         float3 wi;
         float3 wgt = bsdf_sample(kind, m, ns, wo, rng_float2(&st), &wi, &pdf);
-        float q = fmin(0.95f, fmax(wgt.x, fmax(wgt.y, wgt.z)));
+        float q = mn(0.95f, max3(wgt));
         if (!(rng_float(&st) < q))
             return;
         flux *= wgt / q;
-        o = offset_ray_origin(p, dot(ng, wi) < 0.0f ? -ng : ng, scene_eps);
+        o = offset_ray_origin(p, dot3(ng, wi) < 0.0f ? -ng : ng, scene_eps);
         d = wi;
     }
 }

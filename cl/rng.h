@@ -10,12 +10,12 @@
 #define PCG_MULT 6364136223846793005UL
 #define PCG_INC 1442695040888963407UL
 
-inline ulong rng_seed(ulong seed, ulong a, ulong b)
+ALWAYS_INLINE ulong rng_seed(ulong seed, ulong a, ulong b)
 {
     return hash3(seed, a, b);
 }
 
-inline uint rng_next(ulong *state)
+ALWAYS_INLINE uint rng_next(ulong *state)
 {
     ulong old = *state;
     *state = old * PCG_MULT + PCG_INC;
@@ -25,12 +25,12 @@ inline uint rng_next(ulong *state)
 }
 
 /* Uniform float in [0, 1): the top 24 bits, so 1.0f is never returned. */
-inline float rng_float(ulong *state)
+ALWAYS_INLINE float rng_float(ulong *state)
 {
     return (float)(rng_next(state) >> 8) * 0x1p-24f;
 }
 
-inline float2 rng_float2(ulong *state)
+ALWAYS_INLINE float2 rng_float2(ulong *state)
 {
     float a = rng_float(state);
     return (float2)(a, rng_float(state));

@@ -2,14 +2,15 @@
  * Every pdf here is returned beside its sample so the pairing cannot drift. */
 #ifndef CLCACHE_SAMPLING_H
 #define CLCACHE_SAMPLING_H
+#include "math.h"
 
 #define PI_F 3.14159265358979323846f
 #define INV_PI_F 0.31830988618379067154f
 
 /* Orthonormal basis around unit n (Duff et al. 2017, branchless). */
-inline void onb(float3 n, float3 *s, float3 *t)
+ALWAYS_INLINE void onb(float3 n, float3 *s, float3 *t)
 {
-    float sign = copysign(1.0f, n.z);
+    float sign = as_int(n.z) < 0 ? -1.0f : 1.0f; /* copysign(1, n.z) */
     float a = -1.0f / (sign + n.z);
     float b = n.x * n.y * a;
     *s = (float3)(1.0f + sign * n.x * n.x * a, sign * b, -sign * n.x);
@@ -17,13 +18,13 @@ inline void onb(float3 n, float3 *s, float3 *t)
 }
 
 /* Concentric map of [0,1)^2 to the unit disk (Shirley & Chiu). */
-inline float2 sample_disk_concentric(float2 u)
+ALWAYS_INLINE float2 sample_disk_concentric(float2 u)
 {
     float2 o = 2.0f * u - 1.0f;
     if (o.x == 0.0f && o.y == 0.0f)
         return (float2)(0.0f, 0.0f);
     float r, theta;
-    if (fabs(o.x) > fabs(o.y)) {
+    if (absf(o.x) > absf(o.y)) {
         r = o.x;
         theta = (PI_F / 4.0f) * (o.y / o.x);
     } else {
@@ -34,10 +35,10 @@ inline float2 sample_disk_concentric(float2 u)
 }
 
 /* Cosine-weighted direction about unit n; pdf = cos / pi (solid angle). */
-inline float3 sample_cosine_hemisphere(float3 n, float2 u, float *pdf)
+ALWAYS_INLINE float3 sample_cosine_hemisphere(float3 n, float2 u, float *pdf)
 {
     float2 d = sample_disk_concentric(u);
-    float z = sqrt(fmax(0.0f, 1.0f - d.x * d.x - d.y * d.y));
+    float z = SQRT(mx(0.0f, 1.0f - d.x * d.x - d.y * d.y));
     float3 s, t;
     onb(n, &s, &t);
     *pdf = z * INV_PI_F;
@@ -45,14 +46,14 @@ inline float3 sample_cosine_hemisphere(float3 n, float2 u, float *pdf)
 }
 
 /* Uniform barycentrics (b1, b2) on a triangle (pbrt-v4's square-root warp). */
-inline float2 sample_triangle(float2 u)
+ALWAYS_INLINE float2 sample_triangle(float2 u)
 {
-    float su = sqrt(u.x);
+    float su = SQRT(u.x);
     return (float2)(u.y * su, 1.0f - su);
 }
 
 /* Index i with cdf[i] <= u < cdf[i+1] for a normalised cdf of n+1 entries (cdf[0] = 0). */
-inline int sample_cdf(__global const float *cdf, int n, float u)
+ALWAYS_INLINE int sample_cdf(__global const float *cdf, int n, float u)
 {
     int lo = 0, hi = n;
     while (hi - lo > 1) {
@@ -66,7 +67,7 @@ inline int sample_cdf(__global const float *cdf, int n, float u)
 }
 
 /* Power heuristic (beta = 2) weight of a strategy with pdf a against one with pdf b. */
-inline float power_heuristic(float a, float b)
+ALWAYS_INLINE float power_heuristic(float a, float b)
 {
     if (!(a > 0.0f))
         return 0.0f;

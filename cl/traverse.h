@@ -20,10 +20,6 @@ typedef struct {
     int slot; /* -1 on a miss */
 } Hit;
 
-inline float3 tri_vertex(__global const float4 *tris, int slot, int k)
-{
-    return tris[3 * slot + k].xyz;
-}
 
 /* Pop the nearest-pushed node still closer than the current hit, or leave the loop. */
 #define POP_OR_BREAK                                                                   \
@@ -81,21 +77,21 @@ inline float3 tri_vertex(__global const float4 *tris, int slot, int k)
             node = a;                                                                  \
         } else {                                                                       \
             node = dl <= dr ? a : a + 1;                                               \
-            dstack[sp] = fmax(dl, dr);                                                 \
+            dstack[sp] = mx(dl, dr);                                                 \
             stack[sp++] = dl <= dr ? a + 1 : a;                                        \
         }                                                                              \
     }                                                                                  \
     return found;
 
 /* Closest hit in (0, h->t); h->t holds tmax on entry. */
-inline bool trace_closest(__global const float4 *nodes, __global const float4 *tris,
+ALWAYS_INLINE bool trace_closest(__global const float4 *nodes, __global const float4 *tris,
                           const Ray *r, Hit *h)
 {
     TRAVERSE_BODY(false)
 }
 
 /* Any hit in (0, tmax). */
-inline bool trace_any(__global const float4 *nodes, __global const float4 *tris,
+ALWAYS_INLINE bool trace_any(__global const float4 *nodes, __global const float4 *tris,
                       const Ray *r, float tmax)
 {
     Hit hh;

@@ -40,7 +40,7 @@ __kernel void generate(int width, int height, int p0, int npix, int s0, int n, u
     float px = (float)(pix % width) + j.x, py = (float)(pix / width) + j.y;
     float x = (2.0f * px / (float)width - 1.0f) * screen.x;
     float y = (1.0f - 2.0f * py / (float)height) * screen.y;
-    float3 d = normalize(x * cam_x.xyz + y * cam_y.xyz + cam_z.xyz);
+    float3 d = unit3(x * cam_x.xyz + y * cam_y.xyz + cam_z.xyz);
     ray_o[i] = (float4)(cam_p.xyz, 0.0f);
     ray_d[i] = (float4)(d, 0.0f);
     beta[i] = (float4)(1.0f, 1.0f, 1.0f, 0.0f); /* w: pdf of the last BSDF sample, 0 = no MIS */
@@ -95,8 +95,8 @@ __kernel void shade(__global const int *queue, int n, int depth, int max_depth, 
     float3 b = b4.xyz;
     float3 v0 = tris[3 * slot].xyz, v1 = tris[3 * slot + 1].xyz, v2 = tris[3 * slot + 2].xyz;
     float3 p = (1.0f - h.y - h.z) * v0 + h.y * v1 + h.z * v2;
-    float3 ng = cross(v1 - v0, v2 - v0);
-    float nlen = length(ng);
+    float3 ng = cross3(v1 - v0, v2 - v0);
+    float nlen = length3(ng);
     if (!(nlen > 0.0f))
         return; /* degenerate triangle: the watertight test cannot hit it, but be safe */
     ng /= nlen;
@@ -107,7 +107,7 @@ __kernel void shade(__global const int *queue, int n, int depth, int max_depth, 
         float3 le = emitted(emitters, info.y, ng, wo);
         float w = 1.0f;
         if (b4.w > 0.0f) {
-            float cos_l = fabs(dot(ng, wo));
+            float cos_l = absf(dot3(ng, wo));
             float pdf_light = emitters[2 * info.y + 1].x * h.x * h.x / cos_l;
             w = power_heuristic(b4.w, pdf_light);
         }
@@ -118,7 +118,7 @@ __kernel void shade(__global const int *queue, int n, int depth, int max_depth, 
         return;
     }
     ulong st = rng[pid];
-    float3 ns = dot(ng, wo) < 0.0f ? -ng : ng;
+    float3 ns = dot3(ng, wo) < 0.0f ? -ng : ng;
     float4 m = materials[info.x];
     int kind = (int)m.w;
 
@@ -136,21 +136,21 @@ __kernel void shade(__global const int *queue, int n, int depth, int max_depth, 
     if (nee &&
         sample_light(tris, tri_info, emitters, light_slots, light_cdf, num_lights, ul, ut, &ls)) {
         float3 to = ls.p - p;
-        float d2 = dot(to, to);
-        float3 wi = to * rsqrt(d2);
-        float cos_l = -dot(ls.n, wi);
+        float d2 = dot3(to, to);
+        float3 wi = to * (1.0f / SQRT(d2));
+        float cos_l = -dot3(ls.n, wi);
         bool lit = d2 > 0.0f && (cos_l > 0.0f || ls.twosided);
-        cos_l = fabs(cos_l);
+        cos_l = absf(cos_l);
         float pdf_b;
         float3 f = bsdf_eval(kind, m, ns, wo, wi, &pdf_b);
         if (lit && cos_l > 0.0f && pdf_b > 0.0f) {
             float pdf_l = ls.pdf_area * d2 / cos_l;
             /* no BSDF-sampled continuation at a cache vertex: NEE takes all the weight */
             float w = at_cache ? 1.0f : power_heuristic(pdf_l, pdf_b);
-            float3 c = b * f * ls.le * (dot(ns, wi) * w / pdf_l);
-            if (any(c > 0.0f)) {
+            float3 c = b * f * ls.le * (dot3(ns, wi) * w / pdf_l);
+            if (max3(c) > 0.0f) {
                 float3 o = offset_ray_origin(p, ns, scene_eps);
-                float3 tgt = offset_ray_origin(ls.p, dot(ls.n, wi) > 0.0f ? -ls.n : ls.n,
+                float3 tgt = offset_ray_origin(ls.p, dot3(ls.n, wi) > 0.0f ? -ls.n : ls.n,
                                                scene_eps);
                 int k = atomic_inc(&counters[1]);
                 shadow_o[k] = (float4)(o, 1.0f - SHADOW_EPSILON);
@@ -176,9 +176,9 @@ __kernel void shade(__global const int *queue, int n, int depth, int max_depth, 
     float pdf;
     float3 wgt = bsdf_sample(kind, m, ns, wo, ub, &wi, &pdf);
     b *= wgt;
-    float bmax = fmax(b.x, fmax(b.y, b.z));
+    float bmax = max3(b);
     if (depth + 1 >= RR_START_DEPTH) {
-        float q = fmin(RR_MAX_SURVIVAL, bmax);
+        float q = mn(RR_MAX_SURVIVAL, bmax);
         if (ur >= q)
             bmax = 0.0f;
         else
@@ -188,7 +188,7 @@ __kernel void shade(__global const int *queue, int n, int depth, int max_depth, 
     rng[pid] = st;
     if (!(bmax > 0.0f))
         return;
-    float3 side = dot(ng, wi) < 0.0f ? -ng : ng;
+    float3 side = dot3(ng, wi) < 0.0f ? -ng : ng;
     int k = atomic_inc(&counters[0]);
     next_queue[k] = pid;
     ray_o[pid] = (float4)(offset_ray_origin(p, side, scene_eps), 0.0f);
@@ -209,6 +209,12 @@ __kernel void shadow(int n, __global const float4 *shadow_o, __global const floa
         L[as_int(d.w)] += shadow_c[i];
 }
 
+/* Rounding error of t = s + x (Neumaier's branch: the larger operand loses no bits). */
+ALWAYS_INLINE float neumaier(float s, float x, float t)
+{
+    return absf(s) >= absf(x) ? (s - t) + x : (x - t) + s;
+}
+
 /* Per pixel of the wave: compensated (Kahan-Babuska) sum of its ns samples, in sample order. */
 __kernel void accumulate(int npix, int ns, __global const float4 *L, __global float4 *out)
 {
@@ -219,7 +225,8 @@ __kernel void accumulate(int npix, int ns, __global const float4 *L, __global fl
     for (int s = 0; s < ns; ++s) {
         float4 x = L[s * npix + i];
         float4 t = sum + x;
-        comp += select(x - t + sum, sum - t + x, isgreaterequal(fabs(sum), fabs(x)));
+        comp += (float4)(neumaier(sum.x, x.x, t.x), neumaier(sum.y, x.y, t.y),
+                         neumaier(sum.z, x.z, t.z), neumaier(sum.w, x.w, t.w));
         sum = t;
     }
     out[i] = sum + comp;

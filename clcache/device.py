@@ -4,6 +4,11 @@ Sources under ``cl/`` are assembled on the host: ``#include "x.h"`` lines are in
 each) with ``#line`` markers, so a build error names the real ``cl/`` file and line, and the
 full text, which is what PoCL's and pyopencl's binary caches hash, changes whenever any header
 does. Scene features arrive as ``-D`` options, so a scene compiles only the code it uses.
+
+Every program is built with ``-cl-denorms-are-zero``: BVH nodes keep integer fields in the w
+lanes of float4s, which read as float are denormals, and the hidden fourth lane of float3
+arithmetic then takes x86's slow denormal path (measured: camera-ray traversal 1.1 vs 9.8
+Mrays/s). Values below 1.2e-38 are far below anything the renderer resolves.
 """
 from __future__ import annotations
 
@@ -17,6 +22,7 @@ import numpy as np
 import pyopencl as cl
 
 ENV_DEVICE = "CLCACHE_DEVICE"
+BUILD_OPTIONS = ["-cl-denorms-are-zero"]
 INSTALL_HINT = ("no OpenCL platform found: install PoCL's CPU driver with "
                 "`pip install \"pyopencl[pocl]\"` (or a vendor OpenCL driver)")
 
@@ -158,8 +164,9 @@ class Device:
 
     def build(self, source: str, options=(), what: str = "program") -> cl.Program:
         """Build OpenCL source; a failure raises KernelBuildError carrying the build log."""
+        options = list(options) + BUILD_OPTIONS
         try:
-            return cl.Program(self.ctx, source).build(options=list(options))
+            return cl.Program(self.ctx, source).build(options=options)
         except cl.RuntimeError as e:
             raise KernelBuildError(
                 f"building {what} with {' '.join(options) or 'no options'} failed on "

@@ -1,0 +1,43 @@
+/* math.h - inline arithmetic for hot paths.
+ *
+ * Why: PoCL (3.0, as shipped in pocl-binary-distribution) compiles OpenCL builtins such as
+ * fmin, fmax, fma, fabs, select, dot, cross and normalize as out-of-line calls that LLVM
+ * refuses to inline, which made every ray-box test about ten function calls. These helpers
+ * are plain expressions (or clang builtins that lower to single instructions) forced inline;
+ * on a non-clang OpenCL compiler they fall back to the standard builtins.
+ * Semantics: mn/mx are plain comparisons (the first operand wins on NaN); callers never feed
+ * them NaN (see the precision policy in geometry.h). */
+#ifndef CLCACHE_MATH_H
+#define CLCACHE_MATH_H
+
+#ifdef __clang__
+#define ALWAYS_INLINE inline __attribute__((always_inline))
+#define FMA(a, b, c) __builtin_fmaf((a), (b), (c))
+#define SQRT(x) __builtin_sqrtf(x)
+#define FLOOR(x) __builtin_floorf(x)
+#else
+#define ALWAYS_INLINE inline
+#define FMA(a, b, c) fma((a), (b), (c))
+#define SQRT(x) sqrt(x)
+#define FLOOR(x) floor(x)
+#endif
+
+ALWAYS_INLINE float mn(float a, float b) { return a < b ? a : b; }
+ALWAYS_INLINE float mx(float a, float b) { return a > b ? a : b; }
+ALWAYS_INLINE float absf(float a) { return a < 0.0f ? -a : a; }
+ALWAYS_INLINE float3 abs3(float3 a) { return (float3)(absf(a.x), absf(a.y), absf(a.z)); }
+ALWAYS_INLINE float dot3(float3 a, float3 b) { return a.x * b.x + a.y * b.y + a.z * b.z; }
+ALWAYS_INLINE float3 cross3(float3 a, float3 b)
+{
+    return (float3)(a.y * b.z - a.z * b.y, a.z * b.x - a.x * b.z, a.x * b.y - a.y * b.x);
+}
+ALWAYS_INLINE float length3(float3 a) { return SQRT(dot3(a, a)); }
+/* Unit vector, or (0,0,0) for a zero vector: no division by zero. */
+ALWAYS_INLINE float3 unit3(float3 a)
+{
+    float l = length3(a);
+    return l > 0.0f ? a * (1.0f / l) : (float3)(0.0f);
+}
+ALWAYS_INLINE float max3(float3 a) { return mx(a.x, mx(a.y, a.z)); }
+
+#endif
