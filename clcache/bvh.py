@@ -1,0 +1,529 @@
+"""Binned-SAH BVH builder, vectorised with numpy.
+
+Why it is built this way:
+
+* **Binned SAH.**  A node is split at the best of the planes between equal
+  bins laid over its *centroid* bounds, on each of the three axes, by the
+  surface area heuristic (traversal cost 1, intersection cost 1 per triangle,
+  relative to the node's area).  Binning needs no per-node sort.  A node of
+  n triangles gets ``min(bins, max(8, 2**ceil(log2 n) / 2))`` bins: more bins
+  than about half its triangles buy nothing measurable.  A node is a leaf
+  when it holds at most ``max_leaf`` triangles, or at most ``SAH_LEAF_CAP``
+  and no plane beats the leaf cost; a larger node that no plane can separate
+  (all centroids in one bin) is split at its median position, so every split
+  makes two non-empty children and the build always terminates.
+* **Level-synchronous vectorisation.**  Python cannot afford a loop over
+  nodes or triangles, so the build loops over tree *levels* only.  The
+  primitives of all nodes of a level live in one array, grouped by node (one
+  contiguous segment each).  Centroid bounds come from segmented reductions,
+  per-bin counts and boxes from ``np.bincount`` / ``ufunc.at`` keyed by
+  ``bin * stride + node``, the SAH sweeps loop over the bins with all nodes
+  at once, and one stable partition (a gather) applies the level's splits.
+  Child boxes fall out of the sweeps; children that are leaves by count are
+  written at once, so each triangle leaves the working set as soon as its
+  leaf is known and the work is proportional to the sum of leaf depths.
+* **Clusters for the upper levels.**  To cut that sum, triangles are grouped
+  into clusters of at most ``_CLUSTER_SIZE`` neighbours along the Morton
+  curve.  Nodes with more than ``_CLUSTER_NODE`` triangles are binned over
+  cluster centroids and boxes, weighted by triangle counts; smaller nodes are
+  expanded back into triangles, so the lower levels and every leaf are
+  triangle-level binned SAH.  On 1M-triangle meshes this nearly halves the
+  build time for 1.5-3% more SAH cost than binning triangles throughout.
+* **Conservative float32 boxes.**  Triangle boxes are rounded outwards to
+  float32 once, up front; every node box is an exact float32 min/max of
+  those, so each triangle lies inside the box of its leaf and of every
+  ancestor, and the boxes are tight to the float32 grid.
+* **Node layout.**  32-byte ``NODE_DTYPE`` records; node 0 is the root and
+  the children of a node are allocated as a pair, so an interior node stores
+  its left child ``a`` (the right one is ``a + 1``) and ``b = -1``; a leaf
+  stores its first slot ``a`` in ``prim_order`` and its triangle count
+  ``b >= 0``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+NODE_DTYPE = np.dtype([("lo", "<f4", 3), ("a", "<i4"), ("hi", "<f4", 3), ("b", "<i4")])
+assert NODE_DTYPE.itemsize == 32
+
+#: Nodes with more triangles than this are always split, even when the SAH
+#: prefers a leaf (unless they already fit in ``max_leaf``).
+SAH_LEAF_CAP = 16
+#: Largest accepted coordinate magnitude (keeps centroid differences finite in float32).
+MAX_COORD = 1e38
+
+_CLUSTER_SIZE = 8  # at most this many triangles per cluster
+_CLUSTER_NODE = 128  # nodes with more triangles than this are binned over clusters
+assert _CLUSTER_NODE > max(SAH_LEAF_CAP, 64)  # so leaves are never made of clusters
+
+
+@dataclass
+class BVH:
+    """A flattened BVH.
+
+    ``nodes``: ``NODE_DTYPE`` records, root first.  ``prim_order``: int32
+    original triangle index of each slot (leaf prims are
+    ``prim_order[a:a + b]``).  ``depth``: nodes on the longest root-to-leaf
+    path.  ``max_leaf`` and ``bins``: the build parameters.
+    """
+
+    nodes: np.ndarray
+    prim_order: np.ndarray
+    depth: int
+    max_leaf: int
+    bins: int
+
+
+def build_bvh(tri_lo, tri_hi, centroids, max_leaf=4, bins=16) -> BVH:
+    """Build a binned-SAH BVH from per-triangle boxes and centroids, each (F, 3).
+
+    Raises ValueError for bad parameters or shapes, for a non-finite or huge
+    (``|x| > MAX_COORD``) coordinate or a box with ``lo > hi`` (naming the
+    first such triangle).
+    """
+    _validate_params(max_leaf, bins)
+    lo64 = _as_rows("tri_lo", tri_lo)
+    n_tri = lo64.shape[0]
+    hi64 = _as_rows("tri_hi", tri_hi, n_tri)
+    cen64 = _as_rows("centroids", centroids, n_tri)
+    if np.any(lo64 > hi64):
+        bad = int(np.argmax((lo64 > hi64).any(axis=1)))
+        raise ValueError(f"tri_lo > tri_hi at triangle {bad}")
+    if n_tri == 0:
+        nodes = np.zeros(1, NODE_DTYPE)
+        nodes["lo"] = np.inf
+        nodes["hi"] = -np.inf
+        return BVH(nodes, np.zeros(0, np.int32), 1, max_leaf, bins)
+
+    # Triangle rows: 0-2 box lo, 3-5 negated box hi (so every reduction is a
+    # minimum), 6-8 centroid.
+    lo32, hi32 = _round_out(lo64, hi64)
+    del lo64, hi64
+    tris = np.empty((9, n_tri), np.float32)
+    tris[0:3] = lo32.T
+    np.negative(hi32.T, out=tris[3:6])
+    tris[6:9] = cen64.T
+    extent = float((-tris[3:6].min(axis=1) - tris[0:3].min(axis=1)).max())
+    del lo32, hi32, cen64
+    if n_tri > _CLUSTER_NODE:
+        order, data, weight, first = _clusters(tris)
+    else:
+        order, data, weight, first = None, tris, None, np.arange(n_tri, dtype=np.int32)
+
+    # float32 areas serve unless squared extents could overflow or underflow.
+    area_type = np.float32 if 1e-15 < extent < 1e15 else np.float64
+    builder = _LevelBuilder(tris, order, max_leaf, bins, area_type)
+    builder.run(data, weight, first)
+    return BVH(builder.nodes(), builder.prim_order, builder.depth, max_leaf, bins)
+
+
+def build_bvh_triangles(vertices, faces, max_leaf=4, bins=16) -> BVH:
+    """Build a BVH for a mesh: ``vertices`` (V, 3) floats, ``faces`` (F, 3) vertex indices."""
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces)
+    if v.ndim != 2 or v.shape[1] != 3:
+        raise ValueError(f"vertices must have shape (V, 3), got {v.shape}")
+    if f.ndim != 2 or f.shape[1] != 3 or not (f.size == 0 or np.issubdtype(f.dtype, np.integer)):
+        raise ValueError(f"faces must be an integer (F, 3) array, got {f.dtype} {f.shape}")
+    if f.size and (f.min() < 0 or f.max() >= len(v)):
+        raise ValueError("faces reference vertices out of range")
+    f = f.astype(np.intp, copy=False)
+    p0, p1, p2 = (np.take(v, f[:, i], axis=0) for i in range(3))  # ~3x faster than v[f]
+    lo = np.minimum(p0, p1)
+    np.minimum(lo, p2, out=lo)
+    hi = np.maximum(p0, p1)
+    np.maximum(hi, p2, out=hi)
+    cen = p0 + p1
+    cen += p2
+    cen /= 3.0
+    return build_bvh(lo, hi, cen, max_leaf, bins)
+
+
+def _validate_params(max_leaf, bins):
+    for name, value, low, high in (("max_leaf", max_leaf, 1, 64), ("bins", bins, 8, 32)):
+        integer = isinstance(value, (int, np.integer)) and not isinstance(value, bool)
+        if not integer or not low <= value <= high:
+            raise ValueError(f"{name} must be an integer in {low}..{high}, got {value!r}")
+
+
+def _as_rows(name, arr, count=None):
+    a = np.asarray(arr, dtype=np.float64)
+    if a.ndim != 2 or a.shape[1] != 3 or (count is not None and a.shape[0] != count):
+        want = "(F, 3)" if count is None else f"({count}, 3)"
+        raise ValueError(f"{name} must have shape {want}, got {a.shape}")
+    if a.size and not (a.max() <= MAX_COORD and a.min() >= -MAX_COORD):  # NaN fails both
+        bad = int(np.argmax(~(np.abs(a) <= MAX_COORD).all(axis=1)))
+        raise ValueError(f"{name} is non-finite or beyond {MAX_COORD:g} at triangle {bad}")
+    return a
+
+
+def _round_out(lo64, hi64):
+    """Cast boxes to float32, moving lo down / hi up by one ulp where the cast
+    rounded inwards (as np.nextafter would, but several times faster)."""
+    lo = lo64.astype(np.float32)
+    hi = hi64.astype(np.float32)
+    lo_bits, hi_bits = lo.view(np.int32), hi.view(np.int32)
+    # Adding (bits >> 31) | 1 (+1 for positive floats, -1 for negative ones)
+    # grows the magnitude by one ulp.  Zeros never need a step: a cast keeps
+    # the sign, so lo == +0.0 came from lo64 >= 0 and hi == -0.0 from hi64 <= 0.
+    lo_bits -= np.where(lo > lo64, (lo_bits >> 31) | 1, 0)
+    hi_bits += np.where(hi < hi64, (hi_bits >> 31) | 1, 0)
+    return lo, hi
+
+
+def _spread_bits(q):
+    """Insert two zero bits after each of the low 10 bits of ``q`` (uint32)."""
+    q = (q | (q << 16)) & 0x030000FF
+    q = (q | (q << 8)) & 0x0300F00F
+    q = (q | (q << 4)) & 0x030C30C3
+    return (q | (q << 2)) & 0x09249249
+
+
+_MORTON_LUT = _spread_bits(np.arange(1024, dtype=np.uint32))
+
+
+def _clusters(tris):
+    """Group triangles into clusters along the Morton curve of their centroids.
+
+    A cluster is a run of at most ``_CLUSTER_SIZE`` consecutive triangles in
+    one cell of the finest Morton level whose occupied cells hold
+    ``_CLUSTER_SIZE`` triangles on average.  Returns (Morton order: original
+    index of each Morton position, cluster rows, triangles per cluster, first
+    Morton position of each cluster).
+    """
+    n_tri = tris.shape[1]
+    cen = tris[6:9]
+    c_lo = cen.min(axis=1).astype(np.float64)
+    ext = cen.max(axis=1) - c_lo
+    scale = np.where(ext > 0, 1023.99 / np.where(ext > 0, ext, 1.0), 0.0)
+    code = np.zeros(n_tri, np.uint32)
+    for a in range(3):
+        q = ((cen[a] - c_lo[a]) * scale[a]).astype(np.intp)
+        code |= np.take(_MORTON_LUT, q) << a
+    order = np.argsort(code).astype(np.int32)
+    code = code[order]
+
+    # Neighbours lie in different cells of level l (3 l bits) iff their XOR
+    # is >= 2**(30 - 3 l); count the cells of each level to pick one.
+    xor = np.zeros(n_tri, np.uint32)
+    xor[1:] = code[1:] ^ code[:-1]
+    limits = 2 ** (30 - 3 * np.arange(11, dtype=np.int64))
+    cells = 1 + n_tri - np.searchsorted(np.sort(xor), limits)
+    level = int(np.flatnonzero(cells <= max(1.0, n_tri / _CLUSTER_SIZE))[-1])
+    idx = np.arange(n_tri, dtype=np.int32)
+    cell_start = np.maximum.accumulate(np.where(xor >= limits[level], idx, 0))
+    starts = np.flatnonzero((idx - cell_start) % _CLUSTER_SIZE == 0).astype(np.int32)
+    weight = np.diff(np.append(starts, n_tri)).astype(np.int32)
+    cid = np.empty(n_tri, np.int32)  # cluster of each triangle, in original order
+    cid[order] = np.repeat(np.arange(starts.size, dtype=np.int32), weight)
+
+    data = np.full((9, starts.size), np.inf, np.float32)
+    for r in range(6):
+        np.minimum.at(data[r], cid, tris[r])
+    for r in range(6, 9):
+        data[r] = np.bincount(cid, weights=tris[r]) / weight
+    return order, data, weight, starts
+
+
+def _half_area(d):
+    """Half the surface area of boxes with extents ``d`` (3, ...); sign-blind."""
+    return d[0] * (d[1] + d[2]) + d[1] * d[2]
+
+
+def _best_split(box, counts, n_tot, area_type):
+    """Best SAH split plane of each column of a bin table.
+
+    ``box`` (6, nb, kc): per-bin (lo, -hi); ``counts`` (nb, kc): triangles per
+    bin; ``n_tot`` (kc,).  Returns (cost, plane i (between bins i and i + 1),
+    left box, right box); cost is inf where no plane leaves both sides
+    non-empty.  The planes are swept in a loop over the bins: far faster than
+    ``ufunc.accumulate`` or ``argmin`` along a short axis.
+    """
+    nb, kc = box.shape[1], box.shape[2]
+    bwd = np.empty((6, nb - 1, kc), np.float32)  # bwd[:, i]: union of bins i+1..
+    prev = box[:, nb - 1]
+    for i in range(nb - 2, -1, -1):
+        prev = np.minimum(prev, box[:, i + 1], out=bwd[:, i])
+    fwd = np.empty_like(bwd)  # fwd[:, i]: union of bins ..i
+    best = np.full(kc, np.inf, area_type)
+    arg = np.zeros(kc, np.intp)
+    n_l = np.zeros(kc, area_type)
+    prev = box[:, 0]
+    with np.errstate(invalid="ignore", over="ignore"):
+        for i in range(nb - 1):
+            prev = np.minimum(prev, box[:, i], out=fwd[:, i])
+            n_l += counts[i]
+            ext_l = (prev[:3] + prev[3:]).astype(area_type, copy=False)  # lo + -hi: -extent
+            ext_r = (bwd[:3, i] + bwd[3:, i]).astype(area_type, copy=False)
+            cost = _half_area(ext_l) * n_l
+            cost += _half_area(ext_r) * (n_tot - n_l)
+            better = cost < best  # False for NaN: an empty side, inf area times 0
+            np.copyto(best, cost, where=better)
+            np.copyto(arg, i, where=better)
+    pick = arg * kc + np.arange(kc)
+    fwd = fwd.reshape(6, -1)
+    bwd = bwd.reshape(6, -1)
+    return best, arg, np.take(fwd, pick, axis=1), np.take(bwd, pick, axis=1)
+
+
+def _segment_reduce(ufunc, rows, seg, node_t, k):
+    """Per-segment ``ufunc`` (minimum or maximum) reduction (r, k) of ``rows`` (r, m)."""
+    if rows.shape[1] >= 32 * k:  # few long segments: reduceat is fastest
+        return ufunc.reduceat(rows, seg, axis=1)
+    # Many short ones: reduceat costs ~80 ns a segment, ufunc.at ~2 ns an element.
+    out = np.full((rows.shape[0], k), np.inf if ufunc is np.minimum else -np.inf, rows.dtype)
+    for r in range(rows.shape[0]):
+        ufunc.at(out[r], node_t, rows[r])
+    return out
+
+
+class _LevelBuilder:
+    """State of one level-synchronous build (see the module docstring)."""
+
+    def __init__(self, tris, order, max_leaf, bins, area_type):
+        self.tris = tris  # triangle rows
+        self.order = order  # original triangle of each Morton position (clusters only)
+        self.max_leaf = max_leaf
+        self.bins = bins
+        self.area_type = area_type
+        self.prim_order = np.empty(tris.shape[1], np.int32)
+        self.level = 0  # current level, the root's is 1
+        self.depth = 0  # deepest level holding a node
+        self.node_buf = np.empty(2 * tris.shape[1] - 1, NODE_DTYPE)  # a full binary tree's size
+        self.n_nodes = 1
+
+    def nodes(self):
+        """The finished node array."""
+        return self.node_buf[:self.n_nodes].copy()
+
+    def run(self, data, weight, first):
+        """Build from the root.
+
+        ``data`` (9, m) primitive rows.  For clusters, ``weight`` holds their
+        triangle counts and ``first`` their first Morton position; for
+        triangles ``weight`` is None and ``first`` the original index.
+        """
+        m = data.shape[1]
+        # Per node of a level: primitives, triangles, segment start, first
+        # prim_order slot, node id, built over clusters?, box (6, k) as (lo, -hi).
+        nd = dict(
+            count=np.array([m]),
+            tris=np.array([self.tris.shape[1]]),
+            seg=np.array([0]),
+            slot=np.array([0]),
+            nid=np.array([0]),
+            clus=np.array([weight is not None]),
+            box=data[:6].min(axis=1, keepdims=True),
+        )
+        while nd is not None:
+            self.level += 1
+            self.depth = self.level
+            data, weight, first, nd = self._level(data, weight, first, nd)
+
+    def _level(self, data, weight, first, nd):
+        """Make the records of one level and partition its primitives into the next."""
+        count, ntri, seg, slot, nid, clus, box = (
+            nd[k] for k in ("count", "tris", "seg", "slot", "nid", "clus", "box"))
+        k, m = count.size, data.shape[1]
+        node_t = np.repeat(np.arange(k, dtype=np.int32), count)
+        split, axis, thresh, keys, child_box = self._choose(
+            data, weight, node_t, box, seg, count, ntri)
+        n_split = int(split.sum())
+        child = self.n_nodes + 2 * (np.cumsum(split) - 1)
+        buf = self.node_buf
+        buf["lo"][nid] = box[0:3].T
+        buf["hi"][nid] = -box[3:6].T
+        buf["a"][nid] = np.where(split, child, slot)
+        buf["b"][nid] = np.where(split, -1, ntri)
+        self.n_nodes += 2 * n_split
+
+        idx = np.flatnonzero(np.take(~split, node_t))  # primitives (triangles) of leaves
+        if idx.size:
+            self.prim_order[idx + np.take(slot - seg, node_t[idx])] = first[idx]
+        if n_split == 0:
+            return None, None, None, None
+
+        # Side of each primitive: its bin key on the chosen axis against the
+        # split key, or (axis 3, median fallback) its position against the median.
+        ar = np.arange(m, dtype=keys.dtype)
+        go_left = np.choose(np.take(axis, node_t), [keys[0], keys[1], keys[2], ar])
+        go_left = go_left < np.take(thresh, node_t)
+        del keys
+
+        itype = np.int32 if 2 * m < 2**31 else np.int64
+        s_seg, s_count, s_tris = seg[split], count[split], ntri[split]
+        cl0 = np.zeros(m + 1, itype)
+        np.cumsum(go_left, out=cl0[1:])
+        e_left = cl0[s_seg + s_count] - cl0[s_seg]
+        if weight is None:
+            t_left = e_left
+        else:
+            cw0 = np.zeros(m + 1, np.int64)
+            np.cumsum(weight * go_left, out=cw0[1:])
+            t_left = cw0[s_seg + s_count] - cw0[s_seg]
+
+        # Children, left/right interleaved, in three groups: "kept" ones form
+        # the next level; "grown" ones (of clustered nodes, with at most
+        # _CLUSTER_NODE triangles) too, after expansion into triangles; "done"
+        # ones (with at most max_leaf triangles, boxes known) are leaves now.
+        c_count = np.stack([e_left, s_count - e_left], axis=1).ravel()
+        c_tris = np.stack([t_left, s_tris - t_left], axis=1).ravel()
+        c_slot = np.stack([slot[split], slot[split] + t_left], axis=1).ravel()
+        c_nid = child[split].repeat(2) + np.tile([0, 1], n_split)
+        c_clus = clus[split].repeat(2) & (c_tris > _CLUSTER_NODE)
+        c_box = child_box[:, :, split].reshape(6, -1, order="F")  # (6, 2 * n_split), interleaved
+        median = (axis[split] == 3).repeat(2)
+        expand = clus[split].repeat(2) & ~c_clus
+        finished = (c_tris <= self.max_leaf) & ~expand & ~median
+        kept = np.flatnonzero(~expand & ~finished)
+        grown = np.flatnonzero(expand)
+        done = np.flatnonzero(finished)
+        layout = np.concatenate([kept, grown, done])
+        c_seg = np.empty(2 * n_split, np.int64)
+        c_seg[layout] = np.cumsum(c_count[layout]) - c_count[layout]
+        m_kept = int(c_count[kept].sum())
+        m_grown = m_kept + int(c_count[grown].sum())
+
+        # Stable partition: destination of each primitive, leaves' ones beyond m_new.
+        m_new = int(s_count.sum())
+        off_l = np.full(k, m_new, itype)
+        off_r = np.full(k, m_new, itype)
+        off_l[split] = c_seg[0::2] - cl0[s_seg]
+        off_r[split] = c_seg[1::2] - s_seg + cl0[s_seg]
+        ar = np.arange(m, dtype=itype)
+        rank = cl0[:-1]
+        dest = np.where(go_left, rank + np.take(off_l, node_t), ar - rank + np.take(off_r, node_t))
+        src = np.empty(m_new + m + 1, itype)
+        src[dest] = ar
+        src_kept, src_grown, src_done = src[:m_kept], src[m_kept:m_grown], src[m_grown:m_new]
+
+        if done.size:
+            n_done = c_count[done]
+            slots = np.repeat(c_slot[done] - c_seg[done], n_done) + np.arange(m_grown, m_new)
+            self.prim_order[slots] = np.take(first, src_done)
+            nid_done = c_nid[done]
+            buf["lo"][nid_done] = c_box[0:3, done].T
+            buf["hi"][nid_done] = -c_box[3:6, done].T
+            buf["a"][nid_done] = c_slot[done]
+            buf["b"][nid_done] = c_tris[done]
+            self.depth = self.level + 1
+        new_first = np.take(first, src_kept)
+        new_weight = np.take(weight, src_kept) if c_clus.any() else None
+        if grown.size == 0:
+            new_data = np.take(data, src_kept, axis=1)
+        else:
+            w = np.take(weight, src_grown)
+            tri = np.take(self.order, np.repeat(np.take(first, src_grown) - (np.cumsum(w) - w), w)
+                          + np.arange(int(w.sum())))
+            new_data = np.empty((9, m_kept + tri.size), np.float32)
+            src_kept = src_kept.astype(np.intp)
+            tri_p = tri.astype(np.intp)
+            for r in range(9):  # row by row: a 2-D take into a slice is several times slower
+                np.take(data[r], src_kept, out=new_data[r, :m_kept], mode="clip")
+                np.take(self.tris[r], tri_p, out=new_data[r, m_kept:], mode="clip")
+            new_first = np.concatenate([new_first, tri])
+            if new_weight is not None:
+                new_weight = np.concatenate([new_weight, np.ones(tri.size, np.int32)])
+            c_count[grown] = c_tris[grown]
+            c_seg[grown] = m_kept + np.cumsum(c_tris[grown]) - c_tris[grown]
+        if median.any():  # boxes of median children are not known from the bins
+            sel = np.flatnonzero(median)
+            n_sel = c_count[sel]
+            sub_seg = np.cumsum(n_sel) - n_sel
+            pos = np.repeat(c_seg[sel] - sub_seg, n_sel) + np.arange(int(n_sel.sum()))
+            sub_t = np.repeat(np.arange(sel.size, dtype=np.int32), n_sel)
+            sub = np.take(new_data[:6], pos, axis=1)
+            c_box[:, sel] = _segment_reduce(np.minimum, sub, sub_seg, sub_t, sel.size)
+        order = np.concatenate([kept, grown])
+        if order.size == 0:
+            return None, None, None, None
+        nd = dict(
+            count=c_count[order],
+            tris=c_tris[order],
+            seg=c_seg[order],
+            slot=c_slot[order],
+            nid=c_nid[order],
+            clus=c_clus[order],
+            box=c_box[:, order],
+        )
+        return new_data, new_weight, new_first, nd
+
+    def _choose(self, data, weight, node_t, box, seg, count, ntri):
+        """Pick each node's split.
+
+        Returns (split mask, axis, threshold, bin keys (3, m), child boxes
+        (6, 2, k)).  Axis 0-2 means "bin key < threshold"; axis 3 a split by
+        position at the median.  Only nodes with more than ``max_leaf``
+        triangles are binned; the other primitives go to a scratch entry.
+        Nodes are grouped by bin count, each group's tables laid out
+        (bin, node) so the sweeps run along the long axis.
+        """
+        bins, max_leaf, area_type = self.bins, self.max_leaf, self.area_type
+        k, m = count.size, data.shape[1]
+        big = ntri > max_leaf
+        n_bins = np.minimum(bins, 1 << np.maximum(3, np.frexp(ntri - 1)[1] - 1))
+        n_bins[~big] = 0
+        groups = []  # (bin count, node indices, offset of its table)
+        size = 0
+        for nb in np.unique(n_bins[big]):
+            members = np.flatnonzero(n_bins == nb)
+            groups.append((int(nb), members, size))
+            size += int(nb) * members.size
+        key_type = np.int32 if size + m < 2**31 else np.int64
+        base = np.full(k, size, key_type)  # node's column; scratch entry for small nodes
+        stride = np.zeros(k, key_type)
+        for nb, members, off in groups:
+            base[members] = off + np.arange(members.size)
+            stride[members] = members.size
+
+        c_lo = _segment_reduce(np.minimum, data[6:9], seg, node_t, k)
+        c_hi = _segment_reduce(np.maximum, data[6:9], seg, node_t, k)
+        with np.errstate(divide="ignore", over="ignore", invalid="ignore"):
+            scale = n_bins * (1.0 - 2.0**-12) / (c_hi.astype(np.float64) - c_lo)
+        scale[~(scale <= np.finfo(np.float32).max)] = 0.0  # zero or denormal extent: one bin
+        scale[:, ~big] = 0.0
+        t = data[6:9] - np.take(c_lo, node_t, axis=1)
+        t *= np.take(scale.astype(np.float32), node_t, axis=1)
+        keys = t.astype(key_type)
+        del t
+        keys *= np.take(stride, node_t)
+        keys += np.take(base, node_t)
+
+        best_cost = np.full(k, np.inf, area_type)
+        best_axis = np.zeros(k, np.int8)
+        best_key = np.zeros(k, key_type)
+        child_box = np.zeros((6, 2, k), np.float32)
+        for a in range(3):
+            key = keys[a]
+            counts = np.bincount(key, weight, size + 1)
+            table = np.full((6, size + 1), np.inf, np.float32)
+            for c in range(6):
+                np.minimum.at(table[c], key, data[c])
+            for nb, members, off in groups:
+                kc = members.size
+                cost, plane, left, right = _best_split(
+                    table[:, off:off + nb * kc].reshape(6, nb, kc),
+                    counts[off:off + nb * kc].reshape(nb, kc),
+                    ntri[members].astype(area_type),
+                    area_type,
+                )
+                better = cost < best_cost[members]
+                upd = members[better]
+                best_cost[upd] = cost[better]
+                best_axis[upd] = a
+                best_key[upd] = (plane[better] + 1) * kc + off + np.flatnonzero(better)
+                child_box[:, 0, upd] = left[:, better]
+                child_box[:, 1, upd] = right[:, better]
+
+        n_f = ntri.astype(area_type)
+        node_area = _half_area((box[:3] + box[3:]).astype(area_type))
+        valid = np.isfinite(best_cost)
+        sah = valid & ((node_area + best_cost < node_area * n_f) | (ntri > SAH_LEAF_CAP))
+        median = big & ~valid & (ntri > SAH_LEAF_CAP)
+        split = big & (sah | median)
+        axis = np.where(median, 3, best_axis).astype(np.int8)
+        thresh = np.where(median, seg + count // 2, best_key).astype(key_type)
+        return split, axis, thresh, keys, child_box

@@ -1,0 +1,432 @@
+"""Tests for clcache.bvh: structure, bounds, leaf rule, SAH quality, degenerate input."""
+
+import numpy as np
+import pytest
+
+from clcache.bvh import (
+    BVH,
+    NODE_DTYPE,
+    SAH_LEAF_CAP,
+    build_bvh,
+    build_bvh_triangles,
+)
+
+
+# --------------------------------------------------------------------- meshes
+
+
+def soup(n, seed=0, size=0.02):
+    rng = np.random.default_rng(seed)
+    centre = rng.random((n, 1, 3))
+    v = (centre + rng.normal(scale=size, size=(n, 3, 3))).reshape(-1, 3)
+    return v, np.arange(3 * n).reshape(n, 3)
+
+
+def grid(nx, ny, z=None, seed=1):
+    """A tessellated height field (flat when z is a constant)."""
+    x, y = np.meshgrid(np.linspace(-1, 1, nx + 1), np.linspace(-1, 1, ny + 1), indexing="ij")
+    if z is None:
+        noise = np.random.default_rng(seed).random(x.shape)
+        z = 0.1 * np.sin(3 * x) * np.cos(2 * y) + 1e-3 * noise
+    v = np.stack([x, y, np.broadcast_to(z, x.shape)], -1).reshape(-1, 3)
+    i = np.arange(nx)[:, None] * (ny + 1) + np.arange(ny)[None, :]
+    a, b, c, d = i, i + 1, i + ny + 1, i + ny + 2
+    f = np.concatenate([np.stack([a, b, c], -1), np.stack([b, d, c], -1)]).reshape(-1, 3)
+    return v, f
+
+
+def boxes(v, f):
+    p = v[f]
+    return p.min(axis=1), p.max(axis=1), p.mean(axis=1)
+
+
+# --------------------------------------------------------------------- checks
+
+
+def node_ranges(bvh):
+    """Walk the tree from the root: (parent, depth, first slot, triangle count) per node."""
+    nodes = bvh.nodes
+    n = len(nodes)
+    parent = np.full(n, -2)
+    depth = np.zeros(n, int)
+    start = np.zeros(n, int)
+    count = np.zeros(n, int)
+    parent[0] = -1
+    depth[0] = 1
+    stack = [0]
+    order = []
+    while stack:
+        i = stack.pop()
+        order.append(i)
+        a, b = int(nodes["a"][i]), int(nodes["b"][i])
+        if b >= 0:
+            continue
+        assert b == -1
+        assert 0 < a and a + 1 < n, f"children of node {i} out of range"
+        for c in (a, a + 1):
+            assert parent[c] == -2, f"node {c} has two parents"
+            parent[c] = i
+            depth[c] = depth[i] + 1
+            stack.append(c)
+    assert (parent != -2).all(), "unreachable nodes"
+    for i in reversed(order):  # children before parents
+        a, b = int(nodes["a"][i]), int(nodes["b"][i])
+        if b >= 0:
+            start[i], count[i] = a, b
+        else:
+            assert start[a] + count[a] == start[a + 1], "children's slot ranges are not adjacent"
+            start[i], count[i] = start[a], count[a] + count[a + 1]
+    return parent, depth, start, count
+
+
+def check_bvh(bvh, lo, hi, max_leaf=4, bins=16):
+    lo = np.asarray(lo, np.float64)
+    hi = np.asarray(hi, np.float64)
+    n_tri = len(lo)
+    nodes = bvh.nodes
+    assert isinstance(bvh, BVH)
+    assert nodes.dtype == NODE_DTYPE and NODE_DTYPE.itemsize == 32
+    assert bvh.prim_order.dtype == np.int32 and bvh.prim_order.shape == (n_tri,)
+    assert (bvh.max_leaf, bvh.bins) == (max_leaf, bins)
+    assert np.array_equal(np.sort(bvh.prim_order), np.arange(n_tri)), "not a permutation"
+
+    parent, depth, start, count = node_ranges(bvh)
+    leaf = nodes["b"] >= 0
+    assert (nodes["b"][~leaf] == -1).all()
+    covered = np.zeros(n_tri, int)
+    for i in np.flatnonzero(leaf):
+        covered[nodes["a"][i]:nodes["a"][i] + nodes["b"][i]] += 1
+    assert (covered == 1).all(), "leaves do not partition prim_order"
+    assert start[0] == 0 and count[0] == n_tri
+    assert len(nodes) == 2 * leaf.sum() - 1
+    assert bvh.depth == depth.max()
+
+    # Leaf sizes: at most max_leaf, or at most SAH_LEAF_CAP when the SAH said so.
+    sizes = nodes["b"][leaf]
+    assert (sizes <= max(max_leaf, SAH_LEAF_CAP)).all()
+
+    # Children inside parents (float32), every triangle inside its node and
+    # hence its leaf and all ancestors (true float64 bounds).
+    nlo = nodes["lo"].astype(np.float64)
+    nhi = nodes["hi"].astype(np.float64)
+    child = np.flatnonzero(parent >= 0)
+    assert (nodes["lo"][child] >= nodes["lo"][parent[child]]).all()
+    assert (nodes["hi"][child] <= nodes["hi"][parent[child]]).all()
+    slo = lo[bvh.prim_order]
+    shi = hi[bvh.prim_order]
+    for i in range(len(nodes)):
+        s = slice(start[i], start[i] + count[i])
+        true_lo, true_hi = slo[s].min(axis=0), shi[s].max(axis=0)
+        assert (nlo[i] <= true_lo).all() and (nhi[i] >= true_hi).all(), f"node {i} misses a tri"
+        # ... and tight: one float32 step further in would cut the triangles.
+        assert (np.nextafter(nodes["lo"][i], np.float32(np.inf)) > true_lo).all(), i
+        assert (np.nextafter(nodes["hi"][i], np.float32(-np.inf)) < true_hi).all(), i
+    return start, count
+
+
+def sah_cost(bvh):
+    """SAH cost (traversal 1, intersection 1) relative to the root's area."""
+    d = (bvh.nodes["hi"] - bvh.nodes["lo"]).astype(np.float64)
+    area = d[:, 0] * d[:, 1] + d[:, 1] * d[:, 2] + d[:, 2] * d[:, 0]
+    leaf = bvh.nodes["b"] >= 0
+    return (area[~leaf].sum() + (area[leaf] * bvh.nodes["b"][leaf]).sum()) / area[0]
+
+
+def sah_prefers_leaf(tri_lo, tri_hi, cen, box_lo, box_hi, bins):
+    """Replicates the builder's binned SAH (float32) for one node: True when
+    no bin plane beats the leaf cost."""
+    n = len(cen)
+    c = cen.astype(np.float32)
+    nb = min(bins, 1 << max(3, int(np.frexp(n - 1)[1]) - 1))
+    lo32 = tri_lo.astype(np.float32)
+    lo32 = np.where(lo32 > tri_lo, np.nextafter(lo32, np.float32(-np.inf)), lo32)
+    hi32 = tri_hi.astype(np.float32)
+    hi32 = np.where(hi32 < tri_hi, np.nextafter(hi32, np.float32(np.inf)), hi32)
+
+    def half_area(lo, hi):
+        d = (hi - lo).astype(np.float32)
+        return d[0] * (d[1] + d[2]) + d[1] * d[2]
+
+    best = np.inf
+    for a in range(3):
+        c_lo, c_hi = c[:, a].min(), c[:, a].max()
+        ext = float(c_hi) - float(c_lo)
+        if ext <= 0:
+            continue
+        scale = np.float32(nb * (1.0 - 2.0**-12) / ext)
+        b = ((c[:, a] - c_lo) * scale).astype(int)
+        for s in range(1, nb):
+            left = b < s
+            if left.all() or not left.any():
+                continue
+            cost = half_area(lo32[left].min(0), hi32[left].max(0)) * np.float32(left.sum())
+            cost += half_area(lo32[~left].min(0), hi32[~left].max(0)) * np.float32((~left).sum())
+            best = min(best, float(cost))
+    area = float(half_area(box_lo, box_hi))
+    return not area + best < area * n * (1 - 1e-5)
+
+
+# ---------------------------------------------------------------------- tests
+
+
+@pytest.mark.parametrize("max_leaf,bins", [(4, 16), (1, 8), (8, 32), (2, 12), (64, 16)])
+def test_random_soup(max_leaf, bins):
+    v, f = soup(2000, seed=max_leaf + bins)
+    lo, hi, _ = boxes(v, f)
+    bvh = build_bvh_triangles(v, f, max_leaf=max_leaf, bins=bins)
+    check_bvh(bvh, lo, hi, max_leaf, bins)
+
+
+def test_soup_leaf_rule_matches_sah():
+    v, f = soup(3000, seed=7, size=0.05)
+    lo, hi, cen = boxes(v, f)
+    bvh = build_bvh(lo, hi, cen, max_leaf=2)
+    start, count = check_bvh(bvh, lo, hi, max_leaf=2)
+    big = np.flatnonzero((bvh.nodes["b"] > 2))
+    assert big.size, "expected some SAH leaves above max_leaf"
+    for i in big:
+        tris = bvh.prim_order[start[i]:start[i] + count[i]]
+        node = bvh.nodes[i]
+        assert sah_prefers_leaf(lo[tris], hi[tris], cen[tris], node["lo"], node["hi"], 16)
+
+
+def test_grid_mesh():
+    v, f = grid(40, 30)
+    lo, hi, _ = boxes(v, f)
+    bvh = build_bvh_triangles(v, f)
+    check_bvh(bvh, lo, hi)
+    assert bvh.depth <= 20
+
+
+def test_flat_plane():
+    v, f = grid(32, 32, z=0.25)
+    lo, hi, _ = boxes(v, f)
+    bvh = build_bvh_triangles(v, f)
+    check_bvh(bvh, lo, hi)
+    assert (bvh.nodes["lo"][:, 2] == 0.25).all() and (bvh.nodes["hi"][:, 2] == 0.25).all()
+
+
+def test_all_triangles_at_one_point():
+    n = 5000
+    v = np.full((3, 3), 0.3)
+    f = np.zeros((n, 3), int)
+    bvh = build_bvh_triangles(v, f)
+    lo, hi, _ = boxes(v, f)
+    check_bvh(bvh, lo, hi)
+    # Median splits down to the cap, then nothing is gained by splitting.
+    leaf = bvh.nodes["b"][bvh.nodes["b"] >= 0]
+    assert (leaf > 4).all() and (leaf <= SAH_LEAF_CAP).all()
+    assert bvh.depth <= 12
+
+
+def test_coincident_triangles_leaf_cap():
+    tri = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0]])
+    for n, leaves in ((SAH_LEAF_CAP, 1), (SAH_LEAF_CAP + 1, 2)):
+        v = np.tile(tri, (n, 1))
+        f = np.arange(3 * n).reshape(n, 3)
+        bvh = build_bvh_triangles(v, f, max_leaf=1)
+        check_bvh(bvh, *boxes(v, f)[:2], max_leaf=1)
+        assert (bvh.nodes["b"] >= 0).sum() == leaves
+
+
+def test_needles_and_duplicates():
+    rng = np.random.default_rng(3)
+    n = 1500
+    p = rng.random((n, 3))
+    d = rng.normal(size=(n, 3)) * 0.01
+    needles = np.stack([p, p + d, p + 2 * d], 1)  # collinear: zero area
+    dup = np.repeat(rng.random((50, 3, 3)), 20, axis=0)  # 50 triangles, 20 copies each
+    v = np.concatenate([needles, dup]).reshape(-1, 3)
+    f = np.arange(len(v)).reshape(-1, 3)
+    lo, hi, _ = boxes(v, f)
+    bvh = build_bvh_triangles(v, f)
+    check_bvh(bvh, lo, hi)
+
+
+def test_axis_aligned_lines():
+    # Every triangle is a point on the x axis: zero extent on y and z.
+    x = np.repeat(np.linspace(0, 1, 400), 3)
+    v = np.stack([x, np.zeros_like(x), np.zeros_like(x)], 1)
+    f = np.arange(len(v)).reshape(-1, 3)
+    bvh = build_bvh_triangles(v, f, max_leaf=1)
+    check_bvh(bvh, *boxes(v, f)[:2], max_leaf=1)
+
+
+def test_bounds_conservative_for_float64_input():
+    # Coordinates that float32 cannot represent, near 1e4 where its ulp is coarse.
+    rng = np.random.default_rng(5)
+    c = 1e4 + rng.random((600, 1, 3)) * 1e-2
+    v = (c + rng.random((600, 3, 3)) * 1e-3).reshape(-1, 3)
+    f = np.arange(len(v)).reshape(-1, 3)
+    lo, hi, _ = boxes(v, f)
+    bvh = build_bvh_triangles(v, f, max_leaf=1)
+    start, count = check_bvh(bvh, lo, hi, max_leaf=1)
+    leaf = np.flatnonzero(bvh.nodes["b"] == 1)
+    tri = bvh.prim_order[bvh.nodes["a"][leaf]]
+    assert (bvh.nodes["lo"][leaf].astype(np.float64) <= lo[tri]).all()
+    assert (bvh.nodes["hi"][leaf].astype(np.float64) >= hi[tri]).all()
+    # ... and tight: within one float32 step of the float64 bounds.
+    step = np.spacing(np.float32(1e4)).astype(np.float64)
+    assert (lo[tri] - bvh.nodes["lo"][leaf] <= step).all()
+    assert (bvh.nodes["hi"][leaf] - hi[tri] <= step).all()
+
+
+@pytest.mark.parametrize("scale", [2.0**70, 2.0**-70])
+def test_extreme_scales(scale):
+    # Areas would overflow / underflow float32; the tree should not change much.
+    v, f = soup(1000, seed=4)
+    ref = build_bvh_triangles(v, f)
+    bvh = build_bvh_triangles(v * scale, f)
+    check_bvh(bvh, *boxes(v * scale, f)[:2])
+    assert sah_cost(bvh) == pytest.approx(sah_cost(ref), rel=0.01)
+
+
+def test_small_inputs():
+    v, f = soup(5)
+    for n in range(1, 6):
+        lo, hi, cen = boxes(v, f[:n])
+        bvh = build_bvh(lo, hi, cen, max_leaf=4)
+        check_bvh(bvh, lo, hi)
+        assert len(bvh.nodes) == (1 if n <= 4 else 3)
+
+
+def test_empty_mesh():
+    for bvh in (build_bvh_triangles(np.zeros((0, 3)), np.zeros((0, 3), int)),
+                build_bvh(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 3)))):
+        assert bvh.nodes.shape == (1,) and bvh.nodes.dtype == NODE_DTYPE
+        root = bvh.nodes[0]
+        assert root["a"] == 0 and root["b"] == 0
+        assert (root["lo"] == np.inf).all() and (root["hi"] == -np.inf).all()
+        assert bvh.prim_order.shape == (0,) and bvh.prim_order.dtype == np.int32
+        assert bvh.depth == 1
+
+
+def test_sah_beats_median_split():
+    # A dense cluster of tiny triangles plus a sparse scatter of others: the
+    # median split cuts through the cluster, the SAH isolates it.
+    rng = np.random.default_rng(11)
+    dense = 0.5 + 0.01 * rng.random((1800, 1, 3)) + 0.0005 * rng.random((1800, 3, 3))
+    sparse = rng.random((200, 1, 3)) * 10 + 0.02 * rng.random((200, 3, 3))
+    v = np.concatenate([dense, sparse]).reshape(-1, 3)
+    f = np.arange(len(v)).reshape(-1, 3)
+    lo, hi, cen = boxes(v, f)
+    bvh = build_bvh(lo, hi, cen)
+    check_bvh(bvh, lo, hi)
+    assert sah_cost(bvh) < 0.8 * sah_cost(median_bvh(lo, hi, cen, 4))
+
+
+def median_bvh(lo, hi, cen, max_leaf):
+    """Reference: object-median split along the longest centroid axis."""
+    nodes, order = [], []
+
+    def build(idx):
+        i = len(nodes)
+        nodes.append(None)
+        box = (lo[idx].min(0), hi[idx].max(0))
+        if len(idx) <= max_leaf:
+            nodes[i] = (box, len(order), len(idx))
+            order.extend(idx)
+            return i
+        axis = np.argmax(cen[idx].max(0) - cen[idx].min(0))
+        idx = idx[np.argsort(cen[idx, axis], kind="stable")]
+        half = len(idx) // 2
+        nodes[i] = (box, build(idx[:half]), -1)
+        build(idx[half:])
+        return i
+
+    build(np.arange(len(lo)))
+    out = np.zeros(len(nodes), NODE_DTYPE)
+    for i, (box, a, b) in enumerate(nodes):
+        out[i] = (box[0], a, box[1], b)
+    return BVH(out, np.array(order, np.int32), 0, max_leaf, 16)
+
+
+def test_deterministic_and_dtype_agnostic():
+    v, f = soup(700, seed=2)
+    a = build_bvh_triangles(v, f)
+    b = build_bvh_triangles(v.astype(np.float32), f.astype(np.int32))
+    c = build_bvh_triangles(v, f)
+    assert np.array_equal(a.nodes, c.nodes) and np.array_equal(a.prim_order, c.prim_order)
+    check_bvh(b, *boxes(v.astype(np.float32), f)[:2])
+
+
+def ray_hits(orig, d, tri):
+    """Möller-Trumbore: hit distance of one ray against triangles (n, 3, 3), inf on a miss."""
+    e1, e2 = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
+    p = np.cross(d, e2)
+    det = (e1 * p).sum(1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = 1.0 / det
+        s = orig - tri[:, 0]
+        u = (s * p).sum(1) * inv
+        q = np.cross(s, e1)
+        v = (q * d).sum(1) * inv
+        t = (e2 * q).sum(1) * inv
+    ok = (np.abs(det) > 1e-12) & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 0)
+    return np.where(ok, t, np.inf)
+
+
+def test_traversal_matches_brute_force():
+    # Walk the nodes the way the OpenCL kernel does (children a and a + 1,
+    # leaves prim_order[a:a + b]) and compare closest hits with brute force.
+    v, f = grid(30, 30)
+    tri = v[f]
+    bvh = build_bvh_triangles(v, f)
+    nodes = bvh.nodes
+    rng = np.random.default_rng(9)
+    for _ in range(100):
+        orig = np.array([*rng.uniform(-1, 1, 2), 2.0])
+        d = np.array([*rng.normal(scale=0.3, size=2), -1.0])
+        inv = 1.0 / d
+        best, stack, visited = np.inf, [0], 0
+        while stack:
+            i = stack.pop()
+            visited += 1
+            t0 = (nodes["lo"][i] - orig) * inv
+            t1 = (nodes["hi"][i] - orig) * inv
+            if max(np.minimum(t0, t1).max(), 0.0) > min(np.maximum(t0, t1).min(), best):
+                continue
+            a, b = int(nodes["a"][i]), int(nodes["b"][i])
+            if b < 0:
+                stack += [a, a + 1]
+            elif b:
+                best = min(best, ray_hits(orig, d, tri[bvh.prim_order[a:a + b]]).min())
+        assert best == ray_hits(orig, d, tri).min()
+        assert visited < len(nodes) / 4  # the boxes actually cull
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [dict(max_leaf=0), dict(max_leaf=65), dict(max_leaf=2.0), dict(max_leaf=True),
+     dict(bins=7), dict(bins=33), dict(bins="16")],
+)
+def test_invalid_parameters(kwargs):
+    v, f = soup(10)
+    name = next(iter(kwargs))
+    with pytest.raises(ValueError, match=name):
+        build_bvh_triangles(v, f, **kwargs)
+    with pytest.raises(ValueError, match=name):
+        build_bvh(*boxes(v, f), **kwargs)
+
+
+def test_invalid_input():
+    v, f = soup(10)
+    lo, hi, cen = boxes(v, f)
+    bad = lo.copy()
+    bad[7, 1] = np.nan
+    with pytest.raises(ValueError, match="triangle 7"):
+        build_bvh(bad, hi, cen)
+    bad = cen.copy()
+    bad[3, 0] = np.inf
+    with pytest.raises(ValueError, match="triangle 3"):
+        build_bvh(lo, hi, bad)
+    with pytest.raises(ValueError, match="triangle 4"):
+        build_bvh(np.where(np.arange(10)[:, None] == 4, hi + 1, lo), hi, cen)
+    with pytest.raises(ValueError, match="shape"):
+        build_bvh(lo, hi[:5], cen)
+    with pytest.raises(ValueError, match="shape"):
+        build_bvh(lo[:, :2], hi, cen)
+    with pytest.raises(ValueError):
+        build_bvh_triangles(v, f + 1000)
+    with pytest.raises(ValueError):
+        build_bvh_triangles(v, f.astype(float))
