@@ -21,8 +21,20 @@
 #include "cache.h"
 #endif
 
+/* Russian roulette as pbrt does it: from depth RR_START_DEPTH a path survives with
+ * probability min(1, max throughput component). A white furnace (beta stays 1) therefore runs
+ * to max_depth and is exact; any absorbing path is cut short. */
 #define RR_START_DEPTH 3
-#define RR_MAX_SURVIVAL 0.95f
+
+#if DEBUG_NAN
+/* Debug builds (-DDEBUG_NAN=1): counters[2] keeps the smallest path id whose throughput,
+ * radiance or NEE contribution is NaN or Inf in this bounce (x - x is 0 only when finite). */
+#define CHECK_FINITE(v)                                                                  \
+    if ((v).x - (v).x != 0.0f || (v).y - (v).y != 0.0f || (v).z - (v).z != 0.0f)        \
+        atomic_min(&counters[2], pid);
+#else
+#define CHECK_FINITE(v)
+#endif
 #define SHADOW_EPSILON 1e-4f
 
 __kernel void generate(int width, int height, int p0, int npix, int s0, int n, ulong seed,
@@ -148,6 +160,7 @@ __kernel void shade(__global const int *queue, int n, int depth, int max_depth, 
             /* no BSDF-sampled continuation at a cache vertex: NEE takes all the weight */
             float w = at_cache ? 1.0f : power_heuristic(pdf_l, pdf_b);
             float3 c = b * f * ls.le * (dot3(ns, wi) * w / pdf_l);
+            CHECK_FINITE(c)
             if (max3(c) > 0.0f) {
                 float3 o = offset_ray_origin(p, ns, scene_eps);
                 float3 tgt = offset_ray_origin(ls.p, dot3(ls.n, wi) > 0.0f ? -ls.n : ls.n,
@@ -178,12 +191,14 @@ __kernel void shade(__global const int *queue, int n, int depth, int max_depth, 
     b *= wgt;
     float bmax = max3(b);
     if (depth + 1 >= RR_START_DEPTH) {
-        float q = mn(RR_MAX_SURVIVAL, bmax);
+        float q = mn(1.0f, bmax);
         if (ur >= q)
             bmax = 0.0f;
         else
             b /= q;
     }
+    CHECK_FINITE(acc)
+    CHECK_FINITE(b)
     L[pid] = acc;
     rng[pid] = st;
     if (!(bmax > 0.0f))

@@ -83,6 +83,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--max-paths", type=positive_int, default=None,
                    help="paths in flight per wave (default 2^20)")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
+    r.add_argument("--debug-nan", action="store_true",
+                   help="kernels check path throughput for NaN/Inf and report the first "
+                        "pixel and bounce where one appears (slower)")
     c = r.add_argument_group("ambient light cache (on unless --no-cache)")
     c.add_argument("--no-cache", action="store_true",
                    help="plain path tracing, the baseline")
@@ -139,14 +142,15 @@ def cmd_render(args) -> int:
     t0 = time.perf_counter()
     scene = load_scene(args.scene)
     t_load = time.perf_counter() - t0
-    for w in scene.warnings:
-        print(f"clcache: warning: {w}", file=sys.stderr)
     settings = RenderSettings(spp=args.spp or scene.spp,
                               max_depth=scene.max_depth if args.max_depth is None
                               else args.max_depth,
                               resolution=args.resolution or scene.resolution,
                               seed=args.seed).validate()
-    renderer = Renderer(scene, device, max_paths=args.max_paths or DEFAULT_MAX_PATHS)
+    renderer = Renderer(scene, device, max_paths=args.max_paths or DEFAULT_MAX_PATHS,
+                        debug_nan=args.debug_nan)
+    for warning in scene.warnings:
+        print(f"clcache: warning: {warning}", file=sys.stderr)
     w, h = settings.resolution
     print(f"clcache: {scene.name}: {scene.num_triangles} triangles, {w}x{h}, "
           f"{settings.spp} spp, max depth {settings.max_depth} (scattering events, pbrt "
@@ -194,6 +198,7 @@ def cmd_render(args) -> int:
         "samples": film.samples,
         "samples_per_s": film.samples / t_render if t_render > 0 else 0.0,
         "interrupted": interrupted,
+        "nan_report": renderer.nan_report,
         "cache": cache_stats or None,
         "photons_traced": cache_stats.get("photons_traced", 0),
         "photons_stored": cache_stats.get("photons_stored", 0),
@@ -217,6 +222,8 @@ def cmd_render(args) -> int:
         write_png(out.with_suffix(".cache.png"), aov)
     if cache is not None and args.export_photons:
         cache.export_ply(args.export_photons)
+    if renderer.nan_report:
+        print(f"clcache: debug-nan: {renderer.nan_report}", file=sys.stderr)
     msg = "interrupted: wrote the samples accumulated so far to" if interrupted else "wrote"
     print(f"clcache: {msg} {out} and {out.with_suffix('.png')} "
           f"({stats['samples_per_s'] / 1e6:.2f} M samples/s, render {t_render:.2f} s)",

@@ -64,7 +64,7 @@ class Renderer:
     """A scene on a device, ready to render any number of times."""
 
     def __init__(self, scene: Scene, device: Device | None = None,
-                 max_paths: int = DEFAULT_MAX_PATHS):
+                 max_paths: int = DEFAULT_MAX_PATHS, debug_nan: bool = False):
         self.scene = scene
         self.device = d = device or get_device()
         self.max_paths = check_int("max_paths", max_paths, 1, 1 << 26)
@@ -80,7 +80,12 @@ class Renderer:
         self.emitters = d.to_device(self.lights.emitters)
         self.light_slots = d.to_device(self.lights.slots)
         self.light_cdf = d.to_device(self.lights.cdf)
-        self.defines = {**self.accel.defines, **material_defines(scene)}
+        if self.lights.count == 0:
+            scene.warnings.append("the scene has no emitter with positive power: "
+                                  "the image will be black")
+        self.defines = {**self.accel.defines, **material_defines(scene),
+                        "DEBUG_NAN": int(debug_nan)}
+        self.nan_report: str | None = None  # debug_nan: first non-finite path found
         extent = scene.extent()
         self.scene_eps = np.float32(max(extent, 1e-30) * 2.0 ** -16)
         self._buffers_for = 0
@@ -92,7 +97,7 @@ class Renderer:
     @property
     def features(self) -> list[str]:
         """Scene features compiled into the kernels (material kinds)."""
-        return sorted(k for k in self.defines if k.startswith("MAT_"))
+        return sorted(k for k, v in self.defines.items() if k.startswith("MAT_") and v)
 
     def _k(self, name: str, cache=None) -> cl.Kernel:
         defines = {**self.defines, **cache.settings.defines()} if cache else self.defines
@@ -113,7 +118,7 @@ class Renderer:
         self.queues = [e(4 * n), e(4 * n)]
         self.shadow_o, self.shadow_d, self.shadow_c = (e(16 * n) for _ in range(3))
         self.wave_out = e(16 * n)
-        self.counters = e(8)
+        self.counters = e(12)
         self._buffers_for = n
 
     def waves(self, spp: int, npix: int):
@@ -148,8 +153,8 @@ class Renderer:
         sx, sy = screen_scale(self.scene.camera.fov, w, h)
         cols = [clt.make_float4(*cam[:3, c], 0.0) for c in range(4)]
         screen = clt.make_float2(sx, sy)
-        counts = np.zeros(2, np.int32)
-        zero = np.zeros(2, np.int32)
+        counts = np.zeros(3, np.int32)
+        zero = np.array([0, 0, np.iinfo(np.int32).max], np.int32)
         total, done = npix * s.spp, 0
         if cache is not None and cache.settings.cutoff >= s.max_depth:
             cache = None
@@ -178,6 +183,10 @@ class Renderer:
                       self.shadow_c, *cache_args)
                 cl.enqueue_copy(q, counts, self.counters)
                 active, nshadow = int(counts[0]), int(counts[1])
+                if counts[2] != zero[2] and self.nan_report is None:
+                    pix, smp = p0 + int(counts[2]) % nw, s0 + int(counts[2]) // nw
+                    self.nan_report = (f"non-finite path throughput or radiance at pixel "
+                                       f"({pix % w}, {pix // w}), sample {smp}, bounce {depth}")
                 d.run(k_shadow, nshadow, np.int32(nshadow), self.shadow_o, self.shadow_d,
                       self.shadow_c, self.accel.nodes, self.accel.tris, self.L)
                 cur = 1 - cur

@@ -13,14 +13,30 @@ class SceneError(ValueError):
     """A scene cannot be loaded; the message names the file (and line, where known)."""
 
 
-def load_scene(spec: str | None = None) -> Scene:
-    """``None`` or a builtin name gives the embedded scene; a path is loaded by its format."""
+def load_scene(spec: str | None = None, skip_missing: bool = False,
+               substitute_unsupported: bool = False) -> Scene:
+    """``None`` or a builtin name gives the embedded scene; a path is loaded by its format:
+    ``.pbrt`` (pbrt-v3/v4) or ``.xml`` (Mitsuba 3).
+
+    ``skip_missing``: skip shapes whose mesh file is missing (and use a constant for missing
+    image textures), listing them in one warning, instead of raising SceneError.
+    ``substitute_unsupported``: render geometry whose material is of an unsupported type as
+    diffuse 0.5 (with a warning) instead of raising SceneError."""
     if spec is None or spec in BUILTIN:
         return BUILTIN[spec or "cornell"]()
     path = Path(spec)
     if not path.exists():
         raise SceneError(f"{spec}: no such scene file (builtin scenes: {', '.join(BUILTIN)})")
-    raise SceneError(f"{spec}: unsupported scene format {path.suffix!r}")
+    suffix = path.suffix.lower()
+    if suffix == ".pbrt":
+        from .pbrt import load_pbrt
+        return load_pbrt(path, skip_missing=skip_missing,
+                         substitute_unsupported=substitute_unsupported)
+    if suffix == ".xml":
+        from .mitsuba import load_mitsuba
+        return load_mitsuba(path, skip_missing=skip_missing,
+                            substitute_unsupported=substitute_unsupported)
+    raise SceneError(f"{spec}: unsupported scene format {path.suffix!r} (.pbrt or .xml)")
 
 
 __all__ = ["Camera", "Emitter", "Material", "Scene", "SceneError", "Texture", "look_at",
