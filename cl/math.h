@@ -6,7 +6,23 @@
  * are plain expressions (or clang builtins that lower to single instructions) forced inline;
  * on a non-clang OpenCL compiler they fall back to the standard builtins.
  * Semantics: mn/mx are plain comparisons (the first operand wins on NaN); callers never feed
- * them NaN (see the precision policy in geometry.h). */
+ * them NaN (see the precision policy in geometry.h).
+ *
+ * Division and sqrt policy (the one place it is written down): every division in cl/ has a
+ * denominator that a preceding test or the construction proves non-zero and finite, and
+ * every sqrt a non-negative argument; where neither can be proven the code tests first.
+ *   geometry.h  1/d: zero components clamped to +-1e-30; shear 1/dp.z: |dp.z| is the
+ *               largest component (a zero direction yields NaN, which every comparison in
+ *               tri_hit rejects: no hit, no hang); 1/det after det != 0.
+ *   sampling.h  onb: |sign + n.z| >= 1; disk: divides by the larger of |o.x|, |o.y|, after
+ *               the (0,0) test; sqrt(max(0, .)); power heuristic: a > 0 tested, b/a may be
+ *               +inf and then gives weight 0.
+ *   lights.h, wavefront.cl, photons.cl: triangle normals divide by a length tested > 0;
+ *               light pdfs divide by cos tested > 0 and are themselves tested > 0 before
+ *               use; Russian roulette divides by a survival probability > 0 by the test
+ *               that let the path survive; hashgrid.h: oct encoding divides by s > 0.
+ *   cache.h     multiplications only (1/h^2 and 1/N folded on the host).
+ * Debug builds (-DDEBUG_NAN=1) verify this at run time: see wavefront.cl. */
 #ifndef CLCACHE_MATH_H
 #define CLCACHE_MATH_H
 

@@ -120,7 +120,9 @@ __kernel void shade(__global const int *queue, int n, int depth, int max_depth, 
         float w = 1.0f;
         if (b4.w > 0.0f) {
             float cos_l = absf(dot3(ng, wo));
-            float pdf_light = emitters[2 * info.y + 1].x * h.x * h.x / cos_l;
+            /* edge-on (cos 0): the light could not have sampled this point, weight 1 */
+            float pdf_light = cos_l > 0.0f ? emitters[2 * info.y + 1].x * h.x * h.x / cos_l
+                                           : 0.0f;
             w = power_heuristic(b4.w, pdf_light);
         }
         acc.xyz += b * le * w;
@@ -155,8 +157,8 @@ __kernel void shade(__global const int *queue, int n, int depth, int max_depth, 
         cos_l = absf(cos_l);
         float pdf_b;
         float3 f = bsdf_eval(kind, m, ns, wo, wi, &pdf_b);
-        if (lit && cos_l > 0.0f && pdf_b > 0.0f) {
-            float pdf_l = ls.pdf_area * d2 / cos_l;
+        float pdf_l = ls.pdf_area * d2 / (cos_l > 0.0f ? cos_l : 1.0f);
+        if (lit && cos_l > 0.0f && pdf_b > 0.0f && pdf_l > 0.0f) {
             /* no BSDF-sampled continuation at a cache vertex: NEE takes all the weight */
             float w = at_cache ? 1.0f : power_heuristic(pdf_l, pdf_b);
             float3 c = b * f * ls.le * (dot3(ns, wi) * w / pdf_l);
@@ -224,25 +226,23 @@ __kernel void shadow(int n, __global const float4 *shadow_o, __global const floa
         L[as_int(d.w)] += shadow_c[i];
 }
 
-/* Rounding error of t = s + x (Neumaier's branch: the larger operand loses no bits). */
-ALWAYS_INLINE float neumaier(float s, float x, float t)
-{
-    return absf(s) >= absf(x) ? (s - t) + x : (x - t) + s;
-}
-
-/* Per pixel of the wave: compensated (Kahan-Babuska) sum of its ns samples, in sample order. */
+/* Per pixel of the wave: Kahan-compensated sum of its ns samples, in sample order. The
+ * correction is fed back into every addition, so it stays below an ulp of the sum (kept
+ * apart, as in Neumaier's variant, it grew on long constant runs and lost digits); both words
+ * go to the host (out[2i] = sum, out[2i+1] = low part), which adds them in float64: 1e5
+ * samples of one pixel in one wave sum exactly. */
 __kernel void accumulate(int npix, int ns, __global const float4 *L, __global float4 *out)
 {
     int i = get_global_id(0);
     if (i >= npix)
         return;
-    float4 sum = (float4)(0.0f), comp = (float4)(0.0f);
+    float4 sum = (float4)(0.0f), c = (float4)(0.0f);
     for (int s = 0; s < ns; ++s) {
-        float4 x = L[s * npix + i];
-        float4 t = sum + x;
-        comp += (float4)(neumaier(sum.x, x.x, t.x), neumaier(sum.y, x.y, t.y),
-                         neumaier(sum.z, x.z, t.z), neumaier(sum.w, x.w, t.w));
+        float4 y = L[s * npix + i] - c;
+        float4 t = sum + y;
+        c = (t - sum) - y;
         sum = t;
     }
-    out[i] = sum + comp;
+    out[2 * i] = sum;
+    out[2 * i + 1] = -c;
 }

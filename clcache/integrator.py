@@ -117,7 +117,7 @@ class Renderer:
         self.rng = e(8 * n)
         self.queues = [e(4 * n), e(4 * n)]
         self.shadow_o, self.shadow_d, self.shadow_c = (e(16 * n) for _ in range(3))
-        self.wave_out = e(16 * n)
+        self.wave_out = e(32 * n)
         self.counters = e(12)
         self._buffers_for = n
 
@@ -191,9 +191,9 @@ class Renderer:
                       self.shadow_c, self.accel.nodes, self.accel.tris, self.L)
                 cur = 1 - cur
             d.run(k_acc, nw, np.int32(nw), np.int32(ns), self.L, self.wave_out)
-            out = np.empty((nw, 4), np.float32)
+            out = np.empty((nw, 2, 4), np.float32)
             cl.enqueue_copy(q, out, self.wave_out)
-            film.add(p0, out, ns)
+            film.add(p0, out[:, 0].astype(np.float64) + out[:, 1], ns)
             done += n
             if progress:
                 progress(done, total)

@@ -1,0 +1,317 @@
+"""Numerical stability at the extremes: each case gives a correct finite image or a clear
+error, never NaN, Inf, a hang or silent garbage. Prints a table (case, outcome, figure).
+
+    python scripts/extremes.py [--all]      # --all adds the slow cases (1e7 photons, ...)
+
+The cases are plain functions, also run by tests/test_extremes.py (the quick ones), so the
+table and the test suite check the same things. Each returns a short figure string and raises
+AssertionError when its oracle fails.
+"""
+from __future__ import annotations
+
+import copy
+import resource
+import sys
+import time
+
+import numpy as np
+
+from clcache import Accel, Renderer, RenderSettings
+from clcache.cache import CacheSettings
+from clcache.scene import load_scene
+from clcache.scene.builtin import furnace_box
+from clcache.scene.model import Emitter, Scene
+
+SMALL = RenderSettings(spp=8, max_depth=5, resolution=(32, 32), seed=1)
+
+
+def _finite(img) -> np.ndarray:
+    assert np.isfinite(img).all(), "non-finite pixels"
+    return img
+
+
+def _se(a, b):
+    """Standard error of mean(a) - mean(b) from per-pixel spread (pixels independent)."""
+    return np.sqrt(a.mean(-1).var() / a[..., 0].size + b.mean(-1).var() / b[..., 0].size)
+
+
+# --- oracles that need no reference image -------------------------------------------------
+def scale_invariance(cache: bool):
+    base = load_scene(None)
+    means = {}
+    imgs = {}
+    for s in (1e-4, 1e-2, 1.0, 1e2, 1e4, 1e6):
+        r = Renderer(base.transformed(s))
+        c = r.build_cache(CacheSettings(cutoff=2, photons=4000), seed=1) if cache else None
+        imgs[s] = _finite(r.render(SMALL, cache=c).image())
+        means[s] = imgs[s].mean()
+    worst = 0.0
+    for s, img in imgs.items():
+        d = abs(means[s] - means[1.0])
+        assert d <= 4 * _se(img, imgs[1.0]) + 1e-6, (s, means[s], means[1.0])
+        worst = max(worst, d / means[1.0])
+    return f"means equal across 1e-4..1e6 (worst rel diff {worst:.1e})"
+
+
+def linearity():
+    base = None
+    for k in (1e-20, 1e-6, 1.0, 1e6, 1e20):
+        sc = load_scene(None)
+        sc.emitters = [Emitter(tuple(k * np.array(e.radiance)), e.twosided) for e in sc.emitters]
+        r = Renderer(sc)
+        c = r.build_cache(CacheSettings(cutoff=2, photons=2000), seed=1)
+        img = np.concatenate([_finite(r.render(SMALL).image()),
+                              _finite(r.render(SMALL, cache=c).image())])
+        if base is None:
+            base = img / k
+        np.testing.assert_allclose(img / k, base, rtol=2e-5, atol=1e-7 * base.max())
+    return "image(k)/k identical for k = 1e-20 .. 1e20 (with and without cache)"
+
+
+def overflow_edge():
+    """Emission near float32's limit: results are finite up to where the image itself would
+    overflow float32 (L ~ 1e37 here); beyond, pixels may be Inf but never NaN."""
+    out = []
+    for k in (1e30, 1e34, 1e36):
+        sc = load_scene(None)
+        sc.emitters = [Emitter(tuple(k * np.array(e.radiance)), e.twosided) for e in sc.emitters]
+        img = Renderer(sc).render(SMALL).image()
+        assert not np.isnan(img).any()
+        assert np.isfinite(img).all(), f"Inf at emission x {k:g} although the image fits"
+        out.append(f"{k:g}: max {img.max():.2g}")
+    return "finite: " + ", ".join(out)
+
+
+def furnace_white_deep():
+    r = Renderer(furnace_box(le=1.0, rho=1.0))
+    t = time.perf_counter()
+    img = _finite(r.render(RenderSettings(spp=2, max_depth=10000, resolution=(8, 8))).image())
+    expect = 10001.0
+    assert abs(img.mean() - expect) <= 1e-3 * expect, img.mean()
+    return f"albedo 1, depth 10000: mean {img.mean():.1f} (analytic {expect:.0f}), " \
+           f"{time.perf_counter() - t:.1f} s"
+
+
+def furnace_black():
+    img = Renderer(furnace_box(le=2.5, rho=0.0)).render(SMALL).image()
+    assert np.all(img == 2.5)
+    return "albedo 0: every pixel exactly Le"
+
+
+def watertight():
+    import trimesh
+    m = trimesh.creation.icosphere(subdivisions=5, radius=1.0)       # 20480 closed triangles
+    acc = Accel(m.vertices, m.faces)
+    rng = np.random.default_rng(0)
+    origins = np.concatenate([np.zeros((1, 3)), rng.uniform(-0.5, 0.5, (7, 3))])
+    edges = m.edges_unique
+    targets = np.concatenate([m.vertices, m.vertices[edges].mean(axis=1)])
+    miss = 0
+    for o in origins:
+        t, prim = acc.intersect(np.broadcast_to(o, targets.shape), targets - o)
+        miss += int((prim < 0).sum())
+    assert miss == 0, f"{miss} rays through vertices/edges escaped"
+    return f"{len(origins) * len(targets):,} rays at shared vertices and edges: all hit"
+
+
+# --- parameter ends -------------------------------------------------------------------------
+def voxel_extremes():
+    r = Renderer(load_scene(None))
+    ext = r.scene.extent()
+    out = []
+    for w in (1e-6 * ext, 0.05 * ext, ext, 10 * ext):
+        img = _finite(r.render(SMALL, cache=r.build_cache(
+            CacheSettings(cutoff=1, photons=3000, voxel=w))).image())
+        out.append(f"w={w:.0e}: {img.mean():.4f}")
+    for bad in (0.0, -1.0, float("nan"), float("inf")):
+        try:
+            r.build_cache(CacheSettings(voxel=bad))
+        except ValueError as e:
+            assert "voxel" in str(e)
+        else:
+            raise AssertionError(f"voxel {bad} accepted")
+    return "means " + ", ".join(out) + "; w <= 0/NaN/Inf refused"
+
+
+def photon_counts(big: bool = False):
+    r = Renderer(load_scene(None))
+    out = []
+    for n in ((0, 1, 10_000_000) if big else (0, 1, 100)):
+        rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+        c = r.build_cache(CacheSettings(cutoff=1, photons=n))
+        _finite(r.render(SMALL, cache=c).image())
+        rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+        out.append(f"{n}: {c.photons_stored} stored, {c.nbytes / 2**20:.1f} MiB cache, peak RSS "
+                   f"{rss:.0f} MiB")
+        del c
+    return "; ".join(out)
+
+
+def hash_buckets(big: bool = False):
+    r = Renderer(load_scene(None))
+    imgs = []
+    for t in ((1, 1 << 28) if big else (1, 1 << 16)):
+        imgs.append(_finite(r.render(SMALL, cache=r.build_cache(
+            CacheSettings(cutoff=1, photons=2000, buckets=t), seed=3)).image()))
+    np.testing.assert_allclose(imgs[0], imgs[1], rtol=1e-5, atol=1e-6)  # buckets never mix
+    dev = copy.copy(r.device)
+    try:
+        r2 = copy.copy(r)
+        r2.device = type("Small", (), {**{k: getattr(dev, k) for k in ("queue", "ctx", "kernel",
+                                                                         "run", "empty", "name")},
+                                       "max_alloc": 1 << 20})()
+        r2.build_cache(CacheSettings(photons=10, buckets=1 << 20))
+    except ValueError as e:
+        assert "hash_buckets" in str(e) and str(1 << 20) in str(e) and "largest" in str(e)
+    else:
+        raise AssertionError("bucket array beyond the device limit accepted")
+    return "T=1 and T=2^16/2^28 give the same image; beyond device memory refused"
+
+
+def cutoffs():
+    r = Renderer(load_scene(None))
+    s = RenderSettings(spp=4, max_depth=4, resolution=(24, 24), seed=2)
+    pt = r.render(s).image()
+    for c in (0, 1):
+        _finite(r.render(s, cache=r.build_cache(CacheSettings(cutoff=c, photons=2000))).image())
+    same = r.render(s, cache=r.build_cache(CacheSettings(cutoff=4, photons=2000))).image()
+    assert np.array_equal(same, pt)
+    return "c = 0, 1 finite; c >= max depth equals --no-cache bit for bit"
+
+
+def spp_ends():
+    one = _finite(Renderer(load_scene(None)).render(
+        RenderSettings(spp=1, max_depth=3, resolution=(16, 16))).image())
+    img = Renderer(furnace_box(le=0.7, rho=0.0)).render(
+        RenderSettings(spp=100_000, max_depth=3, resolution=(1, 1))).image()
+    exact = np.float64(np.float32(0.7))  # each sample is Le in float32
+    np.testing.assert_allclose(img, exact, rtol=1e-12, atol=0)
+    return f"spp 1 finite (mean {one.mean():.3f}); spp 1e5 constant image: mean - Le = " \
+           f"{abs(img.mean() - exact):.1e}"
+
+
+def resolutions():
+    r = Renderer(load_scene(None))
+    out = []
+    for res in ((1, 1), (1, 4096), (4096, 1)):
+        img = _finite(r.render(RenderSettings(2, 3, res, 0)).image())
+        assert img.shape == (res[1], res[0], 3)
+        out.append(f"{res[0]}x{res[1]}")
+    return "finite at " + ", ".join(out)
+
+
+def no_lights():
+    sc = load_scene(None)
+    sc.face_emitter[:] = -1
+    r = Renderer(sc)
+    img = r.render(SMALL).image()
+    assert np.all(img == 0) and any("no emitter" in w for w in sc.warnings)
+    return "black image and a warning"
+
+
+def unseen_light():
+    sc = load_scene(None)
+    light = sc.face_emitter >= 0
+    sc.faces[light] = sc.faces[light][:, ::-1]          # the light now faces the ceiling
+    sc.vertices = sc.vertices.copy()
+    r = Renderer(sc)
+    img = _finite(r.render(SMALL, cache=r.build_cache(CacheSettings(cutoff=1))).image())
+    return f"finite (mean {img.mean():.4f}: only light bounced off the ceiling)"
+
+
+def camera_inside_object():
+    sc = load_scene(None)
+    cam = sc.camera.to_world.copy()
+    cam[:3, 3] = (-0.35, 0.6, -0.38)                    # inside the tall block
+    sc.camera = type(sc.camera)(cam, sc.camera.fov)
+    r = Renderer(sc)
+    img = _finite(r.render(SMALL, cache=r.build_cache(CacheSettings(cutoff=1))).image())
+    return f"finite (mean {img.mean():.2e}: the block's inside is unlit)"
+
+
+# --- bad geometry and values --------------------------------------------------------------
+def bad_triangles():
+    sc = load_scene(None)
+    v, f = sc.vertices, sc.faces
+    k = len(v)
+    extra_v = np.array([[0, 1, 0], [0, 1, 0], [0, 1, 0],            # point
+                        [-1, 1, 0], [1, 1, 0], [0.5, 1, 0],          # zero area (collinear)
+                        [-1, 1.5, 0], [1, 1.5, 0], [0, 1.5 + 1e-7, 0]])  # needle
+    extra_f = np.arange(9).reshape(3, 3) + k
+    sc.vertices = np.concatenate([v, extra_v])
+    sc.faces = np.concatenate([f, extra_f, f[:4]])                  # + duplicates
+    sc.face_material = np.concatenate([sc.face_material, np.zeros(7, np.int32)])
+    sc.face_emitter = np.concatenate([sc.face_emitter, -np.ones(7, np.int32)])
+    img = _finite(Renderer(sc).render(SMALL).image())
+    return f"degenerate, zero-area, needle and duplicate triangles: finite (mean {img.mean():.3f})"
+
+
+def many_at_one_point(n: int = 1_000_000):
+    v = np.zeros((3 * n, 3))
+    f = np.arange(3 * n).reshape(n, 3)
+    t = time.perf_counter()
+    acc = Accel(v, f)
+    assert acc.defines["BVH_STACK"] >= acc.bvh.depth
+    tt, prim = acc.intersect(np.array([[0.0, 0, -1], [1, 1, 1]]), np.array([[0.0, 0, 1], [1, 0, 0]]))
+    assert (prim == -1).all()
+    return f"{n:,} triangles at one point: built in {time.perf_counter() - t:.1f} s, depth " \
+           f"{acc.bvh.depth} <= stack {acc.defines['BVH_STACK']}, rays miss, no hang"
+
+
+def non_finite_vertex():
+    for bad in (np.nan, np.inf):
+        sc = load_scene(None)
+        sc.vertices = sc.vertices.copy()
+        sc.vertices[5, 1] = bad
+        try:
+            Renderer(sc)
+        except ValueError as e:
+            assert "vertex 5" in str(e), e
+        else:
+            raise AssertionError("non-finite vertex accepted")
+    return "NaN/Inf vertex: error naming the first bad vertex"
+
+
+QUICK = [("scale invariance, path tracer", lambda: scale_invariance(False)),
+         ("scale invariance, cache", lambda: scale_invariance(True)),
+         ("linearity in emission", linearity),
+         ("emission near float32 overflow", overflow_edge),
+         ("furnace albedo 1, depth 10000", furnace_white_deep),
+         ("furnace albedo 0", furnace_black),
+         ("watertight shared edges/vertices", watertight),
+         ("voxel width ends", voxel_extremes),
+         ("photons 0 / 1 / 100", photon_counts),
+         ("hash buckets 1 / 2^16, device limit", hash_buckets),
+         ("cut-off 0 / 1 / >= max depth", cutoffs),
+         ("spp 1 / 1e5", spp_ends),
+         ("resolution 1x1, 1x4096, 4096x1", resolutions),
+         ("no lights", no_lights),
+         ("light no surface sees", unseen_light),
+         ("camera inside an object", camera_inside_object),
+         ("bad triangles", bad_triangles),
+         ("1e5 triangles at one point", lambda: many_at_one_point(100_000)),
+         ("non-finite vertex", non_finite_vertex)]
+SLOW = [("photons 0 / 1 / 1e7 (memory)", lambda: photon_counts(True)),
+        ("hash buckets 1 / 2^28", lambda: hash_buckets(True)),
+        ("1e6 triangles at one point", many_at_one_point)]
+
+
+def main() -> int:
+    cases = QUICK + (SLOW if "--all" in sys.argv else [])
+    width = max(len(n) for n, _ in cases)
+    print(f"{'case':<{width}}  outcome  time s  figure")
+    failed = 0
+    for name, fn in cases:
+        t = time.perf_counter()
+        try:
+            fig, ok = fn(), "ok"
+        except Exception as e:  # report every case, then fail
+            fig, ok = f"{type(e).__name__}: {e}", "FAILED"
+            failed += 1
+        print(f"{name:<{width}}  {ok:<7}  {time.perf_counter() - t:6.1f}  {fig}", flush=True)
+    print(f"\n{len(cases) - failed} passed, {failed} failed")
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
