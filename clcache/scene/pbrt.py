@@ -1,0 +1,1274 @@
+"""pbrt-v3 / pbrt-v4 scene loader.
+
+Reads the scene description format of pbrt-v3 and (the common subset of) pbrt-v4 into the
+triangle soup of :class:`~clcache.scene.model.Scene`; see ``meshes.py`` for the conventions of
+uv, shading normals and ``Material.reflectance``.
+
+Supported: ``LookAt Transform ConcatTransform Translate Scale Rotate Identity
+CoordinateSystem CoordSysTransform ActiveTransform(All) AttributeBegin/End TransformBegin/End
+ObjectBegin/End ObjectInstance ReverseOrientation WorldBegin/End Include Import Camera
+"perspective" Film Sampler Integrator Texture Material MakeNamedMaterial NamedMaterial
+AreaLightSource "diffuse" Shape "trianglemesh"/"plymesh"``; materials (v3) matte glass mirror
+metal substrate uber, (v4) diffuse dielectric conductor; textures imagemap checkerboard scale
+constant. Everything else (directives, shape/material/texture types, parameters) is listed
+once in ``Scene.warnings`` with the file:line where it first appears. ``PixelFilter`` is
+ignored with a warning: the renderer uses a box filter.
+
+Orientation: the renderer's geometric normal is cross(v1 - v0, v2 - v0), so the loader sets
+each face's winding to the normal pbrt uses. Without per-vertex ``N``, pbrt flips the winding
+normal when ``ReverseOrientation`` XOR the transform swaps handedness: those faces are
+reversed. With ``N``, pbrt turns the geometric normal towards the shading normal (pbrt-v3: N
+negated under ReverseOrientation XOR handedness swap; pbrt-v4: under ReverseOrientation):
+faces are reversed where their winding disagrees with that normal, and the stored shading
+normals are the (possibly negated) ones pbrt shades with. One-sided area lights therefore emit
+on the side of the resulting winding normal, as in pbrt.
+"""
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from . import SceneError
+from .meshes import (IMAGE_EXTS, LINEAR_IMAGE_EXTS, MESH_EXTS, Diagnostics, MeshCache, MeshData,
+                     SceneBuilder, make_material, orient_to_normals,
+                     resolve_file, reverse_faces, rotate, scale, scene_name, swaps_handedness,
+                     transform_normals, transform_points, translate)
+from .model import Camera, Emitter, Texture
+
+# ---------------------------------------------------------------------------------------------
+# Tokens
+
+_TOKEN = re.compile(r'''
+    (?P<ws>[ \t\r\f\v]+)
+  | (?P<nl>\n)
+  | (?P<comment>\#[^\n]*)
+  | (?P<str>"(?:[^"\\\n]|\\.)*")
+  | (?P<badstr>"[^\n]*)
+  | (?P<lbr>\[)
+  | (?P<rbr>\])
+  | (?P<word>[^\s"\[\]\#]+)
+''', re.X)
+
+_ESCAPES = {"n": "\n", "t": "\t", "\\": "\\", '"': '"', "'": "'", "b": "\b", "f": "\f",
+            "r": "\r"}
+
+
+@dataclass
+class Token:
+    kind: str      # "str", "num", "id", "[", "]"
+    value: object  # str for str/id, float for num
+    file: str
+    line: int
+
+    @property
+    def where(self) -> str:
+        return f"{self.file}:{self.line}"
+
+
+def _unescape(s: str) -> str:
+    if "\\" not in s:
+        return s
+    return re.sub(r"\\(.)", lambda m: _ESCAPES.get(m.group(1), m.group(1)), s)
+
+
+def tokenize(text: str, file: str) -> list[Token]:
+    """Tokens of a pbrt file, each with its line (1-based). Raises SceneError on an unterminated
+    string."""
+    out: list[Token] = []
+    line = 1
+    for m in _TOKEN.finditer(text):
+        kind = m.lastgroup
+        if kind == "nl":
+            line += 1
+        elif kind in ("ws", "comment"):
+            pass
+        elif kind == "str":
+            out.append(Token("str", _unescape(m.group()[1:-1]), file, line))
+        elif kind == "badstr":
+            raise SceneError(f"{file}:{line}: unterminated string {m.group()[:40]!r}")
+        elif kind == "lbr":
+            out.append(Token("[", "[", file, line))
+        elif kind == "rbr":
+            out.append(Token("]", "]", file, line))
+        else:
+            w = m.group()
+            try:
+                out.append(Token("num", float(w), file, line))
+            except ValueError:
+                out.append(Token("id", w, file, line))
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# Parameter lists
+
+@dataclass
+class Param:
+    type: str
+    name: str
+    values: list
+    where: str
+    used: bool = False
+
+
+_TYPE_ALIASES = {"point": "point3", "vector": "vector3", "normal": "normal3", "color": "rgb",
+                 "bool": "bool", "integer": "integer", "float": "float", "string": "string",
+                 "texture": "texture", "spectrum": "spectrum", "blackbody": "blackbody",
+                 "rgb": "rgb", "point2": "point2", "vector2": "vector2", "point3": "point3",
+                 "vector3": "vector3", "normal3": "normal3", "xyz": "xyz"}
+
+_V4_PARAM_TYPES = {"point3", "normal3", "vector3", "point2", "vector2"}
+
+# RGB approximations of pbrt's named metal spectra (sRGB primaries).
+METALS = {
+    "Cu": ((0.200438, 0.924033, 1.10221), (3.91295, 2.45285, 2.14219)),
+    "Au": ((0.143119, 0.374957, 1.44248), (3.98316, 2.38572, 1.60322)),
+    "Ag": ((0.155265, 0.116723, 0.138342), (4.82835, 3.12225, 2.14696)),
+    "Al": ((1.65746, 0.880369, 0.521229), (9.22387, 6.26952, 4.837)),
+}
+_NAMED_GLASS = {"glass-BK7": 1.5168, "glass-BAF10": 1.67, "glass-FK51A": 1.4866,
+                "glass-LASF9": 1.85, "glass-F5": 1.6034, "glass-F10": 1.6137,
+                "glass-F11": 1.621}
+
+
+class ParamSet:
+    """The parameters of one directive; every lookup marks the parameter used, so that what is
+    left can be reported as unsupported."""
+
+    def __init__(self, params: list[Param], loader: "PbrtLoader", owner: str):
+        self.params = {p.name: p for p in params}
+        self.loader = loader
+        self.owner = owner   # e.g. 'Material "matte"', for messages
+
+    def find(self, name: str) -> Param | None:
+        p = self.params.get(name)
+        if p is not None:
+            p.used = True
+        return p
+
+    def has(self, name: str) -> bool:
+        return name in self.params
+
+    def mark(self, *names: str) -> None:
+        for n in names:
+            if n in self.params:
+                self.params[n].used = True
+
+    def _err(self, p: Param, what: str):
+        raise SceneError(f"{p.where}: {self.owner}: parameter \"{p.type} {p.name}\" {what}")
+
+    def _nums(self, p: Param) -> list[float]:
+        if not all(isinstance(v, float) for v in p.values):
+            self._err(p, "expects numbers")
+        return p.values
+
+    def float(self, name: str, default):
+        p = self.find(name)
+        if p is None:
+            return default
+        if p.type == "texture":
+            return self.loader.float_texture_value(p, self, default)
+        if p.type not in ("float", "integer", "spectrum", "rgb"):
+            self._err(p, "expects a float")
+        v = self._nums(p)
+        if not v:
+            self._err(p, "has no value")
+        if p.type in ("spectrum", "rgb") and len(v) != 1:
+            return float(np.mean(v if p.type == "rgb" else v[1::2]))
+        return float(v[0])
+
+    def int(self, name: str, default):
+        p = self.find(name)
+        if p is None:
+            return default
+        v = self._nums(p)
+        if len(v) != 1:
+            self._err(p, "expects one integer")
+        return int(v[0])
+
+    def floats(self, name: str):
+        p = self.find(name)
+        if p is None:
+            return None
+        return np.asarray(self._nums(p), np.float64)
+
+    def ints(self, name: str):
+        p = self.find(name)
+        if p is None:
+            return None
+        v = np.asarray(self._nums(p), np.float64)
+        if len(v) and not np.all(v == np.round(v)):
+            self._err(p, "expects integers")
+        return v.astype(np.int64)
+
+    def bool(self, name: str, default: bool) -> bool:
+        p = self.find(name)
+        if p is None:
+            return default
+        if len(p.values) != 1:
+            self._err(p, "expects one bool")
+        v = p.values[0]
+        if isinstance(v, str) and v.lower() in ("true", "false"):
+            return v.lower() == "true"
+        if isinstance(v, float):
+            return v != 0
+        self._err(p, f"expects true or false, got {v!r}")
+
+    def string(self, name: str, default):
+        p = self.find(name)
+        if p is None:
+            return default
+        if len(p.values) != 1 or not isinstance(p.values[0], str):
+            self._err(p, "expects one string")
+        return p.values[0]
+
+    def rgb(self, name: str, default, allow_texture=True):
+        """An RGB tuple or (``texture`` parameters, when allowed) a Texture/RGB value."""
+        p = self.find(name)
+        if p is None:
+            return default
+        if p.type == "texture":
+            if not allow_texture:
+                self._err(p, "cannot be a texture here")
+            return self.loader.spectrum_texture_value(p, self)
+        if p.type in ("rgb", "xyz"):
+            v = self._nums(p)
+            if len(v) != 3:
+                self._err(p, "expects 3 values")
+            if p.type == "xyz":
+                v = list(_xyz_to_rgb(v))
+            return tuple(float(x) for x in v)
+        if p.type in ("float", "integer"):
+            v = self._nums(p)
+            if len(v) != 1:
+                self._err(p, "expects one value")
+            return (float(v[0]),) * 3
+        if p.type == "spectrum":
+            if p.values and isinstance(p.values[0], str):
+                return self.loader.named_spectrum(p, self, default)
+            v = self._nums(p)
+            if len(v) == 1:
+                return (float(v[0]),) * 3
+            if len(v) % 2:
+                self._err(p, "expects (wavelength, value) pairs")
+            mean = float(np.mean(v[1::2]))
+            self.loader.warn(("spectrum-samples", self.owner, name), p.where,
+                             f"{self.owner}: sampled spectrum \"{name}\" approximated by its "
+                             f"mean value {mean:g} (grey)")
+            return (mean,) * 3
+        if p.type == "blackbody":
+            self.loader.warn(("blackbody", self.owner, name), p.where,
+                             f"{self.owner}: blackbody \"{name}\" is not supported; using "
+                             f"{default}")
+            return default
+        self._err(p, "expects a colour")
+
+    def unused(self) -> list[Param]:
+        return [p for p in self.params.values() if not p.used]
+
+
+def _xyz_to_rgb(xyz):
+    m = np.array([[3.240479, -1.537150, -0.498535], [-0.969256, 1.875991, 0.041556],
+                  [0.055648, -0.204043, 1.057311]])
+    return m @ np.asarray(xyz, np.float64)
+
+
+# ---------------------------------------------------------------------------------------------
+# Roughness
+
+def roughness_to_alpha_v3(r: float) -> float:
+    """pbrt-v3 TrowbridgeReitzDistribution::RoughnessToAlpha."""
+    x = math.log(max(float(r), 1e-3))
+    return (1.62142 + 0.819955 * x + 0.1734 * x * x + 0.0171201 * x ** 3
+            + 0.000640711 * x ** 4)
+
+
+def roughness_to_alpha_v4(r: float) -> float:
+    """pbrt-v4 TrowbridgeReitzDistribution::RoughnessToAlpha."""
+    return math.sqrt(max(float(r), 0.0))
+
+
+# ---------------------------------------------------------------------------------------------
+# Loader state
+
+@dataclass
+class MatDef:
+    """A material as declared: converted at once (so parameter warnings point at the
+    declaration); ``kind`` None means unsupported (an error only once geometry uses it)."""
+    name: str
+    type: str
+    where: str
+    kind: str | None = None
+    params: dict = field(default_factory=dict)
+    reason: str = ""
+
+
+@dataclass
+class AreaLight:
+    radiance: tuple
+    twosided: bool
+    where: str
+
+
+@dataclass
+class GState:
+    ctm: np.ndarray
+    reverse: bool
+    material: MatDef
+    area: AreaLight | None
+    named_materials: dict
+    textures: dict            # ("float" | "spectrum", name) -> value
+
+    def copy(self) -> "GState":
+        return GState(self.ctm.copy(), self.reverse, self.material, self.area,
+                      dict(self.named_materials), dict(self.textures))
+
+
+@dataclass
+class ShapeRecord:
+    """A shape inside ObjectBegin/End, in the world space of its definition."""
+    vertices: np.ndarray
+    faces: np.ndarray
+    uv: np.ndarray | None
+    normals: np.ndarray | None
+    material: MatDef
+    where: str
+
+
+DIRECTIVES = {
+    "LookAt", "Transform", "ConcatTransform", "Translate", "Scale", "Rotate", "Identity",
+    "CoordinateSystem", "CoordSysTransform", "ActiveTransform", "TransformTimes",
+    "AttributeBegin", "AttributeEnd", "TransformBegin", "TransformEnd", "Attribute",
+    "ObjectBegin", "ObjectEnd", "ObjectInstance", "ReverseOrientation", "WorldBegin",
+    "WorldEnd", "Include", "Import", "Camera", "Film", "Sampler", "Integrator", "PixelFilter",
+    "Accelerator", "ColorSpace", "Option", "Texture", "Material", "MakeNamedMaterial",
+    "NamedMaterial", "AreaLightSource", "LightSource", "Shape", "MakeNamedMedium",
+    "MediumInterface",
+}
+_V4_DIRECTIVES = {"Attribute", "ColorSpace", "Option", "Import"}
+_V3_MATERIALS = {"matte", "glass", "metal", "substrate", "uber", "plastic", "translucent",
+                 "kdsubsurface", "fourier", "disney"}
+_V4_MATERIALS = {"diffuse", "dielectric", "conductor", "coateddiffuse", "coatedconductor",
+                 "diffusetransmission", "thindielectric", "measured"}
+_NONE_MATERIALS = {"", "none", "interface"}
+_SUPPORTED_MATERIALS = {"matte", "diffuse", "glass", "dielectric", "mirror", "metal",
+                        "conductor", "substrate", "uber"}
+_UNSUPPORTED_SHAPES_NOTE = "not supported (only trianglemesh and plymesh): skipped"
+
+
+class PbrtLoader:
+    def __init__(self, path: Path, skip_missing: bool, substitute_unsupported: bool):
+        self.path = Path(path)
+        self.base = self.path.resolve().parent
+        self.skip_missing = skip_missing
+        self.substitute = substitute_unsupported
+        self.diag = Diagnostics()
+        self.meshes = MeshCache()
+        self.builder = SceneBuilder()
+        self.v4 = False
+        default_mat = MatDef("default", "matte", "(default)", "diffuse",
+                             {"reflectance": (0.5, 0.5, 0.5)})
+        self.gs = GState(np.eye(4), False, default_mat, None, {}, {})
+        self.stack: list[tuple[str, object, str]] = []   # (kind, saved state, where)
+        self.named_coords: dict[str, np.ndarray] = {}
+        self.active = "All"
+        self.camera: tuple | None = None   # (to_world, fov, where)
+        self.resolution: tuple[int, int] | None = None
+        self.spp = 16
+        self.max_depth = 5
+        self.objects: dict[str, list[ShapeRecord]] = {}
+        self.current_object: list[ShapeRecord] | None = None
+        self.reoriented = [0, 0, ""]   # faces reversed to follow N, meshes, first shape
+        self.include_depth = 0
+        self.textures_missing_fallback = (0.5, 0.5, 0.5)
+
+    # -- diagnostics ---------------------------------------------------------------------------
+
+    def warn(self, key, where: str, message: str) -> None:
+        self.diag.warn(key, where, message)
+
+    def report_unused(self, ps: ParamSet) -> None:
+        for p in ps.unused():
+            self.warn(("param", ps.owner, p.name), p.where,
+                      f"{ps.owner}: parameter \"{p.type} {p.name}\" is not supported (ignored)")
+
+    # -- token stream --------------------------------------------------------------------------
+
+    def parse_file(self, path: Path, display: str) -> None:
+        try:
+            text = path.read_text(encoding="utf-8", errors="replace")
+        except OSError as e:
+            raise SceneError(f"{display}: cannot read ({e.strerror or e})") from None
+        toks = tokenize(text, display)
+        self._run(toks, display)
+
+    def _run(self, toks: list[Token], display: str) -> None:
+        self.toks, self.i = toks, 0
+        while self.i < len(toks):
+            t = toks[self.i]
+            self.i += 1
+            if t.kind != "id":
+                raise SceneError(f"{t.where}: expected a directive, found {_show(t)}")
+            if t.value not in DIRECTIVES:
+                raise SceneError(f"{t.where}: unknown directive {t.value!r}")
+            if t.value in _V4_DIRECTIVES:
+                self.v4 = True
+            getattr(self, "d_" + t.value)(t)
+
+    def _peek(self) -> Token | None:
+        return self.toks[self.i] if self.i < len(self.toks) else None
+
+    def _next(self, d: Token, what: str) -> Token:
+        if self.i >= len(self.toks):
+            raise SceneError(f"{d.where}: {d.value}: missing {what} at end of file")
+        t = self.toks[self.i]
+        self.i += 1
+        return t
+
+    def _string(self, d: Token, what: str = "a string argument") -> str:
+        t = self._next(d, what)
+        if t.kind != "str":
+            raise SceneError(f"{t.where}: {d.value}: expected {what}, found {_show(t)}")
+        return t.value
+
+    def _numbers(self, d: Token, n: int) -> list[float]:
+        """n numbers, bare or in one bracketed list."""
+        t = self._peek()
+        bracket = t is not None and t.kind == "["
+        if bracket:
+            self.i += 1
+        vals = []
+        while len(vals) < n:
+            t = self._next(d, f"{n} numbers")
+            if t.kind != "num":
+                raise SceneError(f"{t.where}: {d.value}: expected {n} numbers, found {_show(t)}")
+            vals.append(t.value)
+        if bracket:
+            t = self._next(d, "']'")
+            if t.kind != "]":
+                raise SceneError(f"{t.where}: {d.value}: expected ']' after {n} numbers, "
+                                 f"found {_show(t)}")
+        return vals
+
+    def _params(self, d: Token, owner: str) -> ParamSet:
+        params = []
+        while True:
+            t = self._peek()
+            if t is None or t.kind != "str":
+                break
+            self.i += 1
+            decl = t.value.split()
+            if len(decl) != 2:
+                raise SceneError(f"{t.where}: {d.value}: malformed parameter declaration "
+                                 f"{t.value!r} (expected \"type name\")")
+            ptype = _TYPE_ALIASES.get(decl[0])
+            if ptype is None:
+                raise SceneError(f"{t.where}: {d.value}: unknown parameter type {decl[0]!r}")
+            if decl[0] in _V4_PARAM_TYPES:
+                self.v4 = True
+            v = self._next(d, f"a value for {t.value!r}")
+            if v.kind == "[":
+                vals = []
+                while True:
+                    x = self._next(d, "']'")
+                    if x.kind == "]":
+                        break
+                    if x.kind == "[":
+                        raise SceneError(f"{x.where}: {d.value}: nested '[' in parameter "
+                                         f"{t.value!r}")
+                    if x.kind == "id" and x.value not in ("true", "false"):
+                        raise SceneError(f"{x.where}: {d.value}: unterminated value list of "
+                                         f"parameter {t.value!r} (found {x.value!r})")
+                    vals.append(x.value)
+            elif v.kind in ("num", "str") or (v.kind == "id" and v.value in ("true", "false")):
+                vals = [v.value]
+            else:
+                raise SceneError(f"{v.where}: {d.value}: expected a value for parameter "
+                                 f"{t.value!r}, found {_show(v)}")
+            if ptype in ("string", "texture", "bool"):
+                pass
+            elif ptype != "spectrum" and not all(isinstance(x, float) for x in vals):
+                raise SceneError(f"{t.where}: {d.value}: parameter {t.value!r} expects numbers")
+            params.append(Param(ptype, decl[1], vals, t.where))
+        return ParamSet(params, self, owner)
+
+    def _skip(self, d: Token) -> None:
+        """Skip the arguments of a directive that is not supported."""
+        while self.i < len(self.toks):
+            t = self.toks[self.i]
+            if t.kind == "id" and t.value not in ("true", "false"):
+                break
+            self.i += 1
+
+    # -- transforms ----------------------------------------------------------------------------
+
+    def _apply(self, m: np.ndarray, d: Token, replace: bool = False) -> None:
+        if self.active == "EndTime":
+            return
+        self.gs.ctm = m if replace else self.gs.ctm @ m
+
+    def d_Identity(self, d):
+        self._apply(np.eye(4), d, replace=True)
+
+    def d_Translate(self, d):
+        self._apply(translate(*self._numbers(d, 3)), d)
+
+    def d_Scale(self, d):
+        self._apply(scale(*self._numbers(d, 3)), d)
+
+    def d_Rotate(self, d):
+        a, x, y, z = self._numbers(d, 4)
+        try:
+            self._apply(rotate(a, (x, y, z)), d)
+        except ValueError as e:
+            raise SceneError(f"{d.where}: Rotate: {e}") from None
+
+    def d_LookAt(self, d):
+        v = self._numbers(d, 9)
+        eye, look, up = np.array(v[0:3]), np.array(v[3:6]), np.array(v[6:9])
+        from .model import look_at
+        if np.linalg.norm(look - eye) == 0:
+            raise SceneError(f"{d.where}: LookAt: eye and look-at point coincide")
+        try:
+            cam_to_world = look_at(eye, look, up)
+        except ValueError as e:
+            raise SceneError(f"{d.where}: LookAt: {e}") from None
+        self._apply(np.linalg.inv(cam_to_world), d)
+
+    def _matrix(self, d) -> np.ndarray:
+        v = self._numbers(d, 16)
+        return np.array(v, np.float64).reshape(4, 4).T   # pbrt lists the matrix column-major
+
+    def d_Transform(self, d):
+        self._apply(self._matrix(d), d, replace=True)
+
+    def d_ConcatTransform(self, d):
+        self._apply(self._matrix(d), d)
+
+    def d_CoordinateSystem(self, d):
+        self.named_coords[self._string(d)] = self.gs.ctm.copy()
+
+    def d_CoordSysTransform(self, d):
+        name = self._string(d)
+        if name not in self.named_coords:
+            self.warn(("coordsys", name), d.where,
+                      f"CoordSysTransform: unknown coordinate system {name!r} (ignored)")
+            return
+        self._apply(self.named_coords[name].copy(), d, replace=True)
+
+    def d_ActiveTransform(self, d):
+        t = self._next(d, "StartTime, EndTime or All")
+        if t.kind != "id" or t.value not in ("StartTime", "EndTime", "All"):
+            raise SceneError(f"{t.where}: ActiveTransform: expected StartTime, EndTime or All, "
+                             f"found {_show(t)}")
+        self.active = t.value
+        if t.value != "All":
+            self.warn("activetransform", d.where,
+                      "ActiveTransform: motion blur is not modelled; the shutter-open "
+                      "(StartTime) transform is used")
+
+    def d_TransformTimes(self, d):
+        self._numbers(d, 2)
+        self.warn("transformtimes", d.where, "TransformTimes: motion blur is not modelled "
+                                             "(ignored)")
+
+    # -- scoping -------------------------------------------------------------------------------
+
+    def d_AttributeBegin(self, d):
+        self.stack.append(("Attribute", self.gs.copy(), d.where))
+
+    def d_AttributeEnd(self, d):
+        self._pop(d, "Attribute")
+
+    def d_TransformBegin(self, d):
+        self.stack.append(("Transform", self.gs.ctm.copy(), d.where))
+
+    def d_TransformEnd(self, d):
+        self._pop(d, "Transform")
+
+    def _pop(self, d, kind):
+        if not self.stack:
+            raise SceneError(f"{d.where}: {kind}End without a matching {kind}Begin")
+        k, saved, where = self.stack[-1]
+        if k != kind:
+            raise SceneError(f"{d.where}: {kind}End does not match the {k}Begin at {where}")
+        self.stack.pop()
+        if kind == "Transform":
+            self.gs.ctm = saved
+        else:
+            self.gs = saved
+
+    def d_ReverseOrientation(self, d):
+        self.gs.reverse = not self.gs.reverse
+
+    def d_WorldBegin(self, d):
+        self.gs.ctm = np.eye(4)
+        self.named_coords["world"] = np.eye(4)
+
+    def d_WorldEnd(self, d):
+        pass
+
+    def d_Attribute(self, d):
+        target = self._string(d)
+        self._params(d, f'Attribute "{target}"')
+        self.warn(("Attribute", target), d.where,
+                  f'Attribute "{target}": default parameters are not supported (ignored)')
+
+    def d_Include(self, d):
+        name = self._string(d, "a file name")
+        p = Path(name) if Path(name).is_absolute() else self.base / name
+        if not p.exists():
+            raise SceneError(f"{d.where}: {d.value}: file {name!r} not found")
+        if self.include_depth > 32:
+            raise SceneError(f"{d.where}: {d.value}: includes nested too deeply")
+        toks, i = self.toks, self.i
+        self.include_depth += 1
+        self.parse_file(p, str(p))
+        self.include_depth -= 1
+        self.toks, self.i = toks, i
+
+    d_Import = d_Include
+
+    # -- rendering options ---------------------------------------------------------------------
+
+    def d_Camera(self, d):
+        ctype = self._string(d, "a camera type")
+        ps = self._params(d, f'Camera "{ctype}"')
+        if ctype != "perspective":
+            raise SceneError(f"{d.where}: Camera {ctype!r} is not supported (only "
+                             f"\"perspective\")")
+        fov = ps.float("fov", 90.0)
+        half = ps.float("halffov", -1.0)
+        if half > 0:
+            fov = 2 * half
+        lens = ps.float("lensradius", 0.0)
+        ps.mark("focaldistance")   # only meaningful with a lens
+        if lens > 0:
+            self.warn("lens", d.where, "Camera: depth of field (lensradius > 0) is not "
+                                       "modelled: a pinhole camera is used")
+            ps.mark("focaldistance")
+        for name in ("shutteropen", "shutterclose"):
+            ps.mark(name)   # no motion blur: shutter times are irrelevant
+        self.report_unused(ps)
+        try:
+            to_world = np.linalg.inv(self.gs.ctm)
+        except np.linalg.LinAlgError:
+            raise SceneError(f"{d.where}: Camera: the camera transform is singular") from None
+        self.camera = (to_world, fov, d.where)
+        self.named_coords["camera"] = to_world.copy()
+
+    def d_Film(self, d):
+        ftype = self._string(d, "a film type")
+        ps = self._params(d, f'Film "{ftype}"')
+        x = ps.int("xresolution", None)
+        y = ps.int("yresolution", None)
+        ps.mark("filename")   # the output name is chosen on the command line
+        dx, dy = (1280, 720) if self.v4 else (640, 480)
+        self.resolution = (x or dx, y or dy)
+        if self.resolution[0] <= 0 or self.resolution[1] <= 0:
+            raise SceneError(f"{d.where}: Film: resolution must be positive")
+        self.report_unused(ps)
+
+    def d_Sampler(self, d):
+        stype = self._string(d, "a sampler type")
+        ps = self._params(d, f'Sampler "{stype}"')
+        if stype == "stratified" and (ps.has("xsamples") or ps.has("ysamples")):
+            self.spp = ps.int("xsamples", 4) * ps.int("ysamples", 4)
+            ps.mark("jitter")
+        else:
+            self.spp = ps.int("pixelsamples", 16)
+        self.warn(("Sampler", stype), d.where,
+                  f'Sampler "{stype}": the sample pattern is not modelled (the renderer uses '
+                  f'its own sampler); only the sample count ({self.spp} spp) is used')
+        self.report_unused(ps)
+
+    def d_Integrator(self, d):
+        itype = self._string(d, "an integrator type")
+        ps = self._params(d, f'Integrator "{itype}"')
+        self.max_depth = ps.int("maxdepth", 5)
+        if itype not in ("path", "volpath"):
+            self.warn(("Integrator", itype), d.where,
+                      f'Integrator "{itype}" is rendered by the path tracer (maxdepth '
+                      f'{self.max_depth})')
+        self.report_unused(ps)
+
+    def d_PixelFilter(self, d):
+        ftype = self._string(d, "a filter type")
+        self._params(d, f'PixelFilter "{ftype}"')
+        self.warn("PixelFilter", d.where,
+                  f'PixelFilter "{ftype}" ignored: the renderer uses a box filter')
+
+    def _unsupported_directive(self, d, message):
+        self._skip(d)
+        self.warn(("directive", d.value), d.where, f"{d.value}: {message}")
+
+    def d_Accelerator(self, d):
+        self._unsupported_directive(d, "ignored (the renderer builds its own BVH)")
+
+    def d_ColorSpace(self, d):
+        self._unsupported_directive(d, "not supported: colours are read as linear sRGB")
+
+    def d_Option(self, d):
+        self._unsupported_directive(d, "not supported (ignored)")
+
+    def d_MakeNamedMedium(self, d):
+        self._unsupported_directive(d, "participating media are not supported (ignored)")
+
+    def d_MediumInterface(self, d):
+        self._unsupported_directive(d, "participating media are not supported (ignored)")
+
+    def d_LightSource(self, d):
+        ltype = self._string(d, "a light type")
+        self._params(d, f'LightSource "{ltype}"')
+        self.warn(("LightSource", ltype), d.where,
+                  f'LightSource "{ltype}" is not supported (only area lights): ignored')
+
+    # -- textures ------------------------------------------------------------------------------
+
+    def _resolve(self, name: str) -> Path:
+        p = Path(name)
+        return p if p.is_absolute() else self.base / p
+
+    def d_Texture(self, d):
+        name = self._string(d, "a texture name")
+        ttype = self._string(d, "a texture type (float or spectrum)")
+        tclass = self._string(d, "a texture class")
+        if ttype == "color":
+            ttype = "spectrum"
+        if ttype not in ("float", "spectrum"):
+            raise SceneError(f"{d.where}: Texture {name!r}: type must be \"float\" or "
+                             f"\"spectrum\", not {ttype!r}")
+        ps = self._params(d, f'Texture "{tclass}"')
+        tex = self._make_texture(name, ttype, tclass, ps, d)
+        self.report_unused(ps)
+        self.gs.textures[(ttype, name)] = tex
+
+    def _uvmap(self, ps: ParamSet, tex: Texture, d) -> None:
+        mapping = ps.string("mapping", "uv")
+        if mapping != "uv":
+            self.warn(("mapping", mapping), d.where,
+                      f"Texture: mapping {mapping!r} is not supported: uv mapping used")
+        tex.uscale = ps.float("uscale", 1.0)
+        tex.vscale = ps.float("vscale", 1.0)
+        tex.udelta = ps.float("udelta", 0.0)
+        tex.vdelta = ps.float("vdelta", 0.0)
+
+    def _const(self, ps: ParamSet, pname: str, ttype: str, default) -> Texture:
+        """A texture-valued parameter (tex1, tex2, ...) as a Texture."""
+        if ttype == "float":
+            v = ps.find(pname)
+            if v is not None and v.type == "texture":
+                t = self.gs.textures.get(("float", v.values[0]))
+                if t is None:
+                    raise SceneError(f"{v.where}: unknown float texture {v.values[0]!r}")
+                return t
+            if v is not None:
+                v.used = False
+            f = ps.float(pname, default)
+            return Texture("constant", value=(f, f, f))
+        val = ps.rgb(pname, (default,) * 3)
+        return val if isinstance(val, Texture) else Texture("constant", value=tuple(val))
+
+    def _make_texture(self, name, ttype, tclass, ps: ParamSet, d) -> Texture:
+        if tclass == "imagemap":
+            fname = ps.string("filename", None)
+            if fname is None:
+                raise SceneError(f"{d.where}: Texture {name!r}: imagemap without a filename")
+            path = self._resolve(fname)
+            real = resolve_file(path, IMAGE_EXTS, d.where, self.diag, "image")
+            ext = (real or path).suffix.lower()
+            eight_bit = ext not in LINEAR_IMAGE_EXTS
+            srgb = ps.bool("gamma", eight_bit)
+            enc = ps.string("encoding", None)
+            if enc is not None:
+                srgb = enc.lower() == "srgb"
+                if enc.lower() not in ("srgb", "linear"):
+                    self.warn(("encoding", enc), d.where,
+                              f"Texture: encoding {enc!r} is not supported: read as linear")
+            if ps.bool("invert", False):
+                self.warn("invert", d.where, "Texture: \"invert\" is not supported (ignored)")
+            wrap = ps.string("wrap", "repeat")
+            if wrap != "repeat":
+                self.warn(("wrap", wrap), d.where,
+                          f"Texture: wrap mode {wrap!r} is not supported: repeat is used")
+            filt = [n for n in ("trilinear", "maxanisotropy", "filter") if ps.has(n)]
+            if filt:
+                ps.mark(*filt)
+                self.warn("texfilter", d.where,
+                          "Texture imagemap: filtering parameters (" + ", ".join(filt)
+                          + ") ignored: the renderer does its own texture lookup")
+            if real is None:
+                if not self.skip_missing:
+                    raise SceneError(f"{d.where}: Texture {name!r}: image file {fname!r} not "
+                                     f"found (pass skip_missing=True to use a constant "
+                                     f"{self.textures_missing_fallback})")
+                self.diag.skipped.append(f"{fname} (texture {name!r}, {d.where}; replaced by "
+                                         f"constant {self.textures_missing_fallback})")
+                tex = Texture("constant", value=self.textures_missing_fallback)
+            else:
+                tex = Texture("image", filename=str(real.resolve()), srgb=srgb)
+            self._uvmap(ps, tex, d)
+            tex.scale = ps.float("scale", 1.0)
+            return tex
+        if tclass == "checkerboard":
+            dim = ps.int("dimension", 2)
+            if dim != 2:
+                self.warn(("checker3d",), d.where,
+                          "Texture checkerboard: 3D checkerboards are not supported: 2D used")
+            ps.mark("aamode")
+            tex = Texture("checkerboard", tex1=self._const(ps, "tex1", ttype, 1.0),
+                          tex2=self._const(ps, "tex2", ttype, 0.0))
+            self._uvmap(ps, tex, d)
+            return tex
+        if tclass == "constant":
+            return self._const(ps, "value", ttype, 1.0)
+        if tclass == "scale":
+            a_name, b_name = ("tex", "scale") if (ps.has("tex") or ps.has("scale")) else \
+                ("tex1", "tex2")
+            a = self._const(ps, a_name, ttype, 1.0)
+            b = self._const(ps, b_name, ttype, 1.0)
+            return self._product(a, b, d)
+        self.warn(("texture", tclass), d.where,
+                  f"Texture class {tclass!r} is not supported: replaced by constant 0.5")
+        for p in ps.params.values():
+            p.used = True
+        return Texture("constant", value=(0.5, 0.5, 0.5))
+
+    def _product(self, a: Texture, b: Texture, d) -> Texture:
+        def grey(t):
+            return t.kind == "constant" and t.value[0] == t.value[1] == t.value[2]
+        if a.kind == "constant" and b.kind == "constant":
+            return Texture("constant", value=tuple(x * a.scale * y * b.scale
+                                                   for x, y in zip(a.value, b.value)))
+        if b.kind == "constant" and grey(b):
+            a, b = b, a
+        if a.kind == "constant" and grey(a):
+            out = Texture(**{**b.__dict__})
+            out.scale = b.scale * a.value[0] * a.scale
+            return out
+        self.warn(("scale-texture",), d.where,
+                  "Texture scale: only a texture times a constant is supported: the second "
+                  "factor is ignored")
+        return a
+
+    def spectrum_texture_value(self, p: Param, ps: ParamSet):
+        name = p.values[0] if p.values else None
+        t = self.gs.textures.get(("spectrum", name))
+        if t is None:
+            if ("float", name) in self.gs.textures:
+                t = self.gs.textures[("float", name)]
+            else:
+                raise SceneError(f"{p.where}: {ps.owner}: unknown texture {name!r} for "
+                                 f"\"{p.name}\"")
+        if t.kind == "constant":
+            return tuple(v * t.scale for v in t.value)
+        return t
+
+    def float_texture_value(self, p: Param, ps: ParamSet, default):
+        name = p.values[0] if p.values else None
+        t = self.gs.textures.get(("float", name))
+        if t is None:
+            raise SceneError(f"{p.where}: {ps.owner}: unknown float texture {name!r} for "
+                             f"\"{p.name}\"")
+        if t.kind == "constant":
+            return float(t.value[0] * t.scale)
+        self.warn(("floattex", ps.owner, p.name), p.where,
+                  f"{ps.owner}: textured \"{p.name}\" is not supported: using {default}")
+        return default
+
+    def named_spectrum(self, p: Param, ps: ParamSet, default):
+        name = p.values[0]
+        m = re.fullmatch(r"metal-(\w+)-(eta|k)", name)
+        if m and m.group(1) in METALS:
+            val = METALS[m.group(1)][0 if m.group(2) == "eta" else 1]
+            self.warn(("namedspec", name), p.where,
+                      f"{ps.owner}: named spectrum {name!r} approximated by RGB {val}")
+            return val
+        if name in _NAMED_GLASS:
+            v = _NAMED_GLASS[name]
+            self.warn(("namedspec", name), p.where,
+                      f"{ps.owner}: named spectrum {name!r} approximated by eta {v}")
+            return (v, v, v)
+        self.warn(("namedspec", name), p.where,
+                  f"{ps.owner}: spectrum {name!r} (named or from a file) is not supported: "
+                  f"using {default}")
+        return default
+
+    # -- materials -----------------------------------------------------------------------------
+
+    def _rough(self, ps: ParamSet, mtype: str, default: float, single: bool):
+        v4 = mtype in _V4_MATERIALS
+        r = ps.float("roughness", default) if single else default
+        u = ps.float("uroughness", r)
+        v = ps.float("vroughness", r)
+        if ps.bool("remaproughness", True):
+            f = roughness_to_alpha_v4 if v4 else roughness_to_alpha_v3
+            u, v = f(u), f(v)
+        return float(u), float(v)
+
+    def _material(self, mtype: str, ps: ParamSet, where: str, name: str) -> MatDef:
+        md = MatDef(name, mtype, where)
+        if mtype in _V4_MATERIALS:
+            self.v4 = True
+        for bump in ("bumpmap", "displacement", "normalmap"):
+            if ps.has(bump):
+                ps.mark(bump)
+                self.warn(("bump", bump), ps.params[bump].where,
+                          f"{ps.owner}: \"{bump}\" is not supported (ignored)")
+        if mtype in _NONE_MATERIALS:
+            md.kind, md.reason = "none", "interface"
+        elif mtype in ("matte", "diffuse"):
+            kd = ps.rgb("Kd" if mtype == "matte" else "reflectance", (0.5, 0.5, 0.5))
+            sigma = ps.float("sigma", 0.0)
+            if sigma != 0:
+                self.warn(("sigma",), where, f"{ps.owner}: Oren-Nayar \"sigma\" is not "
+                                             f"supported: Lambertian used")
+            md.kind, md.params = "diffuse", {"reflectance": kd}
+        elif mtype in ("glass", "dielectric"):
+            if mtype == "glass":
+                eta = ps.float("eta", ps.float("index", 1.5))
+                for n in ("Kr", "Kt"):
+                    c = ps.rgb(n, (1.0, 1.0, 1.0))
+                    if c != (1.0, 1.0, 1.0):
+                        self.warn(("glassK", n), where,
+                                  f"{ps.owner}: \"{n}\" other than 1 is not supported (1 used)")
+                ur, vr = ps.float("uroughness", 0.0), ps.float("vroughness", 0.0)
+                remap = ps.bool("remaproughness", True)
+                if ur or vr:
+                    if remap:
+                        ur, vr = roughness_to_alpha_v3(ur), roughness_to_alpha_v3(vr)
+            else:
+                p = ps.find("eta")
+                if p is not None and p.type == "spectrum" and p.values and \
+                        isinstance(p.values[0], str):
+                    eta = self.named_spectrum(p, ps, (1.5, 1.5, 1.5))[0]
+                else:
+                    if p is not None:
+                        p.used = False
+                    eta = ps.float("eta", 1.5)
+                r = ps.float("roughness", 0.0)
+                ur, vr = ps.float("uroughness", r), ps.float("vroughness", r)
+                if ps.bool("remaproughness", True):
+                    ur, vr = roughness_to_alpha_v4(ur), roughness_to_alpha_v4(vr)
+            if ur != vr:
+                self.warn(("aniso-dielectric",), where,
+                          f"{ps.owner}: anisotropic roughness is not supported for dielectrics: "
+                          f"the mean alpha is used")
+            md.kind = "dielectric"
+            md.params = {"eta": float(eta), "roughness": float(0.5 * (ur + vr)),
+                         "distribution": "ggx"}
+        elif mtype == "mirror":
+            md.kind, md.params = "mirror", {"reflectance": ps.rgb("Kr", (0.9, 0.9, 0.9))}
+        elif mtype in ("metal", "conductor"):
+            eta = ps.rgb("eta", METALS["Cu"][0], allow_texture=False)
+            k = ps.rgb("k", METALS["Cu"][1], allow_texture=False)
+            refl = (1.0, 1.0, 1.0)
+            if mtype == "conductor" and ps.has("reflectance"):
+                self.warn(("conductor-reflectance",), where,
+                          f"{ps.owner}: artist-style \"reflectance\" is approximated as a "
+                          f"multiplier of a perfect conductor (eta 0, k 1e4)")
+                refl = ps.rgb("reflectance", refl)
+                eta, k = (0.0, 0.0, 0.0), (1e4, 1e4, 1e4)
+            u, v = self._rough(ps, mtype, 0.01 if mtype == "metal" else 0.0, True)
+            md.kind = "conductor"
+            md.params = {"eta": tuple(eta), "k": tuple(k), "uroughness": u, "vroughness": v,
+                         "distribution": "ggx", "reflectance": refl}
+        elif mtype == "substrate":
+            kd = ps.rgb("Kd", (0.5, 0.5, 0.5))
+            ks = ps.rgb("Ks", (0.5, 0.5, 0.5))
+            u, v = self._rough(ps, mtype, 0.1, False)
+            md.kind = "substrate"
+            md.params = {"Kd": kd, "Ks": ks, "uroughness": u, "vroughness": v,
+                         "distribution": "ggx"}
+        elif mtype == "uber":
+            kd = ps.rgb("Kd", (0.25, 0.25, 0.25))
+            op = ps.rgb("opacity", (1.0, 1.0, 1.0))
+            for n, dflt in (("Ks", 0.25), ("Kr", 0.0), ("Kt", 0.0)):
+                c = ps.rgb(n, (dflt,) * 3)
+                if isinstance(c, Texture) or any(x != 0 for x in c):
+                    shown = "a texture" if isinstance(c, Texture) else str(c)
+                    self.warn(("uberlobe", name, n), where,
+                              f"{ps.owner}: \"{n}\" is {shown}, not zero, but the uber {n} "
+                              f"lobe is not modelled (only Kd and opacity are)")
+            ps.mark("roughness", "uroughness", "vroughness", "eta", "index", "remaproughness")
+            md.kind, md.params = "uber", {"Kd": kd, "opacity": op}
+        else:
+            md.kind = None
+            md.reason = f"material type {mtype!r} is not supported"
+            for p in ps.params.values():
+                p.used = True
+            self.warn(("material-type", mtype), where,
+                      f"Material type {mtype!r} is not supported (supported: "
+                      f"{', '.join(sorted(_SUPPORTED_MATERIALS))})")
+        self.report_unused(ps)
+        return md
+
+    def d_Material(self, d):
+        mtype = self._string(d, "a material type")
+        ps = self._params(d, f'Material "{mtype}"')
+        self.gs.material = self._material(mtype, ps, d.where,
+                                          f"{mtype}@{Path(d.file).name}:{d.line}")
+
+    def d_MakeNamedMaterial(self, d):
+        name = self._string(d, "a material name")
+        ps = self._params(d, f'MakeNamedMaterial "{name}"')
+        mtype = ps.string("type", None)
+        if mtype is None:
+            raise SceneError(f"{d.where}: MakeNamedMaterial {name!r}: no \"string type\"")
+        ps.owner = f'MakeNamedMaterial "{name}" ("{mtype}")'
+        self.gs.named_materials[name] = self._material(mtype, ps, d.where, name)
+
+    def d_NamedMaterial(self, d):
+        name = self._string(d, "a material name")
+        md = self.gs.named_materials.get(name)
+        if md is None:
+            raise SceneError(f"{d.where}: NamedMaterial: no material named {name!r}")
+        self.gs.material = md
+
+    def d_AreaLightSource(self, d):
+        ltype = self._string(d, "an area light type")
+        ps = self._params(d, f'AreaLightSource "{ltype}"')
+        if ltype != "diffuse":
+            self.warn(("arealight", ltype), d.where,
+                      f'AreaLightSource "{ltype}" is not supported: its shapes do not emit')
+            self.gs.area = None
+            return
+        L = ps.rgb("L", (1.0, 1.0, 1.0), allow_texture=False)
+        sp = ps.find("scale")
+        if sp is not None:
+            sp.used = False
+            sc = ps.rgb("scale", (1.0, 1.0, 1.0), allow_texture=False)
+        else:
+            sc = (1.0, 1.0, 1.0)
+        two = ps.bool("twosided", False)
+        ps.mark("samples", "nsamples")   # sampling hints: irrelevant to the result
+        if ps.has("power"):
+            self.warn("arealight-power", d.where,
+                      'AreaLightSource: "power" is not supported (ignored; L is used)')
+            ps.mark("power")
+        self.report_unused(ps)
+        self.gs.area = AreaLight(tuple(float(a * b) for a, b in zip(L, sc)), two, d.where)
+
+    # -- shapes --------------------------------------------------------------------------------
+
+    def d_Shape(self, d):
+        stype = self._string(d, "a shape type")
+        ps = self._params(d, f'Shape "{stype}"')
+        mesh = None
+        if stype == "trianglemesh":
+            mesh = self._trianglemesh(ps, d)
+        elif stype == "plymesh":
+            mesh = self._plymesh(ps, d)
+        else:
+            for p in ps.params.values():
+                p.used = True
+            self.warn(("shape", stype), d.where, f'Shape "{stype}" is '
+                                                 f'{_UNSUPPORTED_SHAPES_NOTE}')
+        for n in ("alpha", "shadowalpha"):
+            if ps.has(n):
+                ps.mark(n)
+                self.warn(("alpha", n), d.where, f'Shape: "{n}" (cut-outs) is not supported '
+                                                 f'(ignored: the surface is opaque)')
+        ps.mark("faceIndices")
+        self.report_unused(ps)
+        if mesh is not None:
+            self._add_shape(mesh, d)
+
+    def _trianglemesh(self, ps: ParamSet, d) -> MeshData:
+        P = ps.floats("P")
+        if P is None:
+            raise SceneError(f"{d.where}: Shape \"trianglemesh\": missing \"point P\"")
+        if len(P) % 3:
+            raise SceneError(f"{d.where}: Shape \"trianglemesh\": \"P\" has {len(P)} values, "
+                             f"not a multiple of 3")
+        P = P.reshape(-1, 3)
+        idx = ps.ints("indices")
+        if idx is None:
+            if len(P) != 3:
+                raise SceneError(f"{d.where}: Shape \"trianglemesh\": missing \"integer "
+                                 f"indices\"")
+            idx = np.arange(3)
+        if len(idx) % 3:
+            raise SceneError(f"{d.where}: Shape \"trianglemesh\": \"indices\" has {len(idx)} "
+                             f"values, not a multiple of 3")
+        if len(idx) and (idx.min() < 0 or idx.max() >= len(P)):
+            raise SceneError(f"{d.where}: Shape \"trianglemesh\": index out of range "
+                             f"(0..{len(P) - 1})")
+        N = ps.floats("N")
+        if N is not None:
+            if len(N) != 3 * len(P):
+                raise SceneError(f"{d.where}: Shape \"trianglemesh\": \"N\" has {len(N)} values "
+                                 f"for {len(P)} points")
+            N = N.reshape(-1, 3)
+        uv = None
+        for name in ("uv", "st"):
+            if ps.has(name):
+                uv = ps.floats(name)
+                if len(uv) != 2 * len(P):
+                    raise SceneError(f"{d.where}: Shape \"trianglemesh\": \"{name}\" has "
+                                     f"{len(uv)} values for {len(P)} points")
+                uv = uv.reshape(-1, 2)
+                break
+        if ps.has("S"):
+            ps.mark("S")
+            self.warn("tangents", d.where, 'Shape "trianglemesh": per-vertex tangents "S" '
+                                           'are not supported (ignored)')
+        return MeshData(P, idx.reshape(-1, 3), uv, N)
+
+    def _plymesh(self, ps: ParamSet, d) -> MeshData | None:
+        fname = ps.string("filename", None)
+        if fname is None:
+            raise SceneError(f"{d.where}: Shape \"plymesh\": missing \"string filename\"")
+        path = self._resolve(fname)
+        real = resolve_file(path, MESH_EXTS, d.where, self.diag, "mesh")
+        if real is None:
+            if self.skip_missing:
+                self.diag.skipped.append(f"{fname} ({d.where})")
+                return None
+            raise SceneError(f"{d.where}: Shape \"plymesh\": mesh file {fname!r} not found "
+                             f"(looked for {path}; skip_missing=True skips it)")
+        try:
+            return self.meshes.get(real)
+        except Exception as e:  # noqa: BLE001 - trimesh raises many kinds
+            raise SceneError(f"{d.where}: Shape \"plymesh\": cannot load {fname!r}: {e}") \
+                from None
+
+    def _world_mesh(self, mesh: MeshData, d):
+        """World-space vertices, faces oriented as pbrt has them, uv and shading normals."""
+        m = self.gs.ctm
+        V = transform_points(m, mesh.vertices)
+        F = mesh.faces
+        swap = swaps_handedness(m)
+        if mesh.normals is not None:
+            N = transform_normals(m, mesh.normals)
+            flip = self.gs.reverse if self.v4 else (self.gs.reverse ^ swap)
+            if flip:
+                N = -N
+            F, sign = orient_to_normals(V, F, N)
+            # the file's winding disagrees with N where the reversal differs from the global
+            # flip that ReverseOrientation / the handedness swap imply
+            expected_all = flip ^ swap
+            disagree = int(np.sum(sign > 0)) if expected_all else int(np.sum(sign < 0))
+            if disagree:
+                self.reoriented[0] += disagree
+                self.reoriented[1] += 1
+                self.reoriented[2] = self.reoriented[2] or d.where
+        else:
+            N = None
+            if self.gs.reverse ^ swap:
+                F = reverse_faces(F)
+        return V, F, mesh.uv, N
+
+    def _add_shape(self, mesh: MeshData, d) -> None:
+        md = self.gs.material
+        if md.kind == "none":
+            self.warn(("interface", md.name), d.where,
+                      f"shapes with the interface/none material {md.name!r} are invisible in "
+                      f"pbrt: skipped")
+            return
+        V, F, uv, N = self._world_mesh(mesh, d)
+        if self.current_object is not None:
+            if self.gs.area is not None:
+                self.warn("instance-light", d.where,
+                          "area lights inside ObjectBegin/ObjectEnd are not supported by pbrt "
+                          "either: the instanced shapes do not emit")
+            self.current_object.append(ShapeRecord(V, F, uv, N, md, d.where))
+            return
+        mat = self._material_index(md, d.where)
+        emit = -1
+        if self.gs.area is not None and len(F):
+            a = self.gs.area
+            emit = self.builder.add_emitter(Emitter(a.radiance, a.twosided))
+        self.builder.add(V, F, uv, N, mat, emit)
+
+    def _material_index(self, md: MatDef, where: str) -> int:
+        if md.kind is None:
+            if not self.substitute:
+                raise SceneError(f"{where}: this shape uses material {md.name!r} (declared at "
+                                 f"{md.where}): {md.reason}; pass substitute_unsupported=True "
+                                 f"to render it as diffuse 0.5")
+            self.warn(("substituted", md.name), where,
+                      f"material {md.name!r} ({md.reason}, declared at {md.where}) replaced by "
+                      f"diffuse 0.5")
+            return self.builder.material_index(
+                md, lambda: make_material(md.name, "diffuse", {"reflectance": (0.5, 0.5, 0.5)}))
+        return self.builder.material_index(
+            md, lambda: make_material(md.name, md.kind, md.params, twosided=True))
+
+    # -- instancing ----------------------------------------------------------------------------
+
+    def d_ObjectBegin(self, d):
+        name = self._string(d, "an object name")
+        if self.current_object is not None:
+            raise SceneError(f"{d.where}: ObjectBegin inside another object definition")
+        self.stack.append(("Object", self.gs.copy(), d.where))
+        self.current_object = self.objects[name] = []
+
+    def d_ObjectEnd(self, d):
+        if self.current_object is None:
+            raise SceneError(f"{d.where}: ObjectEnd without ObjectBegin")
+        self._pop(d, "Object")
+        self.current_object = None
+
+    def d_ObjectInstance(self, d):
+        name = self._string(d, "an object name")
+        if self.current_object is not None:
+            raise SceneError(f"{d.where}: ObjectInstance inside an object definition")
+        recs = self.objects.get(name)
+        if recs is None:
+            raise SceneError(f"{d.where}: ObjectInstance: unknown object {name!r}")
+        m = self.gs.ctm
+        swap = swaps_handedness(m)
+        for r in recs:
+            V = transform_points(m, r.vertices)
+            N = None if r.normals is None else transform_normals(m, r.normals)
+            F = reverse_faces(r.faces) if swap else r.faces
+            self.builder.add(V, F, r.uv, N, self._material_index(r.material, d.where), -1)
+
+    # -- result --------------------------------------------------------------------------------
+
+    def load(self):
+        display = str(self.path)
+        if not self.path.exists():
+            raise SceneError(f"{display}: no such file")
+        self.parse_file(self.path, display)
+        if self.stack:
+            k, _, where = self.stack[-1]
+            self.warn("unclosed", where, f"{k}Begin is never closed")
+        if self.camera is None:
+            self.warn("nocamera", display, "no Camera: pbrt's default perspective camera "
+                                           "(fov 90, at the origin looking along +z) is used")
+            self.camera = (np.eye(4), 90.0, display)
+        if self.resolution is None:
+            self.resolution = (1280, 720) if self.v4 else (640, 480)
+        if self.reoriented[0]:
+            self.warn("reoriented", self.reoriented[2],
+                      f"{self.reoriented[0]} face(s) in {self.reoriented[1]} mesh(es) (the "
+                      f"first here) have a "
+                      f"winding that disagrees with their vertex normals N: reversed to follow "
+                      f"N, as pbrt orients the geometric normal by the shading normal")
+        to_world, fov, _ = self.camera
+        return self.builder.build(name=scene_name(self.path), camera=Camera(to_world, fov),
+                                  resolution=self.resolution, spp=self.spp,
+                                  max_depth=self.max_depth, source=display,
+                                  warnings=self.diag.lines())
+
+
+def _show(t: Token) -> str:
+    if t.kind == "str":
+        return f'string "{t.value}"'
+    if t.kind == "num":
+        return f"number {t.value:g}"
+    return repr(t.value)
+
+
+def load_pbrt(path, skip_missing: bool = False, substitute_unsupported: bool = False):
+    """Load a pbrt-v3/v4 scene file into a :class:`~clcache.scene.model.Scene`."""
+    return PbrtLoader(Path(path), skip_missing, substitute_unsupported).load()
+
+
+__all__ = ["load_pbrt", "tokenize", "Token", "roughness_to_alpha_v3", "roughness_to_alpha_v4"]
