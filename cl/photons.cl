@@ -10,7 +10,7 @@
  * CACHE_STORE_FIRST (cache mode "full") also stores the first hit from the light. */
 #include "traverse.h"
 #include "rng.h"
-#include "bsdf.h"
+#include "surface.h"
 #include "lights.h"
 #include "hashgrid.h"
 
@@ -19,7 +19,11 @@
 __kernel void trace_photons(int n, int depth, ulong seed, float scene_eps,
                             __global const float4 *nodes,
                             __global const float4 *tris, __global const int2 *tri_info,
-                            __global const float4 *materials, __global const float4 *emitters,
+                            __global const float4 *tri_uv, __global const float4 *tri_n,
+                            __global const float4 *materials,
+                            __global const float4 *tex_records,
+                            __global const tex_texel_t *texels,
+                            __global const float4 *emitters,
                             __global const int *light_slots, __global const float *light_cdf,
                             int num_lights, __global float4 *ph_pos, __global float4 *ph_flux,
                             __global uint *ph_key, __global uint *stored)
@@ -41,6 +45,7 @@ __kernel void trace_photons(int n, int depth, ulong seed, float scene_eps,
     float3 d = sample_cosine_hemisphere(nl, rng_float2(&st), &pdf_dir);
     float3 flux = ls.le * (PI_F * sides / ls.pdf_area);
     float3 o = offset_ray_origin(ls.p, nl, scene_eps);
+    SceneData sd = {tris, tri_info, tri_uv, tri_n, materials, tex_records, texels};
     for (int k = 0; k < depth; ++k) {
         Ray r = make_ray(o, d);
         Hit h;
@@ -48,23 +53,24 @@ __kernel void trace_photons(int n, int depth, ulong seed, float scene_eps,
         h.slot = -1;
         if (!trace_closest(nodes, tris, &r, &h))
             return;
-        float3 v0 = tris[3 * h.slot].xyz, v1 = tris[3 * h.slot + 1].xyz,
-               v2 = tris[3 * h.slot + 2].xyz;
-        float3 p = (1.0f - h.bary.x - h.bary.y) * v0 + h.bary.x * v1 + h.bary.y * v2;
-        float3 ng = cross3(v1 - v0, v2 - v0);
-        float len = length3(ng);
-        if (!(len > 0.0f))
+        Surface sf;
+        if (!surface_at(&sd, h.slot, h.bary, &sf))
             return;
-        ng /= len;
+        float3 p = sf.p, ng = sf.ng;
         float3 wo = -d;
-        float3 ns = dot3(ng, wo) < 0.0f ? -ng : ng;
-        float4 m = materials[tri_info[h.slot].x];
-        int kind = (int)m.w;
+        float3 ns = dot3(ng, wo) < 0.0f ? -ng : ng; /* geometric, towards the arriving photon */
+        Material m = sf.m;
+        float3 wo_l = frame_to_local(sf.frame, wo);
+        int kind = m.kind;
 #if CACHE_STORE_FIRST
         bool store = bsdf_is_diffuse(kind);
 #else
         bool store = bsdf_is_diffuse(kind) && k > 0;
 #endif
+        /* a one-sided material lit from behind reflects nothing: no photon (bsdf_sample
+         * below then fails and ends the path) */
+        if ((m.flags & MAT_FLAG_TWOSIDED) == 0 && wo_l.z <= 0.0f && kind != MAT_KIND_DIELECTRIC)
+            store = false;
         if (store) {
             int s = i * depth + k;
             ph_pos[s] = (float4)(p, as_float(oct_encode(ns)));
@@ -73,8 +79,13 @@ __kernel void trace_photons(int n, int depth, ulong seed, float scene_eps,
             atomic_inc(stored);
         }
         float pdf;
-        float3 wi;
-        float3 wgt = bsdf_sample(kind, m, ns, wo, rng_float2(&st), &wi, &pdf);
+        int flags;
+        float3 wi_l;
+        float3 u3 = (float3)(rng_float2(&st), rng_float(&st));
+        float3 wgt = bsdf_sample(m, wo_l, u3, &wi_l, &pdf, &flags, BSDF_IMPORTANCE);
+        if (!flags)
+            return;
+        float3 wi = frame_to_world(sf.frame, wi_l);
         float q = mn(0.95f, max3(wgt));
         if (!(rng_float(&st) < q))
             return;

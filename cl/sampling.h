@@ -84,4 +84,119 @@ ALWAYS_INLINE float power_heuristic(float a, float b)
     return 1.0f / (1.0f + r * r);
 }
 
+
+/* Cosine-weighted direction about +z of a local shading frame; pdf = cos / pi. */
+ALWAYS_INLINE float3 sample_cosine_local(float2 u, float *pdf)
+{
+    float2 d = sample_disk_concentric(u);
+    float z = SQRT(mx(0.0f, 1.0f - d.x * d.x - d.y * d.y));
+    *pdf = z * INV_PI_F;
+    return (float3)(d.x, d.y, z);
+}
+
+/* (cos, sin) of 2 pi u for u in [0, 1] (any real u works): the nearest quarter turn k is
+ * taken out, the rest (|t| <= pi/4) goes to cos_sin_quarter, and the result is rotated
+ * back by k * 90 degrees. Inline, where PoCL's cos/sin are library calls. */
+ALWAYS_INLINE float2 cos_sin_2pi(float u)
+{
+    float q = FLOOR(4.0f * u + 0.5f);
+    float2 cs = cos_sin_quarter((2.0f * PI_F) * (u - 0.25f * q));
+    int k = (int)q & 3;
+    if (k == 1)
+        return (float2)(-cs.y, cs.x);
+    if (k == 2)
+        return (float2)(-cs.x, -cs.y);
+    if (k == 3)
+        return (float2)(cs.y, -cs.x);
+    return cs;
+}
+
+/* -- microfacet distributions (local frame, z = macro normal) -----------------------------
+ * Anisotropic Trowbridge-Reitz/GGX and Beckmann with roughness alpha_x, alpha_y along x, y
+ * (pbrt-v3 sec. 8.4; Heitz 2014 "Understanding the masking-shadowing function"). Compiled
+ * for the materials that use them: conductor and substrate (clcache/materials.py). */
+#if MAT_CONDUCTOR || MAT_SUBSTRATE
+
+/* m.x^2/ax^2 + m.y^2/ay^2: the slope term, over cos^2 theta_m, of both distributions */
+ALWAYS_INLINE float mf_slope2(float3 m, float ax, float ay)
+{
+    float x = m.x / ax, y = m.y / ay;
+    return x * x + y * y;
+}
+
+/* Distribution of normals D(m), m a unit vector (0 below the macro surface). */
+ALWAYS_INLINE float mf_d(float3 m, float ax, float ay, bool beckmann)
+{
+    if (m.z <= 0.0f)
+        return 0.0f;
+    float z2 = m.z * m.z;
+    float s = mf_slope2(m, ax, ay);
+    if (beckmann)
+        return exp(-s / z2) / (PI_F * ax * ay * z2 * z2);
+    float k = s + z2; /* cos^4 (1 + tan^2 (cos^2 phi / ax^2 + sin^2 phi / ay^2))^2 */
+    return 1.0f / (PI_F * ax * ay * k * k);
+}
+
+/* Smith's Lambda(w): G1(w) = 1 / (1 + Lambda(w)). Beckmann uses the rational fit of Walter
+ * et al. 2007 (as pbrt-v3 and Mitsuba 3 do). */
+ALWAYS_INLINE float mf_lambda(float3 w, float ax, float ay, bool beckmann)
+{
+    float z2 = w.z * w.z;
+    float t2 = (ax * ax * w.x * w.x + ay * ay * w.y * w.y); /* alpha^2 tan^2 theta * z2 */
+    if (!(z2 > 0.0f))
+        return INFINITY;
+    if (beckmann) {
+        if (!(t2 > 0.0f))
+            return 0.0f;
+        float a = SQRT(z2 / t2); /* 1 / (alpha tan theta) */
+        if (a >= 1.6f)
+            return 0.0f;
+        return (1.0f - 1.259f * a + 0.396f * a * a) / (3.535f * a + 2.181f * a * a);
+    }
+    return 0.5f * (SQRT(1.0f + t2 / z2) - 1.0f);
+}
+
+/* GGX visible normals for wo (wo.z > 0): Dupuy & Benyoub 2023 (spherical caps), the same
+ * density as Heitz 2018. pdf(m) = G1(wo) max(0, wo.m) D(m) / wo.z: see pdf_ggx_visible. */
+ALWAYS_INLINE float3 sample_ggx_visible(float3 wo, float ax, float ay, float2 u)
+{
+    float3 vh = unit3((float3)(ax * wo.x, ay * wo.y, wo.z));
+    float2 cs = cos_sin_2pi(u.x);
+    float z = FMA(1.0f - u.y, 1.0f + vh.z, -vh.z);
+    float sin_t = SQRT(mx(0.0f, 1.0f - z * z));
+    float3 h = (float3)(sin_t * cs.x, sin_t * cs.y, z) + vh;
+    return unit3((float3)(ax * h.x, ay * h.y, mx(0.0f, h.z)));
+}
+
+ALWAYS_INLINE float pdf_ggx_visible(float3 wo, float3 m, float ax, float ay)
+{
+    float c = dot3(wo, m);
+    if (!(c > 0.0f) || !(wo.z > 0.0f))
+        return 0.0f;
+    return mf_d(m, ax, ay, false) * c / ((1.0f + mf_lambda(wo, ax, ay, false)) * wo.z);
+}
+
+/* Beckmann normals with density D(m) cos theta_m (pbrt-v3's sampleVisibleArea = false):
+ * azimuth tan phi = (ay/ax) tan(2 pi u.y) with its quadrant kept, then
+ * tan^2 theta = -log(1 - u.x) / (cos^2 phi / ax^2 + sin^2 phi / ay^2). */
+ALWAYS_INLINE float3 sample_beckmann_normal(float ax, float ay, float2 u)
+{
+    float2 cs = cos_sin_2pi(u.y);
+    float2 d = (float2)(ax * cs.x, ay * cs.y);
+    float dl = SQRT(d.x * d.x + d.y * d.y);
+    d *= 1.0f / dl;
+    float k = d.x * d.x / (ax * ax) + d.y * d.y / (ay * ay);
+    float tan2 = -log(1.0f - u.x) / k;
+    float c = 1.0f / SQRT(1.0f + tan2);
+    float s = SQRT(mx(0.0f, 1.0f - c * c));
+    return (float3)(s * d.x, s * d.y, c);
+}
+
+ALWAYS_INLINE float pdf_beckmann_normal(float3 m, float ax, float ay)
+{
+    return mf_d(m, ax, ay, true) * m.z;
+}
+
+#endif /* MAT_CONDUCTOR || MAT_SUBSTRATE */
+
 #endif

@@ -15,7 +15,7 @@
  * outgoing radiance (plus NEE in CACHE_INDIRECT mode); non-diffuse hits scatter on. */
 #include "traverse.h"
 #include "rng.h"
-#include "bsdf.h"
+#include "surface.h"
 #include "lights.h"
 #if CACHE
 #include "cache.h"
@@ -77,13 +77,18 @@ __kernel void extend(__global const int *queue, int n, __global const float4 *ra
     hit[pid] = (float4)(h.t, h.bary.x, h.bary.y, as_float(h.slot));
 }
 
-__kernel void shade(__global const int *queue, int n, int depth, int max_depth, float scene_eps,
+/* One path's vertex: emission, NEE, cache, BSDF sample, roulette. Writes the path's own
+ * slots (L, rng, ray, beta, and its shadow ray at index pid); returns bit 1 if the path
+ * continues and bit 2 if it cast a shadow ray (the kernel below queues it). */
+ALWAYS_INLINE int shade_path(int pid, int depth, int max_depth, float scene_eps,
                     __global const float4 *tris, __global const int2 *tri_info,
-                    __global const float4 *materials, __global const float4 *emitters,
+                    __global const float4 *tri_uv, __global const float4 *tri_n,
+                    __global const float4 *materials, __global const float4 *tex_records,
+                    __global const tex_texel_t *texels, __global const float4 *emitters,
                     __global const int *light_slots, __global const float *light_cdf,
                     int num_lights, __global const float4 *hit, __global float4 *ray_o,
                     __global float4 *ray_d, __global float4 *beta, __global float4 *L,
-                    __global ulong *rng, __global int *next_queue, __global int *counters,
+                    __global ulong *rng, __global int *counters,
                     __global float4 *shadow_o, __global float4 *shadow_d,
                     __global float4 *shadow_c
 #if CACHE
@@ -93,35 +98,29 @@ __kernel void shade(__global const int *queue, int n, int depth, int max_depth, 
 #endif
                     )
 {
-    int i = get_global_id(0);
-    if (i >= n)
-        return;
-    int pid = queue[i];
     float4 h = hit[pid];
     int slot = as_int(h.w);
+    int out = 0;
     if (slot < 0)
-        return; /* escaped: the scenes have no environment light */
-    float3 d = ray_d[pid].xyz;
-    float3 wo = -d;
+        return 0; /* escaped: the scenes have no environment light */
+    SceneData sd = {tris, tri_info, tri_uv, tri_n, materials, tex_records, texels};
+    Surface sf;
+    if (!surface_at(&sd, slot, h.yz, &sf))
+        return 0; /* degenerate triangle: the watertight test cannot hit it, but be safe */
+    float3 wo = -ray_d[pid].xyz;
     float4 b4 = beta[pid];
     float3 b = b4.xyz;
-    float3 v0 = tris[3 * slot].xyz, v1 = tris[3 * slot + 1].xyz, v2 = tris[3 * slot + 2].xyz;
-    float3 p = (1.0f - h.y - h.z) * v0 + h.y * v1 + h.z * v2;
-    float3 ng = cross3(v1 - v0, v2 - v0);
-    float nlen = length3(ng);
-    if (!(nlen > 0.0f))
-        return; /* degenerate triangle: the watertight test cannot hit it, but be safe */
-    ng /= nlen;
-    int2 info = tri_info[slot];
+    float3 p = sf.p, ng = sf.ng;
+    int emitter = tri_info[slot].y;
     float4 acc = L[pid];
 
-    if (info.y >= 0) {
-        float3 le = emitted(emitters, info.y, ng, wo);
+    if (emitter >= 0) {
+        float3 le = emitted(emitters, emitter, ng, wo);
         float w = 1.0f;
         if (b4.w > 0.0f) {
             float cos_l = absf(dot3(ng, wo));
             /* edge-on (cos 0): the light could not have sampled this point, weight 1 */
-            float pdf_light = cos_l > 0.0f ? emitters[2 * info.y + 1].x * h.x * h.x / cos_l
+            float pdf_light = cos_l > 0.0f ? emitters[2 * emitter + 1].x * h.x * h.x / cos_l
                                            : 0.0f;
             w = power_heuristic(b4.w, pdf_light);
         }
@@ -129,19 +128,19 @@ __kernel void shade(__global const int *queue, int n, int depth, int max_depth, 
     }
     if (depth >= max_depth) {
         L[pid] = acc;
-        return;
+        return 0;
     }
     ulong st = rng[pid];
-    float3 ns = dot3(ng, wo) < 0.0f ? -ng : ng;
-    float4 m = materials[info.x];
-    int kind = (int)m.w;
+    Material m = sf.m;
+    float3 wo_l = frame_to_local(sf.frame, wo);
 
 #if CACHE
-    bool at_cache = depth >= cutoff && bsdf_is_diffuse(kind);
+    bool at_cache = depth >= cutoff && bsdf_is_diffuse(m.kind);
     bool nee = !at_cache || CACHE_INDIRECT;
 #else
     bool at_cache = false, nee = true;
 #endif
+    nee = nee && !bsdf_is_delta(m);
 
     /* next-event estimation */
     float ul = rng_float(&st);
@@ -151,47 +150,57 @@ __kernel void shade(__global const int *queue, int n, int depth, int max_depth, 
         sample_light(tris, tri_info, emitters, light_slots, light_cdf, num_lights, ul, ut, &ls)) {
         float3 to = ls.p - p;
         float d2 = dot3(to, to);
-        float3 wi = to * (1.0f / SQRT(d2));
+        float3 wi = to * (1.0f / SQRT(d2 > 0.0f ? d2 : 1.0f));
         float cos_l = -dot3(ls.n, wi);
         bool lit = d2 > 0.0f && (cos_l > 0.0f || ls.twosided);
         cos_l = absf(cos_l);
         float pdf_b;
-        float3 f = bsdf_eval(kind, m, ns, wo, wi, &pdf_b);
+        float3 wi_l = frame_to_local(sf.frame, wi);
+        float3 f = bsdf_eval(m, wo_l, wi_l, &pdf_b);
         float pdf_l = ls.pdf_area * d2 / (cos_l > 0.0f ? cos_l : 1.0f);
         if (lit && cos_l > 0.0f && pdf_b > 0.0f && pdf_l > 0.0f) {
             /* no BSDF-sampled continuation at a cache vertex: NEE takes all the weight */
             float w = at_cache ? 1.0f : power_heuristic(pdf_l, pdf_b);
-            float3 c = b * f * ls.le * (dot3(ns, wi) * w / pdf_l);
+            float3 c = b * f * ls.le * (absf(wi_l.z) * w / pdf_l);
             CHECK_FINITE(c)
             if (max3(c) > 0.0f) {
-                float3 o = offset_ray_origin(p, ns, scene_eps);
+                float3 o = offset_ray_origin(p, dot3(ng, wi) < 0.0f ? -ng : ng, scene_eps);
                 float3 tgt = offset_ray_origin(ls.p, dot3(ls.n, wi) > 0.0f ? -ls.n : ls.n,
                                                scene_eps);
-                int k = atomic_inc(&counters[1]);
-                shadow_o[k] = (float4)(o, 1.0f - SHADOW_EPSILON);
-                shadow_d[k] = (float4)(tgt - o, as_float(pid));
-                shadow_c[k] = (float4)(c, 0.0f);
+                shadow_o[pid] = (float4)(o, 1.0f - SHADOW_EPSILON);
+                shadow_d[pid] = (float4)(tgt - o, 0.0f);
+                shadow_c[pid] = (float4)(c, 0.0f);
+                out |= 2;
             }
         }
     }
 
 #if CACHE
     if (at_cache) {
-        Cache c = {cache_start, cache_count, cache_pos, cache_flux, cache_params, cache_buckets};
-        acc.xyz += b * cache_radiance(&c, p, ns, m.xyz);
+        /* the cache's plane test works on geometric normals turned to the viewer; a
+         * one-sided material seen from behind reflects nothing */
+        bool back = (m.flags & MAT_FLAG_TWOSIDED) == 0 && wo_l.z <= 0.0f;
+        if (!back) {
+            Cache c = {cache_start, cache_count, cache_pos, cache_flux, cache_params,
+                       cache_buckets};
+            float3 nv = dot3(ng, wo) < 0.0f ? -ng : ng;
+            acc.xyz += b * cache_radiance(&c, p, nv, bsdf_diffuse_reflectance(m));
+        }
         L[pid] = acc;
-        return;
+        return out;
     }
 #endif
 
     /* BSDF sampling and Russian roulette */
-    float2 ub = rng_float2(&st);
+    float3 ub = (float3)(rng_float2(&st), rng_float(&st));
     float ur = rng_float(&st);
-    float3 wi;
+    float3 wi_l;
     float pdf;
-    float3 wgt = bsdf_sample(kind, m, ns, wo, ub, &wi, &pdf);
+    int flags;
+    float3 wgt = bsdf_sample(m, wo_l, ub, &wi_l, &pdf, &flags, BSDF_RADIANCE);
+    float3 wi = frame_to_world(sf.frame, wi_l);
     b *= wgt;
-    float bmax = max3(b);
+    float bmax = flags ? max3(b) : 0.0f;
     if (depth + 1 >= RR_START_DEPTH) {
         float q = mn(1.0f, bmax);
         if (ur >= q)
@@ -204,26 +213,77 @@ __kernel void shade(__global const int *queue, int n, int depth, int max_depth, 
     L[pid] = acc;
     rng[pid] = st;
     if (!(bmax > 0.0f))
-        return;
+        return out;
     float3 side = dot3(ng, wi) < 0.0f ? -ng : ng;
-    int k = atomic_inc(&counters[0]);
-    next_queue[k] = pid;
     ray_o[pid] = (float4)(offset_ray_origin(p, side, scene_eps), 0.0f);
     ray_d[pid] = (float4)(wi, 0.0f);
     beta[pid] = (float4)(b, pdf);
+    return out | 1;
 }
 
-__kernel void shadow(int n, __global const float4 *shadow_o, __global const float4 *shadow_d,
+/* The shade stage: shade_path for every queued path, then both queues filled with one
+ * global atomic per work-group (a contended global atomic per path cost ~70 ns on PoCL,
+ * most of the stage). The barriers need every work-item, so none returns early here. */
+__kernel void shade(__global const int *queue, int n, int depth, int max_depth, float scene_eps,
+                    __global const float4 *tris, __global const int2 *tri_info,
+                    __global const float4 *tri_uv, __global const float4 *tri_n,
+                    __global const float4 *materials, __global const float4 *tex_records,
+                    __global const tex_texel_t *texels, __global const float4 *emitters,
+                    __global const int *light_slots, __global const float *light_cdf,
+                    int num_lights, __global const float4 *hit, __global float4 *ray_o,
+                    __global float4 *ray_d, __global float4 *beta, __global float4 *L,
+                    __global ulong *rng, __global int *next_queue, __global int *counters,
+                    __global float4 *shadow_o, __global float4 *shadow_d,
+                    __global float4 *shadow_c, __global int *shadow_queue
+#if CACHE
+                    , int cutoff, __global const uint *cache_start,
+                    __global const uint *cache_count, __global const float4 *cache_pos,
+                    __global const float4 *cache_flux, float4 cache_params, uint cache_buckets
+#endif
+                    )
+{
+    __local int wg_count[2], wg_base[2];
+    int i = get_global_id(0);
+    int pid = i < n ? queue[i] : -1;
+    int out = pid < 0 ? 0 : shade_path(pid, depth, max_depth, scene_eps, tris, tri_info, tri_uv,
+                                       tri_n, materials, tex_records, texels, emitters,
+                                       light_slots, light_cdf, num_lights, hit, ray_o, ray_d,
+                                       beta, L, rng, counters, shadow_o, shadow_d, shadow_c
+#if CACHE
+                                       , cutoff, cache_start, cache_count, cache_pos,
+                                       cache_flux, cache_params, cache_buckets
+#endif
+                                       );
+    if (get_local_id(0) == 0)
+        wg_count[0] = wg_count[1] = 0;
+    barrier(CLK_LOCAL_MEM_FENCE);
+    int k0 = (out & 1) ? atomic_inc(&wg_count[0]) : 0;
+    int k1 = (out & 2) ? atomic_inc(&wg_count[1]) : 0;
+    barrier(CLK_LOCAL_MEM_FENCE);
+    if (get_local_id(0) == 0) {
+        wg_base[0] = atomic_add(&counters[0], wg_count[0]);
+        wg_base[1] = atomic_add(&counters[1], wg_count[1]);
+    }
+    barrier(CLK_LOCAL_MEM_FENCE);
+    if (out & 1)
+        next_queue[wg_base[0] + k0] = pid;
+    if (out & 2)
+        shadow_queue[wg_base[1] + k1] = pid;
+}
+
+__kernel void shadow(__global const int *shadow_queue, int n,
+                     __global const float4 *shadow_o, __global const float4 *shadow_d,
                      __global const float4 *shadow_c, __global const float4 *nodes,
                      __global const float4 *tris, __global float4 *L)
 {
     int i = get_global_id(0);
     if (i >= n)
         return;
-    float4 o = shadow_o[i], d = shadow_d[i];
-    Ray r = make_ray(o.xyz, d.xyz);
+    int pid = shadow_queue[i];
+    float4 o = shadow_o[pid];
+    Ray r = make_ray(o.xyz, shadow_d[pid].xyz);
     if (!trace_any(nodes, tris, &r, o.w))
-        L[as_int(d.w)] += shadow_c[i];
+        L[pid] += shadow_c[pid];
 }
 
 /* Per pixel of the wave: Kahan-compensated sum of its ns samples, in sample order. The

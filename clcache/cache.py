@@ -145,7 +145,8 @@ class PhotonCache:
             lt = renderer.lights
             d.run(k_trace, n, np.int32(n),
                   np.int32(depth), np.uint64(seed), renderer.scene_eps, renderer.accel.nodes,
-                  renderer.accel.tris, renderer.tri_info, renderer.materials, renderer.emitters,
+                  renderer.accel.tris, renderer.tri_info, *renderer.scene_args(),
+                  renderer.emitters,
                   renderer.light_slots, renderer.light_cdf, np.int32(lt.count), pos, flux,
                   keys.data, stored.data)
         self.photons_stored = int(stored.get()[0]) if n else 0

@@ -21,6 +21,7 @@ from .device import Device, get_device
 from .film import Film
 from .lights import build_light_table
 from .materials import material_defines, pack_materials
+from .textures import pack_textures
 from .scene.model import Scene
 
 DEFAULT_MAX_PATHS = 1 << 20
@@ -76,6 +77,9 @@ class Renderer:
         info = np.stack([scene.face_material[order], scene.face_emitter[order]], axis=1)
         self.tri_info = d.to_device(info.astype(np.int32))
         self.materials = d.to_device(pack_materials(scene))
+        records, texels, tex_defines = pack_textures(scene)
+        self.tex_records, self.texels = d.to_device(records), d.to_device(texels)
+        attr_defines = self._upload_vertex_attributes(order, bool(tex_defines))
         self.lights = build_light_table(scene, order, self.accel.tris_host[:, :, :3])
         self.emitters = d.to_device(self.lights.emitters)
         self.light_slots = d.to_device(self.lights.slots)
@@ -83,8 +87,8 @@ class Renderer:
         if self.lights.count == 0:
             scene.warnings.append("the scene has no emitter with positive power: "
                                   "the image will be black")
-        self.defines = {**self.accel.defines, **material_defines(scene),
-                        "DEBUG_NAN": int(debug_nan)}
+        self.defines = {**self.accel.defines, **material_defines(scene), **tex_defines,
+                        **attr_defines, "DEBUG_NAN": int(debug_nan)}
         self.nan_report: str | None = None  # debug_nan: first non-finite path found
         extent = scene.extent()
         self.scene_eps = np.float32(max(extent, 1e-30) * 2.0 ** -16)
@@ -94,10 +98,36 @@ class Renderer:
             self._k(k)
         self.timings["build_kernels"] = time.perf_counter() - t0
 
+    def _upload_vertex_attributes(self, order: np.ndarray, textured: bool) -> dict:
+        """Per-slot uv (only if textures or anisotropic lobes need it) and shading normals
+        (only if the scene has any), as cl/surface.h reads them; a 16-byte dummy otherwise."""
+        sc, d = self.scene, self.device
+        f = sc.faces[order]
+        aniso = any(m.kind in ("conductor", "substrate") and
+                    m.params.get("uroughness") != m.params.get("vroughness")
+                    for m in sc.materials)
+        has_uv = sc.uv is not None and (textured or aniso)
+        has_n = sc.normals is not None and bool(np.any(sc.normals))
+        uv = np.zeros((len(f), 2, 4), np.float32)
+        if has_uv:
+            t = sc.uv[f]                                   # (F, 3, 2)
+            uv[:, 0, :2], uv[:, 0, 2:], uv[:, 1, :2] = t[:, 0], t[:, 1], t[:, 2]
+        nrm = np.zeros((len(f), 3, 4), np.float32)
+        if has_n:
+            nrm[:, :, :3] = sc.normals[f]
+        self.tri_uv = d.to_device(uv.reshape(-1, 4) if has_uv else np.zeros((1, 4), np.float32))
+        self.tri_n = d.to_device(nrm.reshape(-1, 4) if has_n else np.zeros((1, 4), np.float32))
+        return {"HAS_UV": int(has_uv), "HAS_NORMALS": int(has_n)}
+
+    def scene_args(self) -> list:
+        """The kernels' scene arguments after tris/tri_info, in cl/surface.h's SceneData order."""
+        return [self.tri_uv, self.tri_n, self.materials, self.tex_records, self.texels]
+
     @property
     def features(self) -> list[str]:
         """Scene features compiled into the kernels (material kinds)."""
-        return sorted(k for k, v in self.defines.items() if k.startswith("MAT_") and v)
+        return sorted(k for k, v in self.defines.items()
+                      if k.startswith(("MAT_", "TEX_", "HAS_")) and v)
 
     def _k(self, name: str, cache=None) -> cl.Kernel:
         defines = {**self.defines, **cache.settings.defines()} if cache else self.defines
@@ -116,6 +146,7 @@ class Renderer:
         self.ray_o, self.ray_d, self.beta, self.L, self.hit = (e(16 * n) for _ in range(5))
         self.rng = e(8 * n)
         self.queues = [e(4 * n), e(4 * n)]
+        self.shadow_queue = e(4 * n)
         self.shadow_o, self.shadow_d, self.shadow_c = (e(16 * n) for _ in range(3))
         self.wave_out = e(32 * n)
         self.counters = e(12)
@@ -177,17 +208,18 @@ class Renderer:
                 cl.enqueue_copy(q, self.counters, zero)
                 d.run(k_sh, active, qin, np.int32(active), np.int32(depth),
                       np.int32(s.max_depth), self.scene_eps, self.accel.tris, self.tri_info,
-                      self.materials, self.emitters, self.light_slots, self.light_cdf,
+                      *self.scene_args(), self.emitters, self.light_slots, self.light_cdf,
                       np.int32(self.lights.count), self.hit, self.ray_o, self.ray_d, self.beta,
                       self.L, self.rng, qout, self.counters, self.shadow_o, self.shadow_d,
-                      self.shadow_c, *cache_args)
+                      self.shadow_c, self.shadow_queue, *cache_args)
                 cl.enqueue_copy(q, counts, self.counters)
                 active, nshadow = int(counts[0]), int(counts[1])
                 if counts[2] != zero[2] and self.nan_report is None:
                     pix, smp = p0 + int(counts[2]) % nw, s0 + int(counts[2]) // nw
                     self.nan_report = (f"non-finite path throughput or radiance at pixel "
                                        f"({pix % w}, {pix // w}), sample {smp}, bounce {depth}")
-                d.run(k_shadow, nshadow, np.int32(nshadow), self.shadow_o, self.shadow_d,
+                d.run(k_shadow, nshadow, self.shadow_queue, np.int32(nshadow), self.shadow_o,
+                      self.shadow_d,
                       self.shadow_c, self.accel.nodes, self.accel.tris, self.L)
                 cur = 1 - cur
             d.run(k_acc, nw, np.int32(nw), np.int32(ns), self.L, self.wave_out)

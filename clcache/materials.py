@@ -1,13 +1,53 @@
-"""Material packing for the device and the -D flags that compile in only the kinds a scene uses.
+"""Material records for the device and the -D flags that compile in only the kinds a scene uses.
 
-Kind ids must match the MAT_KIND_* constants of ``cl/bsdf.h``."""
+Layout (the one description; ``cl/bsdf.h`` repeats the offsets as ``MAT_*`` macros and
+``tests/test_bsdf.py`` checks that they agree): ``MAT_STRIDE`` = 4 float4 (64 bytes) per
+material, material ``i`` at rows ``4 i .. 4 i + 3`` of a float32 ``(4 N, 4)`` array:
+
+====  =======================================  ==============================================
+slot  lanes                                    meaning per kind
+====  =======================================  ==============================================
+0     (kind, flags, alpha_u, alpha_v)          kind: ``KIND_IDS``; flags: ``FLAG_*``; alphas:
+                                               conductor, substrate (microfacet roughness)
+1     A = (r, g, b, texture index or -1)       diffuse/mirror: reflectance; conductor:
+                                               reflectance multiplier (Mitsuba's
+                                               specular_reflectance); substrate/uber: Kd
+2     B = (r, g, b, texture index or -1)       dielectric: (eta, -, -); conductor: eta;
+                                               substrate: Ks; uber: opacity
+3     C = (r, g, b, 0)                         conductor: k
+====  =======================================  ==============================================
+
+Integers (kind, flags, texture indices) are stored as float values (exact below 2**24). A slot
+that is a texture holds rgb = 1 and the index into ``clcache.textures``' records; the device
+multiplies the rgb by the texture's value at the hit (``material_load`` in ``cl/bsdf.h``).
+Constant textures are folded into the rgb here and never reach the device.
+"""
 from __future__ import annotations
 
 import numpy as np
 
-from .scene.model import Scene
+from .scene.model import Material, Scene, Texture
+from .textures import texture_indices, texture_key
 
-KIND_IDS = {"diffuse": 0}
+KIND_IDS = {"diffuse": 0, "dielectric": 1, "mirror": 2, "conductor": 3, "substrate": 4,
+            "uber": 5}
+
+MAT_STRIDE = 4
+SLOT_HEADER, SLOT_A, SLOT_B, SLOT_C = 0, 1, 2, 3
+
+FLAG_TWOSIDED = 1
+FLAG_BECKMANN = 2
+FLAG_SMOOTH = 4
+
+#: below this max(alpha_u, alpha_v) a conductor is a delta reflection (pbrt-v4's
+#: EffectivelySmooth)
+SMOOTH_ALPHA = 1e-3
+#: substrate roughness floor: FresnelBlend has no delta limit
+MIN_SUBSTRATE_ALPHA = 1e-3
+
+# Copper, as in the loaders' tables (scene/pbrt.py METALS): pbrt's conductor default.
+CU_ETA = (0.200438, 0.924033, 1.10221)
+CU_K = (3.91295, 2.45285, 2.14219)
 
 
 def material_defines(scene: Scene) -> dict[str, int]:
@@ -20,10 +60,88 @@ def material_defines(scene: Scene) -> dict[str, int]:
     return {f"MAT_{k.upper()}": 1 for k in kinds}
 
 
+def _rgb(v) -> tuple[float, float, float]:
+    if isinstance(v, (int, float)):
+        return (float(v),) * 3
+    t = tuple(float(x) for x in v)
+    if len(t) != 3:
+        raise ValueError(f"expected an RGB triple, got {v!r}")
+    return t
+
+
+def _slot(value, tex_ids: dict, where: str) -> tuple[float, float, float, float]:
+    """(r, g, b, texture index or -1) for an RGB tuple, a float or a Texture."""
+    if isinstance(value, Texture):
+        if value.kind == "constant":
+            return (*(c * value.scale for c in _rgb(value.value)), -1.0)
+        idx = tex_ids.get(texture_key(value))
+        if idx is None:  # a material no face uses: its textures are not loaded
+            return (1.0, 1.0, 1.0, -1.0)
+        return (1.0, 1.0, 1.0, float(idx))
+    try:
+        return (*_rgb(value), -1.0)
+    except (TypeError, ValueError):
+        raise ValueError(f"{where}: expected an RGB value or a texture, got {value!r}") \
+            from None
+
+
+def _distribution_flag(p: dict, where: str) -> int:
+    dist = str(p.get("distribution", "ggx")).lower()
+    if dist in ("ggx", "trowbridgereitz", "tr"):
+        return 0
+    if dist == "beckmann":
+        return FLAG_BECKMANN
+    raise ValueError(f"{where}: unsupported microfacet distribution {dist!r} "
+                     f"(ggx or beckmann)")
+
+
+def material_record(m: Material, tex_ids: dict | None = None) -> np.ndarray:
+    """The ``(MAT_STRIDE, 4)`` float32 record of one material (layout in the module doc)."""
+    tex_ids = tex_ids or {}
+    rec = np.zeros((MAT_STRIDE, 4), np.float32)
+    rec[SLOT_A, 3] = rec[SLOT_B, 3] = -1.0
+    p = m.params
+    where = f"material {m.name!r} ({m.kind})"
+    kind = KIND_IDS.get(m.kind, -1)
+    flags = FLAG_TWOSIDED if m.twosided else 0
+    au = av = 0.0
+    if m.kind in ("diffuse", "mirror"):
+        rec[SLOT_A] = _slot(p.get("reflectance", m.reflectance), tex_ids, where)
+    elif m.kind == "dielectric":
+        eta = float(p.get("eta", 1.5))
+        if not eta > 0:
+            raise ValueError(f"{where}: eta must be positive, got {eta}")
+        rec[SLOT_B, :3] = (eta, eta, eta)
+        flags |= FLAG_TWOSIDED  # a dielectric has two sides by nature (Mitsuba too)
+    elif m.kind == "conductor":
+        rec[SLOT_A] = _slot(p.get("reflectance", (1.0, 1.0, 1.0)), tex_ids, where)
+        rec[SLOT_B, :3] = _rgb(p.get("eta", CU_ETA))
+        rec[SLOT_C, :3] = _rgb(p.get("k", CU_K))
+        au = float(p.get("uroughness", 0.0))
+        av = float(p.get("vroughness", au))
+        flags |= _distribution_flag(p, where)
+        if max(au, av) < SMOOTH_ALPHA:
+            flags |= FLAG_SMOOTH
+        else:
+            au, av = max(au, SMOOTH_ALPHA), max(av, SMOOTH_ALPHA)
+    elif m.kind == "substrate":
+        rec[SLOT_A] = _slot(p.get("Kd", (0.5, 0.5, 0.5)), tex_ids, where)
+        rec[SLOT_B] = _slot(p.get("Ks", (0.5, 0.5, 0.5)), tex_ids, where)
+        au = max(float(p.get("uroughness", 0.1)), MIN_SUBSTRATE_ALPHA)
+        av = max(float(p.get("vroughness", au)), MIN_SUBSTRATE_ALPHA)
+        flags |= _distribution_flag(p, where)
+    elif m.kind == "uber":
+        rec[SLOT_A] = _slot(p.get("Kd", (0.25, 0.25, 0.25)), tex_ids, where)
+        rec[SLOT_B] = _slot(p.get("opacity", (1.0, 1.0, 1.0)), tex_ids, where)
+    rec[SLOT_HEADER] = (kind, flags, au, av)
+    return rec
+
+
 def pack_materials(scene: Scene) -> np.ndarray:
-    """One float4 per material: (reflectance rgb, kind id)."""
-    out = np.zeros((max(len(scene.materials), 1), 4), np.float32)
-    for i, m in enumerate(scene.materials):
-        out[i, :3] = m.reflectance
-        out[i, 3] = KIND_IDS.get(m.kind, -1)
-    return out
+    """``(MAT_STRIDE * N, 4)`` float32: every material's record, material i at rows
+    ``MAT_STRIDE * i ...``; texture indices agree with ``clcache.textures.pack_textures``."""
+    tex_ids = texture_indices(scene)
+    recs = [material_record(m, tex_ids) for m in scene.materials]
+    if not recs:
+        recs = [material_record(Material("none"))]
+    return np.concatenate(recs).astype(np.float32)

@@ -41,9 +41,10 @@ def scale_invariance(cache: bool):
     means = {}
     imgs = {}
     for s in (1e-4, 1e-2, 1.0, 1e2, 1e4, 1e6):
-        r = Renderer(base.transformed(s))
+        r = Renderer(base.transformed(s), debug_nan=True)
         c = r.build_cache(CacheSettings(cutoff=2, photons=4000), seed=1) if cache else None
         imgs[s] = _finite(r.render(SMALL, cache=c).image())
+        assert r.nan_report is None, r.nan_report
         means[s] = imgs[s].mean()
     worst = 0.0
     for s, img in imgs.items():
@@ -75,8 +76,9 @@ def overflow_edge():
     for k in (1e30, 1e34, 1e36):
         sc = load_scene(None)
         sc.emitters = [Emitter(tuple(k * np.array(e.radiance)), e.twosided) for e in sc.emitters]
-        img = Renderer(sc).render(SMALL).image()
-        assert not np.isnan(img).any()
+        r = Renderer(sc, debug_nan=True)
+        img = r.render(SMALL).image()
+        assert not np.isnan(img).any() and r.nan_report is None, r.nan_report
         assert np.isfinite(img).all(), f"Inf at emission x {k:g} although the image fits"
         out.append(f"{k:g}: max {img.max():.2g}")
     return "finite: " + ", ".join(out)
@@ -116,13 +118,23 @@ def watertight():
 
 # --- parameter ends -------------------------------------------------------------------------
 def voxel_extremes():
-    r = Renderer(load_scene(None))
+    """Bias (image mean against a deep path-traced reference) and variance (half the mean
+    squared difference of two seeds) of the cache at both ends of the voxel width."""
+    r = Renderer(load_scene(None), debug_nan=True)
     ext = r.scene.extent()
+    s = RenderSettings(spp=8, max_depth=6, resolution=(32, 32), seed=1)
+    ref = r.render(RenderSettings(spp=256, max_depth=30, resolution=(32, 32), seed=9)).image()
     out = []
     for w in (1e-6 * ext, 0.05 * ext, ext, 10 * ext):
-        img = _finite(r.render(SMALL, cache=r.build_cache(
-            CacheSettings(cutoff=1, photons=3000, voxel=w))).image())
-        out.append(f"w={w:.0e}: {img.mean():.4f}")
+        imgs = []
+        for seed in (1, 2):
+            c = r.build_cache(CacheSettings(cutoff=1, photons=3000, voxel=w), seed=seed)
+            imgs.append(_finite(r.render(RenderSettings(s.spp, s.max_depth, s.resolution, seed),
+                                         cache=c).image()))
+        bias = (imgs[0].mean() - ref.mean()) / ref.mean()
+        var = ((imgs[0] - imgs[1]) ** 2).mean() / 2
+        out.append(f"w={w / ext:.0e}x: bias {bias:+.1%}, var {var:.1e}")
+    assert r.nan_report is None, r.nan_report
     for bad in (0.0, -1.0, float("nan"), float("inf")):
         try:
             r.build_cache(CacheSettings(voxel=bad))
@@ -130,7 +142,7 @@ def voxel_extremes():
             assert "voxel" in str(e)
         else:
             raise AssertionError(f"voxel {bad} accepted")
-    return "means " + ", ".join(out) + "; w <= 0/NaN/Inf refused"
+    return "; ".join(out) + "; w <= 0/NaN/Inf refused"
 
 
 def photon_counts(big: bool = False):
@@ -242,7 +254,9 @@ def bad_triangles():
     sc.faces = np.concatenate([f, extra_f, f[:4]])                  # + duplicates
     sc.face_material = np.concatenate([sc.face_material, np.zeros(7, np.int32)])
     sc.face_emitter = np.concatenate([sc.face_emitter, -np.ones(7, np.int32)])
-    img = _finite(Renderer(sc).render(SMALL).image())
+    r = Renderer(sc, debug_nan=True)
+    img = _finite(r.render(SMALL).image())
+    assert r.nan_report is None, r.nan_report
     return f"degenerate, zero-area, needle and duplicate triangles: finite (mean {img.mean():.3f})"
 
 

@@ -1,0 +1,73 @@
+/* surface.h - what the renderer and the photon pass know about a ray's hit point: position,
+ * geometric and shading normals, uv, shading frame and the material with its textures
+ * resolved. One function for both kernels (wavefront.cl, photons.cl).
+ *
+ * Per-slot vertex attributes exist only for scenes that have them (clcache/integrator.py):
+ *   HAS_UV:      tri_uv, 2 float4 per slot: (u0, v0, u1, v1), (u2, v2, 0, 0)
+ *   HAS_NORMALS: tri_n, 3 float4 per slot (world-space vertex normals; a zero normal means
+ *                "none": the geometric normal is used, as for a zero-length interpolation)
+ * Orientation follows pbrt: with shading normals, the geometric normal is turned to their
+ * side (so one-sided emitters emit where the normals point). */
+#ifndef CLCACHE_SURFACE_H
+#define CLCACHE_SURFACE_H
+#include "bsdf.h"
+
+typedef struct {
+    float3 p, ng, ns;
+    float2 uv;
+    Frame frame;
+    Material m;
+} Surface;
+
+typedef struct {
+    __global const float4 *tris;
+    __global const int2 *tri_info;
+    __global const float4 *tri_uv;
+    __global const float4 *tri_n;
+    __global const float4 *materials;
+    __global const float4 *tex_records;
+    __global const tex_texel_t *texels;
+} SceneData;
+
+/* False for a degenerate triangle (no normal), which the watertight test cannot hit. */
+ALWAYS_INLINE bool surface_at(const SceneData *sd, int slot, float2 bary, Surface *s)
+{
+    float3 v0 = sd->tris[3 * slot].xyz, v1 = sd->tris[3 * slot + 1].xyz,
+           v2 = sd->tris[3 * slot + 2].xyz;
+    float b0 = 1.0f - bary.x - bary.y;
+    s->p = b0 * v0 + bary.x * v1 + bary.y * v2;
+    float3 e1 = v1 - v0, e2 = v2 - v0;
+    float3 ng = unit3(cross3(e1, e2));
+    if (!(dot3(ng, ng) > 0.0f))
+        return false;
+    float3 ns = ng;
+#if HAS_NORMALS
+    float3 n = b0 * sd->tri_n[3 * slot].xyz + bary.x * sd->tri_n[3 * slot + 1].xyz +
+               bary.y * sd->tri_n[3 * slot + 2].xyz;
+    n = unit3(n);
+    if (dot3(n, n) > 0.0f) {
+        ns = n;
+        if (dot3(ng, ns) < 0.0f)
+            ng = -ng;
+    }
+#endif
+    s->ng = ng;
+    s->ns = ns;
+    float3 dpdu = e1;
+    s->uv = (float2)(0.0f);
+#if HAS_UV
+    float4 ua = sd->tri_uv[2 * slot], ub = sd->tri_uv[2 * slot + 1];
+    float2 uv0 = ua.xy, uv1 = ua.zw, uv2 = ub.xy;
+    s->uv = b0 * uv0 + bary.x * uv1 + bary.y * uv2;
+    float2 d1 = uv1 - uv0, d2 = uv2 - uv0;
+    float det = d1.x * d2.y - d1.y * d2.x;
+    if (det != 0.0f)
+        dpdu = (d2.y * e1 - d1.y * e2) * (1.0f / det);
+#endif
+    s->frame = frame_from_tangent(ns, dpdu);
+    s->m = material_load(sd->materials, sd->tri_info[slot].x, s->uv, sd->tex_records,
+                         sd->texels);
+    return true;
+}
+
+#endif
