@@ -660,3 +660,22 @@ def test_veach_bidir(bidir):
     lamp = next(m for m in s.materials if m.kind == "conductor")
     assert lamp.twosided and lamp.params["distribution"] == "beckmann"
     assert lamp.params["uroughness"] == 0.25
+
+
+@pytest.mark.parametrize("fixture", ["cornell_pbrt", "cornell_xml", "ajar_pbrt", "ajar_xml",
+                                     "bedroom", "bidir"])
+def test_shared_scene_renders_finite(request, device, fixture):
+    """Every shared scene renders at low resolution, with and without the cache, no NaN/Inf,
+    and only the material kinds it uses compiled in."""
+    from clcache import Renderer, RenderSettings
+    from clcache.cache import CacheSettings
+    scene = request.getfixturevalue(fixture)
+    w, h = scene.resolution
+    r = Renderer(scene, device, debug_nan=True)
+    s = RenderSettings(spp=2, max_depth=min(scene.max_depth, 6), resolution=(w // 40, h // 40))
+    pt = r.render(s).image()
+    cached = r.render(s, cache=r.build_cache(CacheSettings(cutoff=2, photons=2000))).image()
+    assert np.isfinite(pt).all() and np.isfinite(cached).all() and pt.mean() > 0
+    assert r.nan_report is None, r.nan_report
+    kinds = {f"MAT_{k.upper()}" for k in scene.features()}
+    assert {f for f in r.features if f.startswith("MAT_")} == kinds
