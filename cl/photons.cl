@@ -16,7 +16,8 @@
 
 #define PHOTON_STREAM 0x9E3779B97F4A7C15UL /* keeps photon and camera RNG streams apart */
 
-__kernel void trace_photons(int n, int depth, ulong seed, float scene_eps,
+/* Photon path i; returns how many photons it stored. */
+ALWAYS_INLINE uint trace_photon(int i, int depth, ulong seed, float scene_eps,
                             __global const float4 *nodes,
                             __global const float4 *tris, __global const int2 *tri_info,
                             __global const float4 *tri_uv, __global const float4 *tri_n,
@@ -26,11 +27,9 @@ __kernel void trace_photons(int n, int depth, ulong seed, float scene_eps,
                             __global const float4 *emitters,
                             __global const int *light_slots, __global const float *light_cdf,
                             int num_lights, __global float4 *ph_pos, __global float4 *ph_flux,
-                            __global uint *ph_key, __global uint *stored)
+                            __global uint *ph_key)
 {
-    int i = get_global_id(0);
-    if (i >= n)
-        return;
+    uint stored = 0;
     for (int k = 0; k < depth; ++k)
         ph_key[i * depth + k] = GRID_EMPTY;
     ulong st = rng_seed(seed, PHOTON_STREAM, (ulong)i);
@@ -38,7 +37,7 @@ __kernel void trace_photons(int n, int depth, ulong seed, float scene_eps,
     float2 ut = rng_float2(&st);
     LightSample ls;
     if (!sample_light(tris, tri_info, emitters, light_slots, light_cdf, num_lights, ul, ut, &ls))
-        return;
+        return 0;
     float sides = ls.twosided ? 2.0f : 1.0f;
     float3 nl = (ls.twosided && rng_float(&st) < 0.5f) ? -ls.n : ls.n;
     float pdf_dir;
@@ -52,10 +51,10 @@ __kernel void trace_photons(int n, int depth, ulong seed, float scene_eps,
         h.t = INFINITY;
         h.slot = -1;
         if (!trace_closest(nodes, tris, &r, &h))
-            return;
+            return stored;
         Surface sf;
         if (!surface_at(&sd, h.slot, h.bary, &sf))
-            return;
+            return stored;
         float3 p = sf.p, ng = sf.ng;
         float3 wo = -d;
         float3 ns = dot3(ng, wo) < 0.0f ? -ng : ng; /* geometric, towards the arriving photon */
@@ -76,7 +75,7 @@ __kernel void trace_photons(int n, int depth, ulong seed, float scene_eps,
             ph_pos[s] = (float4)(p, as_float(oct_encode(ns)));
             ph_flux[s] = (float4)(flux, 0.0f);
             ph_key[s] = 0u; /* bucket assigned once the grid size is known */
-            atomic_inc(stored);
+            ++stored;
         }
         float pdf;
         int flags;
@@ -84,13 +83,44 @@ __kernel void trace_photons(int n, int depth, ulong seed, float scene_eps,
         float3 u3 = (float3)(rng_float2(&st), rng_float(&st));
         float3 wgt = bsdf_sample(m, wo_l, u3, &wi_l, &pdf, &flags, BSDF_IMPORTANCE);
         if (!flags)
-            return;
+            return stored;
         float3 wi = frame_to_world(sf.frame, wi_l);
         float q = mn(0.95f, max3(wgt));
         if (!(rng_float(&st) < q))
-            return;
+            return stored;
         flux *= wgt / q;
         o = offset_ray_origin(p, dot3(ng, wi) < 0.0f ? -ng : ng, scene_eps);
         d = wi;
     }
+    return stored;
+}
+
+/* One work-item per photon path; the stored count is summed per work-group and added with
+ * one global atomic per group (a contended atomic per photon cost ~70 ns on PoCL). */
+__kernel void trace_photons(int n, int depth, ulong seed, float scene_eps,
+                            __global const float4 *nodes,
+                            __global const float4 *tris, __global const int2 *tri_info,
+                            __global const float4 *tri_uv, __global const float4 *tri_n,
+                            __global const float4 *materials,
+                            __global const float4 *tex_records,
+                            __global const tex_texel_t *texels,
+                            __global const float4 *emitters,
+                            __global const int *light_slots, __global const float *light_cdf,
+                            int num_lights, __global float4 *ph_pos, __global float4 *ph_flux,
+                            __global uint *ph_key, __global uint *stored)
+{
+    __local uint wg_stored;
+    int i = get_global_id(0);
+    uint mine = i < n ? trace_photon(i, depth, seed, scene_eps, nodes, tris, tri_info, tri_uv,
+                                     tri_n, materials, tex_records, texels, emitters,
+                                     light_slots, light_cdf, num_lights, ph_pos, ph_flux, ph_key)
+                      : 0u;
+    if (get_local_id(0) == 0)
+        wg_stored = 0;
+    barrier(CLK_LOCAL_MEM_FENCE);
+    if (mine)
+        atomic_add(&wg_stored, mine);
+    barrier(CLK_LOCAL_MEM_FENCE);
+    if (get_local_id(0) == 0 && wg_stored)
+        atomic_add(stored, wg_stored);
 }
