@@ -84,6 +84,11 @@ class Renderer:
         self.emitters = d.to_device(self.lights.emitters)
         self.light_slots = d.to_device(self.lights.slots)
         self.light_cdf = d.to_device(self.lights.cdf)
+        rough = sorted({m.name for m in scene.materials if m.kind == "dielectric" and
+                        float(m.params.get("roughness", 0) or 0) > 0})
+        if rough:
+            scene.warnings.append("rough dielectrics rendered as smooth glass (roughness not "
+                                  f"modelled): {', '.join(rough)}")
         if self.lights.count == 0:
             scene.warnings.append("the scene has no emitter with positive power: "
                                   "the image will be black")

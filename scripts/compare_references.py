@@ -67,7 +67,25 @@ def main() -> int:
     for r in rows:
         lines.append(f"| {r[0]} | {r[1]} | {r[2]} | {r[3]} | {r[4]:.3f} | {r[5]:.4g} | "
                      f"{r[6]:.4f} | {r[7]:.3f} | {r[8]:.1f} | {r[9]} |")
-    lines += ["", "Images (ours left, reference right): `docs/img/ref_*.png`.", ""]
+    lines += ["", "Images (ours left, reference right): `docs/img/ref_*.png`.", "",
+              "## Differences, and why", "",
+              "- **Noise.** The references are converged; these renders are not (fireflies in "
+              "veach-ajar, veach-bidir and bedroom come from glossy and caustic paths a unidirectional "
+              "path tracer samples rarely). relMSE and FLIP here are dominated by that noise; the "
+              "mean ratio is the bias check.",
+              "- **veach-ajar, pbrt file: floor.** Its floor is a plain rough conductor; Tungsten's "
+              "(and the Mitsuba file's) has a 0.2/0.8 checkerboard specular reflectance "
+              "(../shared/scenes/SOURCES.md). Nearly all light reaches the room off that floor, so the "
+              "pbrt version is brighter (mean ratio above); the Mitsuba file, with the checkerboard, "
+              "matches.",
+              "- **bedroom: missing carpet.** `models/Mesh019.ply` is absent from the shared scene "
+              "and is skipped (`--skip-missing`); the floor shows where it was.",
+              "- **bedroom: LampGlass.** A rough dielectric (roughness 0.1) rendered as smooth glass "
+              "(only smooth dielectrics are modelled; the loader warns).",
+              "- **Filter and sampler.** A box pixel filter and independent random samples, where "
+              "the scene files ask for triangle/tent filters and Sobol/independent samplers "
+              "(warned at load); this only changes noise and a sub-pixel blur.",
+              ""]
     (out / "REFERENCES.md").write_text("\n".join(lines) + "\n")
     print(f"wrote {out / 'REFERENCES.md'}")
     return 0

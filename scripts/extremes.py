@@ -13,6 +13,7 @@ import copy
 import resource
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -286,6 +287,44 @@ def non_finite_vertex():
     return "NaN/Inf vertex: error naming the first bad vertex"
 
 
+def non_finite_mesh_file():
+    """A PLY with a NaN vertex, loaded through a pbrt scene: the error names file and line."""
+    import tempfile
+    import trimesh
+    from clcache.scene import SceneError
+    with tempfile.TemporaryDirectory() as tmp:
+        d = Path(tmp)
+        box = trimesh.creation.box()
+        v = box.vertices.copy()
+        v[3, 0] = np.nan
+        trimesh.Trimesh(v, box.faces, process=False).export(d / "bad.ply")
+        (d / "s.pbrt").write_text('LookAt 0 0 5 0 0 0 0 1 0\nCamera "perspective"\nWorldBegin\n'
+                                  'Shape "plymesh" "string filename" ["bad.ply"]\nWorldEnd\n')
+        try:
+            load_scene(str(d / "s.pbrt"))
+        except SceneError as e:
+            assert "s.pbrt:4" in str(e) and "vertex 3" in str(e), e
+            return f"error: {str(e).split(tmp)[-1]}"
+    raise AssertionError("a mesh with a NaN vertex loaded")
+
+
+def zero_shading_normals():
+    """Half the vertices without a shading normal (zero rows): the geometric normal is used."""
+    sc = load_scene(None)
+    v = sc.vertices[sc.faces].reshape(-1, 3)               # unshare vertices: per-face normals
+    f = np.arange(len(v)).reshape(-1, 3)
+    ng = np.cross(v[1::3] - v[0::3], v[2::3] - v[0::3])
+    n = np.repeat(ng / np.linalg.norm(ng, axis=1, keepdims=True), 3, axis=0)
+    n[::2] = 0.0
+    flat = Renderer(sc).render(SMALL).image()
+    sc.vertices, sc.faces, sc.normals = v, f, n
+    r = Renderer(sc, debug_nan=True)
+    img = _finite(r.render(SMALL).image())
+    assert "HAS_NORMALS" in r.features and r.nan_report is None
+    assert abs(img.mean() - flat.mean()) <= 4 * _se(img, flat) + 1e-6
+    return "zero-length normals fall back to the geometric normal: image = flat-shaded image"
+
+
 QUICK = [("scale invariance, path tracer", lambda: scale_invariance(False)),
          ("scale invariance, cache", lambda: scale_invariance(True)),
          ("linearity in emission", linearity),
@@ -304,7 +343,9 @@ QUICK = [("scale invariance, path tracer", lambda: scale_invariance(False)),
          ("camera inside an object", camera_inside_object),
          ("bad triangles", bad_triangles),
          ("1e5 triangles at one point", lambda: many_at_one_point(100_000)),
-         ("non-finite vertex", non_finite_vertex)]
+         ("non-finite vertex", non_finite_vertex),
+         ("non-finite vertex in a mesh file", non_finite_mesh_file),
+         ("zero-length shading normals", zero_shading_normals)]
 SLOW = [("photons 0 / 1 / 1e7 (memory)", lambda: photon_counts(True)),
         ("hash buckets 1 / 2^28", lambda: hash_buckets(True)),
         ("1e6 triangles at one point", many_at_one_point)]

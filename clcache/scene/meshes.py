@@ -395,11 +395,19 @@ class SceneBuilder:
         self.emitters.append(e)
         return len(self.emitters) - 1
 
-    def add(self, vertices, faces, uv, normals, material: int, emitter: int = -1) -> None:
+    def add(self, vertices, faces, uv, normals, material: int, emitter: int = -1,
+            where: str = "") -> None:
+        """Add a world-space mesh; ``where`` (file:line and shape) names it in errors."""
         v = np.asarray(vertices, np.float64).reshape(-1, 3)
         f = np.asarray(faces, np.int64).reshape(-1, 3)
         if len(f) == 0:
             return
+        bad = ~np.isfinite(v).all(axis=1)
+        if bad.any():
+            from . import SceneError
+            i = int(np.argmax(bad))
+            raise SceneError(f"{where or 'mesh'}: vertex {i} has a non-finite coordinate "
+                             f"{v[i].tolist()}")
         self._v.append(v)
         self._f.append(f + self._nv)
         self._uv.append(None if uv is None else np.asarray(uv, np.float64).reshape(-1, 2))

@@ -678,7 +678,7 @@ class MitsubaLoader:
         bd = bsdf or DEFAULT_BSDF
         mat = self._material_index(bd, n.where)
         emit = self.builder.add_emitter(emitter) if (emitter is not None and len(F)) else -1
-        self.builder.add(V, F, uv, N, mat, emit)
+        self.builder.add(V, F, uv, N, mat, emit, where=f'{n.where}: shape "{stype}"')
 
     def _mesh_shape(self, stype, props: Props, n: Node, m, flip):
         fname = props.string("filename", None)

@@ -1183,7 +1183,7 @@ class PbrtLoader:
         if self.gs.area is not None and len(F):
             a = self.gs.area
             emit = self.builder.add_emitter(Emitter(a.radiance, a.twosided))
-        self.builder.add(V, F, uv, N, mat, emit)
+        self.builder.add(V, F, uv, N, mat, emit, where=f"{d.where}: Shape")
 
     def _material_index(self, md: MatDef, where: str) -> int:
         if md.kind is None:
@@ -1227,7 +1227,8 @@ class PbrtLoader:
             V = transform_points(m, r.vertices)
             N = None if r.normals is None else transform_normals(m, r.normals)
             F = reverse_faces(r.faces) if swap else r.faces
-            self.builder.add(V, F, r.uv, N, self._material_index(r.material, d.where), -1)
+            self.builder.add(V, F, r.uv, N, self._material_index(r.material, d.where), -1,
+                             where=f"{r.where}: instanced Shape")
 
     # -- result --------------------------------------------------------------------------------
 
