@@ -797,6 +797,12 @@ def section_memory(quick, have_bedroom):
 # ---------------------------------------------------------------------------------------------
 # Ambient light cache (issue: photons/s, count sort vs numpy, lookups/s, preprocessing time)
 # ---------------------------------------------------------------------------------------------
+def _timeit(fn) -> float:
+    t = time.perf_counter()
+    fn()
+    return time.perf_counter() - t
+
+
 def bench_cache(quick: bool) -> list[tuple[str, float, float]]:
     """Photon cache timings on the default scene; validates the sort against numpy."""
     import pyopencl.array as cla
@@ -857,7 +863,22 @@ def bench_cache(quick: bool) -> list[tuple[str, float, float]]:
     t_l = time.perf_counter() - t
     print(f"\nlookups (100k photons, 1M queries near stored photons, incl. transfers): "
           f"{m / t_l / 1e6:.2f} M lookups/s, {np.mean(vals.max(1) > 0) * 100:.0f}% non-zero")
+    from clcache import RenderSettings
+    print(f"\n{'cut-off c':>9} {'PT depth c s':>13} {'cache at c s':>13} {'ratio':>6}  "
+          "(256x256, 16 spp; depth = scattering events, pbrt convention)")
+    ratios = {}
+    for c in (1, 3):
+        pt_s = RenderSettings(spp=16, max_depth=c, resolution=(256, 256), seed=0)
+        cs = RenderSettings(spp=16, max_depth=7, resolution=(256, 256), seed=0)
+        cache = r.build_cache(CacheSettings(cutoff=c, photons=1000))
+        r.render(pt_s), r.render(cs, cache=cache)  # warm-up
+        t_pt = min(_timeit(lambda: r.render(pt_s)) for _ in range(3))
+        t_c = min(_timeit(lambda: r.render(cs, cache=cache)) for _ in range(3))
+        ratios[c] = t_c / t_pt
+        print(f"{c:>9} {t_pt:>13.3f} {t_c:>13.3f} {t_c / t_pt:>6.2f}")
     rows = [("preprocess 1k photons (ms)", 1e3 * pre[1000], 5.0)]
+    for c, v in ratios.items():
+        rows.append((f"cache render cost at c={c} / PT depth {c} (ms ratio)", v, 1.05))
     if 1_000_000 in pre:
         rows.append(("preprocess 1M photons (ms)", 1e3 * pre[1_000_000], 200.0))
     for n, sp in sort_speed.items():
