@@ -1,4 +1,4 @@
-"""The ``clcache`` command: ``render`` and ``devices``.
+"""The ``clcache`` command: ``render``, ``devices``, and ``reference`` / ``compare`` / ``sweep``.
 
 Depth convention: ``--max-depth`` counts scattering events as pbrt does (1 = direct light
 only); Mitsuba's ``max_depth`` is one more.
@@ -82,6 +82,10 @@ def build_parser() -> argparse.ArgumentParser:
                                     "(default: $CLCACHE_DEVICE, else PoCL's CPU device)")
     r.add_argument("--max-paths", type=positive_int, default=None,
                    help="paths in flight per wave (default 2^20)")
+    r.add_argument("--skip-missing", action="store_true",
+                   help="skip mesh files the scene names but that do not exist (warns)")
+    r.add_argument("--substitute-unsupported", action="store_true",
+                   help="render unsupported materials as diffuse 0.5 (warns) instead of failing")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     r.add_argument("--debug-nan", action="store_true",
                    help="kernels check path throughput for NaN/Inf and report the first "
@@ -113,6 +117,8 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--export-photons", metavar="PLY",
                    help="write the stored photons as a point cloud coloured by flux")
     sub.add_parser("devices", help="list OpenCL devices")
+    from .cli_measure import register
+    register(sub)
     return p
 
 
@@ -140,7 +146,8 @@ def cmd_render(args) -> int:
     t_start = time.perf_counter()
     device = get_device(args.device)
     t0 = time.perf_counter()
-    scene = load_scene(args.scene)
+    scene = load_scene(args.scene, skip_missing=args.skip_missing,
+                       substitute_unsupported=args.substitute_unsupported)
     t_load = time.perf_counter() - t0
     settings = RenderSettings(spp=args.spp or scene.spp,
                               max_depth=scene.max_depth if args.max_depth is None
@@ -238,6 +245,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.command == "devices":
             return cmd_devices(args)
+        from . import cli_measure
+        if args.command in cli_measure.COMMANDS:
+            return cli_measure.run(args, argv)
         return cmd_render(args)
     except (DeviceError, SceneError, ValueError) as e:
         print(f"clcache: error: {e}", file=sys.stderr)
