@@ -21,7 +21,7 @@ from clcache import Accel, Renderer, RenderSettings
 from clcache.cache import CacheSettings
 from clcache.scene import load_scene
 from clcache.scene.builtin import furnace_box
-from clcache.scene.model import Emitter, Scene
+from clcache.scene.model import Emitter
 
 SMALL = RenderSettings(spp=8, max_depth=5, resolution=(32, 32), seed=1)
 
@@ -150,7 +150,6 @@ def photon_counts(big: bool = False):
     r = Renderer(load_scene(None))
     out = []
     for n in ((0, 1, 10_000_000) if big else (0, 1, 100)):
-        rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
         c = r.build_cache(CacheSettings(cutoff=1, photons=n))
         _finite(r.render(SMALL, cache=c).image())
         rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024

@@ -7,7 +7,7 @@ from clcache import Renderer, RenderSettings
 from clcache.cache import CacheSettings, count_sort
 from clcache.scene import load_scene
 from clcache.scene.builtin import furnace_box
-from oracles import (cache_radiance_reference, count_sort_reference, furnace_radiance,
+from oracles import (cache_radiance_reference, count_sort_reference,
                      truncated_kernel_mass)
 
 EMPTY = 0xFFFFFFFF

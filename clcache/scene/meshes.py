@@ -391,6 +391,24 @@ class SceneBuilder:
             self._material_index[id(key)] = entry
         return entry[0]
 
+    def declared_material(self, d, where: str, substitute: bool, warn, what: str,
+                          twosided: bool = True) -> int:
+        """Index of a loader's material declaration ``d`` (``name``, ``kind``, ``params``,
+        ``where``, ``reason``). An unsupported one (``kind`` None) used at ``where`` is an error
+        naming both places, or diffuse 0.5 with a warning when ``substitute``."""
+        if d.kind is None:
+            if not substitute:
+                from . import SceneError
+                raise SceneError(f"{where}: this shape uses {what} {d.name!r} (declared at "
+                                 f"{d.where}): {d.reason}; pass substitute_unsupported=True "
+                                 f"to render it as diffuse 0.5")
+            warn(("substituted", d.name), where, f"{what} {d.name!r} ({d.reason}, declared at "
+                                                 f"{d.where}) replaced by diffuse 0.5")
+            return self.material_index(d, lambda: make_material(
+                d.name, "diffuse", {"reflectance": (0.5, 0.5, 0.5)}, twosided=twosided))
+        return self.material_index(
+            d, lambda: make_material(d.name, d.kind, d.params, twosided=twosided))
+
     def add_emitter(self, e: Emitter) -> int:
         self.emitters.append(e)
         return len(self.emitters) - 1

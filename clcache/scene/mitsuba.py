@@ -30,7 +30,7 @@ import numpy as np
 
 from . import SceneError
 from .meshes import (IMAGE_EXTS, LINEAR_IMAGE_EXTS, MESH_EXTS, Diagnostics, MeshCache,
-                     SceneBuilder, angle_weighted_normals, make_material, resolve_file,
+                     SceneBuilder, angle_weighted_normals, resolve_file,
                      reverse_faces, rotate, scale, scene_name, swaps_handedness,
                      texture_mean, transform_normals, transform_points, translate)
 from .model import Camera, Emitter, Texture, look_at
@@ -719,19 +719,8 @@ class MitsubaLoader:
         return V, F, uv, N
 
     def _material_index(self, bd: BsdfDef, where: str) -> int:
-        if bd.kind is None:
-            if not self.substitute:
-                raise SceneError(f"{where}: this shape uses bsdf {bd.name!r} (declared at "
-                                 f"{bd.where}): {bd.reason}; pass substitute_unsupported=True "
-                                 f"to render it as diffuse 0.5")
-            self.warn(("substituted", bd.name), where,
-                      f"bsdf {bd.name!r} ({bd.reason}, declared at {bd.where}) replaced by "
-                      f"diffuse 0.5")
-            return self.builder.material_index(
-                bd, lambda: make_material(bd.name, "diffuse", {"reflectance": (0.5,) * 3},
-                                          twosided=bd.twosided))
-        return self.builder.material_index(
-            bd, lambda: make_material(bd.name, bd.kind, bd.params, twosided=bd.twosided))
+        return self.builder.declared_material(bd, where, self.substitute, self.warn, "bsdf",
+                                              twosided=bd.twosided)
 
     def sensor(self, n: Node) -> None:
         stype = self.attr(n, "type")

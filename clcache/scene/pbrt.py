@@ -34,7 +34,7 @@ import numpy as np
 
 from . import SceneError
 from .meshes import (IMAGE_EXTS, LINEAR_IMAGE_EXTS, MESH_EXTS, Diagnostics, MeshCache, MeshData,
-                     SceneBuilder, make_material, orient_to_normals,
+                     SceneBuilder, orient_to_normals,
                      resolve_file, reverse_faces, rotate, scale, scene_name, swaps_handedness,
                      transform_normals, transform_points, translate)
 from .model import Camera, Emitter, Texture
@@ -1186,18 +1186,7 @@ class PbrtLoader:
         self.builder.add(V, F, uv, N, mat, emit, where=f"{d.where}: Shape")
 
     def _material_index(self, md: MatDef, where: str) -> int:
-        if md.kind is None:
-            if not self.substitute:
-                raise SceneError(f"{where}: this shape uses material {md.name!r} (declared at "
-                                 f"{md.where}): {md.reason}; pass substitute_unsupported=True "
-                                 f"to render it as diffuse 0.5")
-            self.warn(("substituted", md.name), where,
-                      f"material {md.name!r} ({md.reason}, declared at {md.where}) replaced by "
-                      f"diffuse 0.5")
-            return self.builder.material_index(
-                md, lambda: make_material(md.name, "diffuse", {"reflectance": (0.5, 0.5, 0.5)}))
-        return self.builder.material_index(
-            md, lambda: make_material(md.name, md.kind, md.params, twosided=True))
+        return self.builder.declared_material(md, where, self.substitute, self.warn, "material")
 
     # -- instancing ----------------------------------------------------------------------------
 
