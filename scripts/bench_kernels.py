@@ -751,12 +751,16 @@ def mem_child(what, quick):
         r.render(RenderSettings(spp=spp, max_depth=7, resolution=(1280, 720), seed=0))
         info["spp"] = spp
     elif what == "bedroom":
-        from clcache import Accel
-        v, f, _ = bedroom_meshes()
-        acc = Accel(v, f)
-        acc.device.queue.finish()
-        info["device MiB"] = acc.nbytes / 2**20
-        info["tris"] = len(f)
+        from clcache import Renderer, RenderSettings
+        from clcache.scene import load_scene
+        spp = 1 if quick else 4
+        scene = load_scene(str(BEDROOM / "scene.pbrt"), skip_missing=True)
+        r = Renderer(scene)
+        r.render(RenderSettings(spp=spp, max_depth=scene.max_depth, resolution=(1280, 720),
+                                seed=0))
+        info["device MiB"] = r.accel.nbytes / 2**20
+        info["tris"] = scene.num_triangles
+        info["spp"] = spp
     hwm, maxrss = peak_rss_mib()
     info.update({"VmHWM": hwm, "ru_maxrss": maxrss, "s": time.perf_counter() - t0})
     print(json.dumps(info))
@@ -767,7 +771,7 @@ def section_memory(quick, have_bedroom):
     jobs = [("baseline", "import clcache + PoCL device/context")]
     jobs.append(("render", f"1280x720, {1 if quick else 4} spp, max depth 7, default scene"))
     if have_bedroom:
-        jobs.append(("bedroom", "load bedroom PLYs + Accel build/upload"))
+        jobs.append(("bedroom", f"bedroom scene, 1280x720, {1 if quick else 4} spp, its depth"))
     for what, desc in jobs:
         cmd = [sys.executable, str(Path(__file__).resolve()), "--_mem-child", what]
         if quick:
@@ -786,9 +790,8 @@ def section_memory(quick, have_bedroom):
     rows.append(["this process", "whole benchmark so far", hwm, maxrss, None, ""])
     table("4. Peak resident memory (each workload in a fresh Python process)",
           ["workload", "what", "VmHWM MiB", "ru_maxrss MiB", "s", "notes"], rows,
-          ["the project wants the peak RSS of a 1280x720 render of the bedroom; its scene "
-           "loader does not exist yet, so this reports a 1280x720 render of the default "
-           "scene and the bedroom-mesh Accel separately",
+          ["target: a 1280x720 bedroom render below 2 GiB peak resident memory; paths in "
+           "flight are bounded by max_paths (2^20 by default)",
            "on PoCL's CPU device, device buffers are host memory and count in RSS",
            "ru_maxrss is shown for this process only: a child's ru_maxrss starts at the parent's "
            "peak (Linux keeps it across fork+exec), so VmHWM is the children's number"])
