@@ -88,7 +88,9 @@ PAPER_CLAIMS = ("with cut-off 3 the cache is generally faster and better than a 
 # ---------------------------------------------------------------------------------------
 SCENES = {
     "veach-bidir": {"file": "scene.xml", "study": "parameters", "loader": []},
-    "veach-ajar": {"file": "scene.pbrt", "study": "depths", "loader": []},
+    # the Mitsuba file: its floor has the reference's checkerboard; the pbrt file's plain
+    # floor makes that scene 1.5x brighter than TungstenRender.exr (docs/REFERENCES.md)
+    "veach-ajar": {"file": "scene.xml", "study": "depths", "loader": []},
     "bedroom": {"file": "scene.pbrt", "study": "depths", "loader": ["--skip-missing"]},
     # not in the paper; handy to check the pipeline (--scenes cornell-box)
     "cornell-box": {"file": "scene.pbrt", "study": "depths", "loader": []},
@@ -281,6 +283,84 @@ def depth_section(name: str, runs: list[dict]) -> list[str]:
     return lines + [""]
 
 
+def agreement_section(done: list[tuple[str, Path]]) -> list[str]:
+    """Plain statements, each computed from the results, of where this agrees with the paper
+    and where not, followed by the reasons that apply."""
+    out = ["## Where this agrees with the paper, and where it does not", ""]
+    for name, path in done:
+        try:
+            runs, _ = load_runs(path)
+        except (OSError, ValueError, KeyError):
+            continue
+        if SCENES[name]["study"] == "parameters":
+            var = [r for r in runs if r["study"] != "convergence" and r["kind"] == "cache"]
+            if var:
+                mses = [r["mse"] for r in var]
+                pre = sorted((r["photons"], r["time_preprocess_s"]) for r in var
+                             if r.get("photon_depth") == var[0].get("photon_depth"))
+                spread = (max(mses) - min(mses)) / min(mses)
+                out.append(f"- **{name}, parameters:** the cache configurations' MSE spans "
+                           f"{spread:.1%} ({'agrees' if spread < 0.05 else 'disagrees'}: the "
+                           "paper's variants span 0.133-0.134); preprocessing "
+                           f"{'grows' if pre[-1][1] > pre[0][1] else 'does not grow'} from "
+                           f"{1e3 * pre[0][1]:.1f} ms ({pre[0][0]} photons) to "
+                           f"{1e3 * pre[-1][1]:.1f} ms ({pre[-1][0]}) (paper: grows).")
+            c = find([r for r in runs if r["study"] != "convergence"], kind="cache")
+            pt = find([r for r in runs if r["study"] != "convergence"], kind="pt", max_depth=3)
+            if c and pt:
+                pattern = pt["mse"] < c["mse"] and pt["flip"] > c["flip"]
+                out.append(f"- **{name}, cache vs path tracer at depth 3:** the path tracer has "
+                           f"{'lower' if pt['mse'] < c['mse'] else 'higher'} MSE and "
+                           f"{'higher' if pt['flip'] > c['flip'] else 'lower'} FLIP than the "
+                           "cache" + (", the pattern of the paper's Figure 3 pairs (one with "
+                                      "the lower MSE has the higher FLIP), read as path tracer "
+                                      "= MSE 0.028 / FLIP 0.3618." if pattern else "."))
+        else:
+            grid = [r for r in runs if r["study"] == "grid"]
+            paper = PAPER_DEPTHS.get(name, {})
+            for key, label in (("mse", "MSE"), ("flip", "FLIP")):
+                ours, theirs, n = 0, 0, 0
+                for d, pp in paper.items():
+                    c, p = find(grid, kind="cache", cutoff=d), find(grid, kind="pt", max_depth=d)
+                    if c and p:
+                        n += 1
+                        ours += c[key] < p[key]
+                        theirs += pp[0 if key == "mse" else 2] < pp[1 if key == "mse" else 3]
+                if n:
+                    out.append(f"- **{name}, {label} by depth:** the cache beats the path tracer "
+                               f"of the same depth at {ours} of {n} depths; in the paper at "
+                               f"{theirs} of {n} ({'agrees' if ours == theirs else 'differs'}).")
+        conv = [r for r in runs if r["study"] == "convergence"]
+        cache, pt1 = find(conv, kind="cache", cutoff=3), find(conv, kind="pt", max_depth=4)
+        if cache and pt1 and cache.get("curve") and pt1.get("curve"):
+            t = min(cache["curve"][-1]["time_s"], pt1["curve"][-1]["time_s"])
+            a, b = interp_loglog(cache["curve"], t), interp_loglog(pt1["curve"], t)
+            if a is not None and b is not None:
+                claim = {"bedroom": "strongly better", "veach-ajar": "weakly better"}.get(
+                    name, "not stated")
+                out.append(f"- **{name}, equal time ({t:.1f} s):** cache at cut-off 3 MSE "
+                           f"{fmt(a)} vs path tracer at depth 4 {fmt(b)}: "
+                           f"{'better' if a < b else 'worse'} by {abs(1 - a / b):.0%} "
+                           f"(paper: {claim}).")
+    out += ["", "Why the numbers differ from the paper's:", "",
+            "- **Noise.** The default run renders tens of spp at a fraction of the resolution; "
+            "its MSE is mostly variance (fireflies from glossy and caustic paths), which "
+            "grows with depth, so the depth tables are noise-limited where the paper's are "
+            "bias-limited. `--full` uses the paper's settings.",
+            "- **Reference.** The paper compares with its own converged PBRT render; here the "
+            "reference is Tungsten's render of the original scenes, and these are ports "
+            "(bedroom lacks its carpet mesh; rough lamp glass is smooth): the error never "
+            "reaches zero (docs/REFERENCES.md measures the path tracer alone against it).",
+            "- **The seed's voxel gather is biased low.** It sums only the query's voxel with "
+            "kernel radius sqrt(2) w, losing the kernel mass outside it: on a plane it returns "
+            "about 0.34 of the cached radiance (tests/test_cache.py measures this in the "
+            "furnace). The runs here use it, as the paper did; `--cache-gather neighbours` "
+            "removes that bias.",
+            "- **Machine.** 2 shared CPU cores through PoCL versus the paper's 12-thread i7; "
+            "every run is timed once, so times carry a few percent of noise.", ""]
+    return out
+
+
 def write_results(path: Path, mode: str, done: list[tuple[str, Path]],
                   skipped: list[tuple[str, str]], commands: list[str], argv: list[str],
                   started: float) -> None:
@@ -329,6 +409,7 @@ def write_results(path: Path, mode: str, done: list[tuple[str, Path]],
             if (path.parent / plot_dir / p).exists():
                 lines.append(f"![{name} {p[:-4]}]({(plot_dir / p).as_posix()})")
         lines.append("")
+    lines += agreement_section(done)
     lines += ["## Commands", "", "Run in the repository root, in this order:", "", "```",
               *commands, "```", ""]
     path.parent.mkdir(parents=True, exist_ok=True)
