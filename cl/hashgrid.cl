@@ -1,9 +1,10 @@
 /* hashgrid.cl - stable counting sort of photons into hash-grid buckets, and cache lookups
  * for tests and benchmarks (host: clcache/cache.py).
  *
- * count_keys (atomics) -> exclusive scan of the counts (pyopencl's scan) -> scatter_keys
- * (atomic slot within each bucket) -> sort_segments (restores slot order inside each bucket,
- * so the result equals a stable argsort and does not depend on scheduling) -> gather. */
+ * count_keys (atomics; each key's rank in its bucket) -> exclusive scan of the counts
+ * (scan_chunk_sums, host, scan_chunks) -> scatter_keys (start + rank, no atomics) ->
+ * sort_segments (restores index order inside each bucket, so the result equals a stable
+ * argsort and does not depend on scheduling) -> gather. */
 #include "cache.h"
 
 
@@ -16,22 +17,55 @@ __kernel void assign_buckets(int n, float inv_w, uint num_buckets,
         keys[i] = grid_bucket(grid_cell(pos[i].xyz, inv_w), num_buckets);
 }
 
-__kernel void count_keys(__global const uint *keys, int n, __global uint *counts)
+/* Count per bucket; the atomic's old value is the key's rank among its bucket's keys (in
+ * scheduling order: sort_segments restores index order), so the scatter needs no atomics. */
+__kernel void count_keys(__global const uint *keys, int n, __global uint *counts,
+                         __global uint *rank)
 {
     int i = get_global_id(0);
     if (i < n && keys[i] != GRID_EMPTY)
-        atomic_inc(&counts[keys[i]]);
+        rank[i] = atomic_inc(&counts[keys[i]]);
+}
+
+/* Exclusive scan of `counts` in chunks of `chunk` elements, one work-item per chunk and two
+ * passes (chunk sums, then each chunk rescanned from its offset): sequential runs suit the CPU
+ * device. The host scans the few chunk sums in between. */
+__kernel void scan_chunk_sums(__global const uint *counts, uint n, uint chunk,
+                              __global uint *sums)
+{
+    uint c = get_global_id(0);
+    uint b = c * chunk;
+    if (b >= n)
+        return;
+    uint e = min(b + chunk, n), acc = 0;
+    for (uint j = b; j < e; ++j)
+        acc += counts[j];
+    sums[c] = acc;
+}
+
+__kernel void scan_chunks(__global const uint *counts, uint n, uint chunk,
+                          __global const uint *offsets, __global uint *start)
+{
+    uint c = get_global_id(0);
+    uint b = c * chunk;
+    if (b >= n)
+        return;
+    uint e = min(b + chunk, n), acc = offsets[c];
+    for (uint j = b; j < e; ++j) {
+        start[j] = acc;
+        acc += counts[j];
+    }
 }
 
 __kernel void scatter_keys(__global const uint *keys, int n, __global const uint *start,
-                           __global uint *fill, __global uint *perm)
+                           __global const uint *rank, __global uint *perm)
 {
     int i = get_global_id(0);
     if (i >= n)
         return;
     uint k = keys[i];
     if (k != GRID_EMPTY)
-        perm[start[k] + atomic_inc(&fill[k])] = (uint)i;
+        perm[start[k] + rank[i]] = (uint)i;
 }
 
 inline void sift_down(__global uint *a, uint root, uint end)

@@ -37,7 +37,6 @@ import numpy as np
 import pyopencl as cl
 import pyopencl.array as cla
 import pyopencl.cltypes as clt
-from pyopencl.scan import ExclusiveScanKernel
 
 from .device import Device
 
@@ -87,11 +86,23 @@ class CacheSettings:
                 "CACHE_STORE_FIRST": int(self.mode == "full")}
 
 
-def _scan_kernel(device: Device) -> ExclusiveScanKernel:
-    k = getattr(device, "_uint_scan", None)
-    if k is None:
-        k = device._uint_scan = ExclusiveScanKernel(device.ctx, np.uint32, "a+b", neutral="0")
-    return k
+SCAN_CHUNK = 4096
+
+
+def exclusive_scan(device: Device, counts: cla.Array) -> cla.Array:
+    """Exclusive prefix sum of uint32 ``counts`` (modulo 2^32, like np.cumsum in uint32)."""
+    d, q = device, device.queue
+    n = counts.size
+    chunks = max(1, -(-n // SCAN_CHUNK))
+    sums = cla.empty(q, chunks, np.uint32)
+    d.run(d.kernel("hashgrid.cl", "scan_chunk_sums"), chunks, counts.data, np.uint32(n),
+          np.uint32(SCAN_CHUNK), sums.data)
+    s = sums.get()
+    offsets = cla.to_device(q, (np.cumsum(s, dtype=np.uint32) - s).astype(np.uint32))
+    start = cla.empty_like(counts)
+    d.run(d.kernel("hashgrid.cl", "scan_chunks"), chunks, counts.data, np.uint32(n),
+          np.uint32(SCAN_CHUNK), offsets.data, start.data)
+    return start
 
 
 def count_sort(device: Device, keys: cla.Array, num_buckets: int):
@@ -103,18 +114,18 @@ def count_sort(device: Device, keys: cla.Array, num_buckets: int):
     q = device.queue
     n = keys.size
     count = cla.zeros(q, num_buckets, np.uint32)
+    rank = cla.empty(q, max(n, 1), np.uint32)
     d = device
-    d.run(d.kernel("hashgrid.cl", "count_keys"), n, keys.data, np.int32(n), count.data)
-    start = cla.empty_like(count)
-    _scan_kernel(d)(count, start)
+    d.run(d.kernel("hashgrid.cl", "count_keys"), n, keys.data, np.int32(n), count.data,
+          rank.data)
+    start = exclusive_scan(d, count)
     last = np.empty(2, np.uint32)
     cl.enqueue_copy(q, last[:1], start.data, src_offset=4 * (num_buckets - 1))
     cl.enqueue_copy(q, last[1:], count.data, src_offset=4 * (num_buckets - 1))
     m = int(last[0]) + int(last[1])
     perm = cla.empty(q, max(m, 1), np.uint32)
-    fill = cla.zeros(q, num_buckets, np.uint32)
     d.run(d.kernel("hashgrid.cl", "scatter_keys"), n, keys.data, np.int32(n), start.data,
-          fill.data, perm.data)
+          rank.data, perm.data)
     d.run(d.kernel("hashgrid.cl", "sort_segments"), num_buckets, start.data, count.data,
           np.uint32(num_buckets), perm.data)
     return perm[:m] if m else perm[:0], start, count
@@ -133,10 +144,9 @@ class PhotonCache:
         slots = n * depth
         defines = {**renderer.defines, **s.defines()}
         k_trace = d.kernel("photons.cl", "trace_photons", defines)  # built before timing
-        for name in ("assign_buckets", "count_keys", "scatter_keys", "sort_segments",
-                     "gather_photons"):
+        for name in ("assign_buckets", "count_keys", "scan_chunk_sums", "scan_chunks",
+                     "scatter_keys", "sort_segments", "gather_photons"):
             d.kernel("hashgrid.cl", name)
-        _scan_kernel(d)
         t0 = time.perf_counter()
         pos, flux = d.empty(16 * slots), d.empty(16 * slots)
         keys = cla.empty(q, max(slots, 1), np.uint32)

@@ -4,7 +4,7 @@ import pyopencl.array as cla
 import pytest
 
 from clcache import Renderer, RenderSettings
-from clcache.cache import CacheSettings, count_sort
+from clcache.cache import SCAN_CHUNK, CacheSettings, count_sort, exclusive_scan
 from clcache.scene import load_scene
 from clcache.scene.builtin import furnace_box
 from oracles import (cache_radiance_reference, count_sort_reference,
@@ -37,6 +37,17 @@ def test_count_sort_equals_stable_argsort(device, n, nb, kind):
     np.testing.assert_array_equal(perm, rp)
     np.testing.assert_array_equal(start, rs)
     np.testing.assert_array_equal(count, rc)
+
+
+@pytest.mark.parametrize("n", [1, 2, SCAN_CHUNK - 1, SCAN_CHUNK, SCAN_CHUNK + 1,
+                               3 * SCAN_CHUNK + 17, 1 << 22])
+@pytest.mark.parametrize("values", ["small", "zeros", "large"])
+def test_exclusive_scan_equals_cumsum(device, n, values):
+    rng = np.random.default_rng(n)
+    c = {"small": lambda: rng.integers(0, 4, n), "zeros": lambda: np.zeros(n),
+         "large": lambda: rng.integers(0, 1 << 31, n)}[values]().astype(np.uint32)
+    got = exclusive_scan(device, cla.to_device(device.queue, c)).get()
+    np.testing.assert_array_equal(got, np.cumsum(c, dtype=np.uint32) - c)  # wraps like uint32
 
 
 @pytest.fixture(scope="module")
