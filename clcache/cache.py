@@ -109,13 +109,14 @@ def count_sort(device: Device, keys: cla.Array, num_buckets: int):
     """Stable counting sort of uint32 ``keys`` (0xFFFFFFFF = skip) into ``num_buckets``.
 
     Returns device arrays ``(perm, start, count)``: ``perm`` lists the indices of non-skipped
-    keys ordered by key, ties in index order (= ``np.argsort(keys, kind="stable")``).
+    keys ordered by key, ties in index order (= ``np.argsort(keys, kind="stable")``); it lives
+    in a scratch buffer, valid until the next sort on this device.
     """
     q = device.queue
     n = keys.size
-    count = cla.zeros(q, num_buckets, np.uint32)
-    rank = cla.empty(q, max(n, 1), np.uint32)
     d = device
+    count = cla.zeros(q, num_buckets, np.uint32)
+    rank = cla.Array(q, max(n, 1), np.uint32, data=d.scratch("sort_rank", 4 * max(n, 1)))
     d.run(d.kernel("hashgrid.cl", "count_keys"), n, keys.data, np.int32(n), count.data,
           rank.data)
     start = exclusive_scan(d, count)
@@ -123,7 +124,7 @@ def count_sort(device: Device, keys: cla.Array, num_buckets: int):
     cl.enqueue_copy(q, last[:1], start.data, src_offset=4 * (num_buckets - 1))
     cl.enqueue_copy(q, last[1:], count.data, src_offset=4 * (num_buckets - 1))
     m = int(last[0]) + int(last[1])
-    perm = cla.empty(q, max(m, 1), np.uint32)
+    perm = cla.Array(q, max(m, 1), np.uint32, data=d.scratch("sort_perm", 4 * max(m, 1)))
     d.run(d.kernel("hashgrid.cl", "scatter_keys"), n, keys.data, np.int32(n), start.data,
           rank.data, perm.data)
     d.run(d.kernel("hashgrid.cl", "sort_segments"), num_buckets, start.data, count.data,
@@ -148,8 +149,9 @@ class PhotonCache:
                      "scatter_keys", "sort_segments", "gather_photons"):
             d.kernel("hashgrid.cl", name)
         t0 = time.perf_counter()
-        pos, flux = d.empty(16 * slots), d.empty(16 * slots)
-        keys = cla.empty(q, max(slots, 1), np.uint32)
+        pos, flux = d.scratch("photon_pos", 16 * slots), d.scratch("photon_flux", 16 * slots)
+        keys = cla.Array(q, max(slots, 1), np.uint32,
+                         data=d.scratch("photon_keys", 4 * max(slots, 1)))
         stored = cla.zeros(q, 1, np.uint32)
         if n:
             lt = renderer.lights

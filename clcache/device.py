@@ -141,6 +141,7 @@ class Device:
     queue: cl.CommandQueue = field(init=False)
     _programs: dict = field(default_factory=dict, init=False, repr=False)
     _kernels: dict = field(default_factory=dict, init=False, repr=False)
+    _scratch: dict = field(default_factory=dict, init=False, repr=False)
 
     def __post_init__(self):
         self.ctx = cl.Context([self.device])
@@ -190,6 +191,17 @@ class Device:
 
     def empty(self, nbytes: int) -> cl.Buffer:
         return cl.Buffer(self.ctx, cl.mem_flags.READ_WRITE, max(int(nbytes), 16))
+
+    def scratch(self, name: str, nbytes: int) -> cl.Buffer:
+        """A reusable buffer of at least ``nbytes`` for intermediate data named ``name``.
+
+        Touching fresh memory costs ~9 us per 4 KiB page on this project's VMs (a new 128 MiB
+        buffer: ~0.3 s before any work), so intermediates of repeated builds (photon slots,
+        sort ranks) reuse one buffer that only grows. Never hand one out as a result."""
+        buf = self._scratch.get(name)
+        if buf is None or buf.size < nbytes:
+            buf = self._scratch[name] = self.empty(nbytes)
+        return buf
 
     def run(self, kernel: cl.Kernel, n: int, *args, local: int | None = None):
         """Launch ``kernel`` over ``n`` work-items (rounded up to the local size)."""

@@ -9,7 +9,6 @@ AssertionError when its oracle fails.
 """
 from __future__ import annotations
 
-import copy
 import resource
 import sys
 import time
@@ -166,13 +165,12 @@ def hash_buckets(big: bool = False):
         imgs.append(_finite(r.render(SMALL, cache=r.build_cache(
             CacheSettings(cutoff=1, photons=2000, buckets=t), seed=3)).image()))
     np.testing.assert_allclose(imgs[0], imgs[1], rtol=1e-5, atol=1e-6)  # buckets never mix
-    dev = copy.copy(r.device)
-    try:
-        r2 = copy.copy(r)
-        r2.device = type("Small", (), {**{k: getattr(dev, k) for k in ("queue", "ctx", "kernel",
-                                                                         "run", "empty", "name")},
-                                       "max_alloc": 1 << 20})()
-        r2.build_cache(CacheSettings(photons=10, buckets=1 << 20))
+    from unittest import mock
+    from clcache.device import Device
+    try:  # a device whose largest allocation is 1 MiB
+        with mock.patch.object(Device, "max_alloc", new_callable=mock.PropertyMock,
+                               return_value=1 << 20):
+            r.build_cache(CacheSettings(photons=10, buckets=1 << 20))
     except ValueError as e:
         assert "hash_buckets" in str(e) and str(1 << 20) in str(e) and "largest" in str(e)
     else:
