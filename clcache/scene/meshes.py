@@ -469,3 +469,24 @@ def scene_name(path: Path) -> str:
     if stem.lower() == "scene" and path.resolve().parent.name:
         return path.resolve().parent.name
     return stem
+
+
+class LoaderBase:
+    """State and helpers that both file-format loaders (pbrt.py, mitsuba.py) share."""
+
+    def __init__(self, path: Path, skip_missing: bool, substitute_unsupported: bool):
+        self.path = Path(path)
+        self.base = self.path.resolve().parent
+        self.skip_missing = skip_missing
+        self.substitute = substitute_unsupported
+        self.diag = Diagnostics()
+        self.meshes = MeshCache()
+        self.builder = SceneBuilder()
+
+    def warn(self, key, where: str, message: str) -> None:
+        self.diag.warn(key, where, message)
+
+    def _resolve(self, name: str) -> Path:
+        """``name`` relative to the scene file's folder (absolute names unchanged)."""
+        p = Path(name)
+        return p if p.is_absolute() else self.base / p

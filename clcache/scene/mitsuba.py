@@ -29,9 +29,8 @@ from pathlib import Path
 import numpy as np
 
 from . import SceneError
-from .meshes import (IMAGE_EXTS, LINEAR_IMAGE_EXTS, MESH_EXTS, Diagnostics, MeshCache,
-                     SceneBuilder, angle_weighted_normals, resolve_file,
-                     reverse_faces, rotate, scale, scene_name, swaps_handedness,
+from .meshes import (IMAGE_EXTS, LINEAR_IMAGE_EXTS, MESH_EXTS, angle_weighted_normals, LoaderBase,
+                     resolve_file, reverse_faces, rotate, scale, scene_name, swaps_handedness,
                      texture_mean, transform_normals, transform_points, translate)
 from .model import Camera, Emitter, Texture, look_at
 
@@ -265,15 +264,9 @@ class Props:
         return [n for k, n in self.items.items() if k not in self.used]
 
 
-class MitsubaLoader:
+class MitsubaLoader(LoaderBase):
     def __init__(self, path: Path, skip_missing: bool, substitute_unsupported: bool):
-        self.path = Path(path)
-        self.base = self.path.resolve().parent
-        self.skip_missing = skip_missing
-        self.substitute = substitute_unsupported
-        self.diag = Diagnostics()
-        self.meshes = MeshCache()
-        self.builder = SceneBuilder()
+        super().__init__(path, skip_missing, substitute_unsupported)
         self.params: dict[str, str] = {}
         self.ids: dict[str, tuple[str, object]] = {}
         self.camera = None
@@ -284,9 +277,6 @@ class MitsubaLoader:
         self.include_depth = 0
 
     # -- basics --------------------------------------------------------------------------------
-
-    def warn(self, key, where, message):
-        self.diag.warn(key, where, message)
 
     def attr(self, node: Node, key: str, default=None) -> str:
         if key not in node.attrs:
@@ -309,10 +299,6 @@ class MitsubaLoader:
             self.warn(("prop", props.owner, name), n.where,
                       f"{props.owner}: property <{n.tag} name=\"{name}\"> is not supported "
                       f"(ignored)")
-
-    def _resolve(self, name: str) -> Path:
-        p = Path(name)
-        return p if p.is_absolute() else self.base / p
 
     def _vec(self, node: Node, key: str, default=None):
         if key not in node.attrs:

@@ -33,10 +33,9 @@ from pathlib import Path
 import numpy as np
 
 from . import SceneError
-from .meshes import (IMAGE_EXTS, LINEAR_IMAGE_EXTS, MESH_EXTS, Diagnostics, MeshCache, MeshData,
-                     SceneBuilder, orient_to_normals,
-                     resolve_file, reverse_faces, rotate, scale, scene_name, swaps_handedness,
-                     transform_normals, transform_points, translate)
+from .meshes import (IMAGE_EXTS, LINEAR_IMAGE_EXTS, MESH_EXTS, LoaderBase, MeshData,
+                     orient_to_normals, resolve_file, reverse_faces, rotate, scale, scene_name,
+                     swaps_handedness, transform_normals, transform_points, translate)
 from .model import Camera, Emitter, Texture
 
 # ---------------------------------------------------------------------------------------------
@@ -360,15 +359,9 @@ _SUPPORTED_MATERIALS = {"matte", "diffuse", "glass", "dielectric", "mirror", "me
 _UNSUPPORTED_SHAPES_NOTE = "not supported (only trianglemesh and plymesh): skipped"
 
 
-class PbrtLoader:
+class PbrtLoader(LoaderBase):
     def __init__(self, path: Path, skip_missing: bool, substitute_unsupported: bool):
-        self.path = Path(path)
-        self.base = self.path.resolve().parent
-        self.skip_missing = skip_missing
-        self.substitute = substitute_unsupported
-        self.diag = Diagnostics()
-        self.meshes = MeshCache()
-        self.builder = SceneBuilder()
+        super().__init__(path, skip_missing, substitute_unsupported)
         self.v4 = False
         default_mat = MatDef("default", "matte", "(default)", "diffuse",
                              {"reflectance": (0.5, 0.5, 0.5)})
@@ -387,9 +380,6 @@ class PbrtLoader:
         self.textures_missing_fallback = (0.5, 0.5, 0.5)
 
     # -- diagnostics ---------------------------------------------------------------------------
-
-    def warn(self, key, where: str, message: str) -> None:
-        self.diag.warn(key, where, message)
 
     def report_unused(self, ps: ParamSet) -> None:
         for p in ps.unused():
@@ -728,10 +718,6 @@ class PbrtLoader:
                   f'LightSource "{ltype}" is not supported (only area lights): ignored')
 
     # -- textures ------------------------------------------------------------------------------
-
-    def _resolve(self, name: str) -> Path:
-        p = Path(name)
-        return p if p.is_absolute() else self.base / p
 
     def d_Texture(self, d):
         name = self._string(d, "a texture name")
