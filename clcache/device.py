@@ -15,7 +15,6 @@ from __future__ import annotations
 import os
 import re
 from dataclasses import dataclass, field
-from importlib import resources
 from pathlib import Path
 
 import numpy as np
@@ -36,12 +35,11 @@ class KernelBuildError(RuntimeError):
 
 
 def cl_dir() -> Path:
-    """Directory of the kernel sources: package data ``clcache.cl`` when installed, else
-    ``cl/`` beside the package in a source checkout (e.g. when run from the repo root)."""
-    try:
-        return Path(str(resources.files("clcache.cl")))
-    except ModuleNotFoundError:
-        return Path(__file__).resolve().parent.parent / "cl"
+    """Directory of the kernel sources: ``clcache/cl`` in an installed package (package data
+    ``clcache.cl``), else ``cl/`` beside the package in a source or editable checkout."""
+    here = Path(__file__).resolve().parent
+    installed = here / "cl"
+    return installed if (installed / "wavefront.cl").exists() else here.parent / "cl"
 
 
 def _all_devices() -> list[tuple[int, int, cl.Device]]:
