@@ -61,6 +61,23 @@ ALWAYS_INLINE float box_hit(const Ray *r, float3 lo, float3 hi, float tmax)
     return tnear <= tfar * (1.0f + 2.0f * GAMMA3) ? tnear : INFINITY;
 }
 
+/* Entry distances into two boxes at once (a BVH node's children), with float8 lanes
+ * (x, y, z, -) for each: one set of SIMD operations instead of two scalar box tests. */
+ALWAYS_INLINE float2 box_hit2(const Ray *r, float4 alo, float4 ahi, float4 blo, float4 bhi,
+                              float tmax)
+{
+    float8 o = (float8)(r->o, 0.0f, r->o, 0.0f);
+    float8 inv = (float8)(r->inv_d, 0.0f, r->inv_d, 0.0f);
+    float8 t0 = ((float8)(alo, blo) - o) * inv;
+    float8 t1 = ((float8)(ahi, bhi) - o) * inv;
+    float8 tn = t0 < t1 ? t0 : t1;
+    float8 tf = t0 < t1 ? t1 : t0;
+    float na = mx(mx(tn.s0, tn.s1), mx(tn.s2, 0.0f)), nb = mx(mx(tn.s4, tn.s5), mx(tn.s6, 0.0f));
+    float fa = mn(mn(tf.s0, tf.s1), mn(tf.s2, tmax)), fb = mn(mn(tf.s4, tf.s5), mn(tf.s6, tmax));
+    const float g = 1.0f + 2.0f * GAMMA3;
+    return (float2)(na <= fa * g ? na : INFINITY, nb <= fb * g ? nb : INFINITY);
+}
+
 ALWAYS_INLINE float diff_of_products(float a, float b, float c, float d)
 {
     float cd = c * d;

@@ -67,8 +67,8 @@ typedef struct {
         }                                                                              \
         float4 llo = nodes[2 * a], lhi = nodes[2 * a + 1];                             \
         float4 rlo = nodes[2 * a + 2], rhi = nodes[2 * a + 3];                         \
-        float dl = box_hit(r, llo.xyz, lhi.xyz, h->t);                                 \
-        float dr = box_hit(r, rlo.xyz, rhi.xyz, h->t);                                 \
+        float2 dlr = box_hit2(r, llo, lhi, rlo, rhi, h->t);                            \
+        float dl = dlr.x, dr = dlr.y;                                                  \
         if (dl == INFINITY && dr == INFINITY) {                                        \
             POP_OR_BREAK                                                               \
         } else if (dl == INFINITY) {                                                   \
