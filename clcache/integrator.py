@@ -25,7 +25,6 @@ from .textures import pack_textures
 from .scene.model import Scene
 
 DEFAULT_MAX_PATHS = 1 << 20
-PATH_BYTES = 4 * 16 + 8 + 4 * 2 + 3 * 16  # ray o/d, beta, L, hit; rng; 2 queues; shadow ray
 
 
 def check_int(name: str, value, lo: int, hi: int | None = None) -> int:
