@@ -490,3 +490,21 @@ class LoaderBase:
         """``name`` relative to the scene file's folder (absolute names unchanged)."""
         p = Path(name)
         return p if p.is_absolute() else self.base / p
+
+    def load_mesh(self, fname: str, where: str, what: str) -> "MeshData | None":
+        """The mesh file ``fname`` (relative to the scene), through the sibling-extension rule;
+        a missing one is None when skipping missing files (and listed), else an error naming
+        ``where`` (file:line) and ``what`` (the shape)."""
+        from . import SceneError
+        path = self._resolve(fname)
+        real = resolve_file(path, MESH_EXTS, where, self.diag, "mesh")
+        if real is None:
+            if self.skip_missing:
+                self.diag.skipped.append(f"{fname} ({where})")
+                return None
+            raise SceneError(f"{where}: {what}: mesh file {fname!r} not found "
+                             f"(looked for {path}; skip_missing=True skips it)")
+        try:
+            return self.meshes.get(real)
+        except Exception as e:  # noqa: BLE001 - trimesh raises many kinds
+            raise SceneError(f"{where}: {what}: cannot load {fname!r}: {e}") from None

@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from . import SceneError
-from .meshes import (IMAGE_EXTS, LINEAR_IMAGE_EXTS, MESH_EXTS, angle_weighted_normals, LoaderBase,
+from .meshes import (IMAGE_EXTS, LINEAR_IMAGE_EXTS, angle_weighted_normals, LoaderBase,
                      resolve_file, reverse_faces, rotate, scale, scene_name, swaps_handedness,
                      texture_mean, transform_normals, transform_points, translate)
 from .model import Camera, Emitter, Texture, look_at
@@ -672,19 +672,9 @@ class MitsubaLoader(LoaderBase):
             raise SceneError(f"{n.where}: shape \"{stype}\" without a filename")
         face_normals = props.bool("face_normals", False)
         flip_tc = props.bool("flip_tex_coords", True) if stype == "obj" else False
-        path = self._resolve(fname)
-        real = resolve_file(path, MESH_EXTS, n.where, self.diag, "mesh")
-        if real is None:
-            if self.skip_missing:
-                self.diag.skipped.append(f"{fname} ({n.where})")
-                return None
-            raise SceneError(f"{n.where}: shape \"{stype}\": mesh file {fname!r} not found "
-                             f"(looked for {path}; skip_missing=True skips it)")
-        try:
-            md = self.meshes.get(real)
-        except Exception as e:  # noqa: BLE001
-            raise SceneError(f"{n.where}: shape \"{stype}\": cannot load {fname!r}: {e}") \
-                from None
+        md = self.load_mesh(fname, n.where, f'shape "{stype}"')
+        if md is None:
+            return None
         V = transform_points(m, md.vertices)
         F = md.faces
         N = None

@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from . import SceneError
-from .meshes import (IMAGE_EXTS, LINEAR_IMAGE_EXTS, MESH_EXTS, LoaderBase, MeshData,
+from .meshes import (IMAGE_EXTS, LINEAR_IMAGE_EXTS, LoaderBase, MeshData,
                      orient_to_normals, resolve_file, reverse_faces, rotate, scale, scene_name,
                      swaps_handedness, transform_normals, transform_points, translate)
 from .model import Camera, Emitter, Texture
@@ -1109,19 +1109,7 @@ class PbrtLoader(LoaderBase):
         fname = ps.string("filename", None)
         if fname is None:
             raise SceneError(f"{d.where}: Shape \"plymesh\": missing \"string filename\"")
-        path = self._resolve(fname)
-        real = resolve_file(path, MESH_EXTS, d.where, self.diag, "mesh")
-        if real is None:
-            if self.skip_missing:
-                self.diag.skipped.append(f"{fname} ({d.where})")
-                return None
-            raise SceneError(f"{d.where}: Shape \"plymesh\": mesh file {fname!r} not found "
-                             f"(looked for {path}; skip_missing=True skips it)")
-        try:
-            return self.meshes.get(real)
-        except Exception as e:  # noqa: BLE001 - trimesh raises many kinds
-            raise SceneError(f"{d.where}: Shape \"plymesh\": cannot load {fname!r}: {e}") \
-                from None
+        return self.load_mesh(fname, d.where, 'Shape "plymesh"')
 
     def _world_mesh(self, mesh: MeshData, d):
         """World-space vertices, faces oriented as pbrt has them, uv and shading normals."""
