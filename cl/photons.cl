@@ -18,12 +18,7 @@
 
 /* Photon path i; returns how many photons it stored. */
 ALWAYS_INLINE uint trace_photon(int i, int depth, ulong seed, float scene_eps,
-                            __global const float4 *nodes,
-                            __global const float4 *tris, __global const int2 *tri_info,
-                            __global const float4 *tri_uv, __global const float4 *tri_n,
-                            __global const float4 *materials,
-                            __global const float4 *tex_records,
-                            __global const tex_texel_t *texels,
+                            __global const float4 *nodes, const SceneData *sd,
                             __global const float4 *emitters,
                             __global const int *light_slots, __global const float *light_cdf,
                             int num_lights, __global float4 *ph_pos, __global float4 *ph_flux,
@@ -36,7 +31,8 @@ ALWAYS_INLINE uint trace_photon(int i, int depth, ulong seed, float scene_eps,
     float ul = rng_float(&st);
     float2 ut = rng_float2(&st);
     LightSample ls;
-    if (!sample_light(tris, tri_info, emitters, light_slots, light_cdf, num_lights, ul, ut, &ls))
+    if (!sample_light(sd->tris, sd->tri_info, emitters, light_slots, light_cdf, num_lights, ul,
+                      ut, &ls))
         return 0;
     float sides = ls.twosided ? 2.0f : 1.0f;
     float3 nl = (ls.twosided && rng_float(&st) < 0.5f) ? -ls.n : ls.n;
@@ -44,16 +40,15 @@ ALWAYS_INLINE uint trace_photon(int i, int depth, ulong seed, float scene_eps,
     float3 d = sample_cosine_hemisphere(nl, rng_float2(&st), &pdf_dir);
     float3 flux = ls.le * (PI_F * sides / ls.pdf_area);
     float3 o = offset_ray_origin(ls.p, nl, scene_eps);
-    SceneData sd = {tris, tri_info, tri_uv, tri_n, materials, tex_records, texels};
     for (int k = 0; k < depth; ++k) {
         Ray r = make_ray(o, d);
         Hit h;
         h.t = INFINITY;
         h.slot = -1;
-        if (!trace_closest(nodes, tris, &r, &h))
+        if (!trace_closest(nodes, sd->tris, &r, &h))
             return stored;
         Surface sf;
-        if (!surface_at(&sd, h.slot, h.bary, &sf))
+        if (!surface_at(sd, h.slot, h.bary, &sf))
             return stored;
         float3 p = sf.p, ng = sf.ng;
         float3 wo = -d;
@@ -111,8 +106,8 @@ __kernel void trace_photons(int n, int depth, ulong seed, float scene_eps,
 {
     __local uint wg_stored;
     int i = get_global_id(0);
-    uint mine = i < n ? trace_photon(i, depth, seed, scene_eps, nodes, tris, tri_info, tri_uv,
-                                     tri_n, materials, tex_records, texels, emitters,
+    SceneData sd = {tris, tri_info, tri_uv, tri_n, materials, tex_records, texels};
+    uint mine = i < n ? trace_photon(i, depth, seed, scene_eps, nodes, &sd, emitters,
                                      light_slots, light_cdf, num_lights, ph_pos, ph_flux, ph_key)
                       : 0u;
     if (get_local_id(0) == 0)

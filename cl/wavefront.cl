@@ -81,10 +81,7 @@ __kernel void extend(__global const int *queue, int n, __global const float4 *ra
  * slots (L, rng, ray, beta, and its shadow ray at index pid); returns bit 1 if the path
  * continues and bit 2 if it cast a shadow ray (the kernel below queues it). */
 ALWAYS_INLINE int shade_path(int pid, int depth, int max_depth, float scene_eps,
-                    __global const float4 *tris, __global const int2 *tri_info,
-                    __global const float4 *tri_uv, __global const float4 *tri_n,
-                    __global const float4 *materials, __global const float4 *tex_records,
-                    __global const tex_texel_t *texels, __global const float4 *emitters,
+                    const SceneData *sd, __global const float4 *emitters,
                     __global const int *light_slots, __global const float *light_cdf,
                     int num_lights, __global const float4 *hit, __global float4 *ray_o,
                     __global float4 *ray_d, __global float4 *beta, __global float4 *L,
@@ -103,9 +100,10 @@ ALWAYS_INLINE int shade_path(int pid, int depth, int max_depth, float scene_eps,
     int out = 0;
     if (slot < 0)
         return 0; /* escaped: the scenes have no environment light */
-    SceneData sd = {tris, tri_info, tri_uv, tri_n, materials, tex_records, texels};
+    __global const float4 *tris = sd->tris;
+    __global const int2 *tri_info = sd->tri_info;
     Surface sf;
-    if (!surface_at(&sd, slot, h.yz, &sf))
+    if (!surface_at(sd, slot, h.yz, &sf))
         return 0; /* degenerate triangle: the watertight test cannot hit it, but be safe */
     float3 wo = -ray_d[pid].xyz;
     float4 b4 = beta[pid];
@@ -245,8 +243,8 @@ __kernel void shade(__global const int *queue, int n, int depth, int max_depth, 
     __local int wg_count[2], wg_base[2];
     int i = get_global_id(0);
     int pid = i < n ? queue[i] : -1;
-    int out = pid < 0 ? 0 : shade_path(pid, depth, max_depth, scene_eps, tris, tri_info, tri_uv,
-                                       tri_n, materials, tex_records, texels, emitters,
+    SceneData sd = {tris, tri_info, tri_uv, tri_n, materials, tex_records, texels};
+    int out = pid < 0 ? 0 : shade_path(pid, depth, max_depth, scene_eps, &sd, emitters,
                                        light_slots, light_cdf, num_lights, hit, ray_o, ray_d,
                                        beta, L, rng, counters, shadow_o, shadow_d, shadow_c
 #if CACHE
