@@ -4,10 +4,10 @@
  * is uniform on the triangle. The host stores in each emitter the resulting area density
  * pdf_area = lum(L) * sides / total_power, which is the same for every triangle of the
  * emitter, so a BSDF-sampled hit can compute the light pdf for MIS without a lookup table.
- * Emitters: 2 float4 each, (L.rgb, twosided), (pdf_area, 0, 0, 0). */
+ * Emitters: 2 float4 each, (L.rgb, twosided), (pdf_area, 0, 0, 0); sampling reads the
+ * per-light records below instead. */
 #ifndef CLCACHE_LIGHTS_H
 #define CLCACHE_LIGHTS_H
-#include "geometry.h"
 #include "sampling.h"
 
 /* Radiance leaving the emitter towards wo from a surface with unit geometric normal ng. */
@@ -24,28 +24,23 @@ typedef struct {
     bool twosided;
 } LightSample;
 
-/* Samples a point on an emissive triangle; false when the scene has no usable light. */
-ALWAYS_INLINE bool sample_light(__global const float *tris, __global const int2 *tri_info,
-                         __global const float4 *emitters, __global const int *light_slots,
-                         __global const float *light_cdf, int num_lights, float u, float2 ut,
-                         LightSample *ls)
+/* Samples a point on an emissive triangle chosen by power; false when the scene has no
+ * usable light. light_rec: per light 5 float4, (v0, pdf_area), (v1 - v0, twosided),
+ * (v2 - v0, 0), (unit normal, 0), (L, 0) (clcache/lights.py: one record instead of nine
+ * scattered vertex loads and the emitter's). */
+ALWAYS_INLINE bool sample_light(__global const float4 *light_rec, __global const float *light_cdf,
+                                int num_lights, float u, float2 ut, LightSample *ls)
 {
     if (num_lights <= 0)
         return false;
-    int slot = light_slots[sample_cdf(light_cdf, num_lights, u)];
-    float3 a = tri_vertex(tris, slot, 0), b = tri_vertex(tris, slot, 1),
-           c = tri_vertex(tris, slot, 2);
+    __global const float4 *r = light_rec + 5 * sample_cdf(light_cdf, num_lights, u);
+    float4 v0 = r[0], e1 = r[1], e2 = r[2];
     float2 bc = sample_triangle(ut);
-    ls->p = (1.0f - bc.x - bc.y) * a + bc.x * b + bc.y * c;
-    float3 n = cross3(b - a, c - a);
-    float len = length3(n);
-    if (!(len > 0.0f))
-        return false;
-    ls->n = n / len;
-    int e = tri_info[slot].y;
-    ls->le = emitters[2 * e].xyz;
-    ls->twosided = emitters[2 * e].w != 0.0f;
-    ls->pdf_area = emitters[2 * e + 1].x;
+    ls->p = v0.xyz + bc.x * e1.xyz + bc.y * e2.xyz;
+    ls->n = r[3].xyz;
+    ls->le = r[4].xyz;
+    ls->pdf_area = v0.w;
+    ls->twosided = e1.w != 0.0f;
     return true;
 }
 

@@ -27,8 +27,7 @@ typedef struct {
 
 /* Emission of path i: a light by power, a uniform point, a cosine direction. */
 ALWAYS_INLINE void photon_emit(PhotonPath *p, int i, int depth, ulong seed, float scene_eps,
-                               const SceneData *sd, __global const float4 *emitters,
-                               __global const int *light_slots,
+                               __global const float4 *light_rec,
                                __global const float *light_cdf, int num_lights,
                                __global uint *ph_key)
 {
@@ -41,8 +40,7 @@ ALWAYS_INLINE void photon_emit(PhotonPath *p, int i, int depth, ulong seed, floa
     float ul = rng_float(&st);
     float2 ut = rng_float2(&st);
     LightSample ls;
-    if (!sample_light(sd->tris, sd->tri_info, emitters, light_slots, light_cdf, num_lights, ul,
-                      ut, &ls))
+    if (!sample_light(light_rec, light_cdf, num_lights, ul, ut, &ls))
         return;
     float sides = ls.twosided ? 2.0f : 1.0f;
     float3 nl = (ls.twosided && rng_float(&st) < 0.5f) ? -ls.n : ls.n;
@@ -107,28 +105,29 @@ ALWAYS_INLINE void photon_bounce(PhotonPath *p, int k, int depth, const Hit *h,
     p->d = wi;
 }
 
-/* One photon path per work-item; the stored count is summed per work-group and added with
- * one global atomic per group (a contended atomic per photon cost ~70 ns on PoCL). */
-__kernel void trace_photons(int n, int depth, ulong seed, float scene_eps,
+/* One photon path per work-item; work-item 0 sums its group's stored counts and adds them
+ * with one global atomic (a contended atomic per photon cost ~70 ns on PoCL, and a local
+ * atomic per work-item is an out-of-line call there: ~2% of this kernel). */
+__kernel __attribute__((reqd_work_group_size(WG_SIZE, 1, 1)))
+void trace_photons(int n, int depth, ulong seed, float scene_eps,
                             __global const float4 *nodes,
                             __global const float *tris, __global const int2 *tri_info,
                             __global const float4 *tri_uv, __global const float4 *tri_n,
                             __global const float4 *materials,
                             __global const float4 *tex_records,
                             __global const tex_texel_t *texels,
-                            __global const float4 *emitters,
-                            __global const int *light_slots, __global const float *light_cdf,
+                            __global const float4 *light_rec, __global const float *light_cdf,
                             int num_lights, __global float4 *ph_pos, __global float4 *ph_flux,
                             __global uint *ph_key, __global uint *stored)
 {
-    __local uint wg_stored;
+    __local uint wg_stored[WG_SIZE];
     int i = get_global_id(0);
     SceneData sd = {tris, tri_info, tri_uv, tri_n, materials, tex_records, texels};
     uint mine = 0;
     if (i < n) {
         PhotonPath path;
-        photon_emit(&path, i, depth, seed, scene_eps, &sd, emitters, light_slots, light_cdf,
-                    num_lights, ph_key);
+        photon_emit(&path, i, depth, seed, scene_eps, light_rec, light_cdf, num_lights,
+                    ph_key);
         for (int k = 0; k < depth && path.live; ++k) {
             Ray r = make_ray(path.o, path.d);
             Hit h;
@@ -139,12 +138,13 @@ __kernel void trace_photons(int n, int depth, ulong seed, float scene_eps,
         }
         mine = path.stored;
     }
-    if (get_local_id(0) == 0)
-        wg_stored = 0;
+    wg_stored[get_local_id(0)] = mine;
     barrier(CLK_LOCAL_MEM_FENCE);
-    if (mine)
-        atomic_add(&wg_stored, mine);
-    barrier(CLK_LOCAL_MEM_FENCE);
-    if (get_local_id(0) == 0 && wg_stored)
-        atomic_add(stored, wg_stored);
+    if (get_local_id(0) == 0) {
+        uint sum = 0;
+        for (int k = 0; k < WG_SIZE; ++k)
+            sum += wg_stored[k];
+        if (sum)
+            atomic_add(stored, sum);
+    }
 }

@@ -86,7 +86,7 @@ __kernel void extend(__global const int *queue, int n, __global const float4 *ra
  * continues and bit 2 if it cast a shadow ray (the kernel below queues it). */
 ALWAYS_INLINE int shade_path(int pid, int depth, int max_depth, float scene_eps,
                     const SceneData *sd, __global const float4 *emitters,
-                    __global const int *light_slots, __global const float *light_cdf,
+                    __global const float4 *light_rec, __global const float *light_cdf,
                     int num_lights, __global const float4 *hit, __global float4 *ray_o,
                     __global float4 *ray_d, __global float4 *beta, __global float4 *L,
                     __global ulong *rng, __global int *counters,
@@ -104,7 +104,6 @@ ALWAYS_INLINE int shade_path(int pid, int depth, int max_depth, float scene_eps,
     int out = 0;
     if (slot < 0)
         return 0; /* escaped: the scenes have no environment light */
-    __global const float *tris = sd->tris;
     __global const int2 *tri_info = sd->tri_info;
     Surface sf;
     if (!surface_at(sd, slot, h.yz, &sf))
@@ -149,7 +148,7 @@ ALWAYS_INLINE int shade_path(int pid, int depth, int max_depth, float scene_eps,
     float2 ut = rng_float2(&st);
     LightSample ls;
     if (nee &&
-        sample_light(tris, tri_info, emitters, light_slots, light_cdf, num_lights, ul, ut, &ls)) {
+        sample_light(light_rec, light_cdf, num_lights, ul, ut, &ls)) {
         float3 to = ls.p - p;
         float d2 = dot3(to, to);
         float3 wi = to * (1.0f / SQRT(d2 > 0.0f ? d2 : 1.0f));
@@ -234,7 +233,7 @@ void shade(__global const int *queue, int n, int depth, int max_depth, float sce
                     __global const float4 *tri_uv, __global const float4 *tri_n,
                     __global const float4 *materials, __global const float4 *tex_records,
                     __global const tex_texel_t *texels, __global const float4 *emitters,
-                    __global const int *light_slots, __global const float *light_cdf,
+                    __global const float4 *light_rec, __global const float *light_cdf,
                     int num_lights, __global const float4 *hit, __global float4 *ray_o,
                     __global float4 *ray_d, __global float4 *beta, __global float4 *L,
                     __global ulong *rng, __global int *next_queue, __global int *counters,
@@ -252,7 +251,7 @@ void shade(__global const int *queue, int n, int depth, int max_depth, float sce
     int pid = i < n ? queue[i] : -1;
     SceneData sd = {tris, tri_info, tri_uv, tri_n, materials, tex_records, texels};
     int out = pid < 0 ? 0 : shade_path(pid, depth, max_depth, scene_eps, &sd, emitters,
-                                       light_slots, light_cdf, num_lights, hit, ray_o, ray_d,
+                                       light_rec, light_cdf, num_lights, hit, ray_o, ray_d,
                                        beta, L, rng, counters, shadow_o, shadow_d, shadow_c
 #if CACHE
                                        , cutoff, cache_start, cache_count, cache_pos,

@@ -245,8 +245,7 @@ class PhotonCache:
             d.run(k_trace, n, np.int32(n),
                   np.int32(depth), np.uint64(seed), renderer.scene_eps, renderer.accel.nodes,
                   renderer.accel.tris, renderer.tri_info, *renderer.scene_args(),
-                  renderer.emitters,
-                  renderer.light_slots, renderer.light_cdf, np.int32(lt.count), pos, flux,
+                  renderer.light_rec, renderer.light_cdf, np.int32(lt.count), pos, flux,
                   keys.data, stored.data)
         self.photons_stored = int(stored.get()[0]) if n else 0
         q.finish()

@@ -81,7 +81,7 @@ class Renderer:
         attr_defines = self._upload_vertex_attributes(order, bool(tex_defines))
         self.lights = build_light_table(scene, order, self.accel.tris_host[:, :, :3])
         self.emitters = d.to_device(self.lights.emitters)
-        self.light_slots = d.to_device(self.lights.slots)
+        self.light_rec = d.to_device(self.lights.records)
         self.light_cdf = d.to_device(self.lights.cdf)
         rough = sorted({m.name for m in scene.materials if m.kind == "dielectric" and
                         float(m.params.get("roughness", 0) or 0) > 0})
@@ -212,7 +212,7 @@ class Renderer:
                 cl.enqueue_copy(q, self.counters, zero)
                 d.run(k_sh, active, qin, np.int32(active), np.int32(depth),
                       np.int32(s.max_depth), self.scene_eps, self.accel.tris, self.tri_info,
-                      *self.scene_args(), self.emitters, self.light_slots, self.light_cdf,
+                      *self.scene_args(), self.emitters, self.light_rec, self.light_cdf,
                       np.int32(self.lights.count), self.hit, self.ray_o, self.ray_d, self.beta,
                       self.L, self.rng, qout, self.counters, self.shadow_o, self.shadow_d,
                       self.shadow_c, self.shadow_queue, *cache_args)

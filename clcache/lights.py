@@ -20,6 +20,7 @@ def triangle_areas(tris: np.ndarray) -> np.ndarray:
 class LightTable:
     emitters: np.ndarray     # (2E, 4) float32: (L, twosided), (pdf_area, 0, 0, 0)
     slots: np.ndarray        # (N,) int32 BVH slots of emissive triangles with power > 0
+    records: np.ndarray      # (5N, 4) float32: what sampling a point needs, see light_records
     cdf: np.ndarray          # (N+1,) float32, cdf[0] = 0, cdf[N] = 1
     power: np.ndarray        # (N,) float64 power (luminance x area x sides x pi) per triangle
     total_power: float
@@ -51,4 +52,24 @@ def build_light_table(scene: Scene, slot_face: np.ndarray, slot_tris: np.ndarray
         cdf[-1] = 1.0
     else:
         cdf = np.zeros(1)
-    return LightTable(emit, slots, cdf.astype(np.float32), power, total)
+    records = light_records(slot_tris[slots], emit, fe[slots])
+    return LightTable(emit, slots, records, cdf.astype(np.float32), power, total)
+
+
+def light_records(tris: np.ndarray, emit: np.ndarray, emitter: np.ndarray) -> np.ndarray:
+    """Per light triangle, 5 float4 (cl/lights.h): (v0, pdf_area), (v1 - v0, twosided),
+    (v2 - v0, 0), (unit normal, 0), (L, 0). A light sample then reads one record instead of
+    nine scattered vertex coordinates and the emitter's rows. The edges are the float32
+    differences the device would form; the normal is taken in float64, so a sliver with
+    positive power still gets a unit normal."""
+    t = np.asarray(tris, np.float32).reshape(-1, 3, 3)
+    rec = np.zeros((len(t), 5, 4), np.float32)
+    rec[:, 0, :3] = t[:, 0]
+    rec[:, 1, :3] = t[:, 1] - t[:, 0]
+    rec[:, 2, :3] = t[:, 2] - t[:, 0]
+    cr = np.cross(rec[:, 1, :3].astype(np.float64), rec[:, 2, :3].astype(np.float64))
+    rec[:, 3, :3] = cr / np.maximum(np.linalg.norm(cr, axis=1, keepdims=True), 1e-300)
+    rec[:, 0, 3] = emit[2 * emitter + 1, 0]
+    rec[:, 1, 3] = emit[2 * emitter, 3]
+    rec[:, 4, :3] = emit[2 * emitter, :3]
+    return rec.reshape(-1, 4)
