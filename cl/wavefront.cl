@@ -61,6 +61,19 @@ __kernel void generate(int width, int height, int p0, int npix, int s0, int n, u
     queue[i] = i;
 }
 
+/* PREFETCH of two arrays' entries for the pair PREFETCH_AHEAD places after (i, j). */
+ALWAYS_INLINE void prefetch_pair(__global const int *queue, int n, int i, int j,
+                                 __global const float4 *a, __global const float4 *b)
+{
+    if (j + PREFETCH_AHEAD < n) {
+        int q0 = queue[i + PREFETCH_AHEAD], q1 = queue[j + PREFETCH_AHEAD];
+        PREFETCH(a + q0);
+        PREFETCH(b + q0);
+        PREFETCH(a + q1);
+        PREFETCH(b + q1);
+    }
+}
+
 /* Closest hits of queued paths, two per work-item (entries i and i + (n + 1) / 2). */
 __kernel void extend(__global const int *queue, int n, __global const float4 *ray_o,
                      __global const float4 *ray_d, __global const float4 *nodes,
@@ -71,6 +84,7 @@ __kernel void extend(__global const int *queue, int n, __global const float4 *ra
     if (!ray_pair(n, &i, &j, &two))
         return;
     int p0 = queue[i], p1 = queue[j];
+    prefetch_pair(queue, n, i, j, ray_o, ray_d);
     Ray r0 = make_ray(ray_o[p0].xyz, ray_d[p0].xyz), r1 = make_ray(ray_o[p1].xyz, ray_d[p1].xyz);
     Hit h0, h1;
     h0.t = h1.t = INFINITY;
@@ -249,6 +263,14 @@ void shade(__global const int *queue, int n, int depth, int max_depth, float sce
     __local int wg_out[WG_SIZE], wg_base[2];
     int i = get_global_id(0);
     int pid = i < n ? queue[i] : -1;
+    if (i + PREFETCH_AHEAD < n) { /* the state shade_path reads */
+        int q = queue[i + PREFETCH_AHEAD];
+        PREFETCH(hit + q);
+        PREFETCH(ray_d + q);
+        PREFETCH(beta + q);
+        PREFETCH(L + q);
+        PREFETCH(rng + q);
+    }
     SceneData sd = {tris, tri_info, tri_uv, tri_n, materials, tex_records, texels};
     int out = pid < 0 ? 0 : shade_path(pid, depth, max_depth, scene_eps, &sd, emitters,
                                        light_rec, light_cdf, num_lights, hit, ray_o, ray_d,
@@ -291,6 +313,7 @@ __kernel void shadow(__global const int *shadow_queue, int n,
     if (!ray_pair(n, &i, &j, &two))
         return;
     int p0 = shadow_queue[i], p1 = shadow_queue[j];
+    prefetch_pair(shadow_queue, n, i, j, shadow_o, shadow_d);
     float4 o0 = shadow_o[p0], o1 = shadow_o[p1];
     Ray r0 = make_ray(o0.xyz, shadow_d[p0].xyz), r1 = make_ray(o1.xyz, shadow_d[p1].xyz);
     Hit h0, h1;
