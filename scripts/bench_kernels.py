@@ -782,7 +782,7 @@ def bench_cache(quick: bool) -> list[tuple[str, float, float]]:
     for n in ([1000, 100_000] if quick else [1000, 10_000, 100_000, 1_000_000]):
         r.build_cache(CacheSettings(photons=n))  # warm-up (kernels built, buffers touched)
         best = None
-        for _ in range(3 if n <= 100_000 else 2):
+        for _ in range(5):  # best of 5: the machine's speed drifts between runs
             c = r.build_cache(CacheSettings(photons=n))
             t = (c.timings["photon_trace"], c.timings["photon_sort"])
             best = t if best is None or sum(t) < sum(best) else best
