@@ -33,22 +33,26 @@ Why it is built this way:
   float32 once, up front; every node box is an exact float32 min/max of
   those, so each triangle lies inside the box of its leaf and of every
   ancestor, and the boxes are tight to the float32 grid.
-* **Subtrees on threads.**  numpy releases the GIL in its large-array loops,
-  so on a mesh of at least ``_PARALLEL_MIN`` triangles the main thread runs
-  the levels only until nodes hold at most ``2 * _TASK_SHARE / workers`` of
-  the triangles; their subtrees are then built by ``_LevelBuilder`` tasks (a
-  large node alone, small ones of a level together) in a thread pool while
-  the main thread carries on with the larger nodes.  Tasks write their
-  leaves' slots into the shared ``prim_order``; their node arrays are
-  stitched in task order.  A node's subtree depends only on its own
-  primitives, so the tree is the one a single level-synchronous build makes,
-  whatever the thread timing; only the node numbering differs.  The per-
-  triangle set-up before the levels runs in threads too, split by triangles.
-  Calls that hold the GIL (found with ``py-spy --gil``) serialise the
-  threads: ``ufunc.at`` (kept for the bin boxes: every alternative costs
-  several times more), ``cumsum`` with a cast, ``reduceat`` on 2-D rows or
-  with ``out=``, ``repeat``, part of ``bincount``; and the Python between
-  many small calls, so the sweeps batch all planes and axes.
+* **Subtrees in worker processes.**  On a mesh of at least
+  ``_PARALLEL_MIN`` triangles the main process runs the levels only until
+  nodes hold at most ``2 * _TASK_SHARE / workers`` of the triangles; their
+  subtrees are tasks (a large node alone, small ones of a level together),
+  each given to the least loaded of ``workers - 1`` worker processes and
+  this one, which builds its own share once the levels above are done.  A
+  worker is this file run by a fresh interpreter (not the package, which
+  would import OpenCL; never a fork of a process holding OpenCL threads),
+  started as the build starts so its start-up overlaps the per-triangle
+  set-up; a task travels through its stdin as a pickle with raw, aligned
+  array buffers, holding only the task's own triangles, and the node array
+  and leaf order come back through its stdout.  A node's subtree depends
+  only on its own primitives, so the tree is the one a single-process build
+  makes; only the node numbering differs.  Threads were tried first: numpy
+  releases the GIL only inside its large-array loops, and ``ufunc.at`` (the
+  bin boxes: every alternative costs several times more), ``repeat``,
+  ``bincount`` and the Python between calls hold it, so two subtree threads
+  took 1.3 s where two processes take 1.0-1.1 s each.  The per-triangle
+  set-up before the levels still runs in threads, split by triangles (its
+  large calls release the GIL).
 * **Node layout.**  32-byte ``NODE_DTYPE`` records; node 0 is the root and
   the children of a node are allocated as a pair, so an interior node stores
   its left child ``a`` (the right one is ``a + 1``) and ``b = -1``; a leaf
@@ -58,7 +62,13 @@ Why it is built this way:
 
 from __future__ import annotations
 
+import ctypes
 import os
+import pickle
+import signal
+import subprocess
+import sys
+import traceback
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -74,17 +84,18 @@ SAH_LEAF_CAP = 16
 #: Largest accepted coordinate magnitude (keeps centroid differences finite in float32).
 MAX_COORD = 1e38
 
+_CHUNK = 1 << 15  # triangles per chunk of the per-triangle set-up
 _CLUSTER_SIZE = 8  # at most this many triangles per cluster
 _CLUSTER_NODE = 128  # nodes with more triangles than this are binned over clusters
 assert _CLUSTER_NODE > max(SAH_LEAF_CAP, 64)  # so leaves are never made of clusters
-#: Smaller meshes build on the calling thread: on 2 cores the bedroom's 0.45M
-#: triangles built no faster in threads (their subtrees' levels are too small
-#: to outweigh the GIL hand-offs), the 1.3M-triangle icosphere 1.5x faster.
+#: Smaller meshes build in the calling process alone (see the module docstring).
 _PARALLEL_MIN = 500_000
-#: A node goes to a thread task once it holds at most this share x 2 / workers
-#: of the triangles.  Measured on 2 cores: 0.5 (a task per worker when the
-#: top splits are even) beat 0.3 (more, smaller tasks fight more for the GIL).
+#: A node becomes a subtree task once it holds at most this share x 2 / workers
+#: of the triangles: 0.5 makes a task per process when the top splits are even.
 _TASK_SHARE = 0.5
+#: Heap a worker process prepares per triangle of its share (a 0.65M-triangle
+#: task peaked at about 250 MB).
+_HEAP_PER_TRI = 400
 
 
 @dataclass
@@ -128,12 +139,19 @@ def _small_pages():
 def build_bvh(tri_lo, tri_hi, centroids, max_leaf=4, bins=16, workers=None) -> BVH:
     """Build a binned-SAH BVH from per-triangle boxes and centroids, each (F, 3).
 
-    ``workers``: threads for subtrees (default ``os.cpu_count()``); the tree
-    is the same for any value.  Raises ValueError for bad parameters or
-    shapes, for a non-finite or huge (``|x| > MAX_COORD``) coordinate or a
-    box with ``lo > hi`` (naming the first such triangle).
+    ``workers``: processes for subtrees, this one included (default
+    ``os.cpu_count()``); the tree is the same for any value.  Raises
+    ValueError for bad parameters or shapes, for a non-finite or huge
+    (``|x| > MAX_COORD``) coordinate or a box with ``lo > hi`` (naming the
+    first such triangle), RuntimeError if a worker process fails.
     """
     workers = _validate_params(max_leaf, bins, workers)
+    with _Workers(workers, len(tri_lo) if np.ndim(tri_lo) == 2 else 0) as procs:
+        return _build(tri_lo, tri_hi, centroids, max_leaf, bins, workers, procs)
+
+
+def _build(tri_lo, tri_hi, centroids, max_leaf, bins, workers, procs) -> BVH:
+    """``build_bvh`` with its worker processes ``procs`` (a list, maybe empty) started."""
     lo64 = _as_rows("tri_lo", tri_lo)
     n_tri = lo64.shape[0]
     hi64 = _as_rows("tri_hi", tri_hi, n_tri)
@@ -141,6 +159,18 @@ def build_bvh(tri_lo, tri_hi, centroids, max_leaf=4, bins=16, workers=None) -> B
     if np.any(lo64 > hi64):
         bad = int(np.argmax((lo64 > hi64).any(axis=1)))
         raise ValueError(f"tri_lo > tri_hi at triangle {bad}")
+
+    def boxes(s, e):
+        return lo64[s:e], hi64[s:e], cen64[s:e]
+
+    return _build_rows(n_tri, boxes, max_leaf, bins, workers, procs)
+
+
+def _build_rows(n_tri, boxes, max_leaf, bins, workers, procs) -> BVH:
+    """Build from ``boxes(s, e)``: float64 (lo, hi, centroid) of triangles s..e-1,
+    valid, taken in chunks (so that their temporaries stay in cache and malloc
+    reuses them: whole-mesh float64 temporaries cost ~0.1 s of page faults and
+    memory traffic on a 1.3M-triangle mesh)."""
     if n_tri == 0:
         nodes = np.zeros(1, NODE_DTYPE)
         nodes["lo"] = np.inf
@@ -152,13 +182,15 @@ def build_bvh(tri_lo, tri_hi, centroids, max_leaf=4, bins=16, workers=None) -> B
     tris = np.empty((9, n_tri), np.float32)
 
     def fill(s, e):
-        lo32, hi32 = _round_out(lo64[s:e], hi64[s:e])
-        tris[0:3, s:e] = lo32.T
-        np.negative(hi32.T, out=tris[3:6, s:e])
-        tris[6:9, s:e] = cen64[s:e].T
+        for c in range(s, e, _CHUNK):
+            d = min(c + _CHUNK, e)
+            lo64, hi64, cen64 = boxes(c, d)
+            lo32, hi32 = _round_out(lo64, hi64)
+            tris[0:3, c:d] = lo32.T
+            np.negative(hi32.T, out=tris[3:6, c:d])
+            tris[6:9, c:d] = cen64.T
 
     _in_parts(fill, n_tri, workers)
-    del lo64, hi64, cen64
     extent = float((-tris[3:6].min(axis=1) - tris[0:3].min(axis=1)).max())
     if n_tri > _CLUSTER_NODE:
         order, data, weight, first = _clusters(tris)
@@ -178,9 +210,8 @@ def build_bvh(tri_lo, tri_hi, centroids, max_leaf=4, bins=16, workers=None) -> B
         clus=np.array([weight is not None]),
         box=data[:6].min(axis=1, keepdims=True),
     )
-    if workers > 1 and n_tri >= _PARALLEL_MIN:
-        with ThreadPoolExecutor(workers) as pool:
-            nodes, depth = builder.run_parallel(data, weight, first, root, pool, workers)
+    if procs:
+        nodes, depth = builder.run_parallel(data, weight, first, root, procs)
     else:
         builder.run(data, weight, first, root)
         nodes, depth = builder.nodes(), builder.depth
@@ -198,19 +229,23 @@ def build_bvh_triangles(vertices, faces, max_leaf=4, bins=16, workers=None) -> B
         raise ValueError(f"faces must be an integer (F, 3) array, got {f.dtype} {f.shape}")
     if f.size and (f.min() < 0 or f.max() >= len(v)):
         raise ValueError("faces reference vertices out of range")
+    if v.size and not (v.max() <= MAX_COORD and v.min() >= -MAX_COORD):  # NaN fails both
+        bad = int(np.argmax(~(np.abs(v) <= MAX_COORD).all(axis=1)))
+        raise ValueError(f"vertices are non-finite or beyond {MAX_COORD:g} at vertex {bad}")
     f = f.astype(np.intp, copy=False)
     workers = _validate_params(max_leaf, bins, workers)
-    lo, hi, cen = (np.empty((len(f), 3)) for _ in range(3))
 
-    def corners(s, e):
+    def boxes(s, e):
         p0, p1, p2 = (np.take(v, f[s:e, i], axis=0) for i in range(3))  # ~3x faster than v[f]
-        np.minimum(np.minimum(p0, p1, out=lo[s:e]), p2, out=lo[s:e])
-        np.maximum(np.maximum(p0, p1, out=hi[s:e]), p2, out=hi[s:e])
-        np.add(np.add(p0, p1, out=cen[s:e]), p2, out=cen[s:e])
-        cen[s:e] /= 3.0
+        lo = np.minimum(np.minimum(p0, p1), p2)
+        hi = np.maximum(np.maximum(p0, p1), p2)
+        cen = np.add(p0, p1, out=p0)
+        cen += p2
+        cen /= 3.0
+        return lo, hi, cen
 
-    _in_parts(corners, len(f), workers)
-    return build_bvh(lo, hi, cen, max_leaf, bins, workers)
+    with _Workers(workers, len(f)) as procs:  # they start while the main process works
+        return _build_rows(len(f), boxes, max_leaf, bins, workers, procs)
 
 
 def _in_parts(fn, n, workers):
@@ -360,15 +395,10 @@ def _best_split(box, counts, n_tot, area_type):
     return best, arg, np.take(fwd, pick, axis=1), np.take(bwd, pick, axis=1)
 
 
-def _segment_reduce(ufunc, rows, seg, node_t, k, gil_free):
-    """Per-segment ``ufunc`` (minimum or maximum) reduction (r, k) of ``rows`` (r, m).
-
-    1-D ``reduceat`` without ``out=`` releases the GIL (on 2-D rows or into
-    ``out=`` it holds it); ``ufunc.at`` holds it throughout but costs ~2 ns
-    an element against reduceat's ~60 ns a segment, so it serves many short
-    segments unless ``gil_free`` (builders run on threads).
-    """
-    if gil_free or rows.shape[1] >= 32 * k:
+def _segment_reduce(ufunc, rows, seg, node_t, k):
+    """Per-segment ``ufunc`` (minimum or maximum) reduction (r, k) of ``rows`` (r, m):
+    ``reduceat`` costs ~60 ns a segment, ``ufunc.at`` ~2 ns an element."""
+    if rows.shape[1] >= 32 * k:
         out = np.empty((rows.shape[0], k), rows.dtype)
         for r in range(rows.shape[0]):
             out[r] = ufunc.reduceat(rows[r], seg)
@@ -391,6 +421,160 @@ def _drop_nodes(data, weight, first, nd, keep):
     return data, weight, np.take(first, pos), nd
 
 
+#: The worker process: this file run as a module of its own (not the package,
+#: which would import OpenCL), serving ``_serve``.  Tests replace it.
+_WORKER_ARGS = [sys.executable, "-c",
+                "import sys; del sys.path[0]; import importlib.util as u; "
+                "s = u.spec_from_file_location('_clcache_bvh_worker', sys.argv[1]); "
+                "m = sys.modules[s.name] = u.module_from_spec(s); s.loader.exec_module(m); "
+                "m._serve(int(sys.argv[2]))", __file__]
+
+
+class _Worker:
+    """A worker process building subtree tasks sent through its stdin, results
+    read back from its stdout; sends and receives run on threads of their own,
+    in order, so neither side ever waits on a full pipe."""
+
+    def __init__(self, n_tri):
+        self.proc = subprocess.Popen(_WORKER_ARGS + [str(n_tri)], stdin=subprocess.PIPE,
+                                     stdout=subprocess.PIPE)
+        self._tx = ThreadPoolExecutor(1)
+        self._rx = ThreadPoolExecutor(1)
+
+    def submit(self, task):
+        """Future of the worker's result for ``task``."""
+        self._tx.submit(self._send, task)
+        return self._rx.submit(self._result)
+
+    def _send(self, task):
+        _write(self.proc.stdin, task)
+
+    def _result(self):
+        try:
+            ok, value = _read(self.proc.stdout)
+        except (EOFError, OSError, pickle.UnpicklingError) as e:
+            code = self.proc.wait()
+            raise RuntimeError(f"BVH worker process exited with status {code}") from e
+        if not ok:
+            raise RuntimeError(f"BVH worker process failed:\n{value}")
+        return value
+
+    def close(self, kill):
+        """Stop the process (at once if ``kill``, else once its queue is done) and reap it."""
+        if kill:
+            self.proc.kill()
+        for pool in (self._tx, self._rx):
+            pool.shutdown()
+        for pipe in (self.proc.stdin, self.proc.stdout):
+            try:
+                pipe.close()
+            except OSError:  # a broken pipe flushing stdin: the process is gone
+                pass
+        self.proc.wait()
+
+
+@contextmanager
+def _Workers(workers, n_tri):
+    """``workers - 1`` started worker processes for a mesh of ``n_tri`` triangles
+    (none below ``_PARALLEL_MIN``); on leaving, all are stopped and reaped, killed
+    if an exception (a worker's failure, KeyboardInterrupt) is on its way."""
+    procs = []
+    try:
+        if n_tri >= _PARALLEL_MIN:
+            for _ in range(workers - 1):
+                procs.append(_Worker(n_tri // workers))
+        yield procs
+    except BaseException:
+        for p in procs:
+            p.close(kill=True)
+        raise
+    for p in procs:
+        p.close(kill=False)
+
+
+def _write(f, obj):
+    """Send ``obj`` as a pickle whose (contiguous) arrays follow it raw, out of band."""
+    bufs = []
+    meta = pickle.dumps(obj, 5, buffer_callback=bufs.append)
+    raws = [b.raw() for b in bufs]
+    f.write(np.array([len(meta), len(raws)] + [r.nbytes for r in raws], np.int64).tobytes())
+    f.write(meta)
+    for r in raws:
+        f.write(r)
+    f.flush()
+
+
+def _read(f):
+    """Receive a ``_write``: the arrays land in fresh, aligned memory (numpy's
+    loops, ``ufunc.at`` above all, run several times slower on unaligned arrays,
+    as in-band pickled ones are)."""
+    def exactly(n):
+        buf = np.empty(n, np.uint8)
+        if f.readinto(buf) != n:
+            raise EOFError("truncated message")
+        return buf
+
+    n_meta, n_bufs = exactly(16).view(np.int64)
+    sizes = exactly(8 * int(n_bufs)).view(np.int64)
+    meta = exactly(int(n_meta))
+    return pickle.loads(meta, buffers=[exactly(int(n)) for n in sizes])
+
+
+def _serve(n_tri):
+    """A worker process's loop: run each task read from stdin, write its result
+    (ok, value) to stdout, exit at end of input.  Ctrl-C is the parent's to handle
+    (it kills its workers), so the worker ignores it.
+
+    While it waits for its first task (of about ``n_tri`` triangles) it faults in
+    the heap the task will need and keeps it (malloc neither trims nor mmaps
+    below 32 MiB): a 0.65M-triangle task took 1.08-1.17 s with 60-170k page
+    faults, 0.87-0.89 s with none."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    out = os.fdopen(os.dup(1), "wb")
+    os.dup2(2, 1)  # stray prints go to stderr, not into the results
+    inp = sys.stdin.buffer
+    try:
+        libc = ctypes.CDLL(None)
+        if libc.mallopt(-1, 1 << 30) and libc.mallopt(-3, 32 << 20):  # M_TRIM/MMAP_THRESHOLD
+            with _small_pages():
+                chunks = [np.empty(16 << 20, np.uint8) for _ in range(n_tri * _HEAP_PER_TRI >> 24)]
+                for c in chunks:
+                    c[::4096] = 0
+                del chunks
+    except (OSError, AttributeError):  # not glibc: no such tuning
+        pass
+    while True:
+        try:
+            task = _read(inp)
+        except EOFError:
+            return
+        try:
+            with _small_pages():
+                result = (True, _run_task(*task))
+        except BaseException:  # noqa: BLE001 - reported to the parent, which raises
+            result = (False, traceback.format_exc())
+        _write(out, result)
+
+
+def _run_task(rows, data, weight, first, nd, max_leaf, bins, area_type):
+    """Build a task of ``_LevelBuilder._send``: (nodes, depth, local prim_order).
+
+    Unpickled arrays carry fresh dtype instances, which take ``ufunc.at`` off its
+    fast path (20x slower); views with numpy's own dtypes restore it."""
+    def own(a):
+        return None if a is None else a.view(np.dtype(a.dtype.str))
+
+    rows, data, weight, first = own(rows), own(data), own(weight), own(first)
+    nd = {key: own(val) for key, val in nd.items()}
+    n = rows.shape[1]
+    order = None if weight is None else np.arange(n, dtype=np.int32)
+    b = _LevelBuilder(rows, order, max_leaf, bins, np.dtype(area_type).type,
+                      np.empty(n, np.int32), n)
+    b.n_nodes = nd["nid"].size
+    b.run(rows if data is None else data, weight, first, nd)
+    return b.node_buf[:b.n_nodes], b.depth, b.prim_order
+
+
 class _LevelBuilder:
     """State of one level-synchronous build (see the module docstring)."""
 
@@ -405,7 +589,6 @@ class _LevelBuilder:
         self.depth = 0  # deepest level holding a node
         self.node_buf = np.empty(2 * n_tri - 1, NODE_DTYPE)  # a full binary tree's size
         self.n_nodes = 1
-        self.gil_free = False  # set while builders share the GIL: see _segment_reduce
 
     def nodes(self):
         """The finished node array."""
@@ -427,13 +610,15 @@ class _LevelBuilder:
             data, weight, first, nd = self._level(data, weight, first, nd)
         return self
 
-    def run_parallel(self, data, weight, first, nd, pool, workers):
-        """Build like ``run``, handing nodes of few enough triangles to ``pool``
-        as subtrees (alone or grouped with small ones from the same level);
-        returns (stitched nodes, depth)."""
-        limit = 2 * _TASK_SHARE / workers * self.tris.shape[1]
-        self.gil_free = True
-        tasks = []  # (node ids, level, future of the group's builder)
+    def run_parallel(self, data, weight, first, nd, procs):
+        """Build like ``run``, handing nodes of few enough triangles on as
+        subtree tasks (alone or grouped with small ones from the same level),
+        each to the least loaded of the worker processes ``procs`` and this
+        one; returns (stitched nodes, depth)."""
+        n_proc = len(procs) + 1
+        limit = 2 * _TASK_SHARE / n_proc * self.tris.shape[1]
+        load = [0] * n_proc  # triangles given to each process, this one last
+        tasks = []  # (node ids, level, future of a worker's result or a builder here, args)
         while nd is not None:
             self.level += 1
             self.depth = self.level
@@ -456,29 +641,38 @@ class _LevelBuilder:
                     g = _drop_nodes(data, weight, first, nd, mask)
                 nids = g[3]["nid"].copy()
                 g[3]["nid"] = np.arange(nids.size)
-                sub = _LevelBuilder(self.tris, self.order, self.max_leaf, self.bins,
-                                    self.area_type, self.prim_order,
-                                    int(g[3]["tris"].sum()))
-                sub.n_nodes = nids.size
-                sub.gil_free = True
-                tasks.append((nids, self.level, pool.submit(sub.run, *g)))
+                p = int(np.argmin(load))  # a worker on ties: it is busy at once
+                load[p] += int(g[3]["tris"].sum())
+                if p < len(procs):
+                    tasks.append((nids, self.level, *self._send(procs[p], *g)))
+                else:
+                    sub = _LevelBuilder(self.tris, self.order, self.max_leaf, self.bins,
+                                        self.area_type, self.prim_order,
+                                        int(g[3]["tris"].sum()))
+                    sub.n_nodes = nids.size
+                    tasks.append((nids, self.level, sub, g))
             if aside.all():
                 break
             if aside.any():
                 data, weight, first, nd = _drop_nodes(data, weight, first, nd, ~aside)
             data, weight, first, nd = self._level(data, weight, first, nd)
-        subs = [(nids, level, fut.result()) for nids, level, fut in tasks]
+        for _, _, sub, g in tasks:
+            if isinstance(sub, _LevelBuilder):
+                sub.run(*g)
+        subs = []  # (node ids, level, nodes with global slots, depth)
+        for nids, level, sub, g in tasks:
+            if isinstance(sub, _LevelBuilder):
+                subs.append((nids, level, sub.node_buf[:sub.n_nodes], sub.depth))
+            else:
+                subs.append((nids, level, *self._receive(sub, *g)))
 
-        # A group's first nodes are the main thread's nodes ``nids``; the rest
-        # go after the main thread's, in task order, their interior links
-        # moved by the same offset (leaves' slots are global already).
-        base = np.cumsum([self.n_nodes] + [sub.n_nodes - nids.size for nids, _, sub in subs])
+        # A task's first nodes are this builder's nodes ``nids``; the rest go
+        # after this builder's, in task order, their interior links moved by
+        # the same offset.
+        base = np.cumsum([self.n_nodes] + [len(part) - nids.size for nids, _, part, _ in subs])
         out = np.empty(int(base[-1]), NODE_DTYPE)
         out[:self.n_nodes] = self.node_buf[:self.n_nodes]
-
-        def place(i):
-            nids, _, sub = subs[i]
-            part = sub.node_buf[:sub.n_nodes]
+        for i, (nids, _, part, _) in enumerate(subs):
             shift = int(base[i]) - nids.size
             a = part["a"] + np.where(part["b"] < 0, shift, 0).astype(np.int32)
             g = nids.size
@@ -486,10 +680,44 @@ class _LevelBuilder:
             out["a"][nids] = a[:g]
             out[base[i]:base[i + 1]] = part[g:]
             out["a"][base[i]:base[i + 1]] = a[g:]
-
-        list(pool.map(place, range(len(subs))))
-        depth = max([self.depth] + [level - 1 + sub.depth for _, level, sub in subs])
+        depth = max([self.depth] + [level - 1 + d for _, level, _, d in subs])
         return out, depth
+
+    def _send(self, proc, data, weight, first, nd):
+        """Submit the subtrees of ``nd`` to the worker ``proc`` as a self-contained
+        problem: its triangles' rows in a local array (clusters' triangles in their
+        Morton order, so the local Morton order is the identity) and local prim_order
+        slots from 0.  Returns (future of the result, what ``_receive`` needs)."""
+        w = np.ones(data.shape[1], np.int64) if weight is None else weight.astype(np.int64)
+        local_first = np.cumsum(w) - w  # local index of each primitive's first triangle
+        n_local = int(w.sum())
+        pos = np.repeat(first - local_first, w) + np.arange(n_local)
+        if weight is None:  # triangles: their rows are the data
+            tri, rows = pos, np.ascontiguousarray(data)
+        else:  # a cluster's triangles are Morton positions, a triangle's its own index
+            clus = np.repeat(np.repeat(nd["clus"], nd["count"]), w)
+            tri = np.where(clus, np.take(self.order, pos, mode="clip"), pos)
+            rows = np.empty((9, n_local), np.float32)
+            for r in range(9):
+                np.take(self.tris[r], tri, out=rows[r])
+        slot = nd["slot"]
+        local_nd = {key: np.ascontiguousarray(val) for key, val in nd.items()}
+        local_nd["slot"] = np.cumsum(nd["tris"]) - nd["tris"]
+        task = (rows, None if weight is None else np.ascontiguousarray(data),
+                None if weight is None else np.ascontiguousarray(weight),
+                local_first.astype(np.int32), local_nd, self.max_leaf, self.bins,
+                np.dtype(self.area_type).str)
+        return proc.submit(task), (tri, np.repeat(slot - local_nd["slot"], nd["tris"]))
+
+    def _receive(self, future, tri, slot_shift):
+        """A worker's (nodes, depth), its leaves moved to global slots and their
+        triangles written into prim_order."""
+        part, depth, order = future.result()
+        self.prim_order[np.arange(order.size) + slot_shift] = np.take(tri, order)
+        leaf = part["b"] >= 0
+        a = part["a"][leaf]
+        part["a"][leaf] = a + np.take(slot_shift, a, mode="clip")
+        return part, depth
 
     def _level(self, data, weight, first, nd):
         """Make the records of one level and partition its primitives into the next."""
@@ -608,8 +836,7 @@ class _LevelBuilder:
             pos = np.repeat(c_seg[sel] - sub_seg, n_sel) + np.arange(int(n_sel.sum()))
             sub_t = np.repeat(np.arange(sel.size, dtype=np.int32), n_sel)
             sub = np.take(new_data[:6], pos, axis=1)
-            c_box[:, sel] = _segment_reduce(np.minimum, sub, sub_seg, sub_t, sel.size,
-                                            self.gil_free)
+            c_box[:, sel] = _segment_reduce(np.minimum, sub, sub_seg, sub_t, sel.size)
         order = np.concatenate([kept, grown])
         if order.size == 0:
             return None, None, None, None
@@ -652,8 +879,8 @@ class _LevelBuilder:
             base[members] = off + np.arange(members.size)
             stride[members] = members.size
 
-        c_lo = _segment_reduce(np.minimum, data[6:9], seg, node_t, k, self.gil_free)
-        c_hi = _segment_reduce(np.maximum, data[6:9], seg, node_t, k, self.gil_free)
+        c_lo = _segment_reduce(np.minimum, data[6:9], seg, node_t, k)
+        c_hi = _segment_reduce(np.maximum, data[6:9], seg, node_t, k)
         with np.errstate(divide="ignore", over="ignore", invalid="ignore"):
             scale = n_bins * (1.0 - 2.0**-12) / (c_hi.astype(np.float64) - c_lo)
         scale[~(scale <= np.finfo(np.float32).max)] = 0.0  # zero or denormal extent: one bin

@@ -366,20 +366,30 @@ def dfs_nodes(nodes):
     return out
 
 
-def test_threaded_build_is_the_single_threaded_tree(monkeypatch):
-    """Subtrees built on threads (lone and grouped tasks) stitch into exactly the tree of
-    the one-thread build: same prim_order, same nodes up to numbering, same 4-wide layout."""
-    from clcache import bvh as bvh_module
-    from clcache.bvh4 import collapse
-
-    monkeypatch.setattr(bvh_module, "_PARALLEL_MIN", 1000)  # threads on a test-sized mesh
+def far_clumps_soup():
+    """A soup whose small far clumps make grouped subtree tasks."""
     v, f = soup(30000, seed=3)
     rng = np.random.default_rng(5)
     clumps = [soup(n, seed=10 + i, size=0.001)[0] * 0.01 + rng.normal(size=3) * 5
               for i, n in enumerate([40, 300, 90, 700, 25])]  # small far nodes: grouped tasks
     v = np.concatenate([v] + clumps)
-    f = np.arange(len(v)).reshape(-1, 3)
+    return v, np.arange(len(v)).reshape(-1, 3)
+
+
+def test_process_build_is_the_single_process_tree(monkeypatch):
+    """Subtrees built in worker processes and here (lone and grouped tasks) stitch into
+    exactly the tree of the one-process build: same prim_order, same nodes up to
+    numbering, same 4-wide layout; the workers are gone afterwards."""
+    from clcache import bvh as bvh_module
+    from clcache.bvh4 import collapse
+
+    monkeypatch.setattr(bvh_module, "_PARALLEL_MIN", 1000)  # workers on a test-sized mesh
+    started = []
+    worker = bvh_module._Worker
+    monkeypatch.setattr(bvh_module, "_Worker", lambda n: started.append(worker(n)) or started[-1])
+    v, f = far_clumps_soup()
     ref = build_bvh_triangles(v, f, workers=1)
+    assert not started
     for workers in (2, 4):
         bvh = build_bvh_triangles(v, f, workers=workers)
         assert np.array_equal(bvh.prim_order, ref.prim_order)
@@ -389,6 +399,33 @@ def test_threaded_build_is_the_single_threaded_tree(monkeypatch):
         wide_ref, levels_ref = collapse(ref.nodes)
         assert levels == levels_ref and wide.tobytes() == wide_ref.tobytes()
     check_bvh(bvh, *boxes(v, f)[:2])
+    assert len(started) == 1 + 3 and all(w.proc.returncode == 0 for w in started)
+    lo, hi, cen = boxes(v, f)
+    assert build_bvh(lo, hi, cen, workers=2).prim_order.tobytes() == ref.prim_order.tobytes()
+
+
+@pytest.mark.parametrize("code, message", [
+    ("sys.exit(3)", "exited with status 3"),
+    ("m._run_task = lambda *a: 1 / 0; m._serve(0)", "ZeroDivisionError"),
+])
+def test_worker_failure_raises_and_leaves_no_process(monkeypatch, code, message):
+    """A worker that dies or raises makes the build raise RuntimeError (with the worker's
+    traceback), and every worker is reaped."""
+    import sys
+
+    from clcache import bvh as bvh_module
+
+    monkeypatch.setattr(bvh_module, "_PARALLEL_MIN", 1000)
+    args = bvh_module._WORKER_ARGS
+    monkeypatch.setattr(bvh_module, "_WORKER_ARGS", [
+        sys.executable, "-c", args[2].replace("m._serve(int(sys.argv[2]))", code), *args[3:]])
+    started = []
+    worker = bvh_module._Worker
+    monkeypatch.setattr(bvh_module, "_Worker", lambda n: started.append(worker(n)) or started[-1])
+    v, f = far_clumps_soup()
+    with pytest.raises(RuntimeError, match=message):
+        build_bvh_triangles(v, f, workers=3)
+    assert len(started) == 2 and all(w.proc.returncode is not None for w in started)
 
 
 def ray_hits(orig, d, tri):
@@ -471,3 +508,23 @@ def test_invalid_input():
         build_bvh_triangles(v, f + 1000)
     with pytest.raises(ValueError):
         build_bvh_triangles(v, f.astype(float))
+
+
+def test_interrupt_in_the_main_process_kills_the_workers(monkeypatch):
+    """Ctrl-C (or any exception) while this process builds its share: the workers are
+    killed and reaped, the exception goes on."""
+    from clcache import bvh as bvh_module
+
+    monkeypatch.setattr(bvh_module, "_PARALLEL_MIN", 1000)
+    started = []
+    worker = bvh_module._Worker
+    monkeypatch.setattr(bvh_module, "_Worker", lambda n: started.append(worker(n)) or started[-1])
+
+    def interrupt(self, *args):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(bvh_module._LevelBuilder, "run", interrupt)
+    v, f = far_clumps_soup()
+    with pytest.raises(KeyboardInterrupt):
+        build_bvh_triangles(v, f, workers=2)
+    assert len(started) == 1 and started[0].proc.returncode is not None
