@@ -17,55 +17,53 @@
 typedef struct {
     __global const uint *start;
     __global const uint *count;
-    __global const float4 *pos;
-    __global const float4 *flux;
+    __global const float *rows; /* CACHE_ROWS rows of `stride` floats (hashgrid.h) */
+    uint stride;
     float4 params;
     uint num_buckets;
 } Cache;
 
-/* Cell coordinates of four points on one axis, as grid_cell computes them (floor, clamped
- * to floor_sat's range, then converted). */
-ALWAYS_INLINE long4 grid_cell4(float4 g)
-{
-    return FLOAT_TO_LONG4(mn4(mx4(FLOOR4(g), (float4)(-9.2e18f)), (float4)(9.2e18f)));
-}
+ALWAYS_INLINE float hsum4(float4 v) { return (v.x + v.y) + (v.z + v.w); }
 
-/* Sum over the photons of one cell's bucket, four photons per step in float4 lanes: kernel
- * support, distance from the plane, the photon's own cell (another cell may share the
- * bucket) and its normal (m.n >= cos |m| as m.n > 0 and (m.n)^2 >= cos^2 m.m, on the raw
- * octahedral decode) are all tested branch-free; lanes past the bucket's end are masked. */
+/* Sum over the photons of one cell's bucket, four photons per step: one float4 load per row
+ * gives four photons' x (y, z, normal x, ...), so no transposes and no decode. Kernel support,
+ * distance from the plane, the normal (unit, stored) and the photon's own cell (another cell
+ * may share the bucket) are tested branch-free; lanes past the bucket's end are masked (the
+ * rows are padded for the load), and masked lanes are selected away, never multiplied. The
+ * cell test compares clamped float floors: exactly grid_cell's 64-bit test, since a stored
+ * position's cell is a float's floor, which cell's float must equal. */
 ALWAYS_INLINE float3 cache_gather_cell(const Cache *c, long3 cell, float3 x, float3 n)
 {
+    float3 cf = (float3)((float)cell.x, (float)cell.y, (float)cell.z);
+#if CACHE_GATHER_NEIGHBOURS
+    /* a neighbour no float names (beside a cell beyond 2^24 voxels) holds no photon, and its
+     * rounded float would name another cell */
+    if ((long)cf.x != cell.x || (long)cf.y != cell.y || (long)cf.z != cell.z)
+        return (float3)(0.0f);
+#endif
     uint b = grid_bucket(cell, c->num_buckets);
     uint s = c->start[b], e = s + c->count[b];
     const float iw = c->params.x, ih2 = c->params.y, dmax = c->params.w;
-    const float cos2 = CACHE_NORMAL_COS * CACHE_NORMAL_COS;
-    float3 sum = (float3)(0.0f);
+    const uint st = c->stride;
+    __global const float *r = c->rows;
+    float4 sr = (float4)(0.0f), sg = sr, sb = sr;
     for (uint j = s; j < e; j += 4) {
-        uint j1 = j + 1 < e ? j + 1 : j, j2 = j + 2 < e ? j + 2 : j, j3 = j + 3 < e ? j + 3 : j;
-        float4 q0 = c->pos[j], q1 = c->pos[j1], q2 = c->pos[j2], q3 = c->pos[j3];
-        float4 px = (float4)(q0.x, q1.x, q2.x, q3.x), py = (float4)(q0.y, q1.y, q2.y, q3.y),
-               pz = (float4)(q0.z, q1.z, q2.z, q3.z);
-        uint4 code = as_uint4((float4)(q0.w, q1.w, q2.w, q3.w));
+        float4 px = LOAD4(r + j), py = LOAD4(r + st + j), pz = LOAD4(r + 2 * st + j);
         float4 dx = px - x.x, dy = py - x.y, dz = pz - x.z;
         float4 r2 = (dx * dx + dy * dy + dz * dz) * ih2;
         float4 dn = dx * n.x + dy * n.y + dz * n.z;
-        float4 mx_, my, mz;
-        oct_decode4(code, &mx_, &my, &mz);
-        float4 mdn = mx_ * n.x + my * n.y + mz * n.z;
-        int4 ok = (r2 < 1.0f) & ((dn < 0.0f ? -dn : dn) <= dmax) &
-                  LONG_TO_INT4((grid_cell4(px * iw) == cell.x) & (grid_cell4(py * iw) == cell.y) &
-                               (grid_cell4(pz * iw) == cell.z)) & (mdn > 0.0f) &
-                  (mdn * mdn >= cos2 * (mx_ * mx_ + my * my + mz * mz)) &
-                  ((int4)(0, 1, 2, 3) < (int4)(e - j));
+        float4 mdn = LOAD4(r + 3 * st + j) * n.x + LOAD4(r + 4 * st + j) * n.y +
+                     LOAD4(r + 5 * st + j) * n.z;
+        int4 ok = (r2 < 1.0f) & ((dn < 0.0f ? -dn : dn) <= dmax) & (mdn >= CACHE_NORMAL_COS) &
+                  (grid_floor4(px * iw) == cf.x) & (grid_floor4(py * iw) == cf.y) &
+                  (grid_floor4(pz * iw) == cf.z) & ((int4)(0, 1, 2, 3) < (int4)(e - j));
         float4 k = 1.0f - r2;
-        float4 wk = ok ? k * k : (float4)(0.0f);
-        if (ok.x) sum += wk.x * c->flux[j].xyz;
-        if (ok.y) sum += wk.y * c->flux[j1].xyz;
-        if (ok.z) sum += wk.z * c->flux[j2].xyz;
-        if (ok.w) sum += wk.w * c->flux[j3].xyz;
+        float4 wk = k * k;
+        sr += ok ? wk * LOAD4(r + 6 * st + j) : (float4)(0.0f);
+        sg += ok ? wk * LOAD4(r + 7 * st + j) : (float4)(0.0f);
+        sb += ok ? wk * LOAD4(r + 8 * st + j) : (float4)(0.0f);
     }
-    return sum;
+    return (float3)(hsum4(sr), hsum4(sg), hsum4(sb));
 }
 
 /* Cached outgoing radiance at x (unit normal n on the viewer's side, reflectance rho). */

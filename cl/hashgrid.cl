@@ -151,7 +151,7 @@ __kernel void partition_scatter_photons(__global const uint *keys, uint n, uint 
  * bucket's end; the scatter walks the keys backwards and pre-decrements, which leaves start
  * behind and keeps index order inside a bucket (stable, no atomics). Without `move` it reads
  * pairs and writes the keys' indices (perm); with it, the staged photons (key in pflux.w) and
- * writes them (w = 0 again), inside the partition's range. */
+ * writes them, inside the partition's range, for photon_rows. */
 ALWAYS_INLINE void partition_sort_impl(__global const uint2 *pairs,
                                        __global const uint *offsets, uint blocks, uint shift,
                                        uint parts, uint num_buckets, __global uint *count,
@@ -177,16 +177,37 @@ ALWAYS_INLINE void partition_sort_impl(__global const uint2 *pairs,
     }
     for (uint i = pe; i-- > ps;) {
         if (move) {
-            uint4 f = pflux[i];
-            uint j = --s[f.w - b0];
-            f.w = 0;
+            uint j = --s[pflux[i].w - b0];
             out_pos[j] = ppos[i];
-            out_flux[j] = as_float4(f);
+            out_flux[j] = as_float4(pflux[i]);
         } else {
             uint2 q = pairs[i];
             perm[--s[q.x - b0]] = q.y;
         }
     }
+}
+
+/* The cache's rows (hashgrid.h) from the sorted records, one photon per work-item: scalar
+ * loads and no float3, so PoCL vectorises the work-items (nine stores per photon scattered
+ * inside partition_sort cost 2.5x that whole kernel; a sequential pass there, 1.4x). */
+__kernel void photon_rows(int m, __global const float *spos, __global const float *sflux,
+                          uint stride, __global float *out)
+{
+    int j = get_global_id(0);
+    if (j >= m)
+        return;
+    float x, y, z;
+    oct_decode(as_uint(spos[4 * j + 3]), &x, &y, &z);
+    float il = 1.0f / SQRT(x * x + y * y + z * z);
+    out[j] = spos[4 * j];
+    out[stride + j] = spos[4 * j + 1];
+    out[2 * stride + j] = spos[4 * j + 2];
+    out[3 * stride + j] = x * il;
+    out[4 * stride + j] = y * il;
+    out[5 * stride + j] = z * il;
+    out[6 * stride + j] = sflux[4 * j];
+    out[7 * stride + j] = sflux[4 * j + 1];
+    out[8 * stride + j] = sflux[4 * j + 2];
 }
 
 __kernel void partition_sort(__global const uint2 *pairs, __global const uint *offsets,
@@ -210,13 +231,13 @@ __kernel void partition_sort_photons(__global const uint *offsets, uint blocks, 
 /* Cache radiance at query points (unit normals n, reflectances rho): the renderer's lookup. */
 __kernel void lookup_points(int n, __global const float4 *x, __global const float4 *nrm,
                             __global const float4 *rho, __global const uint *start,
-                            __global const uint *count, __global const float4 *pos,
-                            __global const float4 *flux, float4 params, uint num_buckets,
+                            __global const uint *count, __global const float *rows,
+                            uint stride, float4 params, uint num_buckets,
                             __global float4 *out)
 {
     int i = get_global_id(0);
     if (i >= n)
         return;
-    Cache c = {start, count, pos, flux, params, num_buckets};
+    Cache c = {start, count, rows, stride, params, num_buckets};
     out[i] = (float4)(cache_radiance(&c, x[i].xyz, nrm[i].xyz, rho[i].xyz), 0.0f);
 }

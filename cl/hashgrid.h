@@ -6,14 +6,18 @@
  * voxels apart on an axis share a packed key), so a lookup keeps only photons whose own cell
  * equals the query's (recomputed from the stored position: exact, no key stored).
  *
- * Photon record (32 bytes): pos = (xyz, as_float(oct-encoded normal)), flux = (rgb, 0).
- * The normal is the surface's geometric normal turned to the side the photon arrived from. */
+ * A traced photon's slot (32 bytes): pos = (xyz, as_float(oct-encoded normal)), flux =
+ * (rgb, 0); the normal is the surface's geometric normal turned to the side the photon
+ * arrived from. The sorted cache is CACHE_ROWS rows of `stride` floats (36 bytes a photon):
+ * x, y, z, unit normal x, y, z, flux r, g, b, each row in bucket order and padded by 3 so a
+ * lookup loads four photons of a row at any index (cache.h). */
 #ifndef CLCACHE_HASHGRID_H
 #define CLCACHE_HASHGRID_H
 #include "hash.h"
 #include "math.h"
 
 #define GRID_EMPTY 0xFFFFFFFFu /* key of an unused photon slot */
+#define CACHE_ROWS 9           /* = CACHE_ROWS in clcache/cache.py */
 
 /* floor(x) as a 64-bit integer, saturated (no float-to-integer overflow for any x; NaN gives
  * the low end). Nested selects rather than mn(mx()): PoCL vectorises kernels calling this
@@ -22,6 +26,12 @@ ALWAYS_INLINE long floor_sat(float x)
 {
     float f = FLOOR(x);
     return (long)(f > -9.2e18f ? (f < 9.2e18f ? f : 9.2e18f) : -9.2e18f);
+}
+
+/* floor_sat of four values before the conversion: the float a cell's coordinate equals. */
+ALWAYS_INLINE float4 grid_floor4(float4 g)
+{
+    return mn4(mx4(FLOOR4(g), (float4)(-9.2e18f)), (float4)(9.2e18f));
 }
 
 ALWAYS_INLINE long3 grid_cell(float3 p, float inv_w)
@@ -59,14 +69,14 @@ ALWAYS_INLINE uint oct_encode(float3 n)
     return (uint)mn(mx(u.x, 0.0f), 65535.0f) | ((uint)mn(mx(u.y, 0.0f), 65535.0f) << 16);
 }
 
-/* Four codes decoded at once, to directions before normalisation (each one's 1-norm is 1,
- * so none is zero): the lookup tests four photons' normals per step (cache.h). */
-ALWAYS_INLINE void oct_decode4(uint4 code, float4 *x, float4 *y, float4 *z)
+/* A code's direction before normalising (its 1-norm is 1, so it is never zero). Scalars, no
+ * float3: photon_rows (hashgrid.cl) stays vectorisable across work-items. */
+ALWAYS_INLINE void oct_decode(uint code, float *x, float *y, float *z)
 {
-    float4 ex = UINT_TO_FLOAT4(code & 0xFFFFu) * (2.0f / 65535.0f) - 1.0f;
-    float4 ey = UINT_TO_FLOAT4(code >> 16) * (2.0f / 65535.0f) - 1.0f;
-    *z = 1.0f - (ex < 0.0f ? -ex : ex) - (ey < 0.0f ? -ey : ey);
-    float4 t = mx4(-*z, (float4)(0.0f));
+    float ex = (float)(code & 0xFFFFu) * (2.0f / 65535.0f) - 1.0f;
+    float ey = (float)(code >> 16) * (2.0f / 65535.0f) - 1.0f;
+    *z = 1.0f - absf(ex) - absf(ey);
+    float t = mx(-*z, 0.0f);
     *x = ex + (ex >= 0.0f ? -t : t);
     *y = ey + (ey >= 0.0f ? -t : t);
 }

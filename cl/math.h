@@ -35,9 +35,6 @@
 /* clang 14 (PoCL 3.0) has no element-wise vector fma builtin: name LLVM's intrinsic. */
 float4 FMA4(float4, float4, float4) __asm("llvm.fma.v4f32");
 float4 FLOOR4(float4) __asm("llvm.floor.v4f32");
-#define UINT_TO_FLOAT4(v) __builtin_convertvector((v), float4)
-#define FLOAT_TO_LONG4(v) __builtin_convertvector((v), long4)
-#define LONG_TO_INT4(v) __builtin_convertvector((v), int4)
 /* An unaligned float4 load: a packed struct lowers to one unaligned vector load. */
 typedef struct __attribute__((packed)) { float4 v; } float4_unaligned;
 #define LOAD4(p) (((__global const float4_unaligned *)(p))->v)
@@ -48,9 +45,6 @@ typedef struct __attribute__((packed)) { float4 v; } float4_unaligned;
 #define FLOOR(x) floor(x)
 #define FMA4(a, b, c) fma((a), (b), (c))
 #define FLOOR4(x) floor(x)
-#define UINT_TO_FLOAT4(v) convert_float4(v)
-#define FLOAT_TO_LONG4(v) convert_long4(v)
-#define LONG_TO_INT4(v) convert_int4(v)
 #define LOAD4(p) vload4(0, (p))
 #endif
 

@@ -108,8 +108,8 @@ ALWAYS_INLINE int shade_path(int pid, int depth, int max_depth, float scene_eps,
                     __global float4 *shadow_c
 #if CACHE
                     , int cutoff, __global const uint *cache_start,
-                    __global const uint *cache_count, __global const float4 *cache_pos,
-                    __global const float4 *cache_flux, float4 cache_params, uint cache_buckets
+                    __global const uint *cache_count, __global const float *cache_rows,
+                    uint cache_stride, float4 cache_params, uint cache_buckets
 #endif
                     )
 {
@@ -196,7 +196,7 @@ ALWAYS_INLINE int shade_path(int pid, int depth, int max_depth, float scene_eps,
          * one-sided material seen from behind reflects nothing */
         bool back = (m.flags & MAT_FLAG_TWOSIDED) == 0 && wo_l.z <= 0.0f;
         if (!back) {
-            Cache c = {cache_start, cache_count, cache_pos, cache_flux, cache_params,
+            Cache c = {cache_start, cache_count, cache_rows, cache_stride, cache_params,
                        cache_buckets};
             float3 nv = dot3(ng, wo) < 0.0f ? -ng : ng;
             acc.xyz += b * cache_radiance(&c, p, nv, bsdf_diffuse_reflectance(m));
@@ -255,8 +255,8 @@ void shade(__global const int *queue, int n, int depth, int max_depth, float sce
                     __global float4 *shadow_c, __global int *shadow_queue
 #if CACHE
                     , int cutoff, __global const uint *cache_start,
-                    __global const uint *cache_count, __global const float4 *cache_pos,
-                    __global const float4 *cache_flux, float4 cache_params, uint cache_buckets
+                    __global const uint *cache_count, __global const float *cache_rows,
+                    uint cache_stride, float4 cache_params, uint cache_buckets
 #endif
                     )
 {
@@ -276,8 +276,8 @@ void shade(__global const int *queue, int n, int depth, int max_depth, float sce
                                        light_rec, light_cdf, num_lights, hit, ray_o, ray_d,
                                        beta, L, rng, counters, shadow_o, shadow_d, shadow_c
 #if CACHE
-                                       , cutoff, cache_start, cache_count, cache_pos,
-                                       cache_flux, cache_params, cache_buckets
+                                       , cutoff, cache_start, cache_count, cache_rows,
+                                       cache_stride, cache_params, cache_buckets
 #endif
                                        );
     int lid = get_local_id(0);

@@ -73,6 +73,16 @@ def grid_bucket_reference(pos, inv_w, num_buckets):
     return (h % np.uint64(num_buckets)).astype(np.uint32)
 
 
+def oct_decode_reference(v: np.ndarray) -> np.ndarray:
+    """Numpy twin of ``oct_decode`` in ``cl/hashgrid.h`` (unit vectors)."""
+    e = np.stack([(v & 0xFFFF).astype(np.float32), (v >> 16).astype(np.float32)], 1)
+    e = e * np.float32(2.0 / 65535.0) - 1
+    n = np.concatenate([e, (1 - np.abs(e).sum(1))[:, None]], 1)
+    t = np.maximum(-n[:, 2], 0)[:, None]
+    n[:, :2] += np.where(n[:, :2] >= 0, -t, t)
+    return n / np.linalg.norm(n, axis=1, keepdims=True)
+
+
 def cache_radiance_reference(x, n, rho, pos, nrm, flux, voxel, h, plane, gather, normal_cos=0.9):
     """Numpy twin of cache_radiance in cl/cache.h (flux already divided by N)."""
     inv_w = np.float32(1.0 / voxel)

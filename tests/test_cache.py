@@ -10,7 +10,7 @@ from clcache.cache import (BLOCK_KEYS, PART_MAX, SCAN_CHUNK, CacheSettings, coun
 from clcache.scene import load_scene
 from clcache.scene.builtin import furnace_box
 from oracles import (cache_radiance_reference, count_sort_reference, grid_bucket_reference,
-                     truncated_kernel_mass)
+                     oct_decode_reference, truncated_kernel_mass)
 
 EMPTY = 0xFFFFFFFF
 
@@ -61,7 +61,8 @@ def test_count_sort_many_partitions_and_partial_last(device, monkeypatch):
                                              (100_000, 12345, 15)])
 def test_sort_photons_equals_buckets_and_stable_gather(device, monkeypatch, n, nb, local_bits):
     """sort_photons assigns each stored slot its bucket (numpy twin of the hash) and moves the
-    photons where a gather by the stable argsort puts them, with flux.w = 0."""
+    photons where a gather by the stable argsort puts them: the cache's rows (x y z, unit
+    normal decoded from pos.w, flux rgb), padded for the lookup's four-wide loads."""
     monkeypatch.setattr(cache_mod, "LOCAL_BITS", local_bits)
     rng = np.random.default_rng(n + nb)
     slots = max(n, 1)
@@ -75,16 +76,20 @@ def test_sort_photons_equals_buckets_and_stable_gather(device, monkeypatch, n, n
     rp, rs, rc = count_sort_reference(keys, nb)
     q = device.queue
     dk = cla.to_device(q, marks)
-    out = [cla.empty(q, (max(len(rp), 1), 4), np.float32) for _ in range(2)]
+    m = len(rp)
+    stride = m + cache_mod.ROW_PAD
+    out = cla.zeros(q, (cache_mod.CACHE_ROWS, stride), np.float32)
     start, count = sort_photons(device, dk, device.to_device(pos), device.to_device(flux), inv_w,
-                                nb, out[0].data, out[1].data)
+                                nb, out.data, stride)
     np.testing.assert_array_equal(dk.get(), keys)
     np.testing.assert_array_equal(start.get(), rs)
     np.testing.assert_array_equal(count.get(), rc)
-    ref_flux = flux[rp]
-    ref_flux[:, 3] = 0
-    np.testing.assert_array_equal(out[0].get()[:len(rp)], pos[rp])
-    np.testing.assert_array_equal(out[1].get()[:len(rp)], ref_flux)
+    rows = out.get()
+    np.testing.assert_array_equal(rows[0:3, :m].T, pos[rp, :3])
+    np.testing.assert_allclose(rows[3:6, :m].T, oct_decode_reference(pos[rp, 3].view(np.uint32)),
+                               atol=1e-6)  # a few float32 ulps
+    np.testing.assert_array_equal(rows[6:9, :m].T, flux[rp, :3])
+    assert not rows[:, m:].any()  # the padding is left alone
 
 
 def test_partition_shift_bounds():
@@ -170,6 +175,26 @@ def test_lookup_equals_numpy_reimplementation(cornell, gather):
     ref = cache_radiance_reference(x.astype(np.float32), n, rho, pos, nrm, flux, c.voxel, c.h,
                                    0.1 * c.voxel, gather)
     assert (ref > 0).any(axis=1).mean() > 0.3
+    np.testing.assert_allclose(got, ref, rtol=2e-4, atol=1e-6 * ref.max())
+
+
+@pytest.mark.parametrize("gather", ["voxel", "neighbours"])
+def test_lookup_with_cells_finer_than_float_positions(cornell, gather):
+    """Voxels of 1e-8 on a scene of size 2: cell coordinates reach 2e8, beyond float's 2^24
+    integers, so a position's cell is a multiple of up to 16 and most neighbour cells name
+    no float. The lookup's float cell test must still pick exactly the reference's photons
+    (a rounded neighbour would count a cell twice); one bucket, so every cell collides."""
+    c = cornell.build_cache(CacheSettings(photons=5000, gather=gather, voxel=1e-8, buckets=1),
+                            seed=5)
+    pos, nrm, flux = c.photons()
+    rng = np.random.default_rng(6)
+    pick = rng.choice(len(pos), 200, replace=False)
+    x, n = pos[pick], nrm[pick]
+    rho = np.full((200, 3), 0.5)
+    got = c.lookup(x, n, rho)
+    ref = cache_radiance_reference(x, n, rho, pos, nrm, flux, c.voxel, c.h, 0.1 * c.voxel,
+                                   gather)
+    assert (ref > 0).all(axis=1).mean() > 0.9
     np.testing.assert_allclose(got, ref, rtol=2e-4, atol=1e-6 * ref.max())
 
 
