@@ -120,6 +120,15 @@ ALWAYS_INLINE float3 material_slot(float4 slot, float2 uv, __global const float4
     return slot.xyz;
 }
 
+/* A material's kind and flags, which no texture changes. */
+ALWAYS_INLINE void material_kind(__global const float4 *materials, int id, int *kind,
+                                 int *flags)
+{
+    float4 h = materials[MAT_STRIDE * id + MAT_SLOT_HEADER];
+    *kind = (int)h.x;
+    *flags = (int)h.y;
+}
+
 /* Material id with its textures evaluated at uv. The two texture buffers are those of
  * clcache/textures.py's pack_textures (a dummy buffer each when the scene has no texture). */
 ALWAYS_INLINE Material material_load(__global const float4 *materials, int id, float2 uv,
@@ -129,8 +138,7 @@ ALWAYS_INLINE Material material_load(__global const float4 *materials, int id, f
     __global const float4 *p = materials + MAT_STRIDE * id;
     float4 h = p[MAT_SLOT_HEADER];
     Material m;
-    m.kind = (int)h.x;
-    m.flags = (int)h.y;
+    material_kind(materials, id, &m.kind, &m.flags);
     m.ax = h.z;
     m.ay = h.w;
     m.a = material_slot(p[MAT_SLOT_A], uv, tex_records, texels);

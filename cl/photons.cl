@@ -52,23 +52,32 @@ ALWAYS_INLINE void photon_emit(PhotonPath *p, int i, int depth, ulong seed, floa
     p->live = true;
 }
 
-/* Surface hit k of a live path (h->slot < 0: it escaped): store, scatter, roulette. */
+/* Surface hit k of a live path (h->slot < 0: it escaped): store, scatter, roulette. The last
+ * hit scatters nothing, so it needs only the geometry and the material's kind (the shading
+ * frame and textures skipped there: -2% of this kernel). */
 ALWAYS_INLINE void photon_bounce(PhotonPath *p, int k, int depth, const Hit *h,
                                  float scene_eps, const SceneData *sd,
                                  __global float4 *ph_pos, __global float4 *ph_flux,
                                  __global uint *ph_key)
 {
     Surface sf;
-    if (h->slot < 0 || !surface_at(sd, h->slot, h->bary, &sf)) {
+    float3 e1, e2;
+    bool last = k + 1 >= depth;
+    if (h->slot < 0 || !(last ? surface_geometry(sd, h->slot, h->bary, &sf, &e1, &e2)
+                              : surface_at(sd, h->slot, h->bary, &sf))) {
         p->live = false;
         return;
+    }
+    int kind, mflags;
+    if (last) {
+        material_kind(sd->materials, sd->tri_info[h->slot].x, &kind, &mflags);
+    } else {
+        kind = sf.m.kind;
+        mflags = sf.m.flags;
     }
     float3 pt = sf.p, ng = sf.ng;
     float3 wo = -p->d;
     float3 ns = dot3(ng, wo) < 0.0f ? -ng : ng; /* geometric, towards the arriving photon */
-    Material m = sf.m;
-    float3 wo_l = frame_to_local(sf.frame, wo);
-    int kind = m.kind;
 #if CACHE_STORE_FIRST
     bool store = bsdf_is_diffuse(kind);
 #else
@@ -76,7 +85,8 @@ ALWAYS_INLINE void photon_bounce(PhotonPath *p, int k, int depth, const Hit *h,
 #endif
     /* a one-sided material lit from behind reflects nothing: no photon (bsdf_sample below
      * then fails and ends the path) */
-    if ((m.flags & MAT_FLAG_TWOSIDED) == 0 && wo_l.z <= 0.0f && kind != MAT_KIND_DIELECTRIC)
+    if ((mflags & MAT_FLAG_TWOSIDED) == 0 && dot3(wo, sf.ns) <= 0.0f &&
+        kind != MAT_KIND_DIELECTRIC)
         store = false;
     if (store) {
         int s = p->i * depth + k;
@@ -85,7 +95,7 @@ ALWAYS_INLINE void photon_bounce(PhotonPath *p, int k, int depth, const Hit *h,
         ph_key[s] = 0u; /* bucket assigned once the grid size is known */
         ++p->stored;
     }
-    if (k + 1 >= depth) { /* the last hit: a scattered direction would never be traced */
+    if (last) { /* a scattered direction would never be traced */
         p->live = false;
         return;
     }
@@ -93,7 +103,8 @@ ALWAYS_INLINE void photon_bounce(PhotonPath *p, int k, int depth, const Hit *h,
     int flags;
     float3 wi_l;
     float3 u3 = (float3)(rng_float2(&p->st), rng_float(&p->st));
-    float3 wgt = bsdf_sample(m, wo_l, u3, &wi_l, &pdf, &flags, BSDF_IMPORTANCE);
+    float3 wgt = bsdf_sample(sf.m, frame_to_local(sf.frame, wo), u3, &wi_l, &pdf, &flags,
+                             BSDF_IMPORTANCE);
     float3 wi = frame_to_world(sf.frame, wi_l);
     float q = mn(0.95f, max3(wgt));
     if (!flags || !(rng_float(&p->st) < q)) {

@@ -30,15 +30,19 @@ typedef struct {
     __global const tex_texel_t *texels;
 } SceneData;
 
-/* False for a degenerate triangle (no normal), which the watertight test cannot hit. */
-ALWAYS_INLINE bool surface_at(const SceneData *sd, int slot, float2 bary, Surface *s)
+/* A hit's position p and normals ng, ns, and the triangle's edges: the part of surface_at a
+ * photon's last hit needs (photons.cl). False for a degenerate triangle (no normal), which
+ * the watertight test cannot hit. */
+ALWAYS_INLINE bool surface_geometry(const SceneData *sd, int slot, float2 bary, Surface *s,
+                                    float3 *e1, float3 *e2)
 {
     float3 v0 = tri_vertex(sd->tris, slot, 0), v1 = tri_vertex(sd->tris, slot, 1),
            v2 = tri_vertex(sd->tris, slot, 2);
     float b0 = 1.0f - bary.x - bary.y;
     s->p = b0 * v0 + bary.x * v1 + bary.y * v2;
-    float3 e1 = v1 - v0, e2 = v2 - v0;
-    float3 ng = unit3(cross3(e1, e2));
+    *e1 = v1 - v0;
+    *e2 = v2 - v0;
+    float3 ng = unit3(cross3(*e1, *e2));
     if (!(dot3(ng, ng) > 0.0f))
         return false;
     float3 ns = ng;
@@ -54,9 +58,19 @@ ALWAYS_INLINE bool surface_at(const SceneData *sd, int slot, float2 bary, Surfac
 #endif
     s->ng = ng;
     s->ns = ns;
+    return true;
+}
+
+/* False for a degenerate triangle (no normal), which the watertight test cannot hit. */
+ALWAYS_INLINE bool surface_at(const SceneData *sd, int slot, float2 bary, Surface *s)
+{
+    float3 e1, e2;
+    if (!surface_geometry(sd, slot, bary, s, &e1, &e2))
+        return false;
     float3 dpdu = e1;
     s->uv = (float2)(0.0f);
 #if HAS_UV
+    float b0 = 1.0f - bary.x - bary.y;
     float4 ua = sd->tri_uv[2 * slot], ub = sd->tri_uv[2 * slot + 1];
     float2 uv0 = ua.xy, uv1 = ua.zw, uv2 = ub.xy;
     s->uv = b0 * uv0 + bary.x * uv1 + bary.y * uv2;
@@ -65,7 +79,7 @@ ALWAYS_INLINE bool surface_at(const SceneData *sd, int slot, float2 bary, Surfac
     if (det != 0.0f)
         dpdu = (d2.y * e1 - d1.y * e2) * (1.0f / det);
 #endif
-    s->frame = frame_from_tangent(ns, dpdu);
+    s->frame = frame_from_tangent(s->ns, dpdu);
     s->m = material_load(sd->materials, sd->tri_info[slot].x, s->uv, sd->tex_records,
                          sd->texels);
     return true;
