@@ -157,9 +157,13 @@ ALWAYS_INLINE int shade_path(int pid, int depth, int max_depth, float scene_eps,
 #endif
     nee = nee && !bsdf_is_delta(m);
 
-    /* next-event estimation */
-    float ul = rng_float(&st);
-    float2 ut = rng_float2(&st);
+    /* next-event estimation (a path ending at the cache without it draws nothing more) */
+    float ul = 0.0f;
+    float2 ut = (float2)(0.0f);
+    if (nee || !at_cache) {
+        ul = rng_float(&st);
+        ut = rng_float2(&st);
+    }
     LightSample ls;
     if (nee &&
         sample_light(light_rec, light_cdf, num_lights, ul, ut, &ls)) {
