@@ -355,7 +355,18 @@ def _half_area(d):
     return d[0] * (d[1] + d[2]) + d[1] * d[2]
 
 
-def _best_split(box, counts, n_tot, area_type):
+def _half_area_into(box, area_type):
+    """``_half_area`` of boxes (6, ...) as (lo, -hi), in place in one temporary: the
+    same roundings as ``_half_area(box[:3] + box[3:])``, fewer passes."""
+    d = np.add(box[:3], box[3:]).astype(area_type, copy=False)  # -extents
+    area = np.add(d[1], d[2])
+    area *= d[0]
+    d[1] *= d[2]
+    area += d[1]
+    return area
+
+
+def _best_split(box, counts, n_tot, area_type, scratch):
     """Best SAH split plane of each column of the bin tables of all three axes.
 
     ``box`` (6, 3, nb, kc): per-axis, per-bin (lo, -hi); ``counts`` (3, nb,
@@ -369,11 +380,11 @@ def _best_split(box, counts, n_tot, area_type):
     many small calls serialise the subtree threads.
     """
     nb, kc = box.shape[2], box.shape[3]
-    bwd = np.empty((6, 3, nb - 1, kc), np.float32)  # bwd[..., i, :]: union of bins i+1..
+    bwd = scratch("bwd", (6, 3, nb - 1, kc), np.float32)  # bwd[..., i, :]: union of bins i+1..
     prev = box[:, :, nb - 1]
     for i in range(nb - 2, -1, -1):
         prev = np.minimum(prev, box[:, :, i + 1], out=bwd[:, :, i])
-    fwd = np.empty_like(bwd)  # fwd[..., i, :]: union of bins ..i
+    fwd = scratch("fwd", (6, 3, nb - 1, kc), np.float32)  # fwd[..., i, :]: union of bins ..i
     n_l = np.empty((3, nb - 1, kc), area_type)  # running sum, rounded at each step
     fwd[:, :, 0] = prev = box[:, :, 0]
     n_l[:, 0] = counts[:, 0]
@@ -381,9 +392,12 @@ def _best_split(box, counts, n_tot, area_type):
         prev = np.minimum(prev, box[:, :, i], out=fwd[:, :, i])
         np.add(n_l[:, i - 1], counts[:, i], out=n_l[:, i])
     with np.errstate(invalid="ignore", over="ignore"):
-        cost = _half_area((fwd[:3] + fwd[3:]).astype(area_type, copy=False)) * n_l  # lo + -hi
+        cost = _half_area_into(fwd, area_type)
+        cost *= n_l
         n_l = np.subtract(n_tot, n_l, out=n_l)
-        cost += _half_area((bwd[:3] + bwd[3:]).astype(area_type, copy=False)) * n_l
+        right = _half_area_into(bwd, area_type)
+        right *= n_l
+        cost += right
     # NaN (an empty side: inf area times 0) never wins.
     best = np.fmin.reduce(cost, axis=1, initial=np.inf)
     plane = np.arange(nb - 1, dtype=np.int8)[:, None]
@@ -589,6 +603,7 @@ class _LevelBuilder:
         self.depth = 0  # deepest level holding a node
         self.node_buf = np.empty(2 * n_tri - 1, NODE_DTYPE)  # a full binary tree's size
         self.n_nodes = 1
+        self._buffers = {}  # see _scratch
 
     def nodes(self):
         """The finished node array."""
@@ -608,6 +623,7 @@ class _LevelBuilder:
             self.level += 1
             self.depth = self.level
             data, weight, first, nd = self._level(data, weight, first, nd)
+        self._buffers.clear()
         return self
 
     def run_parallel(self, data, weight, first, nd, procs):
@@ -656,6 +672,7 @@ class _LevelBuilder:
             if aside.any():
                 data, weight, first, nd = _drop_nodes(data, weight, first, nd, ~aside)
             data, weight, first, nd = self._level(data, weight, first, nd)
+        self._buffers.clear()
         for _, _, sub, g in tasks:
             if isinstance(sub, _LevelBuilder):
                 sub.run(*g)
@@ -719,6 +736,27 @@ class _LevelBuilder:
         part["a"][leaf] = a + np.take(slot_shift, a, mode="clip")
         return part, depth
 
+    def _scratch(self, name, shape, dtype):
+        """An uninitialised array kept for the next levels: the bin tables and
+        sweeps are large (over malloc's 32 MiB mmap limit at the bottom levels) and
+        freshly mapped ones cost a page fault per 4 KiB at every level."""
+        n = int(np.prod(shape))
+        buf = self._buffers.get(name)
+        if buf is None or buf.size < n or buf.dtype != dtype:
+            buf = self._buffers[name] = np.empty(max(n, 1), dtype)
+        return buf[:n].reshape(shape)
+
+    def _write_nodes(self, nid, box, a, b):
+        """Node records ``nid`` from boxes (6, k) as (lo, -hi) and fields a, b: rows
+        made whole, then scattered at once (field by field cost 4x more)."""
+        rows = np.empty((nid.size, 8), np.float32)
+        rows[:, 0:3] = box[0:3].T
+        np.negative(box[3:6].T, out=rows[:, 4:7])
+        ints = rows.view(np.int32)
+        ints[:, 3] = a
+        ints[:, 7] = b
+        self.node_buf.view(np.float32).reshape(-1, 8)[nid] = rows
+
     def _level(self, data, weight, first, nd):
         """Make the records of one level and partition its primitives into the next."""
         count, ntri, seg, slot, nid, clus, box = (
@@ -729,11 +767,7 @@ class _LevelBuilder:
             data, weight, node_t, box, seg, count, ntri)
         n_split = int(split.sum())
         child = self.n_nodes + 2 * (np.cumsum(split) - 1)
-        buf = self.node_buf
-        buf["lo"][nid] = box[0:3].T
-        buf["hi"][nid] = -box[3:6].T
-        buf["a"][nid] = np.where(split, child, slot)
-        buf["b"][nid] = np.where(split, -1, ntri)
+        self._write_nodes(nid, box, np.where(split, child, slot), np.where(split, -1, ntri))
         self.n_nodes += 2 * n_split
 
         idx = np.flatnonzero(np.take(~split, node_t))  # primitives (triangles) of leaves
@@ -804,11 +838,7 @@ class _LevelBuilder:
             n_done = c_count[done]
             slots = np.repeat(c_slot[done] - c_seg[done], n_done) + np.arange(m_grown, m_new)
             self.prim_order[slots] = np.take(first, src_done)
-            nid_done = c_nid[done]
-            buf["lo"][nid_done] = c_box[0:3, done].T
-            buf["hi"][nid_done] = -c_box[3:6, done].T
-            buf["a"][nid_done] = c_slot[done]
-            buf["b"][nid_done] = c_tris[done]
+            self._write_nodes(c_nid[done], c_box[:, done], c_slot[done], c_tris[done])
             self.depth = self.level + 1
         new_first = np.take(first, src_kept)
         new_weight = np.take(weight, src_kept) if c_clus.any() else None
@@ -896,11 +926,13 @@ class _LevelBuilder:
         best_axis = np.zeros(k, np.int8)
         best_key = np.zeros(k, key_type)
         child_box = np.zeros((6, 2, k), np.float32)
-        counts = np.empty((3, size + 1))
-        table = np.full((6, 3, size + 1), np.inf, np.float32)
+        counts = self._scratch("counts", (3, size + 1), np.float64)
+        table = self._scratch("table", (6, 3, size + 1), np.float32)
+        table.fill(np.inf)
+        w = None if weight is None else weight.astype(np.float64)  # once, not per axis
         for a in range(3):
             key = keys[a]
-            counts[a] = np.bincount(key, weight, size + 1)
+            counts[a] = np.bincount(key, w, size + 1)
             for c in range(6):
                 np.minimum.at(table[c, a], key, data[c])
         for nb, members, off in groups:
@@ -910,6 +942,7 @@ class _LevelBuilder:
                 counts[:, off:off + nb * kc].reshape(3, nb, kc),
                 ntri[members].astype(area_type),
                 area_type,
+                self._scratch,
             )
             for a in range(3):
                 better = cost[a] < best_cost[members]
