@@ -53,6 +53,14 @@ Why it is built this way:
   took 1.3 s where two processes take 1.0-1.1 s each.  The per-triangle
   set-up before the levels still runs in threads, split by triangles (its
   large calls release the GIL).
+* **Page faults.**  A fresh 4 KiB page costs a fault (microseconds on the
+  VMs this was measured on; a first 1.3M-triangle build took 150-250k), and
+  malloc maps arrays over 32 MiB afresh each time.  So the per-triangle
+  set-up runs in cache-sized chunks, the bin tables and sweeps live in
+  buffers kept across levels (``_LevelBuilder._scratch``, shared by the
+  tasks this process builds one after the other), a worker faults in the
+  heap its task will need while it waits for it, and numpy's huge-page
+  advice is off (``_small_pages``).
 * **Node layout.**  32-byte ``NODE_DTYPE`` records; node 0 is the root and
   the children of a node are allocated as a pair, so an interior node stores
   its left child ``a`` (the right one is ``a + 1``) and ``b = -1``; a leaf
@@ -63,6 +71,7 @@ Why it is built this way:
 from __future__ import annotations
 
 import ctypes
+import fcntl
 import os
 import pickle
 import signal
@@ -94,8 +103,8 @@ _PARALLEL_MIN = 500_000
 #: of the triangles: 0.5 makes a task per process when the top splits are even.
 _TASK_SHARE = 0.5
 #: Heap a worker process prepares per triangle of its share (a 0.65M-triangle
-#: task peaked at about 250 MB).
-_HEAP_PER_TRI = 400
+#: task still took 17k page faults beyond 400 bytes a triangle).
+_HEAP_PER_TRI = 500
 
 
 @dataclass
@@ -454,6 +463,11 @@ class _Worker:
                                      stdout=subprocess.PIPE)
         self._tx = ThreadPoolExecutor(1)
         self._rx = ThreadPoolExecutor(1)
+        for pipe in (self.proc.stdin, self.proc.stdout):
+            try:  # 1 MiB pipes (Linux): a 19 MB result took 28 ms through 64 KiB ones
+                fcntl.fcntl(pipe.fileno(), getattr(fcntl, "F_SETPIPE_SZ", 1031), 1 << 20)
+            except OSError:
+                pass
 
     def submit(self, task):
         """Future of the worker's result for ``task``."""
@@ -623,7 +637,6 @@ class _LevelBuilder:
             self.level += 1
             self.depth = self.level
             data, weight, first, nd = self._level(data, weight, first, nd)
-        self._buffers.clear()
         return self
 
     def run_parallel(self, data, weight, first, nd, procs):
@@ -672,10 +685,11 @@ class _LevelBuilder:
             if aside.any():
                 data, weight, first, nd = _drop_nodes(data, weight, first, nd, ~aside)
             data, weight, first, nd = self._level(data, weight, first, nd)
-        self._buffers.clear()
         for _, _, sub, g in tasks:
             if isinstance(sub, _LevelBuilder):
+                sub._buffers = self._buffers  # one after the other: they can share
                 sub.run(*g)
+        self._buffers.clear()
         subs = []  # (node ids, level, nodes with global slots, depth)
         for nids, level, sub, g in tasks:
             if isinstance(sub, _LevelBuilder):
