@@ -71,7 +71,6 @@ Why it is built this way:
 from __future__ import annotations
 
 import ctypes
-import fcntl
 import os
 import pickle
 import signal
@@ -465,8 +464,9 @@ class _Worker:
         self._rx = ThreadPoolExecutor(1)
         for pipe in (self.proc.stdin, self.proc.stdout):
             try:  # 1 MiB pipes (Linux): a 19 MB result took 28 ms through 64 KiB ones
+                import fcntl
                 fcntl.fcntl(pipe.fileno(), getattr(fcntl, "F_SETPIPE_SZ", 1031), 1 << 20)
-            except OSError:
+            except (ImportError, OSError):
                 pass
 
     def submit(self, task):
@@ -481,7 +481,11 @@ class _Worker:
         try:
             ok, value = _read(self.proc.stdout)
         except (EOFError, OSError, pickle.UnpicklingError) as e:
-            code = self.proc.wait()
+            try:
+                code = self.proc.wait(1)
+            except subprocess.TimeoutExpired:  # alive but talking nonsense
+                self.proc.kill()
+                code = self.proc.wait()
             raise RuntimeError(f"BVH worker process exited with status {code}") from e
         if not ok:
             raise RuntimeError(f"BVH worker process failed:\n{value}")
@@ -510,7 +514,10 @@ def _Workers(workers, n_tri):
     try:
         if n_tri >= _PARALLEL_MIN:
             for _ in range(workers - 1):
-                procs.append(_Worker(n_tri // workers))
+                try:
+                    procs.append(_Worker(n_tri // workers))
+                except OSError:  # no interpreter to start: build with the ones there are
+                    break
         yield procs
     except BaseException:
         for p in procs:
@@ -520,11 +527,16 @@ def _Workers(workers, n_tri):
         p.close(kill=False)
 
 
+_MAGIC = b"clcache-bvh\0"
+
+
 def _write(f, obj):
-    """Send ``obj`` as a pickle whose (contiguous) arrays follow it raw, out of band."""
+    """Send ``obj`` as a pickle whose (contiguous) arrays follow it raw, out of band
+    (no copies into or out of a pickle stream)."""
     bufs = []
     meta = pickle.dumps(obj, 5, buffer_callback=bufs.append)
     raws = [b.raw() for b in bufs]
+    f.write(_MAGIC)
     f.write(np.array([len(meta), len(raws)] + [r.nbytes for r in raws], np.int64).tobytes())
     f.write(meta)
     for r in raws:
@@ -533,15 +545,15 @@ def _write(f, obj):
 
 
 def _read(f):
-    """Receive a ``_write``: the arrays land in fresh, aligned memory (numpy's
-    loops, ``ufunc.at`` above all, run several times slower on unaligned arrays,
-    as in-band pickled ones are)."""
+    """Receive a ``_write``, its arrays read straight into fresh memory."""
     def exactly(n):
         buf = np.empty(n, np.uint8)
         if f.readinto(buf) != n:
             raise EOFError("truncated message")
         return buf
 
+    if exactly(len(_MAGIC)).tobytes() != _MAGIC:  # e.g. a sitecustomize printing to stdout
+        raise EOFError("not a message")
     n_meta, n_bufs = exactly(16).view(np.int64)
     sizes = exactly(8 * int(n_bufs)).view(np.int64)
     meta = exactly(int(n_meta))
@@ -569,7 +581,7 @@ def _serve(n_tri):
                 for c in chunks:
                     c[::4096] = 0
                 del chunks
-    except (OSError, AttributeError):  # not glibc: no such tuning
+    except (OSError, AttributeError, TypeError):  # not glibc: no such tuning
         pass
     while True:
         try:

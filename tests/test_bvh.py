@@ -407,6 +407,7 @@ def test_process_build_is_the_single_process_tree(monkeypatch):
 @pytest.mark.parametrize("code, message", [
     ("sys.exit(3)", "exited with status 3"),
     ("m._run_task = lambda *a: 1 / 0; m._serve(0)", "ZeroDivisionError"),
+    ("print('hello'); m._serve(0)", "exited with status -9"),  # garbage, then alive: killed
 ])
 def test_worker_failure_raises_and_leaves_no_process(monkeypatch, code, message):
     """A worker that dies or raises makes the build raise RuntimeError (with the worker's
