@@ -42,15 +42,16 @@ Why it is built this way:
   worker is this file run by a fresh interpreter (not the package, which
   would import OpenCL; never a fork of a process holding OpenCL threads),
   started as the build starts so its start-up overlaps the per-triangle
-  set-up; a task travels through its stdin as a pickle with raw, aligned
-  array buffers, holding only the task's own triangles, and the node array
-  and leaf order come back through its stdout.  A node's subtree depends
+  set-up; a task holds only its own triangles (gathered on a sending
+  thread while this process goes on) and travels through the worker's stdin
+  as a pickle with its arrays raw, out of band; the node array and leaf
+  order come back through its stdout.  A node's subtree depends
   only on its own primitives, so the tree is the one a single-process build
   makes; only the node numbering differs.  Threads were tried first: numpy
   releases the GIL only inside its large-array loops, and ``ufunc.at`` (the
   bin boxes: every alternative costs several times more), ``repeat``,
   ``bincount`` and the Python between calls hold it, so two subtree threads
-  took 1.3 s where two processes take 1.0-1.1 s each.  The per-triangle
+  took 1.3 s where two processes take 0.9-1.1 s each.  The per-triangle
   set-up before the levels still runs in threads, split by triangles (its
   large calls release the GIL).
 * **Page faults.**  A fresh 4 KiB page costs a fault (microseconds on the
@@ -462,6 +463,7 @@ class _Worker:
                                      stdout=subprocess.PIPE)
         self._tx = ThreadPoolExecutor(1)
         self._rx = ThreadPoolExecutor(1)
+        self._send_error = None
         for pipe in (self.proc.stdin, self.proc.stdout):
             try:  # 1 MiB pipes (Linux): a 19 MB result took 28 ms through 64 KiB ones
                 import fcntl
@@ -469,18 +471,27 @@ class _Worker:
             except (ImportError, OSError):
                 pass
 
-    def submit(self, task):
-        """Future of the worker's result for ``task``."""
-        self._tx.submit(self._send, task)
+    def submit(self, make_task):
+        """Future of the worker's result for the task ``make_task()`` returns (made
+        on the sending thread)."""
+        self._tx.submit(self._send, make_task)
         return self._rx.submit(self._result)
 
-    def _send(self, task):
-        _write(self.proc.stdin, task)
+    def _send(self, make_task):
+        try:
+            _write(self.proc.stdin, make_task())
+        except BaseException as e:  # the worker would wait for it forever: stop it
+            if not isinstance(e, OSError):  # (a broken pipe: the worker's exit says why)
+                self._send_error = e
+            self.proc.kill()
+            raise
 
     def _result(self):
         try:
             ok, value = _read(self.proc.stdout)
         except (EOFError, OSError, pickle.UnpicklingError) as e:
+            if self._send_error is not None:
+                raise RuntimeError("making a BVH worker's task failed") from self._send_error
             try:
                 code = self.proc.wait(1)
             except subprocess.TimeoutExpired:  # alive but talking nonsense
@@ -740,17 +751,24 @@ class _LevelBuilder:
         else:  # a cluster's triangles are Morton positions, a triangle's its own index
             clus = np.repeat(np.repeat(nd["clus"], nd["count"]), w)
             tri = np.where(clus, np.take(self.order, pos, mode="clip"), pos)
-            rows = np.empty((9, n_local), np.float32)
-            for r in range(9):
-                np.take(self.tris[r], tri, out=rows[r])
+            rows = None  # gathered by the sending thread (the GIL-free part)
         slot = nd["slot"]
         local_nd = {key: np.ascontiguousarray(val) for key, val in nd.items()}
         local_nd["slot"] = np.cumsum(nd["tris"]) - nd["tris"]
-        task = (rows, None if weight is None else np.ascontiguousarray(data),
+        task = [rows, None if weight is None else np.ascontiguousarray(data),
                 None if weight is None else np.ascontiguousarray(weight),
                 local_first.astype(np.int32), local_nd, self.max_leaf, self.bins,
-                np.dtype(self.area_type).str)
-        return proc.submit(task), (tri, np.repeat(slot - local_nd["slot"], nd["tris"]))
+                np.dtype(self.area_type).str]
+        tris = self.tris
+
+        def make():
+            if task[0] is None:
+                task[0] = np.empty((9, n_local), np.float32)
+                for r in range(9):  # random reads, 20-30 ms for 0.65M triangles
+                    np.take(tris[r], tri, out=task[0][r])
+            return tuple(task)
+
+        return proc.submit(make), (tri, np.repeat(slot - local_nd["slot"], nd["tris"]))
 
     def _receive(self, future, tri, slot_shift):
         """A worker's (nodes, depth), its leaves moved to global slots and their

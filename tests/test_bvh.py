@@ -529,3 +529,26 @@ def test_interrupt_in_the_main_process_kills_the_workers(monkeypatch):
     with pytest.raises(KeyboardInterrupt):
         build_bvh_triangles(v, f, workers=2)
     assert len(started) == 1 and started[0].proc.returncode is not None
+
+
+def test_failure_making_a_task_raises(monkeypatch):
+    """An exception while a task is made on the sending thread fails the build (no wait
+    for a reply that never comes) and the worker is reaped."""
+    from clcache import bvh as bvh_module
+
+    monkeypatch.setattr(bvh_module, "_PARALLEL_MIN", 1000)
+    started = []
+    worker = bvh_module._Worker
+    monkeypatch.setattr(bvh_module, "_Worker", lambda n: started.append(worker(n)) or started[-1])
+    write = bvh_module._write
+
+    def broken(f, obj):
+        if isinstance(obj, tuple) and len(obj) == 8:  # a task
+            raise MemoryError
+        write(f, obj)
+
+    monkeypatch.setattr(bvh_module, "_write", broken)
+    v, f = far_clumps_soup()
+    with pytest.raises(RuntimeError, match="task failed"):
+        build_bvh_triangles(v, f, workers=2)
+    assert len(started) == 1 and started[0].proc.returncode is not None
