@@ -728,12 +728,13 @@ class _LevelBuilder:
         out[:self.n_nodes] = self.node_buf[:self.n_nodes]
         for i, (nids, _, part, _) in enumerate(subs):
             shift = int(base[i]) - nids.size
-            a = part["a"] + np.where(part["b"] < 0, shift, 0).astype(np.int32)
             g = nids.size
-            out[nids] = part[:g]
-            out["a"][nids] = a[:g]
-            out[base[i]:base[i + 1]] = part[g:]
-            out["a"][base[i]:base[i + 1]] = a[g:]
+            rest = out[base[i]:base[i + 1]]
+            rest[:] = part[g:]
+            np.add(rest["a"], shift, out=rest["a"], where=rest["b"] < 0)
+            top = part[:g].copy()
+            np.add(top["a"], shift, out=top["a"], where=top["b"] < 0)
+            out[nids] = top
         depth = max([self.depth] + [level - 1 + d for _, level, _, d in subs])
         return out, depth
 
