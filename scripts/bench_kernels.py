@@ -766,7 +766,7 @@ def _timeit(fn) -> float:
     return time.perf_counter() - t
 
 
-def bench_cache(quick: bool) -> list[tuple[str, float, float]]:
+def bench_cache(quick: bool) -> list[tuple[str, float, str, float]]:
     """Photon cache timings on the default scene; validates the sort against numpy."""
     import pyopencl.array as cla
     from clcache import Renderer
@@ -827,27 +827,37 @@ def bench_cache(quick: bool) -> list[tuple[str, float, float]]:
     print(f"\nlookups (100k photons, 1M queries near stored photons, incl. transfers): "
           f"{m / t_l / 1e6:.2f} M lookups/s, {np.mean(vals.max(1) > 0) * 100:.0f}% non-zero")
     from clcache import RenderSettings
-    print(f"\n{'cut-off c':>9} {'PT depth c s':>13} {'cache at c s':>13} {'ratio':>6}  "
-          "(256x256, 16 spp, best of 5 alternating; depth = scattering events, pbrt convention)")
+    print(f"\n{'cut-off c':>9} {'PT depth c s':>13} {'cache at c s':>13} {'ratio':>6} "
+          f"{'PT CPU s':>9} {'cache CPU s':>11} {'ratio':>6}  (256x256, 16 spp, best of 7 "
+          "alternating; depth = scattering events, pbrt convention)")
     ratios = {}
     for c in (1, 3):
         pt_s = RenderSettings(spp=16, max_depth=c, resolution=(256, 256), seed=0)
         cs = RenderSettings(spp=16, max_depth=7, resolution=(256, 256), seed=0)
         cache = r.build_cache(CacheSettings(cutoff=c, photons=1000))
         r.render(pt_s), r.render(cs, cache=cache)  # warm-up
-        t_pt = t_c = np.inf
-        for _ in range(5):  # alternating, so a drift in machine speed hits both alike
-            t_pt = min(t_pt, _timeit(lambda: r.render(pt_s)))
-            t_c = min(t_c, _timeit(lambda: r.render(cs, cache=cache)))
-        ratios[c] = t_c / t_pt
-        print(f"{c:>9} {t_pt:>13.3f} {t_c:>13.3f} {t_c / t_pt:>6.2f}")
-    rows = [("preprocess 1k photons (ms)", 1e3 * pre[1000], 5.0)]
+        best = {"pt": [np.inf, np.inf], "cache": [np.inf, np.inf]}
+        for _ in range(7):  # alternating, so a drift in machine speed hits both alike
+            for key, run in (("pt", lambda: r.render(pt_s)),
+                             ("cache", lambda: r.render(cs, cache=cache))):
+                c0 = time.process_time()
+                w = _timeit(run)
+                best[key] = [min(best[key][0], w), min(best[key][1], time.process_time() - c0)]
+        (w_pt, c_pt), (w_c, c_c) = best["pt"], best["cache"]
+        # the target uses CPU time (PoCL's threads and the host): wall time also counts
+        # whatever else the machine runs (the same code gave wall ratios of 0.56 to 1.11 at
+        # c=3 with another process benchmarking beside it, CPU ratios 1.01-1.02)
+        ratios[c] = c_c / c_pt
+        print(f"{c:>9} {w_pt:>13.3f} {w_c:>13.3f} {w_c / w_pt:>6.2f} {c_pt:>9.3f} {c_c:>11.3f} "
+              f"{c_c / c_pt:>6.2f}")
+    rows = [("preprocess 1k photons (ms)", 1e3 * pre[1000], "<=", 5.0)]
     for c, v in ratios.items():
-        rows.append((f"cache render cost at c={c} / PT depth {c} (ms ratio)", v, 1.05))
+        rows.append((f"cache render cost at c={c} / PT depth {c} (CPU-time ratio)", v, "<=",
+                     1.05))
     if 1_000_000 in pre:
-        rows.append(("preprocess 1M photons (ms)", 1e3 * pre[1_000_000], 200.0))
+        rows.append(("preprocess 1M photons (ms)", 1e3 * pre[1_000_000], "<=", 200.0))
     for n, sp in sort_speed.items():
-        rows.append((f"count sort {n:.0e} keys vs numpy (x)", sp, 5.0))
+        rows.append((f"count sort {n:.0e} keys vs numpy (x)", sp, ">=", 5.0))
     return rows
 
 
@@ -953,9 +963,8 @@ def main():
     else:
         trows.append(["render samples/s: clcache / Mitsuba", ">= 1x",
                       f"{render['clcache']:.3f} / (Mitsuba not available)", None])
-    for name, value, bound in cache_rows:
-        trows.append([name, ("<= " if "ms" in name else ">= ") + f"{bound:g}",
-                      f"{value:.2f}", value / bound])
+    for name, value, op, bound in cache_rows:
+        trows.append([name, f"{op} {bound:g}", f"{value:.2f}", value / bound])
     for r in trows:
         if r[3] is None or not r[1].startswith(("<=", ">=")):
             r.append("-")
