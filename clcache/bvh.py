@@ -202,7 +202,7 @@ def _build_rows(n_tri, boxes, max_leaf, bins, workers, procs) -> BVH:
     _in_parts(fill, n_tri, workers)
     extent = float((-tris[3:6].min(axis=1) - tris[0:3].min(axis=1)).max())
     if n_tri > _CLUSTER_NODE:
-        order, data, weight, first = _clusters(tris)
+        order, data, weight, first = _clusters(tris, workers)
     else:
         order, data, weight, first = None, tris, None, np.arange(n_tri, dtype=np.int32)
 
@@ -316,7 +316,7 @@ def _spread_bits(q):
 _MORTON_LUT = _spread_bits(np.arange(1024, dtype=np.uint32))
 
 
-def _clusters(tris):
+def _clusters(tris, workers):
     """Group triangles into clusters along the Morton curve of their centroids.
 
     A cluster is a run of at most ``_CLUSTER_SIZE`` consecutive triangles in
@@ -331,9 +331,15 @@ def _clusters(tris):
     ext = cen.max(axis=1) - c_lo
     scale = np.where(ext > 0, 1023.99 / np.where(ext > 0, ext, 1.0), 0.0)
     code = np.zeros(n_tri, np.uint32)
-    for a in range(3):
-        q = ((cen[a] - c_lo[a]) * scale[a]).astype(np.intp)
-        code |= np.take(_MORTON_LUT, q) << a
+
+    def morton(s, e):  # in chunks: whole-mesh float64 temporaries cost 15k page faults
+        for c in range(s, e, _CHUNK):
+            d = min(c + _CHUNK, e)
+            for a in range(3):
+                q = ((cen[a, c:d] - c_lo[a]) * scale[a]).astype(np.intp)
+                code[c:d] |= np.take(_MORTON_LUT, q) << a
+
+    _in_parts(morton, n_tri, workers)
     order = np.argsort(code).astype(np.int32)
     code = code[order]
 
@@ -354,8 +360,10 @@ def _clusters(tris):
     data = np.full((9, starts.size), np.inf, np.float32)
     for r in range(6):
         np.minimum.at(data[r], cid, tris[r])
+    row = np.empty(n_tri)  # one float64 copy of each row, not one per bincount call
     for r in range(6, 9):
-        data[r] = np.bincount(cid, weights=tris[r]) / weight
+        np.copyto(row, tris[r])
+        data[r] = np.bincount(cid, weights=row) / weight
     return order, data, weight, starts
 
 
