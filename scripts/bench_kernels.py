@@ -424,7 +424,8 @@ def section_build(meshes):
            "BVH+tris MiB", "embree s", "embree Mtris/s", "proc threads", "other CPU %"], rows,
           [f"{k}: {v[2]}" for k, v in meshes.items()] +
           ["clcache build = Accel.build_s (numpy; meshes of >= 0.5M triangles build subtrees "
-           f"on {os.cpu_count()} threads; host only, upload excluded); built twice if other "
+           f"in this process and {os.cpu_count() - 1} worker process(es) started with the build, "
+           "its start-up counted; host only, upload excluded); built twice if other "
            f"processes used >= {QUIET_PCT:.0f}% of the CPUs the first time; 'nodes' are the "
            "binary builder's, which the device traverses collapsed to 4-wide nodes",
            "embree s = scene creation + commit (its first run); Embree builds with its own "
