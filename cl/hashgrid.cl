@@ -149,16 +149,15 @@ __kernel void partition_scatter_photons(__global const uint *keys, uint n, uint 
 /* Counting sort of one partition (one work-item): its 2^shift buckets' count and start
  * regions stay in cache, so count -> scan -> scatter are cache hits. The scan leaves each
  * bucket's end; the scatter walks the keys backwards and pre-decrements, which leaves start
- * behind and keeps index order inside a bucket (stable, no atomics). Without `move` it reads
- * pairs and writes the keys' indices (perm); with it, the staged photons (key in pflux.w) and
- * writes them, inside the partition's range, for photon_rows. */
+ * behind and keeps index order inside a bucket (stable, no atomics). It writes each key's
+ * index (perm), from pairs (key, index) or, for the staged photons, from the key in
+ * pflux.w and the photon's own staged index (photon_rows then gathers inside the
+ * partition's range: from cache, where moving the 32-byte records here cost more). */
 ALWAYS_INLINE void partition_sort_impl(__global const uint2 *pairs,
+                                       __global const uint4 *pflux,
                                        __global const uint *offsets, uint blocks, uint shift,
                                        uint parts, uint num_buckets, __global uint *count,
-                                       __global uint *start, __global uint *perm, bool move,
-                                       __global const float4 *ppos,
-                                       __global const uint4 *pflux, __global float4 *out_pos,
-                                       __global float4 *out_flux)
+                                       __global uint *start, __global uint *perm)
 {
     uint p = get_global_id(0);
     if (p >= parts)
@@ -169,17 +168,15 @@ ALWAYS_INLINE void partition_sort_impl(__global const uint2 *pairs,
     for (uint j = 0; j < w; ++j)
         c[j] = 0;
     for (uint i = ps; i < pe; ++i)
-        ++c[(move ? pflux[i].w : pairs[i].x) - b0];
+        ++c[(pflux ? pflux[i].w : pairs[i].x) - b0];
     uint acc = ps;
     for (uint j = 0; j < w; ++j) {
         acc += c[j];
         s[j] = acc;
     }
     for (uint i = pe; i-- > ps;) {
-        if (move) {
-            uint j = --s[pflux[i].w - b0];
-            out_pos[j] = ppos[i];
-            out_flux[j] = as_float4(pflux[i]);
+        if (pflux) {
+            perm[--s[pflux[i].w - b0]] = i;
         } else {
             uint2 q = pairs[i];
             perm[--s[q.x - b0]] = q.y;
@@ -187,45 +184,45 @@ ALWAYS_INLINE void partition_sort_impl(__global const uint2 *pairs,
     }
 }
 
-/* The cache's rows (hashgrid.h) from the sorted records, one photon per work-item: scalar
- * loads and no float3, so PoCL vectorises the work-items (nine stores per photon scattered
- * inside partition_sort cost 2.5x that whole kernel; a sequential pass there, 1.4x). */
-__kernel void photon_rows(int m, __global const float *spos, __global const float *sflux,
-                          uint stride, __global float *out)
+/* The cache's rows (hashgrid.h) from the staged records in sorted order, one photon per
+ * work-item: scalar loads and no float3, so PoCL vectorises the work-items (nine stores per
+ * photon scattered inside partition_sort cost 2.5x that whole kernel). */
+__kernel void photon_rows(int m, __global const uint *perm, __global const float *ppos,
+                          __global const float *pflux, uint stride, __global float *out)
 {
     int j = get_global_id(0);
     if (j >= m)
         return;
+    uint i = perm[j];
     float x, y, z;
-    oct_decode(as_uint(spos[4 * j + 3]), &x, &y, &z);
+    oct_decode(as_uint(ppos[4 * i + 3]), &x, &y, &z);
     float il = 1.0f / SQRT(x * x + y * y + z * z);
-    out[j] = spos[4 * j];
-    out[stride + j] = spos[4 * j + 1];
-    out[2 * stride + j] = spos[4 * j + 2];
+    out[j] = ppos[4 * i];
+    out[stride + j] = ppos[4 * i + 1];
+    out[2 * stride + j] = ppos[4 * i + 2];
     out[3 * stride + j] = x * il;
     out[4 * stride + j] = y * il;
     out[5 * stride + j] = z * il;
-    out[6 * stride + j] = sflux[4 * j];
-    out[7 * stride + j] = sflux[4 * j + 1];
-    out[8 * stride + j] = sflux[4 * j + 2];
+    out[6 * stride + j] = pflux[4 * i];
+    out[7 * stride + j] = pflux[4 * i + 1];
+    out[8 * stride + j] = pflux[4 * i + 2];
 }
 
 __kernel void partition_sort(__global const uint2 *pairs, __global const uint *offsets,
                              uint blocks, uint shift, uint parts, uint num_buckets,
                              __global uint *count, __global uint *start, __global uint *perm)
 {
-    partition_sort_impl(pairs, offsets, blocks, shift, parts, num_buckets, count, start, perm,
-                        false, 0, 0, 0, 0);
+    partition_sort_impl(pairs, 0, offsets, blocks, shift, parts, num_buckets, count, start,
+                        perm);
 }
 
-__kernel void partition_sort_photons(__global const uint *offsets, uint blocks, uint shift,
-                                     uint parts, uint num_buckets, __global uint *count,
-                                     __global uint *start, __global const float4 *ppos,
-                                     __global const uint4 *pflux, __global float4 *out_pos,
-                                     __global float4 *out_flux)
+__kernel void partition_sort_photons(__global const uint4 *pflux, __global const uint *offsets,
+                                     uint blocks, uint shift, uint parts, uint num_buckets,
+                                     __global uint *count, __global uint *start,
+                                     __global uint *perm)
 {
-    partition_sort_impl(0, offsets, blocks, shift, parts, num_buckets, count, start, 0, true,
-                        ppos, pflux, out_pos, out_flux);
+    partition_sort_impl(0, pflux, offsets, blocks, shift, parts, num_buckets, count, start,
+                        perm);
 }
 
 /* Cache radiance at query points (unit normals n, reflectances rho): the renderer's lookup. */

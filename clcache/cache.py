@@ -205,11 +205,10 @@ def sort_photons(device: Device, keys: cla.Array, pos, flux, inv_w: float, num_b
     """:func:`count_sort` of the photon slots by bucket, with the photons' own work: ``keys``
     marks stored slots (any value but 0xFFFFFFFF) and receives their buckets, computed from
     ``pos`` first; the float4 photon slots (``pos``, ``flux``) land in ``out``, the cache's
-    CACHE_ROWS rows of ``stride`` floats (cl/hashgrid.h), in bucket order, read in slot
-    order and written inside one partition's range, where a gather by ``perm`` would miss
-    the cache once per photon (``pos`` and ``flux``, read by then, receive the sorted
-    records, which one vectorised pass turns into rows). Returns device arrays
-    ``(start, count)``."""
+    CACHE_ROWS rows of ``stride`` floats (cl/hashgrid.h), in bucket order: the pre-pass
+    moves them into their partitions (read in slot order, where a gather by the sorted
+    order would miss the cache once per photon), and the rows gather each partition's own
+    staged records, from cache. Returns device arrays ``(start, count)``."""
     d = device
     n = keys.size
     d.run(d.kernel("hashgrid.cl", "assign_buckets"), n, np.int32(n), np.float32(inv_w),
@@ -220,12 +219,13 @@ def sort_photons(device: Device, keys: cla.Array, pos, flux, inv_w: float, num_b
     d.run(d.kernel("hashgrid.cl", "partition_scatter_photons"), blocks, *args, offsets.data,
           pos, flux, ppos, pflux, local=1)
     start, count = _bucket_arrays(d, num_buckets)
-    d.run(d.kernel("hashgrid.cl", "partition_sort_photons"), parts, offsets.data,
-          np.uint32(blocks), np.uint32(shift), np.uint32(parts), np.uint32(num_buckets),
-          count.data, start.data, ppos, pflux, pos, flux, local=1)
     m = stride - ROW_PAD
-    d.run(d.kernel("hashgrid.cl", "photon_rows"), m, np.int32(m), pos, flux, np.uint32(stride),
-          out)
+    perm = d.scratch("sort_perm", 4 * max(m, 1))
+    d.run(d.kernel("hashgrid.cl", "partition_sort_photons"), parts, pflux, offsets.data,
+          np.uint32(blocks), np.uint32(shift), np.uint32(parts), np.uint32(num_buckets),
+          count.data, start.data, perm, local=1)
+    d.run(d.kernel("hashgrid.cl", "photon_rows"), m, np.int32(m), perm, ppos, pflux,
+          np.uint32(stride), out)
     return start, count
 
 
