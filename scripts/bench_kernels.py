@@ -18,6 +18,7 @@ import os
 import resource
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -862,13 +863,29 @@ def bench_cache(quick: bool) -> list[tuple[str, float, str, float]]:
     return rows
 
 
+def section_cache(quick: bool) -> list[tuple[str, float, str, float]]:
+    """bench_cache in a fresh process, as a user's preprocessing runs: after the earlier
+    sections (Embree's and drjit's threads, the ray sets), the 1M-photon preprocessing read
+    214 ms in this process against 200-203 ms in a fresh one."""
+    with tempfile.TemporaryDirectory() as tmp:
+        rows = Path(tmp) / "rows.json"
+        cmd = [sys.executable, str(Path(__file__).resolve()), "--_cache-child", str(rows)]
+        subprocess.run(cmd + (["--quick"] if quick else []), check=True)
+        return [tuple(r) for r in json.loads(rows.read_text())]
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="small sizes (< 1 minute)")
     ap.add_argument("--_mem-child", dest="mem_child", help=argparse.SUPPRESS)
+    ap.add_argument("--_cache-child", dest="cache_child", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.mem_child:
         return mem_child(args.mem_child, args.quick)
+    if args.cache_child:
+        sys.stdout.flush()
+        Path(args.cache_child).write_text(json.dumps(bench_cache(args.quick)))
+        return 0
 
     T0 = time.perf_counter()
     quick = args.quick
@@ -938,7 +955,8 @@ def main():
 
     render = section_render(render_res, render_spp, 7)
     section_memory(quick, "bedroom" in meshes)
-    cache_rows = bench_cache(quick)
+    sys.stdout.flush()  # the child's tables follow this process's
+    cache_rows = section_cache(quick)
 
     trows = []
     if "bedroom" in meshes:
