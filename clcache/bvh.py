@@ -42,10 +42,13 @@ Why it is built this way:
   worker is this file run by a fresh interpreter (not the package, which
   would import OpenCL; never a fork of a process holding OpenCL threads),
   started as the build starts so its start-up overlaps the per-triangle
-  set-up; a task holds only its own triangles (gathered on a sending
-  thread while this process goes on) and travels through the worker's stdin
-  as a pickle with its arrays raw, out of band; the node array and leaf
-  order come back through its stdout.  A node's subtree depends
+  set-up.  The triangle rows are written into a memfd the workers map
+  (``_SharedRows``), so a task names its triangles and the worker gathers
+  their rows (without memfds, off Linux, a sending thread gathers them and
+  they travel with the task); a task travels through the worker's stdin as
+  a pickle with its arrays raw, out of band, and the node array and leaf
+  order come back through its stdout.  A worker's input ends after its last
+  task, so it exits while this process stitches.  A node's subtree depends
   only on its own primitives, so the tree is the one a single-process build
   makes; only the node numbering differs.  Threads were tried first: numpy
   releases the GIL only inside its large-array loops, and ``ufunc.at`` (the
@@ -72,6 +75,7 @@ Why it is built this way:
 from __future__ import annotations
 
 import ctypes
+import mmap
 import os
 import pickle
 import signal
@@ -187,8 +191,9 @@ def _build_rows(n_tri, boxes, max_leaf, bins, workers, procs) -> BVH:
         return BVH(nodes, np.zeros(0, np.int32), 1, max_leaf, bins)
 
     # Triangle rows: 0-2 box lo, 3-5 negated box hi (so every reduction is a
-    # minimum), 6-8 centroid.
-    tris = np.empty((9, n_tri), np.float32)
+    # minimum), 6-8 centroid; in the memory the workers share, if any.
+    shared = procs[0].shared if procs else None
+    tris = np.empty((9, n_tri), np.float32) if shared is None else shared.rows
 
     def fill(s, e):
         for c in range(s, e, _CHUNK):
@@ -458,17 +463,57 @@ _WORKER_ARGS = [sys.executable, "-c",
                 "import sys; del sys.path[0]; import importlib.util as u; "
                 "s = u.spec_from_file_location('_clcache_bvh_worker', sys.argv[1]); "
                 "m = sys.modules[s.name] = u.module_from_spec(s); s.loader.exec_module(m); "
-                "m._serve(int(sys.argv[2]))", __file__]
+                "m._serve(*map(int, sys.argv[2:]))", __file__]
+
+
+class _SharedRows:
+    """The triangle rows (9, n_tri) float32 in a memfd the worker processes map, so a
+    task names its triangles instead of carrying their rows: the 24 MB of rows of a
+    0.65M-triangle task took 0.1-0.15 s to reach the worker through its pipe (the
+    sending thread and the pipe copies competing with the levels for the 2 cores)."""
+
+    def __init__(self, n_tri):
+        self.fd = os.memfd_create("clcache-bvh-rows")  # AttributeError off Linux
+        try:
+            os.ftruncate(self.fd, 36 * n_tri)
+            self.rows = np.frombuffer(mmap.mmap(self.fd, 36 * n_tri), np.float32).reshape(9, -1)
+        except BaseException:
+            os.close(self.fd)
+            raise
+
+    @staticmethod
+    def open(n_tri):
+        """Shared rows for ``n_tri`` triangles, or None where memfds are missing."""
+        try:
+            return _SharedRows(n_tri)
+        except (AttributeError, OSError):
+            return None
+
+    def args(self):
+        """The worker's command-line arguments that map these rows."""
+        return [str(self.fd), str(self.rows.shape[1])]
+
+
+def _map_rows(fd, n_tri):
+    """A worker's read-only view of the ``_SharedRows`` on ``fd``, mapped whole at once."""
+    flags = mmap.MAP_SHARED | getattr(mmap, "MAP_POPULATE", 0)
+    mm = mmap.mmap(fd, 36 * n_tri, flags=flags, prot=mmap.PROT_READ)
+    os.close(fd)
+    return np.frombuffer(mm, np.float32).reshape(9, -1)
 
 
 class _Worker:
     """A worker process building subtree tasks sent through its stdin, results
     read back from its stdout; sends and receives run on threads of their own,
-    in order, so neither side ever waits on a full pipe."""
+    in order, so neither side ever waits on a full pipe.  ``shared``: the
+    ``_SharedRows`` it maps, or None (tasks carry their rows)."""
 
-    def __init__(self, n_tri):
-        self.proc = subprocess.Popen(_WORKER_ARGS + [str(n_tri)], stdin=subprocess.PIPE,
-                                     stdout=subprocess.PIPE)
+    def __init__(self, n_tri, shared=None):
+        self.shared = shared
+        extra = shared.args() if shared is not None else []
+        self.proc = subprocess.Popen(_WORKER_ARGS + [str(n_tri)] + extra, stdin=subprocess.PIPE,
+                                     stdout=subprocess.PIPE,
+                                     pass_fds=[shared.fd] if shared is not None else [])
         self._tx = ThreadPoolExecutor(1)
         self._rx = ThreadPoolExecutor(1)
         self._send_error = None
@@ -500,6 +545,10 @@ class _Worker:
         except (EOFError, OSError, pickle.UnpicklingError) as e:
             if self._send_error is not None:
                 raise RuntimeError("making a BVH worker's task failed") from self._send_error
+            if isinstance(e, _NotAMessage):  # alive or not, it is out of step: stop it
+                self.proc.kill()
+                self.proc.wait()
+                raise RuntimeError("BVH worker process wrote something other than a result") from e
             try:
                 code = self.proc.wait(1)
             except subprocess.TimeoutExpired:  # alive but talking nonsense
@@ -509,6 +558,11 @@ class _Worker:
         if not ok:
             raise RuntimeError(f"BVH worker process failed:\n{value}")
         return value
+
+    def last_sent(self):
+        """No more tasks: the worker gets end of input after the last one, so it exits
+        (freeing its ~0.4 GB, 30-40 ms) while this process reads and stitches."""
+        self._tx.submit(self.proc.stdin.close)
 
     def close(self, kill):
         """Stop the process (at once if ``kill``, else once its queue is done) and reap it."""
@@ -530,11 +584,12 @@ def _Workers(workers, n_tri):
     (none below ``_PARALLEL_MIN``); on leaving, all are stopped and reaped, killed
     if an exception (a worker's failure, KeyboardInterrupt) is on its way."""
     procs = []
+    shared = _SharedRows.open(n_tri) if n_tri >= _PARALLEL_MIN and workers > 1 else None
     try:
         if n_tri >= _PARALLEL_MIN:
             for _ in range(workers - 1):
                 try:
-                    procs.append(_Worker(n_tri // workers))
+                    procs.append(_Worker(n_tri // workers, shared))
                 except OSError:  # no interpreter to start: build with the ones there are
                     break
         yield procs
@@ -542,11 +597,19 @@ def _Workers(workers, n_tri):
         for p in procs:
             p.close(kill=True)
         raise
+    finally:
+        if shared is not None:
+            os.close(shared.fd)  # the mappings stay
     for p in procs:
         p.close(kill=False)
 
 
 _MAGIC = b"clcache-bvh\0"
+
+
+class _NotAMessage(EOFError):
+    """Bytes other than ``_MAGIC`` where a message starts (e.g. a sitecustomize
+    printing to stdout)."""
 
 
 def _write(f, obj):
@@ -571,18 +634,19 @@ def _read(f):
             raise EOFError("truncated message")
         return buf
 
-    if exactly(len(_MAGIC)).tobytes() != _MAGIC:  # e.g. a sitecustomize printing to stdout
-        raise EOFError("not a message")
+    if exactly(len(_MAGIC)).tobytes() != _MAGIC:
+        raise _NotAMessage("not a message")
     n_meta, n_bufs = exactly(16).view(np.int64)
     sizes = exactly(8 * int(n_bufs)).view(np.int64)
     meta = exactly(int(n_meta))
     return pickle.loads(meta, buffers=[exactly(int(n)) for n in sizes])
 
 
-def _serve(n_tri):
+def _serve(n_tri, rows_fd=-1, n_rows=0):
     """A worker process's loop: run each task read from stdin, write its result
     (ok, value) to stdout, exit at end of input.  Ctrl-C is the parent's to handle
-    (it kills its workers), so the worker ignores it.
+    (it kills its workers), so the worker ignores it.  ``rows_fd``: the memfd of
+    the parent's ``_SharedRows`` (of ``n_rows`` triangles), or -1.
 
     While it waits for its first task (of about ``n_tri`` triangles) it faults in
     the heap the task will need and keeps it (malloc neither trims nor mmaps
@@ -602,21 +666,25 @@ def _serve(n_tri):
                 del chunks
     except (OSError, AttributeError, TypeError):  # not glibc: no such tuning
         pass
+    shared = None
     while True:
         try:
             task = _read(inp)
         except EOFError:
             return
         try:
+            if shared is None and rows_fd >= 0:  # filled by now: mapped with its pages
+                shared = _map_rows(rows_fd, n_rows)
             with _small_pages():
-                result = (True, _run_task(*task))
+                result = (True, _run_task(*task, shared=shared))
         except BaseException:  # noqa: BLE001 - reported to the parent, which raises
             result = (False, traceback.format_exc())
         _write(out, result)
 
 
-def _run_task(rows, data, weight, first, nd, max_leaf, bins, area_type):
+def _run_task(rows, data, weight, first, nd, max_leaf, bins, area_type, shared=None):
     """Build a task of ``_LevelBuilder._send``: (nodes, depth, local prim_order).
+    ``rows``: its triangles' rows (9, n), or (n,) their indices in ``shared``.
 
     Unpickled arrays carry fresh dtype instances, which take ``ufunc.at`` off its
     fast path (20x slower); views with numpy's own dtypes restore it."""
@@ -624,6 +692,11 @@ def _run_task(rows, data, weight, first, nd, max_leaf, bins, area_type):
         return None if a is None else a.view(np.dtype(a.dtype.str))
 
     rows, data, weight, first = own(rows), own(data), own(weight), own(first)
+    if rows.ndim == 1:
+        tri = rows.astype(np.intp)
+        rows = np.empty((9, tri.size), np.float32)
+        for r in range(9):  # random reads, 20-30 ms for 0.65M triangles
+            np.take(shared[r], tri, out=rows[r])
     nd = {key: own(val) for key, val in nd.items()}
     n = rows.shape[1]
     order = None if weight is None else np.arange(n, dtype=np.int32)
@@ -716,6 +789,8 @@ class _LevelBuilder:
             if aside.any():
                 data, weight, first, nd = _drop_nodes(data, weight, first, nd, ~aside)
             data, weight, first, nd = self._level(data, weight, first, nd)
+        for p in procs:
+            p.last_sent()
         for _, _, sub, g in tasks:
             if isinstance(sub, _LevelBuilder):
                 sub._buffers = self._buffers  # one after the other: they can share
@@ -769,6 +844,8 @@ class _LevelBuilder:
                 local_first.astype(np.int32), local_nd, self.max_leaf, self.bins,
                 np.dtype(self.area_type).str]
         tris = self.tris
+        if proc.shared is not None:
+            task[0] = tri  # the worker gathers the rows
 
         def make():
             if task[0] is None:

@@ -1,5 +1,7 @@
 """Tests for clcache.bvh: structure, bounds, leaf rule, SAH quality, degenerate input."""
 
+import os
+
 import numpy as np
 import pytest
 
@@ -386,7 +388,7 @@ def test_process_build_is_the_single_process_tree(monkeypatch):
     monkeypatch.setattr(bvh_module, "_PARALLEL_MIN", 1000)  # workers on a test-sized mesh
     started = []
     worker = bvh_module._Worker
-    monkeypatch.setattr(bvh_module, "_Worker", lambda n: started.append(worker(n)) or started[-1])
+    monkeypatch.setattr(bvh_module, "_Worker", lambda *a: started.append(worker(*a)) or started[-1])
     v, f = far_clumps_soup()
     ref = build_bvh_triangles(v, f, workers=1)
     assert not started
@@ -400,14 +402,36 @@ def test_process_build_is_the_single_process_tree(monkeypatch):
         assert levels == levels_ref and wide.tobytes() == wide_ref.tobytes()
     check_bvh(bvh, *boxes(v, f)[:2])
     assert len(started) == 1 + 3 and all(w.proc.returncode == 0 for w in started)
+    assert all(w.shared is not None for w in started) or not hasattr(os, "memfd_create")
     lo, hi, cen = boxes(v, f)
     assert build_bvh(lo, hi, cen, workers=2).prim_order.tobytes() == ref.prim_order.tobytes()
 
 
+def test_process_build_without_shared_rows(monkeypatch):
+    """Where no memfd can be made, tasks carry their triangles' rows: the same tree, and
+    the workers are gone afterwards."""
+    from clcache import bvh as bvh_module
+
+    monkeypatch.setattr(bvh_module, "_PARALLEL_MIN", 1000)
+    v, f = far_clumps_soup()
+    ref = build_bvh_triangles(v, f, workers=1)
+    opened = []
+    monkeypatch.setattr(bvh_module._SharedRows, "open", lambda n: opened.append(n))
+    started = []
+    worker = bvh_module._Worker
+    monkeypatch.setattr(bvh_module, "_Worker", lambda *a: started.append(worker(*a)) or started[-1])
+    bvh = build_bvh_triangles(v, f, workers=3)
+    assert opened == [len(f)] and len(started) == 2
+    assert all(w.shared is None and w.proc.returncode == 0 for w in started)
+    assert bvh.prim_order.tobytes() == ref.prim_order.tobytes()
+    assert dfs_nodes(bvh.nodes).tobytes() == dfs_nodes(ref.nodes).tobytes()
+
+
 @pytest.mark.parametrize("code, message", [
     ("sys.exit(3)", "exited with status 3"),
-    ("m._run_task = lambda *a: 1 / 0; m._serve(0)", "ZeroDivisionError"),
-    ("print('hello'); m._serve(0)", "exited with status -9"),  # garbage, then alive: killed
+    ("m._run_task = lambda *a, **k: 1 / 0; m._serve(*map(int, sys.argv[2:]))",
+     "ZeroDivisionError"),
+    ("print('hello'); m._serve(*map(int, sys.argv[2:]))", "something other than a result"),
 ])
 def test_worker_failure_raises_and_leaves_no_process(monkeypatch, code, message):
     """A worker that dies or raises makes the build raise RuntimeError (with the worker's
@@ -419,10 +443,10 @@ def test_worker_failure_raises_and_leaves_no_process(monkeypatch, code, message)
     monkeypatch.setattr(bvh_module, "_PARALLEL_MIN", 1000)
     args = bvh_module._WORKER_ARGS
     monkeypatch.setattr(bvh_module, "_WORKER_ARGS", [
-        sys.executable, "-c", args[2].replace("m._serve(int(sys.argv[2]))", code), *args[3:]])
+        sys.executable, "-c", args[2].replace("m._serve(*map(int, sys.argv[2:]))", code), *args[3:]])
     started = []
     worker = bvh_module._Worker
-    monkeypatch.setattr(bvh_module, "_Worker", lambda n: started.append(worker(n)) or started[-1])
+    monkeypatch.setattr(bvh_module, "_Worker", lambda *a: started.append(worker(*a)) or started[-1])
     v, f = far_clumps_soup()
     with pytest.raises(RuntimeError, match=message):
         build_bvh_triangles(v, f, workers=3)
@@ -519,7 +543,7 @@ def test_interrupt_in_the_main_process_kills_the_workers(monkeypatch):
     monkeypatch.setattr(bvh_module, "_PARALLEL_MIN", 1000)
     started = []
     worker = bvh_module._Worker
-    monkeypatch.setattr(bvh_module, "_Worker", lambda n: started.append(worker(n)) or started[-1])
+    monkeypatch.setattr(bvh_module, "_Worker", lambda *a: started.append(worker(*a)) or started[-1])
 
     def interrupt(self, *args):
         raise KeyboardInterrupt
@@ -539,7 +563,7 @@ def test_failure_making_a_task_raises(monkeypatch):
     monkeypatch.setattr(bvh_module, "_PARALLEL_MIN", 1000)
     started = []
     worker = bvh_module._Worker
-    monkeypatch.setattr(bvh_module, "_Worker", lambda n: started.append(worker(n)) or started[-1])
+    monkeypatch.setattr(bvh_module, "_Worker", lambda *a: started.append(worker(*a)) or started[-1])
     write = bvh_module._write
 
     def broken(f, obj):
