@@ -298,15 +298,22 @@ def _as_rows(name, arr, count=None):
 
 def _round_out(lo64, hi64):
     """Cast boxes to float32, moving lo down / hi up by one ulp where the cast
-    rounded inwards (as np.nextafter would, but several times faster)."""
+    rounded inwards (as np.nextafter would, but several times faster).  Steps are
+    masked by multiplying, not np.where, whose per-element branch costs ~4 ns
+    on a random mask (~1 ns for the whole sequence here)."""
     lo = lo64.astype(np.float32)
     hi = hi64.astype(np.float32)
     lo_bits, hi_bits = lo.view(np.int32), hi.view(np.int32)
     # Adding (bits >> 31) | 1 (+1 for positive floats, -1 for negative ones)
     # grows the magnitude by one ulp.  Zeros never need a step: a cast keeps
     # the sign, so lo == +0.0 came from lo64 >= 0 and hi == -0.0 from hi64 <= 0.
-    lo_bits -= np.where(lo > lo64, (lo_bits >> 31) | 1, 0)
-    hi_bits += np.where(hi < hi64, (hi_bits >> 31) | 1, 0)
+    lo_step, hi_step = lo_bits >> 31, hi_bits >> 31
+    lo_step |= 1
+    hi_step |= 1
+    lo_step *= lo > lo64
+    hi_step *= hi < hi64
+    lo_bits -= lo_step
+    hi_bits += hi_step
     return lo, hi
 
 
@@ -356,7 +363,7 @@ def _clusters(tris, workers):
     cells = 1 + n_tri - np.searchsorted(np.sort(xor), limits)
     level = int(np.flatnonzero(cells <= max(1.0, n_tri / _CLUSTER_SIZE))[-1])
     idx = np.arange(n_tri, dtype=np.int32)
-    cell_start = np.maximum.accumulate(np.where(xor >= limits[level], idx, 0))
+    cell_start = np.maximum.accumulate(idx * (xor >= limits[level]))
     starts = np.flatnonzero((idx - cell_start) % _CLUSTER_SIZE == 0).astype(np.int32)
     weight = np.diff(np.append(starts, n_tri)).astype(np.int32)
     cid = np.empty(n_tri, np.int32)  # cluster of each triangle, in original order
@@ -908,13 +915,16 @@ class _LevelBuilder:
 
         # Side of each primitive: its bin key on the chosen axis against the
         # split key, or (axis 3, median fallback) its position against the median.
-        # (np.where, not np.choose: choose holds the GIL, stalling the other builders.)
-        ar = np.arange(m, dtype=keys.dtype)
-        ax_t = np.take(axis, node_t)
-        go_left = np.where(ax_t == 0, keys[0], np.where(ax_t == 1, keys[1], np.where(
-            ax_t == 2, keys[2], ar)))
-        go_left = go_left < np.take(thresh, node_t)
-        del keys
+        # The key is picked with one take (nested np.where cost ~4 ns an element
+        # on mixed axes).
+        th_t = np.take(thresh, node_t)
+        pick = np.take(np.minimum(axis, 2).astype(np.intp) * m, node_t)
+        pick += np.arange(m)
+        go_left = np.take(keys.reshape(-1), pick) < th_t
+        del keys, pick
+        if (axis == 3).any():
+            med = np.flatnonzero(np.take(axis == 3, node_t))
+            go_left[med] = med < th_t[med]
 
         itype = np.int32 if 2 * m < 2**31 else np.int64
         s_seg, s_count, s_tris = seg[split], count[split], ntri[split]
@@ -959,7 +969,13 @@ class _LevelBuilder:
         off_r[split] = c_seg[1::2] - s_seg + cl0[s_seg]
         ar = np.arange(m, dtype=itype)
         rank = cl0[:-1]
-        dest = np.where(go_left, rank + np.take(off_l, node_t), ar - rank + np.take(off_r, node_t))
+        dest = ar - rank  # right side: rank among the right ones, plus offset
+        dest += np.take(off_r, node_t)
+        left = rank + np.take(off_l, node_t)
+        left -= dest  # blended arithmetically: np.where costs ~4 ns an element here
+        left *= go_left
+        dest += left
+        del left
         src = np.empty(m_new + m + 1, itype)
         src[dest] = ar
         src_kept, src_grown, src_done = src[:m_kept], src[m_kept:m_grown], src[m_grown:m_new]
