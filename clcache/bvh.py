@@ -876,11 +876,15 @@ class _LevelBuilder:
     def _scratch(self, name, shape, dtype):
         """An uninitialised array kept for the next levels: the bin tables and
         sweeps are large (over malloc's 32 MiB mmap limit at the bottom levels) and
-        freshly mapped ones cost a page fault per 4 KiB at every level."""
+        freshly mapped ones cost a page fault per 4 KiB at every level.  A buffer
+        grows to at least twice its size (only the pages used are ever touched):
+        grown to fit, the last levels' buffers were faulted in afresh at 14.7, 18.3,
+        18.7 and 18.8 MB for one of 18.8."""
         n = int(np.prod(shape))
         buf = self._buffers.get(name)
         if buf is None or buf.size < n or buf.dtype != dtype:
-            buf = self._buffers[name] = np.empty(max(n, 1), dtype)
+            grown = 2 * buf.size if buf is not None and buf.dtype == dtype else 1
+            buf = self._buffers[name] = np.empty(max(n, grown), dtype)
         return buf[:n].reshape(shape)
 
     def _write_nodes(self, nid, box, a, b):
