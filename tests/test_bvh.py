@@ -576,3 +576,25 @@ def test_failure_making_a_task_raises(monkeypatch):
     with pytest.raises(RuntimeError, match="task failed"):
         build_bvh_triangles(v, f, workers=2)
     assert len(started) == 1 and started[0].proc.returncode is not None
+
+
+def test_round_out_matches_nextafter():
+    """_round_out's masked integer steps equal a cast plus np.nextafter outwards wherever
+    the cast rounded inwards: signed zeros, float32 denormals and their float64 neighbours,
+    exact float32 values, both signs, the largest accepted magnitudes."""
+    from clcache.bvh import _round_out
+
+    tiny = float(np.finfo(np.float32).smallest_subnormal)
+    base = np.array([0.0, -0.0, tiny, -tiny, tiny * 0.3, -tiny * 0.3, tiny * 1.7, 1.0, -1.0,
+                     1 / 3, -1 / 3, 1e-40, -1e-40, 3e-39, 1e38, -1e38, 2.0**-126, 16777217.0])
+    rng = np.random.default_rng(4)
+    x = np.concatenate([base, rng.normal(size=3000) * 10.0 ** rng.integers(-40, 38, 3000)])
+    x = x[np.abs(x) <= 1e38].reshape(-1, 3)
+    lo, hi = _round_out(x, x)
+    ref_lo = x.astype(np.float32)
+    ref_lo = np.where(ref_lo > x, np.nextafter(ref_lo, np.float32(-np.inf)), ref_lo)
+    ref_hi = x.astype(np.float32)
+    ref_hi = np.where(ref_hi < x, np.nextafter(ref_hi, np.float32(np.inf)), ref_hi)
+    assert (lo <= x).all() and (hi >= x).all()
+    assert np.array_equal(lo.view(np.int32), ref_lo.view(np.int32))
+    assert np.array_equal(hi.view(np.int32), ref_hi.view(np.int32))
