@@ -300,7 +300,7 @@ def _round_out(lo64, hi64):
     """Cast boxes to float32, moving lo down / hi up by one ulp where the cast
     rounded inwards (as np.nextafter would, but several times faster).  Steps are
     masked by multiplying, not np.where, whose per-element branch costs ~4 ns
-    on a random mask (~1 ns for the whole sequence here)."""
+    on a random mask (5 ns a box coordinate here, 15 ns with np.where)."""
     lo = lo64.astype(np.float32)
     hi = hi64.astype(np.float32)
     lo_bits, hi_bits = lo.view(np.int32), hi.view(np.int32)
