@@ -973,7 +973,9 @@ def main():
     trows.append([f"BVH build, icosphere {len(meshes['icosphere'][1]):,} tris", ">= 1",
                   f"{build_rate['icosphere']:.3f} Mtris/s", build_rate["icosphere"]])
     if "bedroom" in build_rate:
-        trows.append([f"BVH build, bedroom {len(meshes['bedroom'][1]):,} tris", ">= 1",
+        # (info): the target is for a 1M-triangle mesh; below _PARALLEL_MIN (0.5M)
+        # the build stays in one process
+        trows.append([f"BVH build, bedroom {len(meshes['bedroom'][1]):,} tris", "(info)",
                       f"{build_rate['bedroom']:.3f} Mtris/s", build_rate["bedroom"]])
     if render["mitsuba"]:
         trows.append(["render samples/s: clcache / Mitsuba", ">= 1x",
