@@ -18,6 +18,8 @@ ALWAYS_INLINE float3 emitted(__global const float4 *emitters, int e, float3 ng, 
     return (front || le.w != 0.0f) ? le.xyz : (float3)(0.0f);
 }
 
+#define LIGHT_ROWS 5 /* float4 per light record: = LIGHT_ROWS in clcache/lights.py */
+
 typedef struct {
     float3 p, n, le;
     float pdf_area;
@@ -25,7 +27,7 @@ typedef struct {
 } LightSample;
 
 /* Samples a point on an emissive triangle chosen by power; false when the scene has no
- * usable light. light_rec: per light 5 float4, (v0, pdf_area), (v1 - v0, twosided),
+ * usable light. light_rec: per light LIGHT_ROWS float4, (v0, pdf_area), (v1 - v0, twosided),
  * (v2 - v0, 0), (unit normal, 0), (L, 0) (clcache/lights.py: one record instead of nine
  * scattered vertex loads and the emitter's). */
 ALWAYS_INLINE bool sample_light(__global const float4 *light_rec, __global const float *light_cdf,
@@ -33,7 +35,7 @@ ALWAYS_INLINE bool sample_light(__global const float4 *light_rec, __global const
 {
     if (num_lights <= 0)
         return false;
-    __global const float4 *r = light_rec + 5 * sample_cdf(light_cdf, num_lights, u);
+    __global const float4 *r = light_rec + LIGHT_ROWS * sample_cdf(light_cdf, num_lights, u);
     float4 v0 = r[0], e1 = r[1], e2 = r[2];
     float2 bc = sample_triangle(ut);
     ls->p = v0.xyz + bc.x * e1.xyz + bc.y * e2.xyz;

@@ -214,12 +214,11 @@ def sort_photons(device: Device, keys: cla.Array, pos, flux, inv_w: float, num_b
     d.run(d.kernel("hashgrid.cl", "assign_buckets"), n, np.int32(n), np.float32(inv_w),
           np.uint32(num_buckets), pos, keys.data)
     shift, parts, blocks, args, offsets = _pre_pass(d, keys, num_buckets)
-    room = 16 * max(stride - ROW_PAD, 1)
-    ppos, pflux = d.scratch("sort_pos", room), d.scratch("sort_flux", room)
+    m = stride - ROW_PAD  # photons stored
+    ppos, pflux = (d.scratch(name, 16 * max(m, 1)) for name in ("sort_pos", "sort_flux"))
     d.run(d.kernel("hashgrid.cl", "partition_scatter_photons"), blocks, *args, offsets.data,
           pos, flux, ppos, pflux, local=1)
     start, count = _bucket_arrays(d, num_buckets)
-    m = stride - ROW_PAD
     perm = d.scratch("sort_perm", 4 * max(m, 1))
     d.run(d.kernel("hashgrid.cl", "partition_sort_photons"), parts, pflux, offsets.data,
           np.uint32(blocks), np.uint32(shift), np.uint32(parts), np.uint32(num_buckets),
@@ -261,7 +260,8 @@ class PhotonCache:
         self.photons_stored = int(stored.get()[0]) if n else 0
         q.finish()
         t1 = time.perf_counter()
-        self.num_buckets = s.buckets or max(1, 1 << max(0, 2 * self.photons_stored - 1).bit_length())
+        self.num_buckets = s.buckets or max(
+            1, 1 << max(0, 2 * self.photons_stored - 1).bit_length())
         need = 8 * self.num_buckets
         if need > d.max_alloc:
             raise ValueError(f"hash_buckets {self.num_buckets} needs {need} bytes of bucket "

@@ -222,9 +222,9 @@ class Renderer:
                     pix, smp = p0 + int(counts[2]) % nw, s0 + int(counts[2]) // nw
                     self.nan_report = (f"non-finite path throughput or radiance at pixel "
                                        f"({pix % w}, {pix // w}), sample {smp}, bounce {depth}")
-                d.run(k_shadow, ray_pairs(nshadow), self.shadow_queue, np.int32(nshadow), self.shadow_o,
-                      self.shadow_d,
-                      self.shadow_c, self.accel.nodes, self.accel.tris, self.L)
+                d.run(k_shadow, ray_pairs(nshadow), self.shadow_queue, np.int32(nshadow),
+                      self.shadow_o, self.shadow_d, self.shadow_c, self.accel.nodes,
+                      self.accel.tris, self.L)
                 cur = 1 - cur
             d.run(k_acc, nw, np.int32(nw), np.int32(ns), self.L, self.wave_out)
             out = np.empty((nw, 2, 4), np.float32)

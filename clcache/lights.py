@@ -8,6 +8,7 @@ import numpy as np
 from .scene.model import Scene
 
 LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
+LIGHT_ROWS = 5  # float4 per light record: = LIGHT_ROWS in cl/lights.h
 
 
 def triangle_areas(tris: np.ndarray) -> np.ndarray:
@@ -20,7 +21,7 @@ def triangle_areas(tris: np.ndarray) -> np.ndarray:
 class LightTable:
     emitters: np.ndarray     # (2E, 4) float32: (L, twosided), (pdf_area, 0, 0, 0)
     slots: np.ndarray        # (N,) int32 BVH slots of emissive triangles with power > 0
-    records: np.ndarray      # (5N, 4) float32: what sampling a point needs, see light_records
+    records: np.ndarray      # (LIGHT_ROWS N, 4) float32: a light sample's data, light_records
     cdf: np.ndarray          # (N+1,) float32, cdf[0] = 0, cdf[N] = 1
     power: np.ndarray        # (N,) float64 power (luminance x area x sides x pi) per triangle
     total_power: float
@@ -57,13 +58,13 @@ def build_light_table(scene: Scene, slot_face: np.ndarray, slot_tris: np.ndarray
 
 
 def light_records(tris: np.ndarray, emit: np.ndarray, emitter: np.ndarray) -> np.ndarray:
-    """Per light triangle, 5 float4 (cl/lights.h): (v0, pdf_area), (v1 - v0, twosided),
+    """Per light triangle, LIGHT_ROWS float4 (cl/lights.h): (v0, pdf_area), (v1 - v0, twosided),
     (v2 - v0, 0), (unit normal, 0), (L, 0). A light sample then reads one record instead of
     nine scattered vertex coordinates and the emitter's rows. The edges are the float32
     differences the device would form; the normal is taken in float64, so a sliver with
     positive power still gets a unit normal."""
     t = np.asarray(tris, np.float32).reshape(-1, 3, 3)
-    rec = np.zeros((len(t), 5, 4), np.float32)
+    rec = np.zeros((len(t), LIGHT_ROWS, 4), np.float32)
     rec[:, 0, :3] = t[:, 0]
     rec[:, 1, :3] = t[:, 1] - t[:, 0]
     rec[:, 2, :3] = t[:, 2] - t[:, 0]

@@ -1,14 +1,14 @@
 """The light table the kernels sample (clcache/lights.py, cl/lights.h) against its geometry."""
 import numpy as np
 
-from clcache.lights import light_records, triangle_areas
+from clcache.lights import LIGHT_ROWS, light_records, triangle_areas
 from clcache.scene.builtin import cornell_box, furnace_box
 from clcache.integrator import Renderer
 
 
 def _check_records(r):
     lt = r.lights
-    rec = lt.records.reshape(-1, 5, 4)
+    rec = lt.records.reshape(-1, LIGHT_ROWS, 4)
     tris = r.accel.tris_host[lt.slots].astype(np.float64)
     assert len(rec) == lt.count > 0
     # v0 and the edges give back the slot's own float32 vertices, in its winding
@@ -42,6 +42,6 @@ def test_sliver_light_gets_a_unit_normal():
     normal does not, so a light sample still has a direction to emit into."""
     t = np.array([[[0, 0, 0], [1e-30, 0, 0], [0, 1e-30, 0]]], np.float32)
     emit = np.array([[1, 1, 1, 0], [0.5, 0, 0, 0]], np.float32)
-    rec = light_records(t, emit, np.array([0])).reshape(-1, 5, 4)
+    rec = light_records(t, emit, np.array([0])).reshape(-1, LIGHT_ROWS, 4)
     np.testing.assert_allclose(rec[0, 3, :3], [0, 0, 1])
     assert rec[0, 0, 3] == 0.5 and rec[0, 1, 3] == 0 and list(rec[0, 4, :3]) == [1, 1, 1]
