@@ -97,6 +97,7 @@ def peak_rss_mib():
 
 QUIET_PCT = 10.0
 EXTRA_REPS = 4
+RENDER_PAIRS = 3  # alternating (clcache, Mitsuba) render pairs for the target's ratio
 
 
 def timed(fn, reps, extra=EXTRA_REPS):
@@ -649,6 +650,22 @@ def section_render(res, spp, max_depth):
         notes.append(f"image structure: mean |clcache - Mitsuba| over {b}x{b}-pixel blocks = "
                      f"{bl:.2%} of the mean (catches flips / camera mismatches; noise-limited)")
         out["mitsuba"] = nsamp / mi_s / 1e6
+        # both timed once more in alternating pairs: the machine's speed drifts by up to 25%
+        # between the two timings above, and a pair's ratio is taken in one stretch of it
+        pr = []
+        for k in range(RENDER_PAIRS):
+            t = {}
+            for who in (("cl", "mi") if k % 2 == 0 else ("mi", "cl")):
+                fn = (lambda: r.render(RenderSettings(seed=0, **settings))) if who == "cl" \
+                    else (lambda: np.asarray(mi.render(ms, seed=0)))
+                t0 = time.perf_counter()
+                fn()
+                t[who] = time.perf_counter() - t0
+            pr.append(t["mi"] / t["cl"])
+        out["pairs"] = pr
+        notes.append(f"alternating pairs (clcache, Mitsuba), samples/s ratio of each: "
+                     f"{', '.join(f'{x:.3f}' for x in pr)}; median {np.median(pr):.3f} "
+                     "(the target's figure)")
     prof = profile_render(r, RenderSettings(seed=2, **settings))
     table("3. Render: default Cornell box", ["renderer", "threads", "setup s", "first s",
                                              "timed s", "Msamples/s", "mean R", "mean G",
@@ -830,32 +847,38 @@ def bench_cache(quick: bool) -> list[tuple[str, float, str, float]]:
           f"{m / t_l / 1e6:.2f} M lookups/s, {np.mean(vals.max(1) > 0) * 100:.0f}% non-zero")
     from clcache import RenderSettings
     print(f"\n{'cut-off c':>9} {'PT depth c s':>13} {'cache at c s':>13} {'ratio':>6} "
-          f"{'PT CPU s':>9} {'cache CPU s':>11} {'ratio':>6}  (256x256, 16 spp, best of 7 "
-          "alternating; depth = scattering events, pbrt convention)")
+          f"{'PT CPU s':>9} {'cache CPU s':>11} {'ratio':>6} {'pair CPU ratios':>22}  "
+          "(256x256, 16 spp; best of 9 alternating pairs; pair ratios: median [quartiles]; "
+          "depth = scattering events, pbrt convention)")
     ratios = {}
     for c in (1, 3):
         pt_s = RenderSettings(spp=16, max_depth=c, resolution=(256, 256), seed=0)
         cs = RenderSettings(spp=16, max_depth=7, resolution=(256, 256), seed=0)
         cache = r.build_cache(CacheSettings(cutoff=c, photons=1000))
         r.render(pt_s), r.render(cs, cache=cache)  # warm-up
-        best = {"pt": [np.inf, np.inf], "cache": [np.inf, np.inf]}
-        for _ in range(7):  # alternating, so a drift in machine speed hits both alike
-            for key, run in (("pt", lambda: r.render(pt_s)),
-                             ("cache", lambda: r.render(cs, cache=cache))):
+        runs = {"pt": lambda: r.render(pt_s), "cache": lambda: r.render(cs, cache=cache)}
+        wall, cpu = {"pt": [], "cache": []}, {"pt": [], "cache": []}
+        for rep in range(9):  # pairs, in turn order flipped: a drift in speed hits both alike
+            for key in (("pt", "cache") if rep % 2 == 0 else ("cache", "pt")):
                 c0 = time.process_time()
-                w = _timeit(run)
-                best[key] = [min(best[key][0], w), min(best[key][1], time.process_time() - c0)]
-        (w_pt, c_pt), (w_c, c_c) = best["pt"], best["cache"]
-        # the target uses CPU time (PoCL's threads and the host): wall time also counts
-        # whatever else the machine runs (the same code gave wall ratios of 0.56 to 1.11 at
-        # c=3 with another process benchmarking beside it, CPU ratios 1.01-1.02)
-        ratios[c] = c_c / c_pt
+                wall[key].append(_timeit(runs[key]))
+                cpu[key].append(time.process_time() - c0)
+        # CPU time (PoCL's threads and the host): wall time also counts whatever else the
+        # machine runs (the same code gave wall ratios of 0.56 to 1.11 at c=3 with another
+        # process benchmarking beside it, CPU ratios 1.01-1.02). The target takes the median
+        # of the pairs' ratios: at c=1, best-of-7 on each side read 0.94 to 1.13 in six runs
+        # of one commit, the pairs' median 1.07 and 1.08 in two
+        pr = np.array(cpu["cache"]) / np.array(cpu["pt"])
+        ratios[c] = float(np.median(pr))
+        w_pt, w_c, c_pt, c_c = (min(wall["pt"]), min(wall["cache"]), min(cpu["pt"]),
+                                min(cpu["cache"]))
+        q1, q3 = np.percentile(pr, [25, 75])
         print(f"{c:>9} {w_pt:>13.3f} {w_c:>13.3f} {w_c / w_pt:>6.2f} {c_pt:>9.3f} {c_c:>11.3f} "
-              f"{c_c / c_pt:>6.2f}")
+              f"{c_c / c_pt:>6.2f} {ratios[c]:>9.3f} [{q1:.3f}-{q3:.3f}]")
     rows = [("preprocess 1k photons (ms)", 1e3 * pre[1000], "<=", 5.0)]
     for c, v in ratios.items():
-        rows.append((f"cache render cost at c={c} / PT depth {c} (CPU-time ratio)", v, "<=",
-                     1.05))
+        rows.append((f"cache render cost at c={c} / PT depth {c} (median pair CPU ratio)", v,
+                     "<=", 1.05))
     if 1_000_000 in pre:
         rows.append(("preprocess 1M photons (ms)", 1e3 * pre[1_000_000], "<=", 200.0))
     for n, sp in sort_speed.items():
@@ -978,9 +1001,10 @@ def main():
         trows.append([f"BVH build, bedroom {len(meshes['bedroom'][1]):,} tris", "(info)",
                       f"{build_rate['bedroom']:.3f} Mtris/s", build_rate["bedroom"]])
     if render["mitsuba"]:
-        trows.append(["render samples/s: clcache / Mitsuba", ">= 1x",
-                      f"{render['clcache']:.3f} / {render['mitsuba']:.3f} Msamples/s",
-                      render["clcache"] / render["mitsuba"]])
+        med = float(np.median(render["pairs"]))
+        trows.append(["render samples/s: clcache / Mitsuba (median of alternating pairs)",
+                      ">= 1x", f"{med:.3f} (best times: {render['clcache']:.3f} / "
+                      f"{render['mitsuba']:.3f} Msamples/s)", med])
     else:
         trows.append(["render samples/s: clcache / Mitsuba", ">= 1x",
                       f"{render['clcache']:.3f} / (Mitsuba not available)", None])
