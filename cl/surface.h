@@ -61,12 +61,11 @@ ALWAYS_INLINE bool surface_geometry(const SceneData *sd, int slot, float2 bary, 
     return true;
 }
 
-/* False for a degenerate triangle (no normal), which the watertight test cannot hit. */
-ALWAYS_INLINE bool surface_at(const SceneData *sd, int slot, float2 bary, Surface *s)
+/* uv and the material after surface_geometry; returns dp/du for the shading frame, which a
+ * path ending at the cache (wavefront.cl) does without. */
+ALWAYS_INLINE float3 surface_material(const SceneData *sd, int slot, float2 bary, Surface *s,
+                                      float3 e1, float3 e2)
 {
-    float3 e1, e2;
-    if (!surface_geometry(sd, slot, bary, s, &e1, &e2))
-        return false;
     float3 dpdu = e1;
     s->uv = (float2)(0.0f);
 #if HAS_UV
@@ -79,9 +78,18 @@ ALWAYS_INLINE bool surface_at(const SceneData *sd, int slot, float2 bary, Surfac
     if (det != 0.0f)
         dpdu = (d2.y * e1 - d1.y * e2) * (1.0f / det);
 #endif
-    s->frame = frame_from_tangent(s->ns, dpdu);
     s->m = material_load(sd->materials, sd->tri_info[slot].x, s->uv, sd->tex_records,
                          sd->texels);
+    return dpdu;
+}
+
+/* False for a degenerate triangle (no normal), which the watertight test cannot hit. */
+ALWAYS_INLINE bool surface_at(const SceneData *sd, int slot, float2 bary, Surface *s)
+{
+    float3 e1, e2;
+    if (!surface_geometry(sd, slot, bary, s, &e1, &e2))
+        return false;
+    s->frame = frame_from_tangent(s->ns, surface_material(sd, slot, bary, s, e1, e2));
     return true;
 }
 

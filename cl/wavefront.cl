@@ -95,6 +95,18 @@ __kernel void extend(__global const int *queue, int n, __global const float4 *ra
         hit[p1] = (float4)(h1.t, h1.bary.x, h1.bary.y, as_float(h1.slot));
 }
 
+#if CACHE
+/* The cache's radiance leaving a diffuse hit toward wo. Its plane test works on geometric
+ * normals turned to the viewer; a one-sided material seen from behind reflects nothing. */
+ALWAYS_INLINE float3 cache_vertex(const Cache *c, const Surface *sf, float3 wo)
+{
+    if ((sf->m.flags & MAT_FLAG_TWOSIDED) == 0 && dot3(wo, sf->ns) <= 0.0f)
+        return (float3)(0.0f);
+    float3 nv = dot3(sf->ng, wo) < 0.0f ? -sf->ng : sf->ng;
+    return cache_radiance(c, sf->p, nv, bsdf_diffuse_reflectance(sf->m));
+}
+#endif
+
 /* One path's vertex: emission, NEE, cache, BSDF sample, roulette. Writes the path's own
  * slots (L, rng, ray, beta, and its shadow ray at index pid); returns bit 1 if the path
  * continues and bit 2 if it cast a shadow ray (the kernel below queues it). */
@@ -107,9 +119,7 @@ ALWAYS_INLINE int shade_path(int pid, int depth, int max_depth, float scene_eps,
                     __global float4 *shadow_o, __global float4 *shadow_d,
                     __global float4 *shadow_c
 #if CACHE
-                    , int cutoff, __global const uint *cache_start,
-                    __global const uint *cache_count, __global const float *cache_rows,
-                    uint cache_stride, float4 cache_params, uint cache_buckets
+                    , int cutoff, const Cache *cache
 #endif
                     )
 {
@@ -120,7 +130,8 @@ ALWAYS_INLINE int shade_path(int pid, int depth, int max_depth, float scene_eps,
         return 0; /* escaped: the scenes have no environment light */
     __global const int2 *tri_info = sd->tri_info;
     Surface sf;
-    if (!surface_at(sd, slot, h.yz, &sf))
+    float3 e1, e2;
+    if (!surface_geometry(sd, slot, h.yz, &sf, &e1, &e2))
         return 0; /* degenerate triangle: the watertight test cannot hit it, but be safe */
     float3 wo = -ray_d[pid].xyz;
     float4 b4 = beta[pid];
@@ -145,25 +156,28 @@ ALWAYS_INLINE int shade_path(int pid, int depth, int max_depth, float scene_eps,
         L[pid] = acc;
         return 0;
     }
+    float3 dpdu = surface_material(sd, slot, h.yz, &sf, e1, e2);
+#if CACHE
+    bool at_cache = depth >= cutoff && bsdf_is_diffuse(sf.m.kind);
+#if !CACHE_INDIRECT
+    if (at_cache) { /* the path ends here, with no NEE: no frame, no random numbers */
+        acc.xyz += b * cache_vertex(cache, &sf, wo);
+        L[pid] = acc;
+        return 0;
+    }
+#endif
+#else
+    bool at_cache = false;
+#endif
+    sf.frame = frame_from_tangent(sf.ns, dpdu);
     ulong st = rng[pid];
     Material m = sf.m;
     float3 wo_l = frame_to_local(sf.frame, wo);
+    bool nee = !bsdf_is_delta(m);
 
-#if CACHE
-    bool at_cache = depth >= cutoff && bsdf_is_diffuse(m.kind);
-    bool nee = !at_cache || CACHE_INDIRECT;
-#else
-    bool at_cache = false, nee = true;
-#endif
-    nee = nee && !bsdf_is_delta(m);
-
-    /* next-event estimation (a path ending at the cache without it draws nothing more) */
-    float ul = 0.0f;
-    float2 ut = (float2)(0.0f);
-    if (nee || !at_cache) {
-        ul = rng_float(&st);
-        ut = rng_float2(&st);
-    }
+    /* next-event estimation */
+    float ul = rng_float(&st);
+    float2 ut = rng_float2(&st);
     LightSample ls;
     if (nee &&
         sample_light(light_rec, light_cdf, num_lights, ul, ut, &ls)) {
@@ -194,17 +208,9 @@ ALWAYS_INLINE int shade_path(int pid, int depth, int max_depth, float scene_eps,
         }
     }
 
-#if CACHE
-    if (at_cache) {
-        /* the cache's plane test works on geometric normals turned to the viewer; a
-         * one-sided material seen from behind reflects nothing */
-        bool back = (m.flags & MAT_FLAG_TWOSIDED) == 0 && wo_l.z <= 0.0f;
-        if (!back) {
-            Cache c = {cache_start, cache_count, cache_rows, cache_stride, cache_params,
-                       cache_buckets};
-            float3 nv = dot3(ng, wo) < 0.0f ? -ng : ng;
-            acc.xyz += b * cache_radiance(&c, p, nv, bsdf_diffuse_reflectance(m));
-        }
+#if CACHE_INDIRECT
+    if (at_cache) { /* after NEE at the cache vertex */
+        acc.xyz += b * cache_vertex(cache, &sf, wo);
         L[pid] = acc;
         return out;
     }
@@ -276,12 +282,15 @@ void shade(__global const int *queue, int n, int depth, int max_depth, float sce
         PREFETCH(rng + q);
     }
     SceneData sd = {tris, tri_info, tri_uv, tri_n, materials, tex_records, texels};
+#if CACHE
+    Cache cache = {cache_start, cache_count, cache_rows, cache_stride, cache_params,
+                   cache_buckets};
+#endif
     int out = pid < 0 ? 0 : shade_path(pid, depth, max_depth, scene_eps, &sd, emitters,
                                        light_rec, light_cdf, num_lights, hit, ray_o, ray_d,
                                        beta, L, rng, counters, shadow_o, shadow_d, shadow_c
 #if CACHE
-                                       , cutoff, cache_start, cache_count, cache_rows,
-                                       cache_stride, cache_params, cache_buckets
+                                       , cutoff, &cache
 #endif
                                        );
     int lid = get_local_id(0);
