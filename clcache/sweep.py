@@ -545,10 +545,15 @@ def _warm_up(renderer, runs: list, res, seed: int) -> None:
     for gather, mode in sorted({(r.gather, r.mode) for r in caches}):
         photons = max(r.photons for r in caches)
         depth = max(r.photon_depth for r in caches)
-        cache = renderer.build_cache(CacheSettings(cutoff=0, photons=photons,
+        cache = renderer.build_cache(CacheSettings(cutoff=1, photons=photons,
                                                    photon_depth=depth, gather=gather,
                                                    mode=mode), seed)
-        renderer.render(RenderSettings(1, 1, (4, 4), seed), cache=cache)
+        # every kernel of the cache's program launched over the largest wave (cut-off 1 at
+        # depth 2: NEE, shadow rays and lookups): PoCL compiles a kernel's work-group function
+        # at its first launch and again once a launch passes about a thousand work-groups
+        # (on Veach-Ajar: not at 648 groups of 64, at 1296), so a 4x4 warm-up left 0.5-1.3 s
+        # of compiling in each sweep's first timed cache run
+        renderer.render(RenderSettings(max(1, -(-wave // npix)), 2, res, seed), cache=cache)
 
 
 def _execute(renderer, run: Run, res, seed: int, measure: _Measure,
