@@ -98,6 +98,7 @@ def peak_rss_mib():
 QUIET_PCT = 10.0
 EXTRA_REPS = 4
 RENDER_PAIRS = 3  # alternating (clcache, Mitsuba) render pairs for the target's ratio
+FRESH_BUILDS = 3  # first BVH builds in fresh processes, for the build target
 
 
 def timed(fn, reps, extra=EXTRA_REPS):
@@ -434,6 +435,31 @@ def section_build(meshes):
            "task threads; 'proc threads' = this process's threads before -> after the Embree build",
            "leaf counts include empty leaves, if any; depth counts nodes root to deepest leaf"])
     return accels, embrees, {k: r[3] for k, r in zip(meshes, rows)}
+
+
+def fresh_builds(v, f, n):
+    """``Accel.build_s`` of the first build in each of ``n`` fresh Python processes (a user's
+    render builds once, in a new process); the mesh travels as a .npz."""
+    with tempfile.TemporaryDirectory() as tmp:
+        mesh = Path(tmp) / "mesh.npz"
+        np.savez(mesh, v=v, f=f)
+        out = []
+        for _ in range(n):
+            p = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--_build-child",
+                                str(mesh)], capture_output=True, text=True)
+            try:
+                out.append(float(p.stdout.strip().splitlines()[-1]))
+            except (ValueError, IndexError):
+                raise SystemExit(f"build child failed (rc={p.returncode}): "
+                                 f"{p.stderr.strip()[-300:]}")
+        return out
+
+
+def build_child(mesh):
+    """One first build in this fresh process; prints its seconds."""
+    from clcache import Accel
+    m = np.load(mesh)
+    print(Accel(m["v"], m["f"]).build_s)
 
 
 def section_traversal(meshes, accels, embrees, ray_sets, reps, count_limit):
@@ -902,9 +928,12 @@ def main():
     ap.add_argument("--quick", action="store_true", help="small sizes (< 1 minute)")
     ap.add_argument("--_mem-child", dest="mem_child", help=argparse.SUPPRESS)
     ap.add_argument("--_cache-child", dest="cache_child", help=argparse.SUPPRESS)
+    ap.add_argument("--_build-child", dest="build_child", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.mem_child:
         return mem_child(args.mem_child, args.quick)
+    if args.build_child:
+        return build_child(args.build_child)
     if args.cache_child:
         sys.stdout.flush()
         Path(args.cache_child).write_text(json.dumps(bench_cache(args.quick)))
@@ -952,6 +981,13 @@ def main():
                              "transforms are ignored (its only Transform is the camera's)")
 
     accels, embrees, build_rate = section_build(meshes)
+    iv, i_f, _ = meshes["icosphere"]
+    fresh = fresh_builds(iv, i_f, FRESH_BUILDS)
+    print(f"  icosphere, first build in each of {FRESH_BUILDS} fresh processes: "
+          + ", ".join(f"{t:.3f} s" for t in fresh)
+          + f" -> best {len(i_f) / min(fresh) / 1e6:.3f}, median "
+          f"{len(i_f) / float(np.median(fresh)) / 1e6:.3f} Mtris/s (the target takes the best, "
+          "as for the other times here)")
 
     ray_sets = {}
     for name, (v, f, _) in meshes.items():
@@ -993,8 +1029,11 @@ def main():
     else:
         trows.append(["bedroom incoherent: cl / embreex 1T", ">= 1x", "skipped (no meshes)",
                       None])
-    trows.append([f"BVH build, icosphere {len(meshes['icosphere'][1]):,} tris", ">= 1",
-                  f"{build_rate['icosphere']:.3f} Mtris/s", build_rate["icosphere"]])
+    rate = len(i_f) / min(fresh) / 1e6
+    trows.append([f"BVH build, icosphere {len(i_f):,} tris (best first build of "
+                  f"{FRESH_BUILDS} fresh processes)", ">= 1",
+                  f"{rate:.3f} Mtris/s (median {len(i_f) / float(np.median(fresh)) / 1e6:.3f};"
+                  f" in this process {build_rate['icosphere']:.3f})", rate])
     if "bedroom" in build_rate:
         # (info): the issue's target is for a 1M-triangle mesh; below _PARALLEL_MIN (0.5M)
         # the build stays in one process
