@@ -464,6 +464,14 @@ def _drop_nodes(data, weight, first, nd, keep):
     return data, weight, np.take(first, pos), nd
 
 
+def _worker_env():
+    """The environment with OpenBLAS on one thread: numpy's OpenBLAS starts a thread per
+    further core at import, spinning for a while, which a worker (it calls no BLAS) takes
+    from this process's set-up (1.31M-triangle first builds, 7 fresh processes each,
+    alternating: median 1.187 -> 1.160 s, faster in 5 of the 7 pairs, best equal)."""
+    return {**os.environ, "OPENBLAS_NUM_THREADS": "1"}
+
+
 #: The worker process: this file run as a module of its own (not the package,
 #: which would import OpenCL), serving ``_serve``.  Tests replace it.
 _WORKER_ARGS = [sys.executable, "-c",
@@ -519,7 +527,7 @@ class _Worker:
         self.shared = shared
         extra = shared.args() if shared is not None else []
         self.proc = subprocess.Popen(_WORKER_ARGS + [str(n_tri)] + extra, stdin=subprocess.PIPE,
-                                     stdout=subprocess.PIPE,
+                                     stdout=subprocess.PIPE, env=_worker_env(),
                                      pass_fds=[shared.fd] if shared is not None else [])
         self._tx = ThreadPoolExecutor(1)
         self._rx = ThreadPoolExecutor(1)
