@@ -1,6 +1,7 @@
 /* surface.h - what the renderer and the photon pass know about a ray's hit point: position,
  * geometric and shading normals, uv, shading frame and the material with its textures
- * resolved. One function for both kernels (wavefront.cl, photons.cl).
+ * resolved. Shared by both kernels (wavefront.cl, photons.cl), in steps (surface_geometry,
+ * surface_material, the frame) so a vertex computes only what it uses.
  *
  * Per-slot vertex attributes exist only for scenes that have them (clcache/integrator.py):
  *   HAS_UV:      tri_uv, 2 float4 per slot: (u0, v0, u1, v1), (u2, v2, 0, 0)
