@@ -865,12 +865,12 @@ def bench_cache(quick: bool) -> list[tuple[str, float, str, float]]:
     rng = np.random.default_rng(1)
     pick = rng.integers(0, len(pos), m)
     x = pos[pick] + rng.normal(0, 0.02, (m, 3)).astype(np.float32)
-    c.lookup(x[:1000], nrm[pick[:1000]], (0.5, 0.5, 0.5))
-    t = time.perf_counter()
+    # warm-up at full size: PoCL compiles a kernel again at its first launch of 2^16 or more
+    # work-items (a 1000-query warm-up left that compile in the timing: 2.4 M lookups/s)
     vals = c.lookup(x, nrm[pick], (0.5, 0.5, 0.5))
-    t_l = time.perf_counter() - t
-    print(f"\nlookups (100k photons, 1M queries near stored photons, incl. transfers): "
-          f"{m / t_l / 1e6:.2f} M lookups/s, {np.mean(vals.max(1) > 0) * 100:.0f}% non-zero")
+    t_l = min(_timeit(lambda: c.lookup(x, nrm[pick], (0.5, 0.5, 0.5))) for _ in range(3))
+    print(f"\nlookups (100k photons, 1M queries near stored photons, incl. transfers, best of "
+          f"3): {m / t_l / 1e6:.2f} M lookups/s, {np.mean(vals.max(1) > 0) * 100:.0f}% non-zero")
     from clcache import RenderSettings
     print(f"\n{'cut-off c':>9} {'PT depth c s':>13} {'cache at c s':>13} {'ratio':>6} "
           f"{'PT CPU s':>9} {'cache CPU s':>11} {'ratio':>6} {'pair CPU ratios':>22}  "
