@@ -62,16 +62,17 @@ ALWAYS_INLINE void photon_bounce(PhotonPath *p, int k, int depth, const Hit *h,
 {
     Surface sf;
     float3 e1, e2;
-    bool last = k + 1 >= depth;
-    if (h->slot < 0 || !(last ? surface_geometry(sd, h->slot, h->bary, &sf, &e1, &e2)
-                              : surface_at(sd, h->slot, h->bary, &sf))) {
+    if (h->slot < 0 || !surface_geometry(sd, h->slot, h->bary, &sf, &e1, &e2)) {
         p->live = false;
         return;
     }
+    bool last = k + 1 >= depth;
     int kind, mflags;
     if (last) {
         material_kind(sd->materials, sd->tri_info[h->slot].x, &kind, &mflags);
     } else {
+        float3 dpdu = surface_material(sd, h->slot, h->bary, &sf, e1, e2);
+        sf.frame = frame_from_tangent(sf.ns, dpdu);
         kind = sf.m.kind;
         mflags = sf.m.flags;
     }

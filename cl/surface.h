@@ -31,9 +31,9 @@ typedef struct {
     __global const tex_texel_t *texels;
 } SceneData;
 
-/* A hit's position p and normals ng, ns, and the triangle's edges: the part of surface_at a
- * photon's last hit needs (photons.cl). False for a degenerate triangle (no normal), which
- * the watertight test cannot hit. */
+/* A hit's position p and normals ng, ns, and the triangle's edges: all a path's last vertex
+ * or a photon's last hit needs. False for a degenerate triangle (no normal), which the
+ * watertight test cannot hit. */
 ALWAYS_INLINE bool surface_geometry(const SceneData *sd, int slot, float2 bary, Surface *s,
                                     float3 *e1, float3 *e2)
 {
@@ -62,8 +62,8 @@ ALWAYS_INLINE bool surface_geometry(const SceneData *sd, int slot, float2 bary, 
     return true;
 }
 
-/* uv and the material after surface_geometry; returns dp/du for the shading frame, which a
- * path ending at the cache (wavefront.cl) does without. */
+/* uv and the material after surface_geometry; returns dp/du for the shading frame
+ * (frame_from_tangent), which a path ending at the cache (wavefront.cl) does without. */
 ALWAYS_INLINE float3 surface_material(const SceneData *sd, int slot, float2 bary, Surface *s,
                                       float3 e1, float3 e2)
 {
@@ -82,16 +82,6 @@ ALWAYS_INLINE float3 surface_material(const SceneData *sd, int slot, float2 bary
     s->m = material_load(sd->materials, sd->tri_info[slot].x, s->uv, sd->tex_records,
                          sd->texels);
     return dpdu;
-}
-
-/* False for a degenerate triangle (no normal), which the watertight test cannot hit. */
-ALWAYS_INLINE bool surface_at(const SceneData *sd, int slot, float2 bary, Surface *s)
-{
-    float3 e1, e2;
-    if (!surface_geometry(sd, slot, bary, s, &e1, &e2))
-        return false;
-    s->frame = frame_from_tangent(s->ns, surface_material(sd, slot, bary, s, e1, e2));
-    return true;
 }
 
 #endif

@@ -405,8 +405,7 @@ def _best_split(box, counts, n_tot, area_type, scratch):
     the first of equal costs.  The box unions are swept in a loop over the
     bins (far faster than ``ufunc.accumulate`` along a short axis); the
     costs of all planes and axes then take a few large calls, not a dozen
-    small ones per plane: numpy releases the GIL only inside a call, so
-    many small calls serialise the subtree threads.
+    small ones per plane (each numpy call costs microseconds of Python).
     """
     nb, kc = box.shape[2], box.shape[3]
     bwd = scratch("bwd", (6, 3, nb - 1, kc), np.float32)  # bwd[..., i, :]: union of bins i+1..

@@ -539,8 +539,8 @@ def _warm_up(renderer, runs: list, res, seed: int) -> None:
     from .integrator import RenderSettings
     npix = res[0] * res[1]
     spp = max((r.spp or renderer.max_paths) for r in runs) if runs else 1
-    wave = min(renderer.max_paths, npix * spp)
-    renderer.render(RenderSettings(max(1, -(-wave // npix)), 1, res, seed))
+    wave_spp = max(1, -(-min(renderer.max_paths, npix * spp) // npix))  # the largest wave
+    renderer.render(RenderSettings(wave_spp, 1, res, seed))
     caches = [r for r in runs if r.kind == "cache"]
     for gather, mode in sorted({(r.gather, r.mode) for r in caches}):
         photons = max(r.photons for r in caches)
@@ -553,7 +553,7 @@ def _warm_up(renderer, runs: list, res, seed: int) -> None:
         # at its first launch and again at its first launch of 2^16 work-items or more
         # (measured: 65,280 no, 65,536 yes), so a 4x4 warm-up left 0.5-1.3 s of compiling
         # in each sweep's first timed cache run
-        renderer.render(RenderSettings(max(1, -(-wave // npix)), 2, res, seed), cache=cache)
+        renderer.render(RenderSettings(wave_spp, 2, res, seed), cache=cache)
 
 
 def _execute(renderer, run: Run, res, seed: int, measure: _Measure,

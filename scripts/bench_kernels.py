@@ -983,11 +983,11 @@ def main():
     accels, embrees, build_rate = section_build(meshes)
     iv, i_f, _ = meshes["icosphere"]
     fresh = fresh_builds(iv, i_f, FRESH_BUILDS)
+    fresh_best, fresh_med = (len(i_f) / t / 1e6 for t in (min(fresh), float(np.median(fresh))))
     print(f"  icosphere, first build in each of {FRESH_BUILDS} fresh processes: "
           + ", ".join(f"{t:.3f} s" for t in fresh)
-          + f" -> best {len(i_f) / min(fresh) / 1e6:.3f}, median "
-          f"{len(i_f) / float(np.median(fresh)) / 1e6:.3f} Mtris/s (the target takes the best, "
-          "as for the other times here)")
+          + f" -> best {fresh_best:.3f}, median {fresh_med:.3f} Mtris/s (the target takes the "
+          "best, as for the other times here)")
 
     ray_sets = {}
     for name, (v, f, _) in meshes.items():
@@ -1029,11 +1029,10 @@ def main():
     else:
         trows.append(["bedroom incoherent: cl / embreex 1T", ">= 1x", "skipped (no meshes)",
                       None])
-    rate = len(i_f) / min(fresh) / 1e6
     trows.append([f"BVH build, icosphere {len(i_f):,} tris (best first build of "
                   f"{FRESH_BUILDS} fresh processes)", ">= 1",
-                  f"{rate:.3f} Mtris/s (median {len(i_f) / float(np.median(fresh)) / 1e6:.3f};"
-                  f" in this process {build_rate['icosphere']:.3f})", rate])
+                  f"{fresh_best:.3f} Mtris/s (median {fresh_med:.3f}; in this process "
+                  f"{build_rate['icosphere']:.3f})", fresh_best])
     if "bedroom" in build_rate:
         # (info): the target is for a 1M-triangle mesh; below _PARALLEL_MIN (0.5M)
         # the build stays in one process
@@ -1055,8 +1054,7 @@ def main():
         elif r[1].startswith("<="):
             r.append("met" if r[3] <= 1 else "NOT met")
         else:
-            r.append("met" if r[3] >= (1 if r[1] == ">= 1x" or r[1] == ">= 1" else 1) else
-                     "NOT met")
+            r.append("met" if r[3] >= 1 else "NOT met")
     table("targets (reported, not asserted)", ["metric", "target", "measured", "value", ""],
           trows, ["clcache uses both cores (PoCL), embreex 1 thread, Mitsuba "
                   "all cores (drjit)"])
