@@ -6,32 +6,40 @@
  * with the Silverman kernel k(t) = 3/pi (1 - t^2)^2 for t < 1, N photon paths emitted and
  * Phi_i the flux a photon carried onto its surface. The sum runs over photons of the query's
  * voxel (CACHE_GATHER_NEIGHBOURS: of the 2x2x2 voxels nearest x) that lie on x's plane.
- * All constant factors are applied once, after the sum: params = (1/w, 1/h^2, 3/(pi^2 N),
- * max distance from the plane). */
+ * All constant factors are one multiplication after the sum, by a product the host forms
+ * in float64 (so tiny voxels' 1/h^2 cannot overflow float32 on its own): params = (1/w,
+ * 1/h^2, 3/(pi^2 N h^2), max distance from the plane). */
 #ifndef CLCACHE_CACHE_H
 #define CLCACHE_CACHE_H
 #include "hashgrid.h"
 
 #define CACHE_NORMAL_COS 0.9f  /* photon and query normals within ~26 degrees */
 
+#if CACHE_CELLS_SATURATE
+#define CELL_FLOOR4(g) grid_floor4(g)
+#else
+#define CELL_FLOOR4(g) FLOOR4(g)
+#endif
+
 typedef struct {
     __global const uint *start;
     __global const uint *count;
-    __global const float *rows; /* CACHE_ROWS rows of `stride` floats (hashgrid.h) */
+    __global const float *rows; /* the cache's photons, laid out as hashgrid.h says */
     uint stride;
     float4 params;
     uint num_buckets;
 } Cache;
 
-ALWAYS_INLINE float hsum4(float4 v) { return (v.x + v.y) + (v.z + v.w); }
-
-/* Sum over the photons of one cell's bucket, four photons per step: one float4 load per row
- * gives four photons' x (y, z, normal x, ...), so no transposes and no decode. Kernel support,
- * distance from the plane, the normal (unit, stored) and the photon's own cell (another cell
- * may share the bucket) are tested branch-free; lanes past the bucket's end are masked (the
- * rows are padded for the load), and masked lanes are selected away, never multiplied. The
- * cell test compares clamped float floors: exactly grid_cell's 64-bit test, since a stored
- * position's cell is a float's floor, which cell's float must equal. */
+/* Sum over the photons of one cell's bucket, four photons per step: one float4 load per
+ * geometry row gives four photons' x (y, z, normal x, ...), so no transposes and no decode.
+ * Kernel support, distance from the plane, the normal (unit, stored) and the photon's own cell
+ * (another cell may share the bucket) are tested branch-free; lanes past the bucket's end are
+ * masked (the rows are padded for the load) and masked weights are selected to zero, never
+ * multiplied. Each photon's flux is one float4 added with its weight (four FMAs a step, no
+ * horizontal sums: 15% of an isolated lookup). The cell test compares float floors, exactly
+ * grid_cell's 64-bit test, since a stored position's cell is a float's floor, which cell's
+ * float must equal; they are clamped as floor_sat clamps only where the host found that the
+ * scene's cells may saturate (CACHE_CELLS_SATURATE, clcache/cache.py). */
 ALWAYS_INLINE float3 cache_gather_cell(const Cache *c, long3 cell, float3 x, float3 n)
 {
     float3 cf = (float3)((float)cell.x, (float)cell.y, (float)cell.z);
@@ -45,8 +53,9 @@ ALWAYS_INLINE float3 cache_gather_cell(const Cache *c, long3 cell, float3 x, flo
     uint s = c->start[b], e = s + c->count[b];
     const float iw = c->params.x, ih2 = c->params.y, dmax = c->params.w;
     const uint st = c->stride;
-    __global const float *r = c->rows;
-    float4 sr = (float4)(0.0f), sg = sr, sb = sr;
+    __global const float4 *flux = (__global const float4 *)c->rows;
+    __global const float *r = c->rows + 4 * st;
+    float4 sum = (float4)(0.0f);
     uint j = s;
     do { /* one step even for an empty bucket, so no branch to mispredict where a bucket
           * holds 0-4 photons (the Cornell box with 1000 photons: 1.4 on average, 5% more
@@ -58,16 +67,14 @@ ALWAYS_INLINE float3 cache_gather_cell(const Cache *c, long3 cell, float3 x, flo
         float4 mdn = LOAD4(r + 3 * st + j) * n.x + LOAD4(r + 4 * st + j) * n.y +
                      LOAD4(r + 5 * st + j) * n.z;
         int4 ok = (r2 < 1.0f) & ((dn < 0.0f ? -dn : dn) <= dmax) & (mdn >= CACHE_NORMAL_COS) &
-                  (grid_floor4(px * iw) == cf.x) & (grid_floor4(py * iw) == cf.y) &
-                  (grid_floor4(pz * iw) == cf.z) & ((int4)(0, 1, 2, 3) < (int4)(e - j));
+                  (CELL_FLOOR4(px * iw) == cf.x) & (CELL_FLOOR4(py * iw) == cf.y) &
+                  (CELL_FLOOR4(pz * iw) == cf.z) & ((int4)(0, 1, 2, 3) < (int4)(e - j));
         float4 k = 1.0f - r2;
-        float4 wk = k * k;
-        sr += ok ? wk * LOAD4(r + 6 * st + j) : (float4)(0.0f);
-        sg += ok ? wk * LOAD4(r + 7 * st + j) : (float4)(0.0f);
-        sb += ok ? wk * LOAD4(r + 8 * st + j) : (float4)(0.0f);
+        float4 wk = ok ? k * k : (float4)(0.0f);
+        sum += wk.x * flux[j] + wk.y * flux[j + 1] + wk.z * flux[j + 2] + wk.w * flux[j + 3];
         j += 4;
     } while (j < e);
-    return (float3)(hsum4(sr), hsum4(sg), hsum4(sb));
+    return sum.xyz;
 }
 
 /* Cached outgoing radiance at x (unit normal n on the viewer's side, reflectance rho). */
@@ -88,7 +95,7 @@ ALWAYS_INLINE float3 cache_radiance(const Cache *c, float3 x, float3 n, float3 r
 #else
     sum = cache_gather_cell(c, grid_cell(x, c->params.x), x, n);
 #endif
-    return rho * ((sum * c->params.y) * c->params.z);
+    return rho * (sum * c->params.z);
 }
 
 #endif

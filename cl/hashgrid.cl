@@ -184,9 +184,13 @@ ALWAYS_INLINE void partition_sort_impl(__global const uint2 *pairs,
     }
 }
 
-/* The cache's rows (hashgrid.h) from the staged records in sorted order, one photon per
+/* The cache's layout (hashgrid.h) from the staged records in sorted order, one photon per
  * work-item: scalar loads and no float3, so PoCL vectorises the work-items (nine stores per
- * photon scattered inside partition_sort cost 2.5x that whole kernel). */
+ * photon scattered inside partition_sort cost 2.5x that whole kernel). An infinite flux
+ * (emission near float32's limit) is stored as FLT_MAX: a lookup multiplies every loaded
+ * photon's flux by its weight, zero for photons it does not count, and 0 x Inf is NaN. */
+ALWAYS_INLINE float finite_flux(float f) { return f > FLT_MAX ? FLT_MAX : f; }
+
 __kernel void photon_rows(int m, __global const uint *perm, __global const float *ppos,
                           __global const float *pflux, uint stride, __global float *out)
 {
@@ -197,15 +201,17 @@ __kernel void photon_rows(int m, __global const uint *perm, __global const float
     float x, y, z;
     oct_decode(as_uint(ppos[4 * i + 3]), &x, &y, &z);
     float il = 1.0f / SQRT(x * x + y * y + z * z);
-    out[j] = ppos[4 * i];
-    out[stride + j] = ppos[4 * i + 1];
-    out[2 * stride + j] = ppos[4 * i + 2];
-    out[3 * stride + j] = x * il;
-    out[4 * stride + j] = y * il;
-    out[5 * stride + j] = z * il;
-    out[6 * stride + j] = pflux[4 * i];
-    out[7 * stride + j] = pflux[4 * i + 1];
-    out[8 * stride + j] = pflux[4 * i + 2];
+    out[4 * j] = finite_flux(pflux[4 * i]);
+    out[4 * j + 1] = finite_flux(pflux[4 * i + 1]);
+    out[4 * j + 2] = finite_flux(pflux[4 * i + 2]);
+    out[4 * j + 3] = 0.0f;
+    __global float *g = out + 4 * stride;
+    g[j] = ppos[4 * i];
+    g[stride + j] = ppos[4 * i + 1];
+    g[2 * stride + j] = ppos[4 * i + 2];
+    g[3 * stride + j] = x * il;
+    g[4 * stride + j] = y * il;
+    g[5 * stride + j] = z * il;
 }
 
 __kernel void partition_sort(__global const uint2 *pairs, __global const uint *offsets,

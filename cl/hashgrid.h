@@ -8,16 +8,17 @@
  *
  * A traced photon's slot (32 bytes): pos = (xyz, as_float(oct-encoded normal)), flux =
  * (rgb, 0); the normal is the surface's geometric normal turned to the side the photon
- * arrived from. The sorted cache is CACHE_ROWS rows of `stride` floats (36 bytes a photon):
- * x, y, z, unit normal x, y, z, flux r, g, b, each row in bucket order and padded by 3 so a
- * lookup loads four photons of a row at any index (cache.h). */
+ * arrived from. The sorted cache is CACHE_FLOATS x `stride` floats (40 bytes a photon), in
+ * bucket order and padded by 3 photons so a lookup loads four photons from any index
+ * (cache.h): first each photon's flux as a float4 (r, g, b, 0; the padding's zero), then
+ * six rows of `stride` floats: x, y, z, unit normal x, y, z. */
 #ifndef CLCACHE_HASHGRID_H
 #define CLCACHE_HASHGRID_H
 #include "hash.h"
 #include "math.h"
 
 #define GRID_EMPTY 0xFFFFFFFFu /* key of an unused photon slot */
-#define CACHE_ROWS 9           /* = CACHE_ROWS in clcache/cache.py */
+#define CACHE_FLOATS 10        /* = CACHE_FLOATS in clcache/cache.py */
 
 /* floor(x) as a 64-bit integer, saturated (no float-to-integer overflow for any x; NaN gives
  * the low end). Nested selects rather than mn(mx()): PoCL vectorises kernels calling this

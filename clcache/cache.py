@@ -14,7 +14,8 @@ where k integrates to 1 over the unit disk (int_0^1 3/pi (1-t^2)^2 2 pi t dt = 1
 uniform flux density F gives E = F: the estimate is consistent as N grows and h shrinks. A
 diffuse surface of reflectance rho turns irradiance into outgoing radiance L = rho/pi * E.
 The kernel stores the 1/N-free flux Le pi sides / p_A, so all constants - 1/N, 1/h^2, 3/pi
-and 1/pi - are one multiplication after the sum: L = rho * sum * (1/h^2) * 3/(pi^2 N).
+and 1/pi - are one multiplication after the sum: L = rho * sum * 3/(pi^2 N h^2), the
+factor formed in float64 (1/h^2 alone overflows float32 for voxels below ~1e-19).
 
 Gather modes: "voxel" (the seed paper) sums the photons of the query's voxel with h = sqrt(2) w;
 "neighbours" sums the 2x2x2 voxels nearest the query with h = w/2, the radius that block
@@ -38,9 +39,10 @@ sequential within a work-item, hence stable with no atomics, and the per-partiti
 started at each partition's first slot, make up the exclusive scan of all T counts. The photon
 records move with their keys through both scatters (read in slot order, written inside one
 partition's range), where a gather by the sorted order would miss the cache once per photon.
-A last pass (photon_rows) lays them out as the lookup reads them: nine rows of floats (x, y,
-z, unit normal, flux; 36 bytes a photon), so one load gives four photons' x and a lookup
-step needs no transposes or normal decode (lookups 36-41% faster than from 32-byte records).
+A last pass (photon_rows) lays them out as the lookup reads them (cl/hashgrid.h, 40 bytes a
+photon): each photon's flux as one float4, then six rows of floats (x, y, z, unit normal), so
+one load gives four photons' x and a lookup step needs no transposes or normal decode
+(lookups 36-41% faster than from 32-byte records), and adds a photon's flux with one FMA.
 """
 from __future__ import annotations
 
@@ -105,7 +107,7 @@ class CacheSettings:
 
 SCAN_CHUNK = 4096
 PART_MAX = 1024        # = PART_MAX in cl/hashgrid.cl
-CACHE_ROWS = 9         # = CACHE_ROWS in cl/hashgrid.h: x y z, unit normal, flux rgb
+CACHE_FLOATS = 10      # = CACHE_FLOATS in cl/hashgrid.h: flux rgb + 0, x y z, unit normal
 ROW_PAD = 3            # a lookup loads four photons of a row from any stored one
 PART_MIN = 16          # partitions wanted at least, for parallelism, where buckets allow
 LOCAL_BITS = 15        # buckets per partition wanted at most: 2^15 x 8 B, well inside L2
@@ -205,7 +207,7 @@ def sort_photons(device: Device, keys: cla.Array, pos, flux, inv_w: float, num_b
     """:func:`count_sort` of the photon slots by bucket, with the photons' own work: ``keys``
     marks stored slots (any value but 0xFFFFFFFF) and receives their buckets, computed from
     ``pos`` first; the float4 photon slots (``pos``, ``flux``) land in ``out``, the cache's
-    CACHE_ROWS rows of ``stride`` floats (cl/hashgrid.h), in bucket order: the pre-pass
+    CACHE_FLOATS x ``stride`` floats (cl/hashgrid.h, :func:`unpack`), in bucket order: the pre-pass
     moves them into their partitions (read in slot order, where a gather by the sorted
     order would miss the cache once per photon), and the rows gather each partition's own
     staged records, from cache. Returns device arrays ``(start, count)``."""
@@ -225,7 +227,16 @@ def sort_photons(device: Device, keys: cla.Array, pos, flux, inv_w: float, num_b
           count.data, start.data, perm, local=1)
     d.run(d.kernel("hashgrid.cl", "photon_rows"), m, np.int32(m), perm, ppos, pflux,
           np.uint32(stride), out)
+    # the padding's flux is multiplied by a zero weight: zero it (a reused buffer holds any bits)
+    cl.enqueue_fill_buffer(d.queue, out, np.float32(0), 16 * m, 16 * ROW_PAD)
     return start, count
+
+
+def unpack(rows: np.ndarray, stride: int) -> tuple[np.ndarray, np.ndarray]:
+    """The cache's floats (cl/hashgrid.h) as (flux (stride, 4), rows (6, stride): x y z and
+    the unit normal), padding included."""
+    rows = rows.reshape(-1)
+    return rows[:4 * stride].reshape(stride, 4), rows[4 * stride:10 * stride].reshape(6, stride)
 
 
 class PhotonCache:
@@ -235,7 +246,7 @@ class PhotonCache:
         self.settings = s = settings.validate()
         d = self.device = renderer.device
         q = d.queue
-        self.voxel = s.voxel_width(renderer.scene.extent())
+        self.voxel = s.voxel_width(renderer.extent)
         self.h = math.sqrt(2) * self.voxel if s.gather == "voxel" else 0.5 * self.voxel
         n, depth = s.photons, s.photon_depth
         slots = n * depth
@@ -270,16 +281,24 @@ class PhotonCache:
         inv_w = np.float32(1.0 / self.voxel)
         m = self.photons_stored
         self.stride = m + ROW_PAD
-        self.rows = d.pooled(4 * CACHE_ROWS * self.stride)
+        self.rows = d.pooled(4 * CACHE_FLOATS * self.stride)
         self.start, self.count = sort_photons(d, keys[:slots], pos, flux, inv_w,
                                               self.num_buckets, self.rows, self.stride)
         q.finish()
         t2 = time.perf_counter()
         self.timings = {"photon_trace": t1 - t0, "photon_sort": t2 - t1}
-        norm = 3.0 / (math.pi ** 2 * max(n, 1))
-        self.params = clt.make_float4(inv_w, 1.0 / self.h ** 2, norm, PLANE_FRACTION * self.voxel)
+        norm = 3.0 / (math.pi ** 2 * max(n, 1) * self.h ** 2)
+        # 1/h^2 scales squared distances; below h ~ 1e-19 it passes float32's range, where
+        # positions are far coarser than h (a distance is 0 or >> h): FLT_MAX ranks them alike
+        ih2 = min(1.0 / self.h ** 2, float(np.finfo(np.float32).max))
+        self.params = clt.make_float4(inv_w, ih2, norm, PLANE_FRACTION * self.voxel)
         self.photons_traced = n
-        self.nbytes = 4 * CACHE_ROWS * self.stride + 8 * self.num_buckets
+        # Cells saturate (hashgrid.h) only past 2^63 voxels from the origin; while the
+        # scene's bounds stay below 2^60 of them (margin for the points' rounding), the
+        # lookup's cell test can skip the saturation (6% of an isolated lookup).
+        reach = float(np.max(np.abs(renderer.bounds))) * float(inv_w)
+        self.cells_saturate = not reach < 2.0 ** 60
+        self.nbytes = 4 * CACHE_FLOATS * self.stride + 8 * self.num_buckets
 
     def at_cutoff(self, cutoff: int) -> "PhotonCache":
         """The same photons, read at another cut-off depth (e.g. 0 for the cache AOV)."""
@@ -299,6 +318,10 @@ class PhotonCache:
         cloud = trimesh.PointCloud(pos, colors=colors)
         Path(path).write_bytes(trimesh.exchange.ply.export_ply(cloud))
 
+    def defines(self) -> dict[str, int]:
+        """Build options of the kernels that read this cache."""
+        return {**self.settings.defines(), "CACHE_CELLS_SATURATE": int(self.cells_saturate)}
+
     def kernel_args(self) -> list:
         """Arguments the shade and lookup kernels take for the cache, in their order."""
         return [self.start.data, self.count.data, self.rows, np.uint32(self.stride),
@@ -313,11 +336,11 @@ class PhotonCache:
         """Stored photons in bucket order: positions (M,3), normals (M,3), flux (M,3) with
         the 1/N of the estimate applied (so flux sums to the stored power)."""
         m = self.photons_stored
-        rows = np.zeros((CACHE_ROWS, self.stride), np.float32)
+        buf = np.zeros(CACHE_FLOATS * self.stride, np.float32)
         if m:
-            cl.enqueue_copy(self.device.queue, rows, self.rows)
-        rows = rows[:, :m].T
-        return rows[:, 0:3], rows[:, 3:6], rows[:, 6:9] / max(self.photons_traced, 1)
+            cl.enqueue_copy(self.device.queue, buf, self.rows)
+        flux, rows = unpack(buf, self.stride)
+        return rows[0:3, :m].T, rows[3:6, :m].T, flux[:m, :3] / max(self.photons_traced, 1)
 
     def lookup(self, points, normals, reflectance) -> np.ndarray:
         """Cache radiance at points with unit normals (facing the viewer): (M,3) float32."""
@@ -327,7 +350,7 @@ class PhotonCache:
         if k:
             d = self.device
             ob = d.empty(16 * k)
-            kern = d.kernel("hashgrid.cl", "lookup_points", self.settings.defines())
+            kern = d.kernel("hashgrid.cl", "lookup_points", self.defines())
             d.run(kern, k, np.int32(k), d.to_device(p), d.to_device(_float4(normals)),
                   d.to_device(_float4(np.broadcast_to(reflectance, (k, 3)))),
                   *self.kernel_args(), ob)

@@ -94,8 +94,9 @@ class Renderer:
         self.defines = {**self.accel.defines, **material_defines(scene), **tex_defines,
                         **attr_defines, "DEBUG_NAN": int(debug_nan)}
         self.nan_report: str | None = None  # debug_nan: first non-finite path found
-        extent = scene.extent()
-        self.scene_eps = np.float32(max(extent, 1e-30) * 2.0 ** -16)
+        self.bounds = scene.bounds()  # of the geometry uploaded (np.unique over the faces)
+        self.extent = float(np.max(self.bounds[1] - self.bounds[0]))
+        self.scene_eps = np.float32(max(self.extent, 1e-30) * 2.0 ** -16)
         self._buffers_for = 0
         t0 = time.perf_counter()
         for k in ("generate", "extend", "shade", "shadow", "accumulate"):
@@ -134,7 +135,7 @@ class Renderer:
                       if k.startswith(("MAT_", "TEX_", "HAS_")) and v)
 
     def _k(self, name: str, cache=None) -> cl.Kernel:
-        defines = {**self.defines, **cache.settings.defines()} if cache else self.defines
+        defines = {**self.defines, **cache.defines()} if cache else self.defines
         return self.device.kernel("wavefront.cl", name, defines)
 
     def build_cache(self, settings, seed: int = 0):

@@ -86,11 +86,12 @@ def oct_decode_reference(v: np.ndarray) -> np.ndarray:
 def cache_radiance_reference(x, n, rho, pos, nrm, flux, voxel, h, plane, gather, normal_cos=0.9):
     """Numpy twin of cache_radiance in cl/cache.h (flux already divided by N)."""
     inv_w = np.float32(1.0 / voxel)
-    cells = np.floor(pos.astype(np.float32) * inv_w).astype(np.int64)
+    lim = np.float32(9.2e18)  # cells saturate, as floor_sat does
+    cells = np.clip(np.floor(pos.astype(np.float32) * inv_w), -lim, lim).astype(np.int64)
     out = np.zeros((len(x), 3))
     for q in range(len(x)):
         g = np.float32(x[q]).astype(np.float32) * inv_w
-        c0 = np.floor(g).astype(np.int64)
+        c0 = np.clip(np.floor(g), -lim, lim).astype(np.int64)
         if gather == "voxel":
             ok = (cells == c0).all(axis=1)
         else:
@@ -99,7 +100,7 @@ def cache_radiance_reference(x, n, rho, pos, nrm, flux, voxel, h, plane, gather,
         d = pos - x[q]
         ok &= np.abs(d @ n[q]) <= plane
         ok &= nrm @ n[q] >= normal_cos
-        r2 = (d * d).sum(1) / h ** 2
+        r2 = (d.astype(np.float64) ** 2).sum(1) / h ** 2
         ok &= r2 < 1
         k = (1 - r2[ok]) ** 2
         out[q] = rho[q] * (k[:, None] * flux[ok]).sum(0) * 3 / (np.pi ** 2 * h ** 2)

@@ -61,13 +61,16 @@ def test_count_sort_many_partitions_and_partial_last(device, monkeypatch):
                                              (100_000, 12345, 15)])
 def test_sort_photons_equals_buckets_and_stable_gather(device, monkeypatch, n, nb, local_bits):
     """sort_photons assigns each stored slot its bucket (numpy twin of the hash) and moves the
-    photons where a gather by the stable argsort puts them: the cache's rows (x y z, unit
-    normal decoded from pos.w, flux rgb), padded for the lookup's four-wide loads."""
+    photons where a gather by the stable argsort puts them: the cache's flux rgb and rows (x
+    y z, unit normal decoded from pos.w), padded for the lookup's four-wide loads with zeros
+    where the lookup multiplies (the flux), in a buffer full of NaN bits before; an infinite
+    flux is stored as FLT_MAX (a lookup multiplies uncounted photons' flux by 0)."""
     monkeypatch.setattr(cache_mod, "LOCAL_BITS", local_bits)
     rng = np.random.default_rng(n + nb)
     slots = max(n, 1)
     pos = rng.uniform(-6, 6, (slots, 4)).astype(np.float32)
     flux = rng.random((slots, 4), np.float32)
+    flux[::7, 1] = np.inf
     marks = np.where(rng.random(slots) < 0.4, EMPTY, 0).astype(np.uint32)
     if n == 0:
         marks[:] = EMPTY
@@ -78,18 +81,19 @@ def test_sort_photons_equals_buckets_and_stable_gather(device, monkeypatch, n, n
     dk = cla.to_device(q, marks)
     m = len(rp)
     stride = m + cache_mod.ROW_PAD
-    out = cla.zeros(q, (cache_mod.CACHE_ROWS, stride), np.float32)
+    out = cla.to_device(q, np.full(cache_mod.CACHE_FLOATS * stride, np.nan, np.float32))
     start, count = sort_photons(device, dk, device.to_device(pos), device.to_device(flux), inv_w,
                                 nb, out.data, stride)
     np.testing.assert_array_equal(dk.get(), keys)
     np.testing.assert_array_equal(start.get(), rs)
     np.testing.assert_array_equal(count.get(), rc)
-    rows = out.get()
+    fl, rows = cache_mod.unpack(out.get(), stride)
     np.testing.assert_array_equal(rows[0:3, :m].T, pos[rp, :3])
     np.testing.assert_allclose(rows[3:6, :m].T, oct_decode_reference(pos[rp, 3].view(np.uint32)),
                                atol=1e-6)  # a few float32 ulps
-    np.testing.assert_array_equal(rows[6:9, :m].T, flux[rp, :3])
-    assert not rows[:, m:].any()  # the padding is left alone
+    np.testing.assert_array_equal(fl[:m, :3], np.minimum(flux[rp, :3], np.finfo(np.float32).max))
+    assert not fl[:m, 3].any() and not fl[m:].any()  # w and the padding: zero
+    assert np.isnan(rows[:, m:]).all()  # the rows' padding is left alone
 
 
 def test_partition_shift_bounds():
@@ -188,6 +192,27 @@ def test_lookup_with_cells_finer_than_float_positions(cornell, gather):
                             seed=5)
     pos, nrm, flux = c.photons()
     rng = np.random.default_rng(6)
+    pick = rng.choice(len(pos), 200, replace=False)
+    x, n = pos[pick], nrm[pick]
+    rho = np.full((200, 3), 0.5)
+    got = c.lookup(x, n, rho)
+    ref = cache_radiance_reference(x, n, rho, pos, nrm, flux, c.voxel, c.h, 0.1 * c.voxel,
+                                   gather)
+    assert (ref > 0).all(axis=1).mean() > 0.9
+    np.testing.assert_allclose(got, ref, rtol=2e-4, atol=1e-6 * ref.max())
+
+
+@pytest.mark.parametrize("gather", ["voxel", "neighbours"])
+def test_lookup_where_cells_saturate(cornell, gather):
+    """Voxels of 1e-19 on the Cornell box: cell coordinates pass floor_sat's 9.2e18 limit, so
+    the lookup's cell test must clamp as grid_cell does (CACHE_CELLS_SATURATE), or the photons
+    of saturated cells are lost; the default voxel compiles the test without the clamp."""
+    assert not cornell.build_cache(CacheSettings(photons=100)).cells_saturate
+    c = cornell.build_cache(CacheSettings(photons=5000, gather=gather, voxel=1e-19), seed=7)
+    assert c.cells_saturate
+    pos, nrm, flux = c.photons()
+    assert (np.abs(pos) * np.float32(1e19) > 9.2e18).any(axis=1).mean() > 0.2
+    rng = np.random.default_rng(8)
     pick = rng.choice(len(pos), 200, replace=False)
     x, n = pos[pick], nrm[pick]
     rho = np.full((200, 3), 0.5)
