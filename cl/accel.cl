@@ -3,7 +3,7 @@
 #include "traverse.h"
 
 __kernel void intersect_rays(__global const float4 *orig, __global const float4 *dir,
-                             __global const float4 *nodes, __global const float *tris,
+                             __global const float8 *nodes, __global const float *tris,
                              __global float *out_t, __global int *out_slot, int n)
 {
     int i, j;
@@ -25,7 +25,7 @@ __kernel void intersect_rays(__global const float4 *orig, __global const float4 
 }
 
 __kernel void occluded_rays(__global const float4 *orig, __global const float4 *dir,
-                            __global const float4 *nodes, __global const float *tris,
+                            __global const float8 *nodes, __global const float *tris,
                             __global uchar *out, int n)
 {
     int i, j;

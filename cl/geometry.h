@@ -1,5 +1,5 @@
 /* geometry.h - rays, the triangle planes, the watertight triangle test (four triangles at a
- * time) and robust ray offsets; the slab test of the 4-wide nodes is in traverse.h.
+ * time) and robust ray offsets; the slab test of the 8-wide nodes is in traverse.h.
  *
  * Precision policy (float32 on the device):
  * - Triangles are tested with the watertight algorithm of Woop, Benthin & Wald (2013), as in

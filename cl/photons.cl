@@ -122,7 +122,7 @@ ALWAYS_INLINE void photon_bounce(PhotonPath *p, int k, int depth, const Hit *h,
  * atomic per work-item is an out-of-line call there: ~2% of this kernel). */
 __kernel __attribute__((reqd_work_group_size(WG_SIZE, 1, 1)))
 void trace_photons(int n, int depth, ulong seed, float scene_eps,
-                            __global const float4 *nodes,
+                            __global const float8 *nodes,
                             __global const float *tris, __global const int2 *tri_info,
                             __global const float4 *tri_uv, __global const float4 *tri_n,
                             __global const float4 *materials,

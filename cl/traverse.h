@@ -1,15 +1,17 @@
 /* traverse.h - BVH traversal: closest hit and any hit, two rays at a time, one visit step.
  *
- * Layout (clcache/bvh4.py collapses clcache/bvh.py's binary BVH; clcache/accel.py uploads):
- *   nodes: 8 float4 per 4-wide node: rows 0-2 the children's box minima x, y, z, rows 3-5
+ * Layout (clcache/bvh8.py collapses clcache/bvh.py's binary BVH; clcache/accel.py uploads):
+ *   nodes: 8 float8 per 8-wide node: rows 0-2 the children's box minima x, y, z, rows 3-5
  *          the maxima, row 6 child references, row 7 counts (int bits): count >= 0 is a
  *          leaf of that many slots from ref, count -1 an interior node ref; unused lanes
  *          have empty boxes.
  *   tris:  triangle planes in BVH leaf order (TriPlanes in geometry.h).
- * Every popped node pushes at most its four children, so the stack holds at most
- * 3 * levels + 1 entries; BVH_STACK (a -D option) is set above that by the host
- * (clcache/accel.py stack_size), plus one slot for the unconditional push below.
- * Kernels give each work-item two rays (ray_pair, trace_pair below). */
+ * A stack entry is a node's lane (node * 8 + lane) and its entry distance; the lane's
+ * reference and count are read back from the node when it is popped. Every visited node
+ * pushes at most seven children, so the stack holds at most 7 * levels + 1 entries;
+ * BVH_STACK (a -D option) is set above that by the host (clcache/accel.py stack_size),
+ * plus one slot for the unconditional pushes below. Kernels give each work-item two rays
+ * (ray_pair, trace_pair below). */
 #ifndef CLCACHE_TRAVERSE_H
 #define CLCACHE_TRAVERSE_H
 #include "geometry.h"
@@ -34,8 +36,8 @@ typedef struct {
 
 /* One ray's traversal, advanced one visit at a time so that two rays can interleave. */
 typedef struct {
-    int rstack[BVH_STACK], cstack[BVH_STACK];
-    float dstack[BVH_STACK];
+    int lstack[BVH_STACK];   /* node * 8 + lane */
+    float dstack[BVH_STACK]; /* the lane's entry distance (a lower bound) */
     TriPlanes tp;
     int nx, ny, nz; /* near-plane rows of the node layout, by the direction's signs */
     int sp, ref, cnt;
@@ -60,32 +62,59 @@ ALWAYS_INLINE void trav_begin(Trav *st, __global const float *tris, const Ray *r
 #endif
 }
 
-/* Order (d, lane) pairs ascending by d: one compare-exchange of a sorting network. */
-#define CSWAP(i, j)                                                                    \
+/* A child's sort key: its entry distance (>= 0, so its bits order as the floats do) with
+ * the lane in the low three mantissa bits, cleared first; the key of a missed child sorts
+ * after every entered one. Clearing the bits lowers the distance, so a culling test on it
+ * stays conservative. */
+#define KEY_MISS 0x7F800000 /* as_int(INFINITY) */
+#define KEY_DIST(k) as_float((k) & ~7)
+
+#ifdef __clang__
+#define SHUFFLE8(v, a, b, c, d, e, f, g, h) __builtin_shufflevector(v, v, a, b, c, d, e, f, g, h)
+#else
+#define SHUFFLE8(v, a, b, c, d, e, f, g, h) shuffle(v, (uint8)(a, b, c, d, e, f, g, h))
+#endif
+
+/* One stage of a bitonic network over eight lanes: each lane meets the partner named by
+ * the shuffle; lanes marked -1 keep the larger key. Vector ternaries, not OpenCL's
+ * shuffle()/select() builtins, which PoCL does not lower to single instructions (the
+ * traversal ran 1.8x slower with them). */
+#define BITONIC(k, a, b, c, d, e, f, g, h, m0, m1, m2, m3, m4, m5, m6, m7)                 \
     {                                                                                  \
-        bool sw = d##j < d##i;                                                         \
-        float td = sw ? d##j : d##i;                                                   \
-        d##j = sw ? d##i : d##j;                                                       \
-        d##i = td;                                                                     \
-        int tl = sw ? l##j : l##i;                                                     \
-        l##j = sw ? l##i : l##j;                                                       \
-        l##i = tl;                                                                     \
+        int8 o = SHUFFLE8(k, a, b, c, d, e, f, g, h);                                  \
+        int8 lo = o < k ? o : k, hi = o < k ? k : o;                                   \
+        k = (int8)(m0, m1, m2, m3, m4, m5, m6, m7) ? hi : lo;                          \
     }
 
-/* Push lane k's child if its box was entered (branch-free: the slot is always written). */
+/* Eight keys in ascending order (six stages, 24 vector operations). */
+ALWAYS_INLINE int8 sort8(int8 k)
+{
+    BITONIC(k, 1, 0, 3, 2, 5, 4, 7, 6, 0, -1, -1, 0, 0, -1, -1, 0)
+    BITONIC(k, 2, 3, 0, 1, 6, 7, 4, 5, 0, 0, -1, -1, -1, -1, 0, 0)
+    BITONIC(k, 1, 0, 3, 2, 5, 4, 7, 6, 0, -1, 0, -1, -1, 0, -1, 0)
+    BITONIC(k, 4, 5, 6, 7, 0, 1, 2, 3, 0, 0, 0, 0, -1, -1, -1, -1)
+    BITONIC(k, 2, 3, 0, 1, 6, 7, 4, 5, 0, 0, -1, -1, 0, 0, -1, -1)
+    BITONIC(k, 1, 0, 3, 2, 5, 4, 7, 6, 0, -1, 0, -1, 0, -1, 0, -1)
+    return k;
+}
+
+ALWAYS_INLINE float8 mn8(float8 a, float8 b) { return a < b ? a : b; }
+ALWAYS_INLINE float8 mx8(float8 a, float8 b) { return a > b ? a : b; }
+
+/* Push the child of key k (branch-free: the slot is always written). */
 #define PUSH(k)                                                                        \
     {                                                                                  \
-        st->rstack[sp] = refs[l##k];                                                   \
-        st->cstack[sp] = cnts[l##k];                                                   \
-        st->dstack[sp] = d##k;                                                         \
-        sp += d##k != INFINITY;                                                        \
+        st->lstack[sp] = node8 | ((k) & 7);                                            \
+        st->dstack[sp] = KEY_DIST(k);                                                  \
+        sp += (k) < KEY_MISS;                                                          \
     }
 
 /* One visit; true when the ray is done (with ``any``: at its first hit in (0, h->t)).
- * A leaf tests its triangles; a node tests its four boxes at once and pushes the entered
- * children far to near (closest hit: sorted by entry distance; occlusion takes lane order),
- * going on with the nearest; otherwise it pops the nearest entry still closer than the hit. */
-ALWAYS_INLINE bool trav_step(Trav *st, __global const float4 *nodes, const Ray *r, Hit *h,
+ * A leaf tests its triangles; a node tests its eight boxes at once, pushes the entered
+ * children far to near (closest hit: sorted by entry distance; occlusion takes lane order)
+ * and goes on with the nearest; otherwise it pops the nearest entry still closer than the
+ * hit. Five or more entered children are rare, so their pushes sit behind a branch. */
+ALWAYS_INLINE bool trav_step(Trav *st, __global const float8 *nodes, const Ray *r, Hit *h,
                              bool any)
 {
     const float g = 1.0f + 2.0f * GAMMA3;
@@ -103,26 +132,28 @@ ALWAYS_INLINE bool trav_step(Trav *st, __global const float4 *nodes, const Ray *
         }
     } else {
         COUNT(st, 0, 1);
-        __global const float4 *nd = nodes + 8 * ref;
+        __global const float8 *nd = nodes + 8 * ref;
         const int nx = st->nx, ny = st->ny, nz = st->nz;
-        float4 tnx = (nd[nx] - r->o.x) * r->inv_d.x, tfx = (nd[3 - nx] - r->o.x) * r->inv_d.x;
-        float4 tny = (nd[ny] - r->o.y) * r->inv_d.y, tfy = (nd[5 - ny] - r->o.y) * r->inv_d.y;
-        float4 tnz = (nd[nz] - r->o.z) * r->inv_d.z, tfz = (nd[7 - nz] - r->o.z) * r->inv_d.z;
-        float4 tn = mx4(mx4(tnx, tny), mx4(tnz, (float4)(0.0f)));
-        float4 tf = mn4(mn4(tfx, tfy), mn4(tfz, (float4)(h->t)));
-        float4 dv = tn <= tf * g ? tn : (float4)(INFINITY);
-        int4 refs4 = as_int4(nd[6]), cnts4 = as_int4(nd[7]);
-        int refs[4] = {refs4.x, refs4.y, refs4.z, refs4.w};
-        int cnts[4] = {cnts4.x, cnts4.y, cnts4.z, cnts4.w};
-        float d0 = dv.x, d1 = dv.y, d2 = dv.z, d3 = dv.w;
-        int l0 = 0, l1 = 1, l2 = 2, l3 = 3;
-        if (!any) {
-            CSWAP(0, 1) CSWAP(2, 3) CSWAP(0, 2) CSWAP(1, 3) CSWAP(1, 2)
+        float8 tnx = (nd[nx] - r->o.x) * r->inv_d.x, tfx = (nd[3 - nx] - r->o.x) * r->inv_d.x;
+        float8 tny = (nd[ny] - r->o.y) * r->inv_d.y, tfy = (nd[5 - ny] - r->o.y) * r->inv_d.y;
+        float8 tnz = (nd[nz] - r->o.z) * r->inv_d.z, tfz = (nd[7 - nz] - r->o.z) * r->inv_d.z;
+        float8 tn = mx8(mx8(tnx, tny), mx8(tnz, (float8)(0.0f)));
+        float8 tf = mn8(mn8(tfx, tfy), mn8(tfz, (float8)(h->t)));
+        int8 key = tn <= tf * g ? (as_int8(tn) & ~7) | (int8)(0, 1, 2, 3, 4, 5, 6, 7)
+                                : (int8)(KEY_MISS);
+        if (!any)
+            key = sort8(key);
+        int k[8];
+        vstore8(key, 0, k);
+        const int node8 = 8 * ref;
+        if (k[4] < KEY_MISS || any) {
+            PUSH(k[7]) PUSH(k[6]) PUSH(k[5]) PUSH(k[4])
         }
-        PUSH(3) PUSH(2) PUSH(1)
-        if (d0 != INFINITY) {
-            st->ref = refs[l0];
-            st->cnt = cnts[l0];
+        PUSH(k[3]) PUSH(k[2]) PUSH(k[1])
+        if (k[0] < KEY_MISS) {
+            __global const int *lane = (__global const int *)(nd + 6) + (k[0] & 7);
+            st->ref = lane[0];
+            st->cnt = lane[8];
             st->sp = sp;
             return false;
         }
@@ -134,15 +165,17 @@ ALWAYS_INLINE bool trav_step(Trav *st, __global const float4 *nodes, const Ray *
         if (st->dstack[sp] <= h->t)
             break;
     }
-    st->ref = st->rstack[sp];
-    st->cnt = st->cstack[sp];
+    int e = st->lstack[sp];
+    __global const int *lane = (__global const int *)(nodes + (e & ~7) + 6) + (e & 7);
+    st->ref = lane[0];
+    st->cnt = lane[8];
     st->sp = sp;
     return false;
 }
 
 /* Closest hit of one ray in (0, h->t) (photon paths: their rays come one bounce at a time,
  * and pairing two paths per work-item measured no faster). */
-ALWAYS_INLINE void trace_closest(__global const float4 *nodes, __global const float *tris,
+ALWAYS_INLINE void trace_closest(__global const float8 *nodes, __global const float *tris,
                                  const Ray *r, Hit *h)
 {
     Trav st;
@@ -168,7 +201,7 @@ ALWAYS_INLINE bool ray_pair(int n, int *i, int *j, bool *two)
  * this project's CPUs). h->t holds each ray's tmax on entry; the second ray is skipped
  * unless ``two``. Closest hit (any = false) leaves each hit in h->slot (-1: none). Returns
  * bit 0 if the first ray hit something (any: is occluded), bit 1 for the second. */
-ALWAYS_INLINE int trace_pair(__global const float4 *nodes, __global const float *tris,
+ALWAYS_INLINE int trace_pair(__global const float8 *nodes, __global const float *tris,
                              const Ray *r0, Hit *h0, const Ray *r1, Hit *h1, bool two,
                              bool any)
 {

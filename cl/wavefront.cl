@@ -76,7 +76,7 @@ ALWAYS_INLINE void prefetch_pair(__global const int *queue, int n, int i, int j,
 
 /* Closest hits of queued paths, two per work-item (entries i and i + (n + 1) / 2). */
 __kernel void extend(__global const int *queue, int n, __global const float4 *ray_o,
-                     __global const float4 *ray_d, __global const float4 *nodes,
+                     __global const float4 *ray_d, __global const float8 *nodes,
                      __global const float *tris, __global float4 *hit)
 {
     int i, j;
@@ -318,7 +318,7 @@ void shade(__global const int *queue, int n, int depth, int max_depth, float sce
 /* Shadow rays of queued paths, two per work-item as in extend. */
 __kernel void shadow(__global const int *shadow_queue, int n,
                      __global const float4 *shadow_o, __global const float4 *shadow_d,
-                     __global const float4 *shadow_c, __global const float4 *nodes,
+                     __global const float4 *shadow_c, __global const float8 *nodes,
                      __global const float *tris, __global float4 *L)
 {
     int i, j;

@@ -8,7 +8,7 @@ import numpy as np
 import pyopencl as cl
 
 from .bvh import build_bvh_triangles
-from .bvh4 import collapse
+from .bvh8 import collapse
 from .device import Device, get_device
 
 
@@ -21,10 +21,10 @@ def check_finite_vertices(vertices: np.ndarray, what: str = "mesh") -> None:
 
 
 def stack_size(levels: int) -> int:
-    """Traversal stack entries for 4-wide nodes in ``levels`` levels (each popped node pushes
-    at most four: 3 * levels + 1 live entries, plus the slot a push always writes), rounded
-    to limit recompiles."""
-    return max(32, -(-(3 * levels + 2) // 16) * 16)
+    """Traversal stack entries for 8-wide nodes in ``levels`` levels (each visited node
+    pushes at most seven: 7 * levels + 1 live entries, plus the slot a push always writes),
+    rounded to limit recompiles."""
+    return max(32, -(-(7 * levels + 2) // 16) * 16)
 
 
 def ray_pairs(n: int) -> int:

@@ -309,9 +309,9 @@ class ClRays:
 
 COUNT_KERNEL = r"""
 /* cl/traverse.h's visit step itself, built with COUNT_TESTS, used only by this benchmark to
- * report 4-wide node tests and triangle lanes per ray. */
+ * report 8-wide node tests and triangle lanes per ray. */
 __kernel void count_tests(__global const float4 *orig, __global const float4 *dir,
-                          __global const float4 *nodes, __global const float *tris,
+                          __global const float8 *nodes, __global const float *tris,
                           __global int2 *out, int n, int any_hit)
 {
     int i = get_global_id(0);
@@ -333,7 +333,7 @@ _count_prg = {}
 
 
 def count_tests(rays: ClRays, any_hit: bool, limit: int):
-    """Mean (4-wide node tests, triangle lanes tested) per ray over the first ``limit`` rays."""
+    """Mean (8-wide node tests, triangle lanes tested) per ray over the first ``limit`` rays."""
     import pyopencl as cl
     from clcache.device import assemble_source, define_options
     acc, dev = rays.acc, rays.acc.device
@@ -430,7 +430,7 @@ def section_build(meshes):
            f"in this process and {os.cpu_count() - 1} worker process(es) started with the build, "
            "its start-up counted; host only, upload excluded); built twice if other "
            f"processes used >= {QUIET_PCT:.0f}% of the CPUs the first time; 'nodes' are the "
-           "binary builder's, which the device traverses collapsed to 4-wide nodes",
+           "binary builder's, which the device traverses collapsed to 8-wide nodes",
            "embree s = scene creation + commit (its first run); Embree builds with its own "
            "task threads; 'proc threads' = this process's threads before -> after the Embree build",
            "leaf counts include empty leaves, if any; depth counts nodes root to deepest leaf"])
@@ -571,7 +571,7 @@ def section_traversal(meshes, accels, embrees, ray_sets, reps, count_limit):
           f"{count_limit:,} rays of each set)",
           ["mesh", "rays", "query", "node tests/ray", "tri lanes/ray", "core-ns/ray",
            "core-ns/test"], crows,
-          ["core-ns = kernel wall time x 2 cores; a node test tests the 4 children's boxes "
+          ["core-ns = kernel wall time x 2 cores; a node test tests the 8 children's boxes "
            "at once; tri lanes = triangles tested (up to 4 per float4 test); a 'test' in "
            "core-ns/test is one node test or one triangle lane"])
     if breakdown:

@@ -263,11 +263,11 @@ def many_at_one_point(n: int = 1_000_000):
     f = np.arange(3 * n).reshape(n, 3)
     t = time.perf_counter()
     acc = Accel(v, f)
-    assert acc.defines["BVH_STACK"] >= 3 * acc.levels + 2  # see stack_size
+    assert acc.defines["BVH_STACK"] >= 7 * acc.levels + 2  # see stack_size
     tt, prim = acc.intersect(np.array([[0.0, 0, -1], [1, 1, 1]]), np.array([[0.0, 0, 1], [1, 0, 0]]))
     assert (prim == -1).all()
     return f"{n:,} triangles at one point: built in {time.perf_counter() - t:.1f} s, depth " \
-           f"{acc.bvh.depth} ({acc.levels} 4-wide levels, stack {acc.defines['BVH_STACK']}), " \
+           f"{acc.bvh.depth} ({acc.levels} 8-wide levels, stack {acc.defines['BVH_STACK']}), " \
            "rays miss, no hang"
 
 

@@ -381,9 +381,9 @@ def far_clumps_soup():
 def test_process_build_is_the_single_process_tree(monkeypatch):
     """Subtrees built in worker processes and here (lone and grouped tasks) stitch into
     exactly the tree of the one-process build: same prim_order, same nodes up to
-    numbering, same 4-wide layout; the workers are gone afterwards."""
+    numbering, same 8-wide layout; the workers are gone afterwards."""
     from clcache import bvh as bvh_module
-    from clcache.bvh4 import collapse
+    from clcache.bvh8 import collapse
 
     monkeypatch.setattr(bvh_module, "_PARALLEL_MIN", 1000)  # workers on a test-sized mesh
     started = []

@@ -1,17 +1,17 @@
-"""The 4-wide device nodes (clcache/bvh4.py) against the binary BVH they regroup."""
+"""The 8-wide device nodes (clcache/bvh8.py) against the binary BVH they regroup."""
 import numpy as np
 import pytest
 
 from clcache import Accel
 from clcache.bvh import build_bvh_triangles
-from clcache.bvh4 import ROWS, collapse
+from clcache.bvh8 import ROWS, WIDTH, collapse
 from oracles import brute_force_intersect
 from test_accel import compare, make_mesh
 
 
 def lanes(wide):
-    """(lo (M,4,3), hi (M,4,3), ref (M,4), count (M,4)) of a collapsed node array."""
-    w = wide.reshape(-1, ROWS, 4)
+    """(lo (M,W,3), hi (M,W,3), ref (M,W), count (M,W)) of a collapsed node array."""
+    w = wide.reshape(-1, ROWS, WIDTH)
     lo = np.stack([w[:, 0], w[:, 1], w[:, 2]], -1)
     hi = np.stack([w[:, 3], w[:, 4], w[:, 5]], -1)
     return lo, hi, w[:, 6].view(np.int32), w[:, 7].view(np.int32)
@@ -38,9 +38,9 @@ def check_wide(bvh, tri_lo, tri_hi):
     for (m, k) in np.argwhere(leaf):
         prims = bvh.prim_order[ref[m, k]:ref[m, k] + cnt[m, k]]
         assert (tri_lo[prims] >= lo[m, k]).all() and (tri_hi[prims] <= hi[m, k]).all()
-    # unused lanes are empty boxes no ray enters; regrouping halves the levels
+    # unused lanes are empty boxes no ray enters; regrouping divides the levels by ~3
     assert (lo[~used] == np.inf).all() and (hi[~used] == -np.inf).all()
-    assert levels <= max(1, (bvh.depth + 1) // 2 + 1)
+    assert levels <= max(1, (bvh.depth + 2) // 3 + 1)
     return wide, levels, used
 
 
@@ -50,11 +50,11 @@ def test_collapse_keeps_every_triangle_and_box(max_leaf):
     bvh = build_bvh_triangles(v, f, max_leaf=max_leaf)
     tri = v[f].astype(np.float32)
     wide, _, used = check_wide(bvh, tri.min(1), tri.max(1))
-    # a node stops short of four children only when no child is left to open
+    # a node stops short of WIDTH children only when no child is left to open
     cnt = lanes(wide)[3]
-    short = used.sum(1) < 4
+    short = used.sum(1) < WIDTH
     assert not (used & (cnt < 0))[short].any()
-    assert short.mean() < 0.7
+    assert used.sum(1).mean() > WIDTH / 2  # more than half the lanes used, on average
 
 
 def test_single_leaf_and_empty_trees():
