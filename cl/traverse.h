@@ -6,12 +6,16 @@
  *          leaf of that many slots from ref, count -1 an interior node ref; unused lanes
  *          have empty boxes.
  *   tris:  triangle planes in BVH leaf order (TriPlanes in geometry.h).
- * A stack entry is a node's lane (node * 8 + lane) and its entry distance; the lane's
- * reference and count are read back from the node when it is popped. Every visited node
- * pushes at most seven children, so the stack holds at most 7 * levels + 1 entries;
- * BVH_STACK (a -D option) is set above that by the host (clcache/accel.py stack_size),
- * plus one slot for the unconditional pushes below. Kernels give each work-item two rays
- * (ray_pair, trace_pair below). */
+ * Closest hit: a stack entry is a node's lane (node * 8 + lane) and its entry distance; the
+ * lane's reference and count are read back from the node when it is popped (the lanes come
+ * out of the sort in any order). Any hit: the child's reference and count themselves, in
+ * lane order, and no distance: every entered child starts before tmax, which does not change
+ * until the ray is done (bedroom occlusion rays: 22% less time than with lanes and
+ * distances, 20% less than 4-wide nodes took). Every visited node pushes at most seven
+ * children, so the stack holds at most 7 * levels + 1 entries; BVH_STACK (a -D option) is
+ * set above that by the host (clcache/accel.py stack_size), plus one slot for the
+ * unconditional pushes below. Kernels give each work-item two rays (ray_pair, trace_pair
+ * below). */
 #ifndef CLCACHE_TRAVERSE_H
 #define CLCACHE_TRAVERSE_H
 #include "geometry.h"
@@ -36,8 +40,9 @@ typedef struct {
 
 /* One ray's traversal, advanced one visit at a time so that two rays can interleave. */
 typedef struct {
-    int lstack[BVH_STACK];   /* node * 8 + lane */
-    float dstack[BVH_STACK]; /* the lane's entry distance (a lower bound) */
+    int lstack[BVH_STACK];   /* closest hit: node * 8 + lane; any hit: the child's ref */
+    int cstack[BVH_STACK];   /* any hit: the child's count */
+    float dstack[BVH_STACK]; /* closest hit: the lane's entry distance (a lower bound) */
     TriPlanes tp;
     int nx, ny, nz; /* near-plane rows of the node layout, by the direction's signs */
     int sp, ref, cnt;
@@ -101,7 +106,7 @@ ALWAYS_INLINE int8 sort8(int8 k)
 ALWAYS_INLINE float8 mn8(float8 a, float8 b) { return a < b ? a : b; }
 ALWAYS_INLINE float8 mx8(float8 a, float8 b) { return a > b ? a : b; }
 
-/* Push the child of key k (branch-free: the slot is always written). */
+/* Push the child of key k, closest hit (branch-free: the slot is always written). */
 #define PUSH(k)                                                                        \
     {                                                                                  \
         st->lstack[sp] = node8 | ((k) & 7);                                            \
@@ -109,11 +114,19 @@ ALWAYS_INLINE float8 mx8(float8 a, float8 b) { return a > b ? a : b; }
         sp += (k) < KEY_MISS;                                                          \
     }
 
+/* Push lane l's child, any hit (branch-free as PUSH). */
+#define PUSH_ANY(l)                                                                    \
+    {                                                                                  \
+        st->lstack[sp] = refs.s##l;                                                    \
+        st->cstack[sp] = cnts.s##l;                                                    \
+        sp += in.s##l & 1;                                                             \
+    }
+
 /* One visit; true when the ray is done (with ``any``: at its first hit in (0, h->t)).
- * A leaf tests its triangles; a node tests its eight boxes at once, pushes the entered
- * children far to near (closest hit: sorted by entry distance; occlusion takes lane order)
- * and goes on with the nearest; otherwise it pops the nearest entry still closer than the
- * hit. Five or more entered children are rare, so their pushes sit behind a branch. */
+ * A leaf tests its triangles; a node tests its eight boxes at once. Closest hit: it pushes
+ * the entered children far to near, sorted by entry distance, and goes on with the nearest
+ * (five or more entered children are rare, so their pushes sit behind a branch); a pop
+ * takes the nearest entry still closer than the hit. Any hit: lane order, lane 0 next. */
 ALWAYS_INLINE bool trav_step(Trav *st, __global const float8 *nodes, const Ray *r, Hit *h,
                              bool any)
 {
@@ -139,24 +152,44 @@ ALWAYS_INLINE bool trav_step(Trav *st, __global const float8 *nodes, const Ray *
         float8 tnz = (nd[nz] - r->o.z) * r->inv_d.z, tfz = (nd[7 - nz] - r->o.z) * r->inv_d.z;
         float8 tn = mx8(mx8(tnx, tny), mx8(tnz, (float8)(0.0f)));
         float8 tf = mn8(mn8(tfx, tfy), mn8(tfz, (float8)(h->t)));
-        int8 key = tn <= tf * g ? (as_int8(tn) & ~7) | (int8)(0, 1, 2, 3, 4, 5, 6, 7)
-                                : (int8)(KEY_MISS);
-        if (!any)
+        int8 in = tn <= tf * g;
+        if (any) {
+            int8 refs = as_int8(nd[6]), cnts = as_int8(nd[7]);
+            PUSH_ANY(7) PUSH_ANY(6) PUSH_ANY(5) PUSH_ANY(4) PUSH_ANY(3) PUSH_ANY(2) PUSH_ANY(1)
+            if (in.s0) {
+                st->ref = refs.s0;
+                st->cnt = cnts.s0;
+                st->sp = sp;
+                return false;
+            }
+        } else {
+            int8 key =
+                in ? (as_int8(tn) & ~7) | (int8)(0, 1, 2, 3, 4, 5, 6, 7) : (int8)(KEY_MISS);
             key = sort8(key);
-        int k[8];
-        vstore8(key, 0, k);
-        const int node8 = 8 * ref;
-        if (k[4] < KEY_MISS || any) {
-            PUSH(k[7]) PUSH(k[6]) PUSH(k[5]) PUSH(k[4])
+            int k[8];
+            vstore8(key, 0, k);
+            const int node8 = 8 * ref;
+            if (k[4] < KEY_MISS) {
+                PUSH(k[7]) PUSH(k[6]) PUSH(k[5]) PUSH(k[4])
+            }
+            PUSH(k[3]) PUSH(k[2]) PUSH(k[1])
+            if (k[0] < KEY_MISS) {
+                __global const int *lane = (__global const int *)(nd + 6) + (k[0] & 7);
+                st->ref = lane[0];
+                st->cnt = lane[8];
+                st->sp = sp;
+                return false;
+            }
         }
-        PUSH(k[3]) PUSH(k[2]) PUSH(k[1])
-        if (k[0] < KEY_MISS) {
-            __global const int *lane = (__global const int *)(nd + 6) + (k[0] & 7);
-            st->ref = lane[0];
-            st->cnt = lane[8];
-            st->sp = sp;
-            return false;
-        }
+    }
+    if (any) {
+        if (sp == 0)
+            return true;
+        --sp;
+        st->ref = st->lstack[sp];
+        st->cnt = st->cstack[sp];
+        st->sp = sp;
+        return false;
     }
     for (;;) {
         if (sp == 0)
