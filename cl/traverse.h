@@ -136,11 +136,14 @@ ALWAYS_INLINE bool trav_step(Trav *st, __global const float8 *nodes, const Ray *
         COUNT(st, 1, cnt);
         for (int s = ref; s < ref + cnt; s += 4) { /* one pass unless leaves exceed 4 */
             int lane = tri_hit4(r, &st->tp, s, ref + cnt - s, &h->t, &h->bary, any);
-            if (lane >= 0) {
-                h->slot = s + lane;
-                st->found = true;
-                if (any)
+            if (any) {
+                if (lane >= 0) {
+                    st->found = true;
                     return true;
+                }
+            } else {
+                h->slot = lane >= 0 ? s + lane : h->slot;
+                st->found |= lane >= 0;
             }
         }
     } else {
