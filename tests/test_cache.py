@@ -182,6 +182,20 @@ def test_lookup_equals_numpy_reimplementation(cornell, gather):
     np.testing.assert_allclose(got, ref, rtol=2e-4, atol=1e-6 * ref.max())
 
 
+def check_lookup_at_photons(c, gather, seed):
+    """The lookup at 200 stored photons' own positions and normals equals the numpy twin,
+    and nearly every one gathers something (at least the photon itself)."""
+    pos, nrm, flux = c.photons()
+    pick = np.random.default_rng(seed).choice(len(pos), 200, replace=False)
+    x, n = pos[pick], nrm[pick]
+    rho = np.full((200, 3), 0.5)
+    got = c.lookup(x, n, rho)
+    ref = cache_radiance_reference(x, n, rho, pos, nrm, flux, c.voxel, c.h, 0.1 * c.voxel,
+                                   gather)
+    assert (ref > 0).all(axis=1).mean() > 0.9
+    np.testing.assert_allclose(got, ref, rtol=2e-4, atol=1e-6 * ref.max())
+
+
 @pytest.mark.parametrize("gather", ["voxel", "neighbours"])
 def test_lookup_with_cells_finer_than_float_positions(cornell, gather):
     """Voxels of 1e-8 on a scene of size 2: cell coordinates reach 2e8, beyond float's 2^24
@@ -190,16 +204,7 @@ def test_lookup_with_cells_finer_than_float_positions(cornell, gather):
     (a rounded neighbour would count a cell twice); one bucket, so every cell collides."""
     c = cornell.build_cache(CacheSettings(photons=5000, gather=gather, voxel=1e-8, buckets=1),
                             seed=5)
-    pos, nrm, flux = c.photons()
-    rng = np.random.default_rng(6)
-    pick = rng.choice(len(pos), 200, replace=False)
-    x, n = pos[pick], nrm[pick]
-    rho = np.full((200, 3), 0.5)
-    got = c.lookup(x, n, rho)
-    ref = cache_radiance_reference(x, n, rho, pos, nrm, flux, c.voxel, c.h, 0.1 * c.voxel,
-                                   gather)
-    assert (ref > 0).all(axis=1).mean() > 0.9
-    np.testing.assert_allclose(got, ref, rtol=2e-4, atol=1e-6 * ref.max())
+    check_lookup_at_photons(c, gather, seed=6)
 
 
 @pytest.mark.parametrize("gather", ["voxel", "neighbours"])
@@ -210,17 +215,9 @@ def test_lookup_where_cells_saturate(cornell, gather):
     assert not cornell.build_cache(CacheSettings(photons=100)).cells_saturate
     c = cornell.build_cache(CacheSettings(photons=5000, gather=gather, voxel=1e-19), seed=7)
     assert c.cells_saturate
-    pos, nrm, flux = c.photons()
+    pos = c.photons()[0]
     assert (np.abs(pos) * np.float32(1e19) > 9.2e18).any(axis=1).mean() > 0.2
-    rng = np.random.default_rng(8)
-    pick = rng.choice(len(pos), 200, replace=False)
-    x, n = pos[pick], nrm[pick]
-    rho = np.full((200, 3), 0.5)
-    got = c.lookup(x, n, rho)
-    ref = cache_radiance_reference(x, n, rho, pos, nrm, flux, c.voxel, c.h, 0.1 * c.voxel,
-                                   gather)
-    assert (ref > 0).all(axis=1).mean() > 0.9
-    np.testing.assert_allclose(got, ref, rtol=2e-4, atol=1e-6 * ref.max())
+    check_lookup_at_photons(c, gather, seed=8)
 
 
 def test_stats_and_memory_bound(cornell):
