@@ -77,6 +77,19 @@ ALWAYS_INLINE float3 cache_gather_cell(const Cache *c, long3 cell, float3 x, flo
     return sum.xyz;
 }
 
+/* The query's cell: grid_cell's, with its saturation only where the host found that the
+ * scene's cells may need it (elsewhere |x / w| < 2^60: the conversion cannot overflow;
+ * 7% of an isolated lookup). */
+ALWAYS_INLINE long3 query_cell(float3 x, float inv_w)
+{
+#if CACHE_CELLS_SATURATE
+    return grid_cell(x, inv_w);
+#else
+    float3 g = x * inv_w;
+    return (long3)((long)FLOOR(g.x), (long)FLOOR(g.y), (long)FLOOR(g.z));
+#endif
+}
+
 /* Cached outgoing radiance at x (unit normal n on the viewer's side, reflectance rho). */
 ALWAYS_INLINE float3 cache_radiance(const Cache *c, float3 x, float3 n, float3 rho)
 {
@@ -85,7 +98,7 @@ ALWAYS_INLINE float3 cache_radiance(const Cache *c, float3 x, float3 n, float3 r
     /* the 2x2x2 block nearest x covers every point within w/2 of it, so with h = w/2 no
      * photon of positive weight is missed: no seams at voxel faces */
     float3 g = x * c->params.x;
-    long3 lo = grid_cell(x, c->params.x);
+    long3 lo = query_cell(x, c->params.x);
     lo.x -= g.x - FLOOR(g.x) < 0.5f;
     lo.y -= g.y - FLOOR(g.y) < 0.5f;
     lo.z -= g.z - FLOOR(g.z) < 0.5f;
@@ -93,7 +106,7 @@ ALWAYS_INLINE float3 cache_radiance(const Cache *c, float3 x, float3 n, float3 r
     for (int k = 0; k < 8; ++k)
         sum += cache_gather_cell(c, lo + (long3)(k & 1, (k >> 1) & 1, k >> 2), x, n);
 #else
-    sum = cache_gather_cell(c, grid_cell(x, c->params.x), x, n);
+    sum = cache_gather_cell(c, query_cell(x, c->params.x), x, n);
 #endif
     return rho * (sum * c->params.z);
 }
