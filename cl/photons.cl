@@ -117,9 +117,12 @@ ALWAYS_INLINE void photon_bounce(PhotonPath *p, int k, int depth, const Hit *h,
     p->d = wi;
 }
 
-/* One photon path per work-item; work-item 0 sums its group's stored counts and adds them
- * with one global atomic (a contended atomic per photon cost ~70 ns on PoCL, and a local
- * atomic per work-item is an out-of-line call there: ~2% of this kernel). */
+/* Two photon paths per work-item (paths i and i + (n + 1) / 2: ray_pair in traverse.h),
+ * their bounces traced together while both live, as the renderer's extend does (5% less
+ * time for 1M photons on the Cornell box than one path per work-item); work-item 0 sums its
+ * group's stored counts and adds them with one global atomic (a contended atomic per photon
+ * cost ~70 ns on PoCL, and a local atomic per work-item is an out-of-line call there: ~2% of
+ * this kernel). Host: launch Accel.ray_pairs(n) work-items. */
 __kernel __attribute__((reqd_work_group_size(WG_SIZE, 1, 1)))
 void trace_photons(int n, int depth, ulong seed, float scene_eps,
                             __global const float8 *nodes,
@@ -133,22 +136,33 @@ void trace_photons(int n, int depth, ulong seed, float scene_eps,
                             __global uint *ph_key, __global uint *stored)
 {
     __local uint wg_stored[WG_SIZE];
-    int i = get_global_id(0);
     SceneData sd = {tris, tri_info, tri_uv, tri_n, materials, tex_records, texels};
     uint mine = 0;
-    if (i < n) {
-        PhotonPath path;
-        photon_emit(&path, i, depth, seed, scene_eps, light_rec, light_cdf, num_lights,
-                    ph_key);
-        for (int k = 0; k < depth && path.live; ++k) {
-            Ray r = make_ray(path.o, path.d);
-            Hit h;
-            h.t = INFINITY;
-            h.slot = -1;
-            trace_closest(nodes, tris, &r, &h);
-            photon_bounce(&path, k, depth, &h, scene_eps, &sd, ph_pos, ph_flux, ph_key);
+    int i, j;
+    bool two;
+    if (ray_pair(n, &i, &j, &two)) { /* no early return: the barrier below needs everyone */
+        PhotonPath p0, p1;
+        photon_emit(&p0, i, depth, seed, scene_eps, light_rec, light_cdf, num_lights, ph_key);
+        p1.live = false;
+        p1.stored = 0;
+        if (two)
+            photon_emit(&p1, j, depth, seed, scene_eps, light_rec, light_cdf, num_lights,
+                        ph_key);
+        for (int k = 0; k < depth && (p0.live || p1.live); ++k) {
+            Ray r0 = make_ray(p0.o, p0.d), r1 = make_ray(p1.o, p1.d);
+            Hit h0, h1;
+            h0.t = h1.t = INFINITY;
+            h0.slot = h1.slot = -1;
+            if (p0.live && p1.live)
+                trace_pair(nodes, tris, &r0, &h0, &r1, &h1, true, false);
+            else
+                trace_closest(nodes, tris, p0.live ? &r0 : &r1, p0.live ? &h0 : &h1);
+            if (p0.live)
+                photon_bounce(&p0, k, depth, &h0, scene_eps, &sd, ph_pos, ph_flux, ph_key);
+            if (p1.live)
+                photon_bounce(&p1, k, depth, &h1, scene_eps, &sd, ph_pos, ph_flux, ph_key);
         }
-        mine = path.stored;
+        mine = p0.stored + p1.stored;
     }
     wg_stored[get_local_id(0)] = mine;
     barrier(CLK_LOCAL_MEM_FENCE);

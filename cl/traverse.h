@@ -209,8 +209,7 @@ ALWAYS_INLINE bool trav_step(Trav *st, __global const float8 *nodes, const Ray *
     return false;
 }
 
-/* Closest hit of one ray in (0, h->t) (photon paths: their rays come one bounce at a time,
- * and pairing two paths per work-item measured no faster). */
+/* Closest hit of one ray in (0, h->t): a photon path whose pair has ended (photons.cl). */
 ALWAYS_INLINE void trace_closest(__global const float8 *nodes, __global const float *tris,
                                  const Ray *r, Hit *h)
 {
