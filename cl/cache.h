@@ -77,15 +77,14 @@ ALWAYS_INLINE float3 cache_gather_cell(const Cache *c, long3 cell, float3 x, flo
     return sum.xyz;
 }
 
-/* The query's cell: grid_cell's, with its saturation only where the host found that the
- * scene's cells may need it (elsewhere |x / w| < 2^60: the conversion cannot overflow;
- * 7% of an isolated lookup). */
-ALWAYS_INLINE long3 query_cell(float3 x, float inv_w)
+/* The cell of a query at g = x / w: grid_cell's, with its saturation only where the host
+ * found that the scene's cells may need it (elsewhere |g| < 2^60: the conversion cannot
+ * overflow; 7% of an isolated lookup). */
+ALWAYS_INLINE long3 query_cell(float3 g)
 {
 #if CACHE_CELLS_SATURATE
-    return grid_cell(x, inv_w);
+    return grid_cell(g);
 #else
-    float3 g = x * inv_w;
     return (long3)((long)FLOOR(g.x), (long)FLOOR(g.y), (long)FLOOR(g.z));
 #endif
 }
@@ -93,12 +92,12 @@ ALWAYS_INLINE long3 query_cell(float3 x, float inv_w)
 /* Cached outgoing radiance at x (unit normal n on the viewer's side, reflectance rho). */
 ALWAYS_INLINE float3 cache_radiance(const Cache *c, float3 x, float3 n, float3 rho)
 {
+    float3 g = x * c->params.x;
     float3 sum;
 #if CACHE_GATHER_NEIGHBOURS
     /* the 2x2x2 block nearest x covers every point within w/2 of it, so with h = w/2 no
      * photon of positive weight is missed: no seams at voxel faces */
-    float3 g = x * c->params.x;
-    long3 lo = query_cell(x, c->params.x);
+    long3 lo = query_cell(g);
     lo.x -= g.x - FLOOR(g.x) < 0.5f;
     lo.y -= g.y - FLOOR(g.y) < 0.5f;
     lo.z -= g.z - FLOOR(g.z) < 0.5f;
@@ -106,7 +105,7 @@ ALWAYS_INLINE float3 cache_radiance(const Cache *c, float3 x, float3 n, float3 r
     for (int k = 0; k < 8; ++k)
         sum += cache_gather_cell(c, lo + (long3)(k & 1, (k >> 1) & 1, k >> 2), x, n);
 #else
-    sum = cache_gather_cell(c, query_cell(x, c->params.x), x, n);
+    sum = cache_gather_cell(c, query_cell(g), x, n);
 #endif
     return rho * (sum * c->params.z);
 }

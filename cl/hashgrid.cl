@@ -185,8 +185,8 @@ ALWAYS_INLINE void partition_sort_impl(__global const uint2 *pairs,
 }
 
 /* The cache's layout (hashgrid.h) from the staged records in sorted order, one photon per
- * work-item: scalar loads and no float3, so PoCL vectorises the work-items (nine stores per
- * photon scattered inside partition_sort cost 2.5x that whole kernel). An infinite flux
+ * work-item: scalar loads and no float3, so PoCL vectorises the work-items (the photons'
+ * stores scattered inside partition_sort cost 2.5x that whole kernel). An infinite flux
  * (emission near float32's limit) is stored as FLT_MAX: a lookup multiplies every loaded
  * photon's flux by its weight, zero for photons it does not count, and 0 x Inf is NaN. */
 ALWAYS_INLINE float finite_flux(float f) { return f > FLT_MAX ? FLT_MAX : f; }

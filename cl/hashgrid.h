@@ -35,9 +35,9 @@ ALWAYS_INLINE float4 grid_floor4(float4 g)
     return mn4(mx4(FLOOR4(g), (float4)(-9.2e18f)), (float4)(9.2e18f));
 }
 
-ALWAYS_INLINE long3 grid_cell(float3 p, float inv_w)
+/* The cell of a point at g = p / w. */
+ALWAYS_INLINE long3 grid_cell(float3 g)
 {
-    float3 g = p * inv_w;
     return (long3)(floor_sat(g.x), floor_sat(g.y), floor_sat(g.z));
 }
 

@@ -122,6 +122,15 @@ ALWAYS_INLINE float8 mx8(float8 a, float8 b) { return a > b ? a : b; }
         sp += in.s##l & 1;                                                             \
     }
 
+/* The child in lane e & 7 of node e / 8 (a closest-hit stack entry) becomes the next visit:
+ * its reference and count from the node's rows 6 and 7. */
+ALWAYS_INLINE void lane_child(Trav *st, __global const float8 *nodes, int e)
+{
+    __global const int *lane = (__global const int *)(nodes + (e & ~7) + 6) + (e & 7);
+    st->ref = lane[0];
+    st->cnt = lane[8];
+}
+
 /* One visit; true when the ray is done (with ``any``: at its first hit in (0, h->t)).
  * A leaf tests its triangles; a node tests its eight boxes at once. Closest hit: it pushes
  * the entered children far to near, sorted by entry distance, and goes on with the nearest
@@ -177,9 +186,7 @@ ALWAYS_INLINE bool trav_step(Trav *st, __global const float8 *nodes, const Ray *
             }
             PUSH(k[3]) PUSH(k[2]) PUSH(k[1])
             if (k[0] < KEY_MISS) {
-                __global const int *lane = (__global const int *)(nd + 6) + (k[0] & 7);
-                st->ref = lane[0];
-                st->cnt = lane[8];
+                lane_child(st, nodes, node8 | (k[0] & 7));
                 st->sp = sp;
                 return false;
             }
@@ -201,10 +208,7 @@ ALWAYS_INLINE bool trav_step(Trav *st, __global const float8 *nodes, const Ray *
         if (st->dstack[sp] <= h->t)
             break;
     }
-    int e = st->lstack[sp];
-    __global const int *lane = (__global const int *)(nodes + (e & ~7) + 6) + (e & 7);
-    st->ref = lane[0];
-    st->cnt = lane[8];
+    lane_child(st, nodes, st->lstack[sp]);
     st->sp = sp;
     return false;
 }

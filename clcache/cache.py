@@ -237,7 +237,8 @@ def unpack(rows: np.ndarray, stride: int) -> tuple[np.ndarray, np.ndarray]:
     """The cache's floats (cl/hashgrid.h) as (flux (stride, 4), rows (6, stride): x y z and
     the unit normal), padding included."""
     rows = rows.reshape(-1)
-    return rows[:4 * stride].reshape(stride, 4), rows[4 * stride:10 * stride].reshape(6, stride)
+    return (rows[:4 * stride].reshape(stride, 4),
+            rows[4 * stride:CACHE_FLOATS * stride].reshape(CACHE_FLOATS - 4, stride))
 
 
 class PhotonCache:

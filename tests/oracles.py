@@ -63,7 +63,7 @@ def _hash64(x):
 
 
 def grid_bucket_reference(pos, inv_w, num_buckets):
-    """Numpy twin of grid_bucket(grid_cell(p, inv_w), T) in cl/hashgrid.h (finite p)."""
+    """Numpy twin of grid_bucket(grid_cell(p * inv_w), T) in cl/hashgrid.h (finite p)."""
     g = np.floor(np.asarray(pos, np.float32)[:, :3] * np.float32(inv_w))
     c = np.clip(g, -9.2e18, 9.2e18).astype(np.int64).view(np.uint64)
     m = np.uint64(0x1FFFFF)
