@@ -11,8 +11,10 @@
  * All paths in a bounce share its depth, passed as an argument. Depth counts scattering
  * events (pbrt's convention): at depth == max_depth a path only collects emission.
  *
- * With CACHE, the first diffuse hit at depth >= cutoff ends the path with the cache's
- * outgoing radiance (plus NEE in CACHE_INDIRECT mode); non-diffuse hits scatter on. */
+ * A CACHE build of shade is the one the host launches at depths >= the cut-off (the plain
+ * build runs below it, so those bounces cost exactly the path tracer's): a diffuse hit ends
+ * the path with the cache's outgoing radiance (plus NEE in CACHE_INDIRECT mode); non-diffuse
+ * hits scatter on. */
 #include "traverse.h"
 #include "rng.h"
 #include "surface.h"
@@ -119,7 +121,7 @@ ALWAYS_INLINE int shade_path(int pid, int depth, int max_depth, float scene_eps,
                     __global float4 *shadow_o, __global float4 *shadow_d,
                     __global float4 *shadow_c
 #if CACHE
-                    , int cutoff, const Cache *cache
+                    , const Cache *cache
 #endif
                     )
 {
@@ -158,7 +160,7 @@ ALWAYS_INLINE int shade_path(int pid, int depth, int max_depth, float scene_eps,
     }
     float3 dpdu = surface_material(sd, slot, h.yz, &sf, e1, e2);
 #if CACHE
-    bool at_cache = depth >= cutoff && bsdf_is_diffuse(sf.m.kind);
+    bool at_cache = bsdf_is_diffuse(sf.m.kind);
 #if !CACHE_INDIRECT
     if (at_cache) { /* the path ends here, with no NEE: no frame, no random numbers */
         acc.xyz += b * cache_vertex(cache, &sf, wo);
@@ -264,7 +266,7 @@ void shade(__global const int *queue, int n, int depth, int max_depth, float sce
                     __global float4 *shadow_o, __global float4 *shadow_d,
                     __global float4 *shadow_c, __global int *shadow_queue
 #if CACHE
-                    , int cutoff, __global const uint *cache_start,
+                    , __global const uint *cache_start,
                     __global const uint *cache_count, __global const float *cache_rows,
                     uint cache_stride, float4 cache_params, uint cache_buckets
 #endif
@@ -290,7 +292,7 @@ void shade(__global const int *queue, int n, int depth, int max_depth, float sce
                                        light_rec, light_cdf, num_lights, hit, ray_o, ray_d,
                                        beta, L, rng, counters, shadow_o, shadow_d, shadow_c
 #if CACHE
-                                       , cutoff, &cache
+                                       , &cache
 #endif
                                        );
     int lid = get_local_id(0);

@@ -194,10 +194,12 @@ class Renderer:
         total, done = npix * s.spp, 0
         if cache is not None and cache.settings.cutoff >= s.max_depth:
             cache = None
-        cache_args = [np.int32(cache.settings.cutoff), *cache.kernel_args()] if cache else []
+        cutoff = cache.settings.cutoff if cache else s.max_depth + 1
+        cache_args = cache.kernel_args() if cache else []
         k_gen, k_ext, k_shadow, k_acc = (self._k(n) for n in
                                          ("generate", "extend", "shadow", "accumulate"))
-        k_sh = self._k("shade", cache)
+        k_pt = self._k("shade")
+        k_cache = self._k("shade", cache) if cache else None
         for p0, nw, s0, ns in self.waves(s.spp, npix):
             n = nw * ns
             d.run(k_gen, n, np.int32(w), np.int32(h), np.int32(p0), np.int32(nw),
@@ -211,12 +213,13 @@ class Renderer:
                 d.run(k_ext, ray_pairs(active), qin, np.int32(active), self.ray_o, self.ray_d,
                       self.accel.nodes, self.accel.tris, self.hit)
                 cl.enqueue_copy(q, self.counters, zero)
-                d.run(k_sh, active, qin, np.int32(active), np.int32(depth),
+                at_cache = depth >= cutoff
+                d.run(k_cache if at_cache else k_pt, active, qin, np.int32(active), np.int32(depth),
                       np.int32(s.max_depth), self.scene_eps, self.accel.tris, self.tri_info,
                       *self.scene_args(), self.emitters, self.light_rec, self.light_cdf,
                       np.int32(self.lights.count), self.hit, self.ray_o, self.ray_d, self.beta,
                       self.L, self.rng, qout, self.counters, self.shadow_o, self.shadow_d,
-                      self.shadow_c, self.shadow_queue, *cache_args)
+                      self.shadow_c, self.shadow_queue, *(cache_args if at_cache else []))
                 cl.enqueue_copy(q, counts, self.counters)
                 active, nshadow = int(counts[0]), int(counts[1])
                 if counts[2] != zero[2] and self.nan_report is None:
