@@ -15,10 +15,16 @@
 
 #define CACHE_NORMAL_COS 0.9f  /* photon and query normals within ~26 degrees */
 
+#if CACHE_CELL_IDS
+#define CELL_MATCH4(j) (as_uint4(LOAD4(r + 6 * st + (j))) == id)
+#else
 #if CACHE_CELLS_SATURATE
 #define CELL_FLOOR4(g) grid_floor4(g)
 #else
 #define CELL_FLOOR4(g) FLOOR4(g)
+#endif
+#define CELL_MATCH4(j) ((CELL_FLOOR4(px * iw) == cf.x) & (CELL_FLOOR4(py * iw) == cf.y) & \
+                        (CELL_FLOOR4(pz * iw) == cf.z))
 #endif
 
 typedef struct {
@@ -28,6 +34,8 @@ typedef struct {
     uint stride;
     float4 params;
     uint num_buckets;
+    int4 grid_lo;   /* the numbered box of cells (CACHE_CELL_IDS, hashgrid.h) */
+    uint4 grid_dims;
 } Cache;
 
 /* Sum over the photons of one cell's bucket, four photons per step: one float4 load per
@@ -36,18 +44,24 @@ typedef struct {
  * (another cell may share the bucket) are tested branch-free; lanes past the bucket's end are
  * masked (the rows are padded for the load) and masked weights are selected to zero, never
  * multiplied. Each photon's flux is one float4 added with its weight (four FMAs a step, no
- * horizontal sums: 15% of an isolated lookup). The cell test compares float floors, exactly
- * grid_cell's 64-bit test, since a stored position's cell is a float's floor, which cell's
- * float must equal; they are clamped as floor_sat clamps only where the host found that the
- * scene's cells may saturate (CACHE_CELLS_SATURATE, clcache/cache.py). */
+ * horizontal sums: 15% of an isolated lookup). The cell test compares stored cell ids where
+ * the host numbered the cells (CACHE_CELL_IDS: the render's cache shade 7% faster at c=1
+ * than with the floors); elsewhere it compares float floors, exactly grid_cell's 64-bit
+ * test, since a stored position's cell is a float's floor, which cell's float must equal,
+ * clamped as floor_sat clamps only where the host found that the scene's cells may
+ * saturate (CACHE_CELLS_SATURATE, clcache/cache.py). */
 ALWAYS_INLINE float3 cache_gather_cell(const Cache *c, long3 cell, float3 x, float3 n)
 {
+#if CACHE_CELL_IDS
+    uint id = grid_cell_id(cell.x, cell.y, cell.z, c->grid_lo, c->grid_dims);
+#else
     float3 cf = (float3)((float)cell.x, (float)cell.y, (float)cell.z);
 #if CACHE_GATHER_NEIGHBOURS
     /* a neighbour no float names (beside a cell beyond 2^24 voxels) holds no photon, and its
      * rounded float would name another cell */
     if ((long)cf.x != cell.x || (long)cf.y != cell.y || (long)cf.z != cell.z)
         return (float3)(0.0f);
+#endif
 #endif
     uint b = grid_bucket(cell, c->num_buckets);
     uint s = c->start[b], e = s + c->count[b];
@@ -67,8 +81,7 @@ ALWAYS_INLINE float3 cache_gather_cell(const Cache *c, long3 cell, float3 x, flo
         float4 mdn = LOAD4(r + 3 * st + j) * n.x + LOAD4(r + 4 * st + j) * n.y +
                      LOAD4(r + 5 * st + j) * n.z;
         int4 ok = (r2 < 1.0f) & ((dn < 0.0f ? -dn : dn) <= dmax) & (mdn >= CACHE_NORMAL_COS) &
-                  (CELL_FLOOR4(px * iw) == cf.x) & (CELL_FLOOR4(py * iw) == cf.y) &
-                  (CELL_FLOOR4(pz * iw) == cf.z) & ((int4)(0, 1, 2, 3) < (int4)(e - j));
+                  CELL_MATCH4(j) & ((int4)(0, 1, 2, 3) < (int4)(e - j));
         float4 k = 1.0f - r2;
         float4 wk = ok ? k * k : (float4)(0.0f);
         sum += wk.x * flux[j] + wk.y * flux[j + 1] + wk.z * flux[j + 2] + wk.w * flux[j + 3];

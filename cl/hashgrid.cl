@@ -192,7 +192,8 @@ ALWAYS_INLINE void partition_sort_impl(__global const uint2 *pairs,
 ALWAYS_INLINE float finite_flux(float f) { return f > FLT_MAX ? FLT_MAX : f; }
 
 __kernel void photon_rows(int m, __global const uint *perm, __global const float *ppos,
-                          __global const float *pflux, uint stride, __global float *out)
+                          __global const float *pflux, uint stride, float inv_w, int4 grid_lo,
+                          uint4 grid_dims, __global float *out)
 {
     int j = get_global_id(0);
     if (j >= m)
@@ -212,6 +213,10 @@ __kernel void photon_rows(int m, __global const uint *perm, __global const float
     g[3 * stride + j] = x * il;
     g[4 * stride + j] = y * il;
     g[5 * stride + j] = z * il;
+    g[6 * stride + j] = as_float(grid_cell_id(floor_sat(ppos[4 * i] * inv_w),
+                                              floor_sat(ppos[4 * i + 1] * inv_w),
+                                              floor_sat(ppos[4 * i + 2] * inv_w), grid_lo,
+                                              grid_dims));
 }
 
 __kernel void partition_sort(__global const uint2 *pairs, __global const uint *offsets,
@@ -235,12 +240,12 @@ __kernel void partition_sort_photons(__global const uint4 *pflux, __global const
 __kernel void lookup_points(int n, __global const float4 *x, __global const float4 *nrm,
                             __global const float4 *rho, __global const uint *start,
                             __global const uint *count, __global const float *rows,
-                            uint stride, float4 params, uint num_buckets,
-                            __global float4 *out)
+                            uint stride, float4 params, uint num_buckets, int4 grid_lo,
+                            uint4 grid_dims, __global float4 *out)
 {
     int i = get_global_id(0);
     if (i >= n)
         return;
-    Cache c = {start, count, rows, stride, params, num_buckets};
+    Cache c = {start, count, rows, stride, params, num_buckets, grid_lo, grid_dims};
     out[i] = (float4)(cache_radiance(&c, x[i].xyz, nrm[i].xyz, rho[i].xyz), 0.0f);
 }

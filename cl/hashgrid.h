@@ -4,21 +4,33 @@
  * overflow it); the cell's bucket is hash64 (the project's one hash function) of its three
  * coordinates packed 21 bits each, mod T. Buckets are shared by colliding cells (cells 2^21
  * voxels apart on an axis share a packed key), so a lookup keeps only photons whose own cell
- * equals the query's (recomputed from the stored position: exact, no key stored).
+ * equals the query's: exact, by the photon's cell id where the host numbered the scene's cells
+ * (CACHE_CELL_IDS, below), else by its cell recomputed from the stored position.
  *
  * A traced photon's slot (32 bytes): pos = (xyz, as_float(oct-encoded normal)), flux =
  * (rgb, 0); the normal is the surface's geometric normal turned to the side the photon
- * arrived from. The sorted cache is CACHE_FLOATS x `stride` floats (40 bytes a photon), in
+ * arrived from. The sorted cache is CACHE_FLOATS x `stride` floats (44 bytes a photon), in
  * bucket order and padded by 3 photons so a lookup loads four photons from any index
  * (cache.h): first each photon's flux as a float4 (r, g, b, 0; the padding's zero), then
- * six rows of `stride` floats: x, y, z, unit normal x, y, z. */
+ * seven rows of `stride` floats: x, y, z, unit normal x, y, z, and the cell id (uint bits).
+ *
+ * Cell ids: where the scene's box of cells, widened by CELL_MARGIN, has under 2^32 cells and
+ * every coordinate is under 2^22 voxels from the origin, the host passes its first cell `lo`
+ * and its size `dims` (x, y, z, x * y), and a cell's id is its index in the box: one integer
+ * compare a photon in the lookup instead of three floors. Equal ids mean equal cells for any
+ * two cells at most 2 apart on each axis, inside the box or not: for such cells, a wrapped
+ * id difference dx + X dy + XY dz is 0 mod 2^32 only if it is 0 (its size is below 2^32),
+ * and with every size >= 5 (the margin) that needs dx = dy = dz = 0. Every photon of positive
+ * weight is that close to the query: h = sqrt(2) w spans at most 2 cells, or 1 (h = w / 2)
+ * past the neighbours' block, and below 2^22 voxels float rounding adds less than half a
+ * cell. So no range test is needed, even for a query off the scene. */
 #ifndef CLCACHE_HASHGRID_H
 #define CLCACHE_HASHGRID_H
 #include "hash.h"
 #include "math.h"
 
 #define GRID_EMPTY 0xFFFFFFFFu /* key of an unused photon slot */
-#define CACHE_FLOATS 10        /* = CACHE_FLOATS in clcache/cache.py */
+#define CACHE_FLOATS 11        /* = CACHE_FLOATS in clcache/cache.py */
 
 /* floor(x) as a 64-bit integer, saturated (no float-to-integer overflow for any x; NaN gives
  * the low end). Nested selects rather than mn(mx()): PoCL vectorises kernels calling this
@@ -56,6 +68,13 @@ ALWAYS_INLINE uint grid_bucket_xyz(long x, long y, long z, uint num_buckets)
 ALWAYS_INLINE uint grid_bucket(long3 c, uint num_buckets)
 {
     return grid_bucket_xyz(c.x, c.y, c.z, num_buckets);
+}
+
+/* Index of cell (x, y, z) in the box of `dims` cells from `lo`, wrapped to 32 bits outside
+ * it (the header says why that is still exact). Scalar arguments, like grid_bucket_xyz. */
+ALWAYS_INLINE uint grid_cell_id(long x, long y, long z, int4 lo, uint4 dims)
+{
+    return (uint)(x - lo.x) + dims.x * (uint)(y - lo.y) + dims.w * (uint)(z - lo.z);
 }
 
 /* Octahedral unit-vector encoding, 16 bits per coordinate (error < 1e-4 rad). */

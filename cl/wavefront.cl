@@ -268,7 +268,8 @@ void shade(__global const int *queue, int n, int depth, int max_depth, float sce
 #if CACHE
                     , __global const uint *cache_start,
                     __global const uint *cache_count, __global const float *cache_rows,
-                    uint cache_stride, float4 cache_params, uint cache_buckets
+                    uint cache_stride, float4 cache_params, uint cache_buckets,
+                    int4 cache_grid_lo, uint4 cache_grid_dims
 #endif
                     )
 {
@@ -286,7 +287,7 @@ void shade(__global const int *queue, int n, int depth, int max_depth, float sce
     SceneData sd = {tris, tri_info, tri_uv, tri_n, materials, tex_records, texels};
 #if CACHE
     Cache cache = {cache_start, cache_count, cache_rows, cache_stride, cache_params,
-                   cache_buckets};
+                   cache_buckets, cache_grid_lo, cache_grid_dims};
 #endif
     int out = pid < 0 ? 0 : shade_path(pid, depth, max_depth, scene_eps, &sd, emitters,
                                        light_rec, light_cdf, num_lights, hit, ray_o, ray_d,

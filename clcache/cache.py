@@ -39,10 +39,13 @@ sequential within a work-item, hence stable with no atomics, and the per-partiti
 started at each partition's first slot, make up the exclusive scan of all T counts. The photon
 records move with their keys through both scatters (read in slot order, written inside one
 partition's range), where a gather by the sorted order would miss the cache once per photon.
-A last pass (photon_rows) lays them out as the lookup reads them (cl/hashgrid.h, 40 bytes a
-photon): each photon's flux as one float4, then six rows of floats (x, y, z, unit normal), so
-one load gives four photons' x and a lookup step needs no transposes or normal decode
-(lookups 36-41% faster than from 32-byte records), and adds a photon's flux with one FMA.
+A last pass (photon_rows) lays them out as the lookup reads them (cl/hashgrid.h, 44 bytes a
+photon): each photon's flux as one float4, then seven rows of 32-bit words (x, y, z, unit
+normal, cell id), so one load gives four photons' x and a lookup step needs no transposes or
+normal decode (lookups 36-41% faster than from 32-byte records), and adds a photon's flux
+with one FMA. The cell id (grid_box) numbers the cells of the scene's box, so telling a
+bucket's cells apart is one integer compare a photon; scenes too large in voxels for 32-bit
+ids (or for float positions finer than w/32) fall back to comparing recomputed floors.
 """
 from __future__ import annotations
 
@@ -108,8 +111,10 @@ class CacheSettings:
 
 SCAN_CHUNK = 4096
 PART_MAX = 1024        # = PART_MAX in cl/hashgrid.cl
-CACHE_FLOATS = 10      # = CACHE_FLOATS in cl/hashgrid.h: flux rgb + 0, x y z, unit normal
+CACHE_FLOATS = 11      # = CACHE_FLOATS in cl/hashgrid.h: flux rgb + 0, x y z, unit normal, id
 ROW_PAD = 3            # a lookup loads four photons of a row from any stored one
+CELL_MARGIN = 2        # cells around the scene's box in the numbered box (cl/hashgrid.h)
+CELL_REACH = 2 ** 22   # cells from the origin below which ids are exact (cl/hashgrid.h)
 PART_MIN = 16          # partitions wanted at least, for parallelism, where buckets allow
 LOCAL_BITS = 15        # buckets per partition wanted at most: 2^15 x 8 B, well inside L2
 BLOCK_KEYS = 1 << 15   # keys per pre-pass block at least
@@ -203,15 +208,38 @@ def count_sort(device: Device, keys: cla.Array, num_buckets: int):
     return perm[:m] if m else perm[:0], start, count
 
 
+def grid_box(bounds, inv_w) -> tuple[np.ndarray, np.ndarray] | None:
+    """The box of cells the cache numbers (cl/hashgrid.h): ``(lo, dims)`` as the kernels'
+    int4 and uint4 (dims.w = x * y cells), or None where ids would not be exact: 2^32 cells
+    or more, or a coordinate CELL_REACH voxels or more from the origin."""
+    inv_w = np.float32(inv_w)
+    b = np.asarray(bounds, np.float32)
+    if not float(np.max(np.abs(b))) * float(inv_w) < CELL_REACH:
+        return None
+    lo = np.floor(b[0] * inv_w).astype(np.int64) - CELL_MARGIN  # as the device rounds
+    dims = np.floor(b[1] * inv_w).astype(np.int64) + CELL_MARGIN + 1 - lo
+    if int(np.prod(dims)) >= 2 ** 32:
+        return None
+    return (np.array([*lo, 0], np.int32),
+            np.array([*dims, dims[0] * dims[1]], np.uint32))
+
+
+def box_args(box) -> list:
+    """A grid_box as the kernels' (int4 lo, uint4 dims); zeros for None (ids unused)."""
+    lo, dims = box if box is not None else (np.zeros(4, np.int32), np.zeros(4, np.uint32))
+    return [lo.view(clt.int4)[0], dims.view(clt.uint4)[0]]
+
+
 def sort_photons(device: Device, keys: cla.Array, pos, flux, inv_w: float, num_buckets: int,
-                 out, stride: int):
+                 out, stride: int, box=None):
     """:func:`count_sort` of the photon slots by bucket, with the photons' own work: ``keys``
     marks stored slots (any value but 0xFFFFFFFF) and receives their buckets, computed from
     ``pos`` first; the float4 photon slots (``pos``, ``flux``) land in ``out``, the cache's
     CACHE_FLOATS x ``stride`` floats (cl/hashgrid.h, :func:`unpack`), in bucket order: the pre-pass
     moves them into their partitions (read in slot order, where a gather by the sorted
     order would miss the cache once per photon), and the rows gather each partition's own
-    staged records, from cache. Returns device arrays ``(start, count)``."""
+    staged records, from cache; ``box`` (:func:`grid_box`) numbers their cells (None: the
+    ids are not read). Returns device arrays ``(start, count)``."""
     d = device
     n = keys.size
     d.run(d.kernel("hashgrid.cl", "assign_buckets"), n, np.int32(n), np.float32(inv_w),
@@ -227,15 +255,15 @@ def sort_photons(device: Device, keys: cla.Array, pos, flux, inv_w: float, num_b
           np.uint32(blocks), np.uint32(shift), np.uint32(parts), np.uint32(num_buckets),
           count.data, start.data, perm, local=1)
     d.run(d.kernel("hashgrid.cl", "photon_rows"), m, np.int32(m), perm, ppos, pflux,
-          np.uint32(stride), out)
+          np.uint32(stride), np.float32(inv_w), *box_args(box), out)
     # the padding's flux is multiplied by a zero weight: zero it (a reused buffer holds any bits)
     cl.enqueue_fill_buffer(d.queue, out, np.float32(0), 16 * m, 16 * ROW_PAD)
     return start, count
 
 
 def unpack(rows: np.ndarray, stride: int) -> tuple[np.ndarray, np.ndarray]:
-    """The cache's floats (cl/hashgrid.h) as (flux (stride, 4), rows (6, stride): x y z and
-    the unit normal), padding included."""
+    """The cache's floats (cl/hashgrid.h) as (flux (stride, 4), rows (7, stride): x y z, the
+    unit normal and the cell id's bits), padding included."""
     rows = rows.reshape(-1)
     return (rows[:4 * stride].reshape(stride, 4),
             rows[4 * stride:CACHE_FLOATS * stride].reshape(CACHE_FLOATS - 4, stride))
@@ -284,8 +312,10 @@ class PhotonCache:
         m = self.photons_stored
         self.stride = m + ROW_PAD
         self.rows = d.pooled(4 * CACHE_FLOATS * self.stride)
+        self.box = grid_box(renderer.bounds, inv_w)
         self.start, self.count = sort_photons(d, keys[:slots], pos, flux, inv_w,
-                                              self.num_buckets, self.rows, self.stride)
+                                              self.num_buckets, self.rows, self.stride,
+                                              self.box)
         q.finish()
         t2 = time.perf_counter()
         self.timings = {"photon_trace": t1 - t0, "photon_sort": t2 - t1}
@@ -322,12 +352,13 @@ class PhotonCache:
 
     def defines(self) -> dict[str, int]:
         """Build options of the kernels that read this cache."""
-        return {**self.settings.defines(), "CACHE_CELLS_SATURATE": int(self.cells_saturate)}
+        return {**self.settings.defines(), "CACHE_CELLS_SATURATE": int(self.cells_saturate),
+                "CACHE_CELL_IDS": int(self.box is not None)}
 
     def kernel_args(self) -> list:
         """Arguments the shade and lookup kernels take for the cache, in their order."""
         return [self.start.data, self.count.data, self.rows, np.uint32(self.stride),
-                self.params, np.uint32(self.num_buckets)]
+                self.params, np.uint32(self.num_buckets), *box_args(self.box)]
 
     def stats(self) -> dict:
         return {**asdict(self.settings), "voxel": self.voxel, "kernel_radius": self.h,

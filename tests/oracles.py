@@ -73,6 +73,14 @@ def grid_bucket_reference(pos, inv_w, num_buckets):
     return (h % np.uint64(num_buckets)).astype(np.uint32)
 
 
+def cell_id_reference(pos, inv_w, box):
+    """Numpy twin of grid_cell_id(grid_cell(p * inv_w), lo, dims) in cl/hashgrid.h: the cell's
+    index in the box ``(lo, dims)`` of clcache.cache.grid_box, wrapped to 32 bits outside it."""
+    lo, dims = (np.asarray(a, np.int64) for a in box)
+    r = np.floor(np.asarray(pos, np.float32)[:, :3] * np.float32(inv_w)).astype(np.int64) - lo[:3]
+    return ((r[:, 0] + dims[0] * r[:, 1] + dims[3] * r[:, 2]) & 0xFFFFFFFF).astype(np.uint32)
+
+
 def oct_decode_reference(v: np.ndarray) -> np.ndarray:
     """Numpy twin of ``oct_decode`` in ``cl/hashgrid.h`` (unit vectors)."""
     e = np.stack([(v & 0xFFFF).astype(np.float32), (v >> 16).astype(np.float32)], 1)

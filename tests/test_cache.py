@@ -9,8 +9,8 @@ from clcache.cache import (BLOCK_KEYS, PART_MAX, SCAN_CHUNK, CacheSettings, coun
                            exclusive_scan, partition_keys, partition_shift, sort_photons)
 from clcache.scene import load_scene
 from clcache.scene.builtin import furnace_box
-from oracles import (cache_radiance_reference, count_sort_reference, grid_bucket_reference,
-                     oct_decode_reference, truncated_kernel_mass)
+from oracles import (cache_radiance_reference, cell_id_reference, count_sort_reference,
+                     grid_bucket_reference, oct_decode_reference, truncated_kernel_mass)
 
 EMPTY = 0xFFFFFFFF
 
@@ -64,7 +64,8 @@ def test_sort_photons_equals_buckets_and_stable_gather(device, monkeypatch, n, n
     photons where a gather by the stable argsort puts them: the cache's flux rgb and rows (x
     y z, unit normal decoded from pos.w), padded for the lookup's four-wide loads with zeros
     where the lookup multiplies (the flux), in a buffer full of NaN bits before; an infinite
-    flux is stored as FLT_MAX (a lookup multiplies uncounted photons' flux by 0)."""
+    flux is stored as FLT_MAX (a lookup multiplies uncounted photons' flux by 0). Cell ids
+    number a box of cells smaller than the photons' spread: those outside wrap."""
     monkeypatch.setattr(cache_mod, "LOCAL_BITS", local_bits)
     rng = np.random.default_rng(n + nb)
     slots = max(n, 1)
@@ -82,8 +83,9 @@ def test_sort_photons_equals_buckets_and_stable_gather(device, monkeypatch, n, n
     m = len(rp)
     stride = m + cache_mod.ROW_PAD
     out = cla.to_device(q, np.full(cache_mod.CACHE_FLOATS * stride, np.nan, np.float32))
+    box = cache_mod.grid_box([[-3, -4, -2], [2, 3, 4]], inv_w)
     start, count = sort_photons(device, dk, device.to_device(pos), device.to_device(flux), inv_w,
-                                nb, out.data, stride)
+                                nb, out.data, stride, box)
     np.testing.assert_array_equal(dk.get(), keys)
     np.testing.assert_array_equal(start.get(), rs)
     np.testing.assert_array_equal(count.get(), rc)
@@ -91,9 +93,27 @@ def test_sort_photons_equals_buckets_and_stable_gather(device, monkeypatch, n, n
     np.testing.assert_array_equal(rows[0:3, :m].T, pos[rp, :3])
     np.testing.assert_allclose(rows[3:6, :m].T, oct_decode_reference(pos[rp, 3].view(np.uint32)),
                                atol=1e-6)  # a few float32 ulps
+    ids = rows[6, :m].view(np.uint32)
+    np.testing.assert_array_equal(ids, cell_id_reference(pos[rp], inv_w, box))
     np.testing.assert_array_equal(fl[:m, :3], np.minimum(flux[rp, :3], np.finfo(np.float32).max))
     assert not fl[:m, 3].any() and not fl[m:].any()  # w and the padding: zero
     assert np.isnan(rows[:, m:]).all()  # the rows' padding is left alone
+
+
+def test_grid_box_numbers_the_scene_cells_or_declines():
+    """The box spans the bounds' cells plus the margin, as int4 lo and uint4 dims (w = x * y);
+    no box where positions get coarser than w/32 or the cells pass 32-bit ids."""
+    lo, dims = cache_mod.grid_box([[-1, 0, -1], [1, 2, 1]], 8.0)
+    m = cache_mod.CELL_MARGIN
+    np.testing.assert_array_equal(lo, [-8 - m, -m, -8 - m, 0])
+    np.testing.assert_array_equal(dims, [16 + 2 * m + 1] * 3 + [(16 + 2 * m + 1) ** 2])
+    thin = [[0, 0, 0], [1, 1e-6, 1e-6]]  # few cells, far reach
+    assert cache_mod.grid_box(thin, 2.0 ** 22) is None    # float cells coarser than 1/2
+    assert cache_mod.grid_box(thin, 2.0 ** 21) is not None
+    assert cache_mod.grid_box([[0, 0, 0], [1, 1, 1]], 2.0 ** 11) is None    # cells >= 2^32
+    assert cache_mod.grid_box([[0, 0, 0], [1, 1, 1]], 1500.0) is not None
+    assert cache_mod.grid_box([[1e5, 0, 0], [1e5 + 1, 1, 1]], 64.0) is None  # far off
+    assert cache_mod.grid_box([[1e5, 0, 0], [1e5 + 1, 1, 1]], 32.0) is not None
 
 
 def test_partition_shift_bounds():
@@ -167,8 +187,14 @@ def surface_points(scene, n, rng):
 
 
 @pytest.mark.parametrize("gather", ["voxel", "neighbours"])
-def test_lookup_equals_numpy_reimplementation(cornell, gather):
-    c = cornell.build_cache(CacheSettings(photons=20000, gather=gather, voxel=0.25), seed=3)
+@pytest.mark.parametrize("buckets", [None, 1])
+def test_lookup_equals_numpy_reimplementation(cornell, gather, buckets):
+    """Random surface points; with one bucket every cell collides, so the stored cell ids
+    (this voxel numbers the scene's cells) alone keep other cells' photons out. Points off
+    the scene's box of cells (ids wrapped) gather nothing."""
+    c = cornell.build_cache(CacheSettings(photons=20000, gather=gather, voxel=0.25,
+                                          buckets=buckets), seed=3)
+    assert c.box is not None and c.defines()["CACHE_CELL_IDS"]
     pos, nrm, flux = c.photons()
     rng = np.random.default_rng(4)
     x, n, _ = surface_points(cornell.scene, 300, rng)
@@ -180,6 +206,8 @@ def test_lookup_equals_numpy_reimplementation(cornell, gather):
                                    0.1 * c.voxel, gather)
     assert (ref > 0).any(axis=1).mean() > 0.3
     np.testing.assert_allclose(got, ref, rtol=2e-4, atol=1e-6 * ref.max())
+    off = np.array([[3.0, 5.0, -4.0], [-1.9, 1.0, 0.3], [0.0, 2.7, 0.0], [0.0, -1e9, 0.0]])
+    assert not c.lookup(off, np.tile([0.0, 1.0, 0.0], (4, 1)), 0.5).any()
 
 
 def check_lookup_at_photons(c, gather, seed):
@@ -204,6 +232,7 @@ def test_lookup_with_cells_finer_than_float_positions(cornell, gather):
     (a rounded neighbour would count a cell twice); one bucket, so every cell collides."""
     c = cornell.build_cache(CacheSettings(photons=5000, gather=gather, voxel=1e-8, buckets=1),
                             seed=5)
+    assert c.box is None  # 2e8 cells from the origin: too many to number
     check_lookup_at_photons(c, gather, seed=6)
 
 
