@@ -112,7 +112,7 @@ class CacheSettings:
 SCAN_CHUNK = 4096
 PART_MAX = 1024        # = PART_MAX in cl/hashgrid.cl
 CACHE_FLOATS = 11      # = CACHE_FLOATS in cl/hashgrid.h: flux rgb + 0, x y z, unit normal, id
-ROW_PAD = 3            # a lookup loads four photons of a row from any stored one
+ROW_PAD = 4            # a lookup loads four photons from any bucket start, m included
 CELL_MARGIN = 2        # cells around the scene's box in the numbered box (cl/hashgrid.h)
 CELL_REACH = 2 ** 22   # cells from the origin below which ids are exact (cl/hashgrid.h)
 PART_MIN = 16          # partitions wanted at least, for parallelism, where buckets allow

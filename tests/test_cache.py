@@ -276,6 +276,24 @@ def test_zero_photons_or_no_light_adds_nothing(device):
     assert c0.photons_stored == 0 and np.isfinite(img0).all() and img0.max() == 0
 
 
+@pytest.mark.parametrize("photons", [0, 300])
+def test_lookup_reads_nothing_past_the_padding(cornell, photons):
+    """A lookup loads four photons from its bucket's start, which is m (the photons stored)
+    for empty buckets after the last photon: with every byte the sort leaves alone set to
+    NaN (a pooled buffer holds any bits), no lookup may turn them into NaN."""
+    import pyopencl as cl
+    c = cornell.build_cache(CacheSettings(photons=photons, cutoff=1), seed=2)
+    q = cornell.device.queue
+    rows = np.empty(cache_mod.CACHE_FLOATS * c.stride, np.float32)
+    cl.enqueue_copy(q, rows, c.rows)
+    rows.reshape(-1)[4 * c.stride:].reshape(-1, c.stride)[:, c.photons_stored:] = np.nan
+    cl.enqueue_copy(q, c.rows, rows)
+    x, n, _ = surface_points(cornell.scene, 2000, np.random.default_rng(9))
+    got = c.lookup(x, n, 0.5)
+    assert np.isfinite(got).all()
+    assert (got.max(axis=1) > 0).any() == (photons > 0)
+
+
 def test_photon_behind_thin_wall_is_not_gathered(cornell):
     """Photons lit from one side of a wall never count for a query on the other side."""
     c = cornell.build_cache(CacheSettings(photons=20000, voxel=0.3), seed=1)
