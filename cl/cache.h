@@ -54,6 +54,7 @@ ALWAYS_INLINE float3 cache_gather_cell(const Cache *c, long3 cell, float3 x, flo
 {
 #if CACHE_CELL_IDS
     uint id = grid_cell_id(cell.x, cell.y, cell.z, c->grid_lo, c->grid_dims);
+    uint b = grid_bucket(id, c->num_buckets);
 #else
     float3 cf = (float3)((float)cell.x, (float)cell.y, (float)cell.z);
 #if CACHE_GATHER_NEIGHBOURS
@@ -62,8 +63,9 @@ ALWAYS_INLINE float3 cache_gather_cell(const Cache *c, long3 cell, float3 x, flo
     if ((long)cf.x != cell.x || (long)cf.y != cell.y || (long)cf.z != cell.z)
         return (float3)(0.0f);
 #endif
+    uint b = grid_bucket(grid_key(cell.x, cell.y, cell.z, c->grid_lo, (uint4)(0)),
+                         c->num_buckets); /* zero dims: the packed key */
 #endif
-    uint b = grid_bucket(cell, c->num_buckets);
     uint s = c->start[b], e = s + c->count[b];
     const float iw = c->params.x, ih2 = c->params.y, dmax = c->params.w;
     const uint st = c->stride;

@@ -13,17 +13,19 @@
 ALWAYS_INLINE uint umn(uint a, uint b) { return a < b ? a : b; }
 
 
-/* Bucket of every stored photon (slots whose key is not GRID_EMPTY). Scalar loads and no
- * float3: PoCL vectorises the work-items only then (3M slots: 24 -> 11 ms). */
-__kernel void assign_buckets(int n, float inv_w, uint num_buckets, __global const float *pos,
-                             __global uint *keys)
+/* Bucket of every stored photon (slots whose key is not GRID_EMPTY); grid_lo and grid_dims
+ * number the cells, or are zero (hashgrid.h). Scalar loads and no float3: PoCL vectorises the
+ * work-items only then (3M slots: 24 -> 11 ms). */
+__kernel void assign_buckets(int n, float inv_w, uint num_buckets, int4 grid_lo,
+                             uint4 grid_dims, __global const float *pos, __global uint *keys)
 {
     int i = get_global_id(0);
     if (i >= n)
         return;
     uint k = keys[i];
-    uint b = grid_bucket_xyz(floor_sat(pos[4 * i] * inv_w), floor_sat(pos[4 * i + 1] * inv_w),
-                             floor_sat(pos[4 * i + 2] * inv_w), num_buckets);
+    uint b = grid_bucket(grid_key(floor_sat(pos[4 * i] * inv_w), floor_sat(pos[4 * i + 1] * inv_w),
+                                  floor_sat(pos[4 * i + 2] * inv_w), grid_lo, grid_dims),
+                         num_buckets);
     keys[i] = k == GRID_EMPTY ? k : b;
 }
 

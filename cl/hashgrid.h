@@ -1,11 +1,12 @@
 /* hashgrid.h - the spatial hash grid of the ambient light cache (host: clcache/cache.py).
  *
  * A point p lies in cell floor(p / w) (64-bit, saturating, so no voxel width or coordinate can
- * overflow it); the cell's bucket is hash64 (the project's one hash function) of its three
- * coordinates packed 21 bits each, mod T. Buckets are shared by colliding cells (cells 2^21
- * voxels apart on an axis share a packed key), so a lookup keeps only photons whose own cell
- * equals the query's: exact, by the photon's cell id where the host numbered the scene's cells
- * (CACHE_CELL_IDS, below), else by its cell recomputed from the stored position.
+ * overflow it); the cell's bucket is hash64 (the project's one hash function) of its key, mod
+ * T. The key is the cell's id where the host numbered the scene's cells (CACHE_CELL_IDS,
+ * below), else its three coordinates packed 21 bits each. Buckets are shared by colliding
+ * cells (and cells 2^21 voxels apart on an axis share a packed key), so a lookup keeps only
+ * photons whose own cell equals the query's: exact, by the photon's stored cell id where the
+ * cells are numbered, else by its cell recomputed from the stored position.
  *
  * A traced photon's slot (32 bytes): pos = (xyz, as_float(oct-encoded normal)), flux =
  * (rgb, 0); the normal is the surface's geometric normal turned to the side the photon
@@ -53,28 +54,36 @@ ALWAYS_INLINE long3 grid_cell(float3 g)
     return (long3)(floor_sat(g.x), floor_sat(g.y), floor_sat(g.z));
 }
 
-/* Bucket of cell (x, y, z): one hash64 of the packed cell (a third of hash3's work: lookups
- * at ~2.5 photons per voxel 15% faster), mod T; a power-of-two T (the default) masks
- * instead, the same bucket without a 64-bit division. Scalar arguments, so kernels over
- * many photons (assign_buckets) stay vectorisable across work-items. */
-ALWAYS_INLINE uint grid_bucket_xyz(long x, long y, long z, uint num_buckets)
-{
-    const ulong m = 0x1FFFFFUL;
-    ulong h = hash64(((ulong)x & m) | (((ulong)y & m) << 21) | (((ulong)z & m) << 42));
-    ulong t = num_buckets;
-    return (uint)((t & (t - 1)) == 0 ? h & (t - 1) : h % t);
-}
-
-ALWAYS_INLINE uint grid_bucket(long3 c, uint num_buckets)
-{
-    return grid_bucket_xyz(c.x, c.y, c.z, num_buckets);
-}
-
 /* Index of cell (x, y, z) in the box of `dims` cells from `lo`, wrapped to 32 bits outside
- * it (the header says why that is still exact). Scalar arguments, like grid_bucket_xyz. */
+ * it (the header says why that is still exact). Scalar arguments, as below, so kernels over
+ * many photons (assign_buckets, photon_rows) stay vectorisable across work-items. */
 ALWAYS_INLINE uint grid_cell_id(long x, long y, long z, int4 lo, uint4 dims)
 {
     return (uint)(x - lo.x) + dims.x * (uint)(y - lo.y) + dims.w * (uint)(z - lo.z);
+}
+
+/* Hash key of cell (x, y, z): its id in the box where one is passed (dims.x > 0), else its
+ * coordinates packed 21 bits each. The id is also the cheaper key: the lookup computes it
+ * anyway, and a packed key costs seven more integer operations a lookup. Both are formed
+ * and one masked out: with a select, PoCL no longer vectorised assign_buckets (1M photons:
+ * 5 -> 14 ms). */
+ALWAYS_INLINE ulong grid_key(long x, long y, long z, int4 lo, uint4 dims)
+{
+    const ulong m = 0x1FFFFFUL;
+    ulong id = grid_cell_id(x, y, z, lo, dims);
+    ulong packed = ((ulong)x & m) | (((ulong)y & m) << 21) | (((ulong)z & m) << 42);
+    ulong use_id = -(ulong)(dims.x != 0);
+    return (id & use_id) | (packed & ~use_id);
+}
+
+/* Bucket of a cell's key: one hash64 (a third of hash3's work: lookups at ~2.5 photons per
+ * voxel 15% faster), mod T; a power-of-two T (the default) masks instead, the same bucket
+ * without a 64-bit division. */
+ALWAYS_INLINE uint grid_bucket(ulong key, uint num_buckets)
+{
+    ulong h = hash64(key);
+    ulong t = num_buckets;
+    return (uint)((t & (t - 1)) == 0 ? h & (t - 1) : h % t);
 }
 
 /* Octahedral unit-vector encoding, 16 bits per coordinate (error < 1e-4 rad). */

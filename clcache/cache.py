@@ -243,7 +243,7 @@ def sort_photons(device: Device, keys: cla.Array, pos, flux, inv_w: float, num_b
     d = device
     n = keys.size
     d.run(d.kernel("hashgrid.cl", "assign_buckets"), n, np.int32(n), np.float32(inv_w),
-          np.uint32(num_buckets), pos, keys.data)
+          np.uint32(num_buckets), *box_args(box), pos, keys.data)
     shift, parts, blocks, args, offsets = _pre_pass(d, keys, num_buckets)
     m = stride - ROW_PAD  # photons stored
     ppos, pflux = (d.scratch(name, 16 * max(m, 1)) for name in ("sort_pos", "sort_flux"))

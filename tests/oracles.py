@@ -62,12 +62,16 @@ def _hash64(x):
     return x ^ (x >> np.uint64(31))
 
 
-def grid_bucket_reference(pos, inv_w, num_buckets):
-    """Numpy twin of grid_bucket(grid_cell(p * inv_w), T) in cl/hashgrid.h (finite p)."""
-    g = np.floor(np.asarray(pos, np.float32)[:, :3] * np.float32(inv_w))
-    c = np.clip(g, -9.2e18, 9.2e18).astype(np.int64).view(np.uint64)
-    m = np.uint64(0x1FFFFF)
-    key = (c[:, 0] & m) | ((c[:, 1] & m) << np.uint64(21)) | ((c[:, 2] & m) << np.uint64(42))
+def grid_bucket_reference(pos, inv_w, num_buckets, box=None):
+    """Numpy twin of assign_buckets in cl/hashgrid.cl (finite p): hash64 of the cell's id in
+    ``box`` (clcache.cache.grid_box), or of its packed coordinates without one, mod T."""
+    if box is not None:
+        key = cell_id_reference(pos, inv_w, box).astype(np.uint64)
+    else:
+        g = np.floor(np.asarray(pos, np.float32)[:, :3] * np.float32(inv_w))
+        c = np.clip(g, -9.2e18, 9.2e18).astype(np.int64).view(np.uint64)
+        m = np.uint64(0x1FFFFF)
+        key = (c[:, 0] & m) | ((c[:, 1] & m) << np.uint64(21)) | ((c[:, 2] & m) << np.uint64(42))
     with np.errstate(over="ignore"):
         h = _hash64(key)
     return (h % np.uint64(num_buckets)).astype(np.uint32)

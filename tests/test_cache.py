@@ -59,13 +59,16 @@ def test_count_sort_many_partitions_and_partial_last(device, monkeypatch):
 @pytest.mark.parametrize("n,nb,local_bits", [(0, 8, 15), (1, 8, 15), (200_000, 1000, 15),
                                              (300_000, 1 << 19, 15), (300_000, 16 * PART_MAX, 4),
                                              (100_000, 12345, 15)])
-def test_sort_photons_equals_buckets_and_stable_gather(device, monkeypatch, n, nb, local_bits):
+@pytest.mark.parametrize("numbered", [True, False])
+def test_sort_photons_equals_buckets_and_stable_gather(device, monkeypatch, n, nb, local_bits,
+                                                       numbered):
     """sort_photons assigns each stored slot its bucket (numpy twin of the hash) and moves the
     photons where a gather by the stable argsort puts them: the cache's flux rgb and rows (x
     y z, unit normal decoded from pos.w), padded for the lookup's four-wide loads with zeros
     where the lookup multiplies (the flux), in a buffer full of NaN bits before; an infinite
-    flux is stored as FLT_MAX (a lookup multiplies uncounted photons' flux by 0). Cell ids
-    number a box of cells smaller than the photons' spread: those outside wrap."""
+    flux is stored as FLT_MAX (a lookup multiplies uncounted photons' flux by 0). Numbered:
+    cell ids (the bucket keys) in a box of cells smaller than the photons' spread, so ids
+    wrap; else packed keys."""
     monkeypatch.setattr(cache_mod, "LOCAL_BITS", local_bits)
     rng = np.random.default_rng(n + nb)
     slots = max(n, 1)
@@ -76,14 +79,14 @@ def test_sort_photons_equals_buckets_and_stable_gather(device, monkeypatch, n, n
     if n == 0:
         marks[:] = EMPTY
     inv_w = 3.7
-    keys = np.where(marks == EMPTY, marks, grid_bucket_reference(pos, inv_w, nb))
+    box = cache_mod.grid_box([[-3, -4, -2], [2, 3, 4]], inv_w) if numbered else None
+    keys = np.where(marks == EMPTY, marks, grid_bucket_reference(pos, inv_w, nb, box))
     rp, rs, rc = count_sort_reference(keys, nb)
     q = device.queue
     dk = cla.to_device(q, marks)
     m = len(rp)
     stride = m + cache_mod.ROW_PAD
     out = cla.to_device(q, np.full(cache_mod.CACHE_FLOATS * stride, np.nan, np.float32))
-    box = cache_mod.grid_box([[-3, -4, -2], [2, 3, 4]], inv_w)
     start, count = sort_photons(device, dk, device.to_device(pos), device.to_device(flux), inv_w,
                                 nb, out.data, stride, box)
     np.testing.assert_array_equal(dk.get(), keys)
@@ -93,8 +96,9 @@ def test_sort_photons_equals_buckets_and_stable_gather(device, monkeypatch, n, n
     np.testing.assert_array_equal(rows[0:3, :m].T, pos[rp, :3])
     np.testing.assert_allclose(rows[3:6, :m].T, oct_decode_reference(pos[rp, 3].view(np.uint32)),
                                atol=1e-6)  # a few float32 ulps
-    ids = rows[6, :m].view(np.uint32)
-    np.testing.assert_array_equal(ids, cell_id_reference(pos[rp], inv_w, box))
+    if numbered:
+        ids = rows[6, :m].view(np.uint32)
+        np.testing.assert_array_equal(ids, cell_id_reference(pos[rp], inv_w, box))
     np.testing.assert_array_equal(fl[:m, :3], np.minimum(flux[rp, :3], np.finfo(np.float32).max))
     assert not fl[:m, 3].any() and not fl[m:].any()  # w and the padding: zero
     assert np.isnan(rows[:, m:]).all()  # the rows' padding is left alone
