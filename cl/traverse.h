@@ -12,10 +12,10 @@
  * lane order, and no distance: every entered child starts before tmax, which does not change
  * until the ray is done (bedroom occlusion rays: 22% less time than with lanes and
  * distances, 20% less than 4-wide nodes took). Every visited node pushes at most seven
- * children, so the stack holds at most 7 * levels + 1 entries; BVH_STACK (a -D option) is
- * set above that by the host (clcache/accel.py stack_size), plus one slot for the
- * unconditional pushes below. Kernels give each work-item two rays (ray_pair, trace_pair
- * below). */
+ * children, so the stack holds at most 7 * levels + 1 entries; a closest-hit push writes
+ * eight from the top at once, so BVH_STACK (a -D option, clcache/accel.py stack_size) is
+ * set at least seven entries above that. Kernels give each work-item two rays (ray_pair,
+ * trace_pair below). */
 #ifndef CLCACHE_TRAVERSE_H
 #define CLCACHE_TRAVERSE_H
 #include "geometry.h"
@@ -67,12 +67,14 @@ ALWAYS_INLINE void trav_begin(Trav *st, __global const float *tris, const Ray *r
 #endif
 }
 
-/* A child's sort key: its entry distance (>= 0, so its bits order as the floats do) with
- * the lane in the low three mantissa bits, cleared first; the key of a missed child sorts
- * after every entered one. Clearing the bits lowers the distance, so a culling test on it
- * stays conservative. */
-#define KEY_MISS 0x7F800000 /* as_int(INFINITY) */
-#define KEY_DIST(k) as_float((k) & ~7)
+/* A child's sort key puts entered children far to near, then missed ones: minus its entry
+ * distance's bits (>= 0, so they order as the floats do) with 7 - lane in the three low
+ * mantissa bits, cleared first; a miss is INT_MAX. Clearing the bits lowers the distance,
+ * so a culling test on it stays conservative; on equal distances the lower lane is nearer
+ * (as a loop over the lanes would take them). */
+#define KEY_MISS 0x7FFFFFFF
+#define KEY_LANE(k) (7 - ((k) & 7))
+#define KEY_DIST8(k) as_float8(-((k) & ~7))
 
 #ifdef __clang__
 #define SHUFFLE8(v, a, b, c, d, e, f, g, h) __builtin_shufflevector(v, v, a, b, c, d, e, f, g, h)
@@ -106,15 +108,7 @@ ALWAYS_INLINE int8 sort8(int8 k)
 ALWAYS_INLINE float8 mn8(float8 a, float8 b) { return a < b ? a : b; }
 ALWAYS_INLINE float8 mx8(float8 a, float8 b) { return a > b ? a : b; }
 
-/* Push the child of key k, closest hit (branch-free: the slot is always written). */
-#define PUSH(k)                                                                        \
-    {                                                                                  \
-        st->lstack[sp] = node8 | ((k) & 7);                                            \
-        st->dstack[sp] = KEY_DIST(k);                                                  \
-        sp += (k) < KEY_MISS;                                                          \
-    }
-
-/* Push lane l's child, any hit (branch-free as PUSH). */
+/* Push lane l's child, any hit (branch-free: the slot is always written). */
 #define PUSH_ANY(l)                                                                    \
     {                                                                                  \
         st->lstack[sp] = refs.s##l;                                                    \
@@ -132,10 +126,12 @@ ALWAYS_INLINE void lane_child(Trav *st, __global const float8 *nodes, int e)
 }
 
 /* One visit; true when the ray is done (with ``any``: at its first hit in (0, h->t)).
- * A leaf tests its triangles; a node tests its eight boxes at once. Closest hit: it pushes
- * the entered children far to near, sorted by entry distance, and goes on with the nearest
- * (five or more entered children are rare, so their pushes sit behind a branch); a pop
- * takes the nearest entry still closer than the hit. Any hit: lane order, lane 0 next. */
+ * A leaf tests its triangles; a node tests its eight boxes at once. Closest hit: the sort
+ * puts the entered children far to near, all eight keys go onto the stack as two vector
+ * stores (lanes, distances), the stack top moves past the entered ones but the nearest,
+ * which is the next visit (bedroom closest-hit rays 8% faster than seven scalar pushes from
+ * a vstore8, a library call on PoCL); a pop takes the nearest entry still closer than the
+ * hit. Any hit: lane order, lane 0 next. */
 ALWAYS_INLINE bool trav_step(Trav *st, __global const float8 *nodes, const Ray *r, Hit *h,
                              bool any)
 {
@@ -175,18 +171,20 @@ ALWAYS_INLINE bool trav_step(Trav *st, __global const float8 *nodes, const Ray *
                 return false;
             }
         } else {
-            int8 key =
-                in ? (as_int8(tn) & ~7) | (int8)(0, 1, 2, 3, 4, 5, 6, 7) : (int8)(KEY_MISS);
+            int8 key = in ? -(as_int8(tn) & ~7) | (int8)(7, 6, 5, 4, 3, 2, 1, 0)
+                          : (int8)(KEY_MISS);
             key = sort8(key);
-            int k[8];
-            vstore8(key, 0, k);
-            const int node8 = 8 * ref;
-            if (k[4] < KEY_MISS) {
-                PUSH(k[7]) PUSH(k[6]) PUSH(k[5]) PUSH(k[4])
-            }
-            PUSH(k[3]) PUSH(k[2]) PUSH(k[1])
-            if (k[0] < KEY_MISS) {
-                lane_child(st, nodes, node8 | (k[0] & 7));
+            int8 lanes = (int8)(8 * ref) + KEY_LANE(key);
+            float8 dist = KEY_DIST8(key);
+            __builtin_memcpy(st->lstack + sp, &lanes, sizeof(lanes)); /* unaligned stores */
+            __builtin_memcpy(st->dstack + sp, &dist, sizeof(dist));
+            int8 c = in & 1;
+            int4 c4 = c.lo + c.hi;
+            int2 c2 = c4.lo + c4.hi;
+            int entered = c2.x + c2.y;
+            if (entered > 0) { /* the nearest is the last entered key */
+                sp += entered - 1;
+                lane_child(st, nodes, st->lstack[sp]);
                 st->sp = sp;
                 return false;
             }

@@ -22,9 +22,9 @@ def check_finite_vertices(vertices: np.ndarray, what: str = "mesh") -> None:
 
 def stack_size(levels: int) -> int:
     """Traversal stack entries for 8-wide nodes in ``levels`` levels (each visited node
-    pushes at most seven: 7 * levels + 1 live entries, plus the slot a push always writes),
-    rounded to limit recompiles."""
-    return max(32, -(-(7 * levels + 2) // 16) * 16)
+    pushes at most seven: 7 * levels + 1 live entries, plus the seven more a closest-hit push
+    writes above its top, cl/traverse.h), rounded to limit recompiles."""
+    return max(32, -(-(7 * levels + 8) // 16) * 16)
 
 
 def ray_pairs(n: int) -> int:

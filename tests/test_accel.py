@@ -159,3 +159,28 @@ def test_odd_ray_counts_pair_up(scene, n):
     np.testing.assert_array_equal(p, p_all[:n])
     np.testing.assert_array_equal(t, t_all[:n])
     np.testing.assert_array_equal(acc.occluded(o[:n], d[:n], 1.0), occ_all[:n])
+
+
+def test_rays_entering_every_child_fill_the_stack(device):
+    """A stack of 32768 parallel cards: a ray through it enters every child of every node it
+    visits, so the closest-hit stack (seven pushes a level, eight entries written at once)
+    reaches its bound; hits still equal brute force, front and back."""
+    k = 32768
+    z = np.repeat(np.arange(k) * 1e-3, 3)
+    xy = np.tile([[-1.0, -1.0], [3.0, -1.0], [-1.0, 3.0]], (k, 1))
+    v = np.column_stack([xy, z])
+    f = np.arange(3 * k).reshape(-1, 3)
+    acc = Accel(v, f, device)
+    assert acc.levels >= 4
+    rng = np.random.default_rng(11)
+    xy0 = rng.uniform(-0.5, 0.5, (64, 2))
+    o = np.concatenate([np.column_stack([xy0, np.full(64, -1.0)]),
+                        np.column_stack([xy0, np.full(64, 40.0)])])
+    d = np.concatenate([np.tile([0.0, 0.0, 1.0], (64, 1)), np.tile([0.0, 0.0, -1.0], (64, 1))])
+    d[::3, :2] += rng.normal(0, 0.05, (len(d[::3]), 2))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    t, prim = acc.intersect(o, d)
+    bt, bp, _ = brute_force_intersect(o, d, v[f])
+    np.testing.assert_array_equal(prim, bp)
+    np.testing.assert_allclose(t, bt, rtol=1e-5)
+    assert set(bp[:64]) == {0} and set(bp[64:]) == {k - 1}
