@@ -86,7 +86,8 @@ ALWAYS_INLINE float3 cache_gather_cell(const Cache *c, long3 cell, float3 x, flo
                   CELL_MATCH4(j) & ((int4)(0, 1, 2, 3) < (int4)(e - j));
         float4 k = 1.0f - r2;
         float4 wk = ok ? k * k : (float4)(0.0f);
-        sum += wk.x * flux[j] + wk.y * flux[j + 1] + wk.z * flux[j + 2] + wk.w * flux[j + 3];
+        __global const float4 *fj = flux + j;
+        sum += wk.x * fj[0] + wk.y * fj[1] + wk.z * fj[2] + wk.w * fj[3];
         j += 4;
     } while (j < e);
     return sum.xyz;
