@@ -282,7 +282,9 @@ void shade(__global const int *queue, int n, int depth, int max_depth, float sce
         PREFETCH(ray_d + q);
         PREFETCH(beta + q);
         PREFETCH(L + q);
-        PREFETCH(rng + q);
+#if !CACHE || CACHE_INDIRECT
+        PREFETCH(rng + q); /* a path ending at the cache draws no random number */
+#endif
     }
     SceneData sd = {tris, tri_info, tri_uv, tri_n, materials, tex_records, texels};
 #if CACHE
