@@ -41,9 +41,11 @@ typedef struct {
 /* Sum over the photons of one cell's bucket, four photons per step: one float4 load per
  * geometry row gives four photons' x (y, z, normal x, ...), so no transposes and no decode.
  * Kernel support, distance from the plane, the normal (unit, stored) and the photon's own cell
- * (another cell may share the bucket) are tested branch-free; lanes past the bucket's end are
- * masked (the rows are padded for the load) and masked weights are selected to zero, never
- * multiplied. Each photon's flux is one float4 added with its weight (four FMAs a step, no
+ * (another cell may share the bucket) are tested branch-free, and uncounted weights are
+ * selected to zero, never multiplied. Lanes past the bucket's end need no mask of their
+ * own: they hold the next buckets' photons, whose cells hash elsewhere and so fail the cell
+ * test, or the padding, whose NaN positions fail the support test (the rows are padded for
+ * the load; 1-3% of an isolated lookup). Each photon's flux is one float4 added with its weight (four FMAs a step, no
  * horizontal sums: 15% of an isolated lookup). The cell test compares stored cell ids where
  * the host numbered the cells (CACHE_CELL_IDS: the render's cache shade 7% faster at c=1
  * than with the floors); elsewhere it compares float floors, exactly grid_cell's 64-bit
@@ -83,7 +85,7 @@ ALWAYS_INLINE float3 cache_gather_cell(const Cache *c, long3 cell, float3 x, flo
         float4 mdn = LOAD4(r + 3 * st + j) * n.x + LOAD4(r + 4 * st + j) * n.y +
                      LOAD4(r + 5 * st + j) * n.z;
         int4 ok = (r2 < 1.0f) & ((dn < 0.0f ? -dn : dn) <= dmax) & (mdn >= CACHE_NORMAL_COS) &
-                  CELL_MATCH4(j) & ((int4)(0, 1, 2, 3) < (int4)(e - j));
+                  CELL_MATCH4(j);
         float4 k = 1.0f - r2;
         float4 wk = ok ? k * k : (float4)(0.0f);
         __global const float4 *fj = flux + j;

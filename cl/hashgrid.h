@@ -12,8 +12,9 @@
  * (rgb, 0); the normal is the surface's geometric normal turned to the side the photon
  * arrived from. The sorted cache is CACHE_FLOATS x `stride` floats (44 bytes a photon), in
  * bucket order and padded by 4 photons so a lookup loads four photons from any bucket's
- * start, m included (an empty bucket after the last photon; cache.h): first each photon's flux as a float4 (r, g, b, 0; the padding's zero), then
- * seven rows of `stride` floats: x, y, z, unit normal x, y, z, and the cell id (uint bits).
+ * start, m included (an empty bucket after the last photon; cache.h): first each photon's
+ * flux as a float4 (r, g, b, 0; the padding's zero), then seven rows of `stride` floats:
+ * x, y, z (the padding's NaN), unit normal x, y, z, and the cell id (uint bits).
  *
  * Cell ids: where the scene's box of cells, widened by CELL_MARGIN, has under 2^32 cells and
  * every coordinate is under 2^22 voxels from the origin, the host passes its first cell `lo`

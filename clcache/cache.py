@@ -256,8 +256,12 @@ def sort_photons(device: Device, keys: cla.Array, pos, flux, inv_w: float, num_b
           count.data, start.data, perm, local=1)
     d.run(d.kernel("hashgrid.cl", "photon_rows"), m, np.int32(m), perm, ppos, pflux,
           np.uint32(stride), np.float32(inv_w), *box_args(box), out)
-    # the padding's flux is multiplied by a zero weight: zero it (a reused buffer holds any bits)
+    # a reused buffer holds any bits: the padding's flux is multiplied by a zero weight, so it
+    # is zeroed; its positions are NaN, which no lookup counts (cl/cache.h)
     cl.enqueue_fill_buffer(d.queue, out, np.float32(0), 16 * m, 16 * ROW_PAD)
+    for row in range(3):
+        cl.enqueue_fill_buffer(d.queue, out, np.float32(np.nan), 4 * ((4 + row) * stride + m),
+                               4 * ROW_PAD)
     return start, count
 
 

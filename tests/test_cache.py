@@ -65,7 +65,8 @@ def test_sort_photons_equals_buckets_and_stable_gather(device, monkeypatch, n, n
     """sort_photons assigns each stored slot its bucket (numpy twin of the hash) and moves the
     photons where a gather by the stable argsort puts them: the cache's flux rgb and rows (x
     y z, unit normal decoded from pos.w), padded for the lookup's four-wide loads with zeros
-    where the lookup multiplies (the flux), in a buffer full of NaN bits before; an infinite
+    where the lookup multiplies (the flux) and NaN positions, which no lookup counts, in a
+    buffer full of NaN bits (flux) or of 7.0 (rows) before; an infinite
     flux is stored as FLT_MAX (a lookup multiplies uncounted photons' flux by 0). Numbered:
     cell ids (the bucket keys) in a box of cells smaller than the photons' spread, so ids
     wrap; else packed keys."""
@@ -86,7 +87,9 @@ def test_sort_photons_equals_buckets_and_stable_gather(device, monkeypatch, n, n
     dk = cla.to_device(q, marks)
     m = len(rp)
     stride = m + cache_mod.ROW_PAD
-    out = cla.to_device(q, np.full(cache_mod.CACHE_FLOATS * stride, np.nan, np.float32))
+    fill = np.full(cache_mod.CACHE_FLOATS * stride, 7.0, np.float32)
+    fill[:4 * stride] = np.nan
+    out = cla.to_device(q, fill)
     start, count = sort_photons(device, dk, device.to_device(pos), device.to_device(flux), inv_w,
                                 nb, out.data, stride, box)
     np.testing.assert_array_equal(dk.get(), keys)
@@ -101,7 +104,7 @@ def test_sort_photons_equals_buckets_and_stable_gather(device, monkeypatch, n, n
         np.testing.assert_array_equal(ids, cell_id_reference(pos[rp], inv_w, box))
     np.testing.assert_array_equal(fl[:m, :3], np.minimum(flux[rp, :3], np.finfo(np.float32).max))
     assert not fl[:m, 3].any() and not fl[m:].any()  # w and the padding: zero
-    assert np.isnan(rows[:, m:]).all()  # the rows' padding is left alone
+    assert np.isnan(rows[0:3, m:]).all() and (rows[3:, m:] == 7.0).all()  # others left alone
 
 
 def test_grid_box_numbers_the_scene_cells_or_declines():
