@@ -79,12 +79,17 @@ ALWAYS_INLINE ulong grid_key(long x, long y, long z, int4 lo, uint4 dims)
 
 /* Bucket of a cell's key: one hash64 (a third of hash3's work: lookups at ~2.5 photons per
  * voxel 15% faster), mod T; a power-of-two T (the default) masks instead, the same bucket
- * without a 64-bit division. */
+ * without a 64-bit division, decided at build time where the host knows T
+ * (CACHE_BUCKETS_POW2: the lookup kernels) and per call elsewhere (the sort). */
 ALWAYS_INLINE uint grid_bucket(ulong key, uint num_buckets)
 {
     ulong h = hash64(key);
     ulong t = num_buckets;
+#if CACHE_BUCKETS_POW2
+    return (uint)(h & (t - 1));
+#else
     return (uint)((t & (t - 1)) == 0 ? h & (t - 1) : h % t);
+#endif
 }
 
 /* Octahedral unit-vector encoding, 16 bits per coordinate (error < 1e-4 rad). */

@@ -356,8 +356,10 @@ class PhotonCache:
 
     def defines(self) -> dict[str, int]:
         """Build options of the kernels that read this cache."""
+        nb = self.num_buckets
         return {**self.settings.defines(), "CACHE_CELLS_SATURATE": int(self.cells_saturate),
-                "CACHE_CELL_IDS": int(self.box is not None)}
+                "CACHE_CELL_IDS": int(self.box is not None),
+                "CACHE_BUCKETS_POW2": int(nb & (nb - 1) == 0)}
 
     def kernel_args(self) -> list:
         """Arguments the shade and lookup kernels take for the cache, in their order."""

@@ -194,14 +194,16 @@ def surface_points(scene, n, rng):
 
 
 @pytest.mark.parametrize("gather", ["voxel", "neighbours"])
-@pytest.mark.parametrize("buckets", [None, 1])
+@pytest.mark.parametrize("buckets", [None, 1, 1000])
 def test_lookup_equals_numpy_reimplementation(cornell, gather, buckets):
     """Random surface points; with one bucket every cell collides, so the stored cell ids
-    (this voxel numbers the scene's cells) alone keep other cells' photons out. Points off
-    the scene's box of cells (ids wrapped) gather nothing."""
+    (this voxel numbers the scene's cells) alone keep other cells' photons out; 1000 buckets
+    take the modulo, not the power-of-two mask. Points off the scene's box of cells (ids
+    wrapped) gather nothing."""
     c = cornell.build_cache(CacheSettings(photons=20000, gather=gather, voxel=0.25,
                                           buckets=buckets), seed=3)
     assert c.box is not None and c.defines()["CACHE_CELL_IDS"]
+    assert c.defines()["CACHE_BUCKETS_POW2"] == (buckets != 1000)
     pos, nrm, flux = c.photons()
     rng = np.random.default_rng(4)
     x, n, _ = surface_points(cornell.scene, 300, rng)
