@@ -45,13 +45,13 @@ typedef struct {
  * selected to zero, never multiplied. Lanes past the bucket's end need no mask of their
  * own: they hold the next buckets' photons, whose cells hash elsewhere and so fail the cell
  * test, or the padding, whose NaN positions fail the support test (the rows are padded for
- * the load; 1-3% of an isolated lookup). Each photon's flux is one float4 added with its weight (four FMAs a step, no
- * horizontal sums: 15% of an isolated lookup). The cell test compares stored cell ids where
- * the host numbered the cells (CACHE_CELL_IDS: the render's cache shade 7% faster at c=1
- * than with the floors); elsewhere it compares float floors, exactly grid_cell's 64-bit
- * test, since a stored position's cell is a float's floor, which cell's float must equal,
- * clamped as floor_sat clamps only where the host found that the scene's cells may
- * saturate (CACHE_CELLS_SATURATE, clcache/cache.py). */
+ * the load; 1-3% of an isolated lookup). Each photon's flux is one float4 added with its
+ * weight (four FMAs a step, no horizontal sums: 15% of an isolated lookup). The cell test
+ * compares stored cell ids where the host numbered the cells (CACHE_CELL_IDS: the render's
+ * cache shade 7% faster at c=1 than with the floors); elsewhere it compares float floors,
+ * exactly grid_cell's 64-bit test, since a stored position's cell is a float's floor, which
+ * cell's float must equal, clamped as floor_sat clamps only where the host found that the
+ * scene's cells may saturate (CACHE_CELLS_SATURATE, clcache/cache.py). */
 ALWAYS_INLINE float3 cache_gather_cell(const Cache *c, long3 cell, float3 x, float3 n)
 {
 #if CACHE_CELL_IDS
