@@ -74,12 +74,11 @@ ALWAYS_INLINE int sample_cdf(__global const float *cdf, int n, float u)
     return lo;
 }
 
-/* Power heuristic (beta = 2) weight of a strategy with pdf a against one with pdf b. */
-ALWAYS_INLINE float power_heuristic(float a, float b)
+/* Power heuristic (beta = 2) weight of a strategy with pdf p against one with pdf q, from
+ * r = q / p: 1 / (1 + r^2) squares no pdf (p * p would overflow beyond 1e19), and callers
+ * often form r with one division from the pdfs' own factors (wavefront.cl). */
+ALWAYS_INLINE float power_heuristic_ratio(float r)
 {
-    if (!(a > 0.0f))
-        return 0.0f;
-    float r = b / a; /* ratio form: a*a would overflow for pdfs beyond 1e19 */
     return 1.0f / (1.0f + r * r);
 }
 

@@ -147,10 +147,11 @@ ALWAYS_INLINE int shade_path(int pid, int depth, int max_depth, float scene_eps,
         float w = 1.0f;
         if (b4.w > 0.0f) {
             float cos_l = absf(dot3(ng, wo));
-            /* edge-on (cos 0): the light could not have sampled this point, weight 1 */
-            float pdf_light = cos_l > 0.0f ? emitters[2 * emitter + 1].x * h.x * h.x / cos_l
-                                           : 0.0f;
-            w = power_heuristic(b4.w, pdf_light);
+            /* the light's solid-angle pdf pdf_area t^2 / cos over the BSDF's (b4.w); edge-on
+             * (cos 0) the light could not have sampled this point: weight 1 */
+            float r = cos_l > 0.0f ? emitters[2 * emitter + 1].x * h.x * h.x / (cos_l * b4.w)
+                                   : 0.0f;
+            w = power_heuristic_ratio(r);
         }
         acc.xyz += b * le * w;
     }
@@ -192,11 +193,13 @@ ALWAYS_INLINE int shade_path(int pid, int depth, int max_depth, float scene_eps,
         float pdf_b;
         float3 wi_l = frame_to_local(sf.frame, wi);
         float3 f = bsdf_eval(m, wo_l, wi_l, &pdf_b);
-        float pdf_l = ls.pdf_area * d2 / (cos_l > 0.0f ? cos_l : 1.0f);
-        if (lit && cos_l > 0.0f && pdf_b > 0.0f && pdf_l > 0.0f) {
-            /* no BSDF-sampled continuation at a cache vertex: NEE takes all the weight */
-            float w = at_cache ? 1.0f : power_heuristic(pdf_l, pdf_b);
-            float3 c = b * f * ls.le * (absf(wi_l.z) * w / pdf_l);
+        float a = ls.pdf_area * d2; /* the light's solid-angle pdf is a / cos_l */
+        if (lit && cos_l > 0.0f && pdf_b > 0.0f && a > 0.0f) {
+            /* weight / pdf = 1 / (pdf (1 + r^2)) with r = pdf_b / pdf, the power heuristic
+             * folded into one division (two in all here, from four); no BSDF-sampled
+             * continuation at a cache vertex: NEE takes all the weight (r = 0) */
+            float r = at_cache ? 0.0f : pdf_b * cos_l / a;
+            float3 c = b * f * ls.le * (absf(wi_l.z) * cos_l / (a * (1.0f + r * r)));
             CHECK_FINITE(c)
             if (max3(c) > 0.0f) {
                 float3 o = offset_ray_origin(p, dot3(ng, wi) < 0.0f ? -ng : ng, scene_eps);
