@@ -52,8 +52,9 @@ ALWAYS_INLINE Ray make_ray(float3 o, float3 d)
     r.inv_d = (1.0f / (a < 1e-30f ? tiny : as_float4(bits))).xyz;
     r.kz = (a.x > a.y) ? (a.x > a.z ? 0 : 2) : (a.y > a.z ? 1 : 2);
     float3 dp = permute_kz(d, r.kz);
-    /* ds = (Sx, Sy, Sz): shear coefficients */
-    float rz = 1.0f / dp.z;
+    /* ds = (Sx, Sy, Sz): shear coefficients; 1 / dp.z is inv_d's lane kz (|d_kz| is the
+     * largest component, never clamped unless all three are below 1e-30) */
+    float rz = r.kz == 0 ? r.inv_d.x : (r.kz == 1 ? r.inv_d.y : r.inv_d.z);
     r.ds = (float3)(-dp.x * rz, -dp.y * rz, rz);
     return r;
 }
