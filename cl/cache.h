@@ -65,8 +65,7 @@ ALWAYS_INLINE float3 cache_gather_cell(const Cache *c, long3 cell, float3 x, flo
     if ((long)cf.x != cell.x || (long)cf.y != cell.y || (long)cf.z != cell.z)
         return (float3)(0.0f);
 #endif
-    uint b = grid_bucket(grid_key(cell.x, cell.y, cell.z, c->grid_lo, (uint4)(0)),
-                         c->num_buckets); /* zero dims: the packed key */
+    uint b = grid_bucket(grid_pack(cell.x, cell.y, cell.z), c->num_buckets);
 #endif
     uint s = c->start[b], e = s + c->count[b];
     const float iw = c->params.x, ih2 = c->params.y, dmax = c->params.w;

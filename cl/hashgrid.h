@@ -63,16 +63,22 @@ ALWAYS_INLINE uint grid_cell_id(long x, long y, long z, int4 lo, uint4 dims)
     return (uint)(x - lo.x) + dims.x * (uint)(y - lo.y) + dims.w * (uint)(z - lo.z);
 }
 
-/* Hash key of cell (x, y, z): its id in the box where one is passed (dims.x > 0), else its
- * coordinates packed 21 bits each. The id is also the cheaper key: the lookup computes it
- * anyway, and a packed key costs seven more integer operations a lookup. Both are formed
- * and one masked out: with a select, PoCL no longer vectorised assign_buckets (1M photons:
- * 5 -> 14 ms). */
-ALWAYS_INLINE ulong grid_key(long x, long y, long z, int4 lo, uint4 dims)
+/* The hash key of a cell where the cells are not numbered: its coordinates packed 21 bits
+ * each (cells 2^21 voxels apart on an axis share it). */
+ALWAYS_INLINE ulong grid_pack(long x, long y, long z)
 {
     const ulong m = 0x1FFFFFUL;
+    return ((ulong)x & m) | (((ulong)y & m) << 21) | (((ulong)z & m) << 42);
+}
+
+/* Hash key of cell (x, y, z): its id in the box where one is passed (dims.x > 0), else
+ * grid_pack. The id is also the cheaper key: the lookup computes it anyway, and a packed
+ * key costs seven more integer operations a lookup. Both are formed and one masked out:
+ * with a select, PoCL no longer vectorised assign_buckets (1M photons: 5 -> 14 ms). */
+ALWAYS_INLINE ulong grid_key(long x, long y, long z, int4 lo, uint4 dims)
+{
     ulong id = grid_cell_id(x, y, z, lo, dims);
-    ulong packed = ((ulong)x & m) | (((ulong)y & m) << 21) | (((ulong)z & m) << 42);
+    ulong packed = grid_pack(x, y, z);
     ulong use_id = -(ulong)(dims.x != 0);
     return (id & use_id) | (packed & ~use_id);
 }

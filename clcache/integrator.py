@@ -194,7 +194,6 @@ class Renderer:
         total, done = npix * s.spp, 0
         if cache is not None and cache.settings.cutoff >= s.max_depth:
             cache = None
-        cutoff = cache.settings.cutoff if cache else s.max_depth + 1
         cache_args = cache.kernel_args() if cache else []
         k_gen, k_ext, k_shadow, k_acc = (self._k(n) for n in
                                          ("generate", "extend", "shadow", "accumulate"))
@@ -213,7 +212,7 @@ class Renderer:
                 d.run(k_ext, ray_pairs(active), qin, np.int32(active), self.ray_o, self.ray_d,
                       self.accel.nodes, self.accel.tris, self.hit)
                 cl.enqueue_copy(q, self.counters, zero)
-                at_cache = depth >= cutoff
+                at_cache = cache is not None and depth >= cache.settings.cutoff
                 d.run(k_cache if at_cache else k_pt, active, qin, np.int32(active), np.int32(depth),
                       np.int32(s.max_depth), self.scene_eps, self.accel.tris, self.tri_info,
                       *self.scene_args(), self.emitters, self.light_rec, self.light_cdf,
