@@ -184,3 +184,69 @@ def test_rays_entering_every_child_fill_the_stack(device):
     np.testing.assert_array_equal(prim, bp)
     np.testing.assert_allclose(t, bt, rtol=1e-5)
     assert set(bp[:64]) == {0} and set(bp[64:]) == {k - 1}
+
+
+def test_extend_writes_the_hits_barycentrics(scene, device):
+    """The renderer's extend kernel: slot, t and the barycentrics (b1, b2) of v1 and v2 that
+    shading interpolates with: the point they give is the float64 oracle's hit point."""
+    import pyopencl as cl
+    v, f, tris, acc = scene
+    rng = np.random.default_rng(9)
+    n = 8000
+    o = rng.uniform(-2, 2, (n, 3))
+    aim = np.einsum("rk,rkj->rj", rng.dirichlet([1, 1, 1], n), tris[rng.integers(0, len(f), n)])
+    d = (aim - o) / np.linalg.norm(aim - o, axis=1, keepdims=True)  # every ray hits something
+    bt, bp, second = brute_force_intersect(o, d, tris)
+    o4, d4 = np.zeros((n, 4), np.float32), np.zeros((n, 4), np.float32)
+    o4[:, :3], d4[:, :3] = o, d
+    hit = device.empty(16 * n)
+    k = device.kernel("wavefront.cl", "extend", acc.defines)
+    device.run(k, (n + 1) // 2, device.to_device(np.arange(n, dtype=np.int32)), np.int32(n),
+               device.to_device(o4), device.to_device(d4), acc.nodes, acc.tris, hit)
+    out = np.empty((n, 4), np.float32)
+    cl.enqueue_copy(device.queue, out, hit)
+    slot = out[:, 3].view(np.int32)
+    prim = np.where(slot >= 0, np.append(acc.prim_order, -1)[slot], -1)
+    ok = ~near_edge(o, d, tris, bt) & (~np.isfinite(bt) | (second > bt * (1 + 1e-4)))
+    np.testing.assert_array_equal(prim[ok], bp[ok])
+    hit_ok = ok & (bp >= 0)
+    assert hit_ok.sum() > 6000
+    np.testing.assert_allclose(out[hit_ok, 0], bt[hit_ok], rtol=1e-4)
+    t3 = tris[bp[hit_ok]].astype(np.float64)
+    b1, b2 = out[hit_ok, 1:2].astype(np.float64), out[hit_ok, 2:3].astype(np.float64)
+    at = t3[:, 0] + b1 * (t3[:, 1] - t3[:, 0]) + b2 * (t3[:, 2] - t3[:, 0])
+    p = o[hit_ok] + bt[hit_ok, None] * d[hit_ok]
+    # float32 rounding on small, grazed soup triangles moves the point by ~1e-5 of the mesh
+    np.testing.assert_allclose(at, p, atol=1e-4)
+    assert (b1 > 0.05).mean() > 0.5 and (b2 > 0.05).mean() > 0.5  # not all at vertex 0
+
+
+def test_exact_ties_take_the_lowest_slot(device):
+    """Four overlapping triangles in one plane, in one leaf, all hit at exactly t = 1 (their
+    edge functions and determinants are exact in float32): the hit is the leaf's first slot,
+    with that triangle's own barycentrics, as a loop over the slots would report it."""
+    import pyopencl as cl
+    z = 1.0
+    v = np.array([[0, 0, z], [4, 0, z], [0, 4, z], [-2, -2, z], [2, 2, z], [-2, 6, z],
+                  [0, -4, z], [4, 4, z], [-4, 4, z], [1, 1, z], [1, -3, z], [-3, 1, z]], float)
+    f = np.arange(12).reshape(4, 3)
+    acc = Accel(v, f, device)
+    n = 64
+    rng = np.random.default_rng(10)
+    xy = rng.integers(1, 8, (n, 2)) / 16.0  # dyadic points inside all four triangles
+    o4 = np.zeros((n, 4), np.float32)
+    o4[:, :2] = xy
+    d4 = np.zeros((n, 4), np.float32)
+    d4[:, 2] = 1.0
+    hit = device.empty(16 * n)
+    k = device.kernel("wavefront.cl", "extend", acc.defines)
+    device.run(k, n // 2, device.to_device(np.arange(n, dtype=np.int32)), np.int32(n),
+               device.to_device(o4), device.to_device(d4), acc.nodes, acc.tris, hit)
+    out = np.empty((n, 4), np.float32)
+    cl.enqueue_copy(device.queue, out, hit)
+    np.testing.assert_array_equal(out[:, 0], 1.0)
+    slot = out[:, 3].view(np.int32)
+    np.testing.assert_array_equal(slot, 0)
+    t3 = v[f[acc.prim_order[0]]]
+    at = t3[0] + out[:, 1:2] * (t3[1] - t3[0]) + out[:, 2:3] * (t3[2] - t3[0])
+    np.testing.assert_allclose(at[:, :2], xy, atol=1e-6)
