@@ -99,7 +99,8 @@ ALWAYS_INLINE float4 diff_of_products4(float4 a, float4 b, float4 c, float4 d)
  * tie, as a loop over the slots would), setting *tmax and the barycentrics (b1, b2) of v1
  * and v2, or -1; with ``any``: 0 when some lane hits (nothing set), else -1. Whether a leaf
  * holds the new nearest hit is unpredictable, so the outputs are selected, not branched to
- * (closest-hit rays 4-7% faster). */
+ * (closest-hit rays 4-7% faster); so is which lane won (Cornell box rays 3% faster than with
+ * a branch per lane and the barycentrics read back from a stack array). */
 ALWAYS_INLINE int tri_hit4(const Ray *r, const TriPlanes *tp, int s, int count, float *tmax,
                            float2 *bary, bool any)
 {
@@ -127,11 +128,15 @@ ALWAYS_INLINE int tri_hit4(const Ray *r, const TriPlanes *tp, int s, int count, 
     float4 tv = ok ? t : INFINITY;
     float best = mn(mn(tv.x, tv.y), mn(tv.z, tv.w));
     bool none = best == INFINITY;
-    int lane = tv.x == best ? 0 : (tv.y == best ? 1 : (tv.z == best ? 2 : 3));
-    float4 b1 = e1 * inv, b2 = e2 * inv;
-    float l1[4] = {b1.x, b1.y, b1.z, b1.w}, l2[4] = {b2.x, b2.y, b2.z, b2.w};
+    /* the lowest lane at the minimum as a one-lane mask; its barycentrics are the OR of the
+     * masked bits (the other lanes give 0) */
+    int4 eq = tv == best;
+    int4 first = eq & ~(int4)(0, eq.x, eq.x | eq.y, eq.x | eq.y | eq.z);
+    int lane = (first.y & 1) | (first.z & 2) | (first.w & 3);
+    int4 i1 = as_int4(e1 * inv) & first, i2 = as_int4(e2 * inv) & first;
+    float2 b = as_float2((int2)(i1.x | i1.y | i1.z | i1.w, i2.x | i2.y | i2.z | i2.w));
     *tmax = none ? *tmax : best;
-    *bary = (int2)(-none) ? *bary : (float2)(l1[lane], l2[lane]);
+    *bary = (int2)(-none) ? *bary : b;
     return none ? -1 : lane;
 }
 
