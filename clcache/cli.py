@@ -154,7 +154,7 @@ def cmd_render(args) -> int:
           f"{settings.spp} spp, max depth {settings.max_depth} (scattering events, pbrt "
           f"convention), device {device.name}, features {' '.join(renderer.features)}",
           file=sys.stderr)
-    cache, cache_stats = None, {}
+    cache, cache_stats, cs = None, {}, None
     if not args.no_cache:
         cs = CacheSettings(cutoff=args.cutoff, photons=args.photons,
                            photon_depth=args.photon_depth, voxel=args.voxel,
@@ -163,13 +163,16 @@ def cmd_render(args) -> int:
         if cs.cutoff >= settings.max_depth:
             print(f"clcache: cut-off {cs.cutoff} >= max depth {settings.max_depth}: the cache "
                   f"would never be read; rendering without it", file=sys.stderr)
-        else:
-            cache = renderer.build_cache(cs, seed=settings.seed)
-            cache_stats = cache.stats()
-            print("clcache: cache: " + ", ".join(f"{k} {v:.4g}" if isinstance(v, float) else
-                                                 f"{k} {v}" for k, v in cache_stats.items()) +
-                  f"; preprocessing {1e3 * sum(cache.timings.values()):.2f} ms",
-                  file=sys.stderr)
+            cs = None
+    t_compile = renderer.compile_kernels(settings, cs, seed=settings.seed)
+    print(f"clcache: kernels ready in {t_compile:.2f} s (compiled on a feature set's first "
+          f"use, then cached by PoCL; not in the times below)", file=sys.stderr)
+    if cs is not None:
+        cache = renderer.build_cache(cs, seed=settings.seed)
+        cache_stats = cache.stats()
+        print("clcache: cache: " + ", ".join(f"{k} {v:.4g}" if isinstance(v, float) else
+                                             f"{k} {v}" for k, v in cache_stats.items()) +
+              f"; preprocessing {1e3 * sum(cache.timings.values()):.2f} ms", file=sys.stderr)
     film = Film(w, h)
     bar = Progress("rendering", w * h * settings.spp, enabled=not args.quiet)
     interrupted = False
@@ -203,7 +206,7 @@ def cmd_render(args) -> int:
         "cache_buckets": cache_stats.get("cache_buckets", 0),
         "cache_bytes": cache_stats.get("cache_bytes", 0),
         "time_s": {"load": t_load, "bvh": renderer.timings["bvh"],
-                   "build_kernels": renderer.timings["build_kernels"],
+                   "build_kernels": renderer.timings["build_kernels"], "compile": t_compile,
                    "preprocess": sum(pre.values()), **pre,
                    "render": t_render, "total": total},
     }

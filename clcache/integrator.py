@@ -25,6 +25,11 @@ from .textures import pack_textures
 from .scene.model import Scene
 
 DEFAULT_MAX_PATHS = 1 << 20
+SMALL_GRID = 1 << 16  # PoCL compiles a second work-group function from this launch size on
+# compile_kernels builds its cache with at most this many photons: by then the build's launches
+# that grow with the photon count (ray pairs, slots, stored photons) have reached SMALL_GRID
+WARM_PHOTONS = 1 << 17
+_COUNTERS_ZERO = np.array([0, 0, np.iinfo(np.int32).max], np.int32)  # shade's queue counters
 
 
 def check_int(name: str, value, lo: int, hi: int | None = None) -> int:
@@ -98,6 +103,7 @@ class Renderer:
         self.extent = float(np.max(self.bounds[1] - self.bounds[0]))
         self.scene_eps = np.float32(max(self.extent, 1e-30) * 2.0 ** -16)
         self._buffers_for = 0
+        self._kernels: dict = {}
         t0 = time.perf_counter()
         for k in ("generate", "extend", "shade", "shadow", "accumulate"):
             self._k(k)
@@ -135,8 +141,14 @@ class Renderer:
                       if k.startswith(("MAT_", "TEX_", "HAS_")) and v)
 
     def _k(self, name: str, cache=None) -> cl.Kernel:
-        defines = {**self.defines, **cache.defines()} if cache else self.defines
-        return self.device.kernel("wavefront.cl", name, defines)
+        """The wavefront kernel ``name``, the build that reads ``cache`` if one is given
+        (memoised here: the stage launchers ask for it at every launch)."""
+        extra = tuple(sorted(cache.defines().items())) if cache else ()
+        k = self._kernels.get((name, extra))
+        if k is None:
+            k = self._kernels[(name, extra)] = self.device.kernel(
+                "wavefront.cl", name, {**self.defines, **dict(extra)})
+        return k
 
     def build_cache(self, settings, seed: int = 0):
         """Trace and sort the photon cache for this scene (see clcache/cache.py)."""
@@ -169,6 +181,73 @@ class Renderer:
                 for p0 in range(0, npix, m):
                     yield p0, min(m, npix - p0), s0, 1
 
+    # One launcher per stage: render() and compile_kernels() pass the same arguments. Each
+    # takes the work-items to launch (g) apart from the count of paths or rays (n) the kernel
+    # serves, so compile_kernels can launch any shape over nothing.
+    def _generate(self, g, n, w, h, p0, nw, s0, seed, cols, screen):
+        self.device.run(self._k("generate"), g, np.int32(w), np.int32(h), np.int32(p0),
+                        np.int32(nw), np.int32(s0), np.int32(n), np.uint64(seed), *cols, screen,
+                        self.ray_o, self.ray_d, self.beta, self.L, self.rng, self.queues[0])
+
+    def _extend(self, g, qin, n):
+        self.device.run(self._k("extend"), g, qin, np.int32(n), self.ray_o, self.ray_d,
+                        self.accel.nodes, self.accel.tris, self.hit)
+
+    def _shade(self, g, qin, n, depth, max_depth, qout, cache=None):
+        """The path tracer's shade, or the cache's build where ``cache`` is read; the queue
+        counters are zeroed first."""
+        cl.enqueue_copy(self.device.queue, self.counters, _COUNTERS_ZERO)
+        self.device.run(self._k("shade", cache), g, qin, np.int32(n), np.int32(depth),
+                        np.int32(max_depth), self.scene_eps, self.accel.tris, self.tri_info,
+                        *self.scene_args(), self.emitters, self.light_rec, self.light_cdf,
+                        np.int32(self.lights.count), self.hit, self.ray_o, self.ray_d,
+                        self.beta, self.L, self.rng, qout, self.counters, self.shadow_o,
+                        self.shadow_d, self.shadow_c, self.shadow_queue,
+                        *(cache.kernel_args() if cache else []))
+
+    def _shadow(self, g, n):
+        self.device.run(self._k("shadow"), g, self.shadow_queue, np.int32(n), self.shadow_o,
+                        self.shadow_d, self.shadow_c, self.accel.nodes, self.accel.tris, self.L)
+
+    def _accumulate(self, g, nw, ns):
+        self.device.run(self._k("accumulate"), g, np.int32(nw), np.int32(ns), self.L,
+                        self.wave_out)
+
+    def compile_kernels(self, settings: RenderSettings, cache_settings=None,
+                        seed: int = 0) -> float:
+        """Have the device compile every kernel that building a cache with ``cache_settings``
+        (None: no cache) and rendering ``settings`` will launch, so that neither their timings
+        nor the progress bar's estimate include compiling; returns the seconds it took.
+
+        Why: PoCL compiles a kernel's work-group function at its first launch with a given
+        local size, and again at its first launch of >= 2^16 work-items (SMALL_GRID; measured:
+        65,280 no, 65,536 yes), which costs seconds the first time a scene's feature set is
+        rendered (PoCL's disk cache serves later processes). The cache is built once with at most WARM_PHOTONS photons
+        (the same launch shapes as the real build up to there, and the same -D options, so
+        its shade build compiles too); each render stage is launched over no paths, once
+        below and once at SMALL_GRID where the render's waves reach it (~1 ms a launch)."""
+        from dataclasses import replace
+        t0 = time.perf_counter()
+        s = settings.validate()
+        cache = None
+        if cache_settings is not None and cache_settings.cutoff < s.max_depth:
+            cache = self.build_cache(replace(cache_settings, photons=min(
+                cache_settings.photons, WARM_PHOTONS)), seed)
+        w, h = s.resolution
+        n = min(self.max_paths, w * h * s.spp)  # the largest wave
+        self._alloc(n)
+        q, cols = self.queues[0], [clt.make_float4(0, 0, 0, 0)] * 4
+        for g in sorted({1, min(n, SMALL_GRID)}):
+            self._generate(g, 0, w, h, 0, 1, 0, 0, cols, clt.make_float2(1, 1))
+            self._extend(min(ray_pairs(n), g), q, 0)
+            self._shade(g, q, 0, 0, s.max_depth, self.queues[1])
+            if cache is not None:
+                self._shade(g, q, 0, 0, s.max_depth, self.queues[1], cache)
+            self._shadow(min(ray_pairs(n), g), 0)
+            self._accumulate(min(w * h, g), 0, 1)
+        self.device.queue.finish()
+        return time.perf_counter() - t0
+
     def render(self, settings: RenderSettings, film: Film | None = None, progress=None,
                sample_offset: int = 0, cache=None) -> Film:
         """Render ``settings.spp`` samples per pixel into ``film`` (a new one by default).
@@ -183,53 +262,37 @@ class Renderer:
         w, h = s.resolution
         film = film or Film(w, h)
         npix = w * h
-        d, q = self.device, self.device.queue
+        q = self.device.queue
         self._alloc(min(self.max_paths, npix * s.spp))
         cam = self.scene.camera.to_world.astype(np.float32)
         sx, sy = screen_scale(self.scene.camera.fov, w, h)
         cols = [clt.make_float4(*cam[:3, c], 0.0) for c in range(4)]
         screen = clt.make_float2(sx, sy)
         counts = np.zeros(3, np.int32)
-        zero = np.array([0, 0, np.iinfo(np.int32).max], np.int32)
         total, done = npix * s.spp, 0
         if cache is not None and cache.settings.cutoff >= s.max_depth:
             cache = None
-        cache_args = cache.kernel_args() if cache else []
-        k_gen, k_ext, k_shadow, k_acc = (self._k(n) for n in
-                                         ("generate", "extend", "shadow", "accumulate"))
-        k_pt = self._k("shade")
-        k_cache = self._k("shade", cache) if cache else None
         for p0, nw, s0, ns in self.waves(s.spp, npix):
             n = nw * ns
-            d.run(k_gen, n, np.int32(w), np.int32(h), np.int32(p0), np.int32(nw),
-                  np.int32(s0 + sample_offset), np.int32(n), np.uint64(s.seed), *cols, screen,
-                  self.ray_o, self.ray_d, self.beta, self.L, self.rng, self.queues[0])
+            self._generate(n, n, w, h, p0, nw, s0 + sample_offset, s.seed, cols, screen)
             active, cur = n, 0
             for depth in range(s.max_depth + 1):
                 if active == 0:
                     break
                 qin, qout = self.queues[cur], self.queues[1 - cur]
-                d.run(k_ext, ray_pairs(active), qin, np.int32(active), self.ray_o, self.ray_d,
-                      self.accel.nodes, self.accel.tris, self.hit)
-                cl.enqueue_copy(q, self.counters, zero)
+                self._extend(ray_pairs(active), qin, active)
                 at_cache = cache is not None and depth >= cache.settings.cutoff
-                d.run(k_cache if at_cache else k_pt, active, qin, np.int32(active), np.int32(depth),
-                      np.int32(s.max_depth), self.scene_eps, self.accel.tris, self.tri_info,
-                      *self.scene_args(), self.emitters, self.light_rec, self.light_cdf,
-                      np.int32(self.lights.count), self.hit, self.ray_o, self.ray_d, self.beta,
-                      self.L, self.rng, qout, self.counters, self.shadow_o, self.shadow_d,
-                      self.shadow_c, self.shadow_queue, *(cache_args if at_cache else []))
+                self._shade(active, qin, active, depth, s.max_depth, qout,
+                            cache if at_cache else None)
                 cl.enqueue_copy(q, counts, self.counters)
                 active, nshadow = int(counts[0]), int(counts[1])
-                if counts[2] != zero[2] and self.nan_report is None:
+                if counts[2] != _COUNTERS_ZERO[2] and self.nan_report is None:
                     pix, smp = p0 + int(counts[2]) % nw, s0 + int(counts[2]) // nw
                     self.nan_report = (f"non-finite path throughput or radiance at pixel "
                                        f"({pix % w}, {pix // w}), sample {smp}, bounce {depth}")
-                d.run(k_shadow, ray_pairs(nshadow), self.shadow_queue, np.int32(nshadow),
-                      self.shadow_o, self.shadow_d, self.shadow_c, self.accel.nodes,
-                      self.accel.tris, self.L)
+                self._shadow(ray_pairs(nshadow), nshadow)
                 cur = 1 - cur
-            d.run(k_acc, nw, np.int32(nw), np.int32(ns), self.L, self.wave_out)
+            self._accumulate(nw, nw, ns)
             out = np.empty((nw, 2, 4), np.float32)
             cl.enqueue_copy(q, out, self.wave_out)
             film.add(p0, out[:, 0].astype(np.float64) + out[:, 1], ns)

@@ -295,6 +295,7 @@ def ensure_reference(spec, out, spp: int | None = None, max_depth: int | None = 
         log(f"warning: {w}")
     renderer = Renderer(scene, device or get_device())
     settings = RenderSettings(spp, max_depth, tuple(resolution), seed)
+    t_compile = renderer.compile_kernels(settings)
     w, h = resolution
     bar = Progress("reference", w * h * spp, enabled=progress)
     t0 = time.perf_counter()
@@ -308,7 +309,8 @@ def ensure_reference(spec, out, spp: int | None = None, max_depth: int | None = 
             "scene": scene.source or scene.name, "resolution": [w, h], "spp": spp,
             "max_depth": max_depth,
             "depth_convention": "scattering events (pbrt); Mitsuba max_depth = this + 1",
-            "seed": seed, "device": renderer.device.name, "time_s": {"render": t_render}}
+            "seed": seed, "device": renderer.device.name,
+            "time_s": {"compile": t_compile, "render": t_render}}
     write_exr(out, img, meta)
     write_png(out.with_suffix(".png"), img)
     index = {k: v for k, v in _read_index().items() if v.get("path") != str(out.resolve())}

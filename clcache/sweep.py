@@ -549,10 +549,9 @@ def _warm_up(renderer, runs: list, res, seed: int) -> None:
                                                    photon_depth=depth, gather=gather,
                                                    mode=mode), seed)
         # every kernel of the cache's program launched over the largest wave (cut-off 1 at
-        # depth 2: NEE, shadow rays and lookups): PoCL compiles a kernel's work-group function
-        # at its first launch and again at its first launch of 2^16 work-items or more
-        # (measured: 65,280 no, 65,536 yes), so a 4x4 warm-up left 0.5-1.3 s of compiling
-        # in each sweep's first timed cache run
+        # depth 2: NEE, shadow rays and lookups), at both of PoCL's launch shapes
+        # (Renderer.compile_kernels says why): a 4x4 warm-up left 0.5-1.3 s of compiling in
+        # each sweep's first timed cache run
         renderer.render(RenderSettings(wave_spp, 2, res, seed), cache=cache)
 
 

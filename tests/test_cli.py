@@ -15,7 +15,7 @@ from clcache.images import read_image
 
 STATS_KEYS = {"scene", "resolution", "spp", "max_depth", "seed", "device", "triangles",
               "samples_per_s", "time_s"}
-TIME_KEYS = {"load", "bvh", "preprocess", "render", "total"}
+TIME_KEYS = {"load", "bvh", "compile", "preprocess", "render", "total"}
 
 
 def test_render_writes_exr_png_and_stats(tmp_path):

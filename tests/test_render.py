@@ -75,3 +75,49 @@ def test_invalid_settings_name_the_parameter(cornell, bad):
     s = dict(spp=1, max_depth=1, resolution=(4, 4), seed=0) | bad
     with pytest.raises(ValueError, match=list(bad)[0].split("_")[0]):
         cornell.render(RenderSettings(**s))
+
+
+COMPILE_THEN_RENDER = """
+import sys
+from pathlib import Path
+from clcache import Renderer, RenderSettings
+from clcache.cache import CacheSettings
+from clcache.scene import load_scene
+kc = Path(sys.argv[1])
+def binaries():  # PoCL's compiled work-group functions, one per kernel and launch shape
+    return sorted(str(p) for p in kc.rglob("*.so"))
+r = Renderer(load_scene(None))
+s = RenderSettings(spp=2, max_depth=4, resolution=(256, 256))  # waves of 2^17 paths
+cs = CacheSettings(cutoff=1, photons=200_000)  # more than compile_kernels' own cache traces
+r.compile_kernels(s, cs)
+first = binaries()
+r.render(s, cache=r.build_cache(cs))
+r.render(RenderSettings(spp=1, max_depth=4, resolution=(8, 8)))  # small launches only
+print(len(first), len(binaries()))
+assert first and binaries() == first, sorted(set(binaries()) - set(first))
+"""
+
+
+def test_compile_kernels_leaves_nothing_to_compile(device, tmp_path):
+    """After compile_kernels, building that cache and rendering those settings (and smaller
+    renders) make PoCL compile no further work-group function: none lands in their times."""
+    import os
+    import subprocess
+    import sys
+    if "portable computing language" not in device.device.platform.name.lower():
+        pytest.skip("checks PoCL's kernel cache; the device is not PoCL")
+    kc = tmp_path / "kc"
+    env = dict(os.environ, POCL_CACHE_DIR=str(kc), PYOPENCL_NO_CACHE="1")
+    subprocess.run([sys.executable, "-c", COMPILE_THEN_RENDER, str(kc)], env=env, check=True)
+
+
+def test_compile_kernels_changes_no_image(cornell):
+    """compile_kernels' launches over no paths touch nothing a render reads."""
+    from clcache.cache import CacheSettings
+    s = RenderSettings(spp=3, max_depth=4, resolution=(20, 12), seed=3)
+    cs = CacheSettings(cutoff=2, photons=500)
+    r = cornell
+    before = r.render(s, cache=r.build_cache(cs)).image()
+    assert r.compile_kernels(s, cs) > 0
+    after = r.render(s, cache=r.build_cache(cs)).image()
+    np.testing.assert_array_equal(before, after)
