@@ -107,7 +107,7 @@ def test_compile_kernels_leaves_nothing_to_compile(device, tmp_path):
     if "portable computing language" not in device.device.platform.name.lower():
         pytest.skip("checks PoCL's kernel cache; the device is not PoCL")
     kc = tmp_path / "kc"
-    env = dict(os.environ, POCL_CACHE_DIR=str(kc), PYOPENCL_NO_CACHE="1")
+    env = dict(os.environ, POCL_CACHE_DIR=str(kc), POCL_KERNEL_CACHE="1", PYOPENCL_NO_CACHE="1")
     subprocess.run([sys.executable, "-c", COMPILE_THEN_RENDER, str(kc)], env=env, check=True)
 
 
