@@ -249,6 +249,9 @@ def main(argv: list[str] | None = None) -> int:
     except KernelBuildError as e:
         print(f"clcache: error: {e}", file=sys.stderr)
         return 1
+    except KeyboardInterrupt:  # before any sample was rendered (loading, compiling, photons)
+        print("clcache: interrupted before rendering; nothing written", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

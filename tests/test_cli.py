@@ -68,6 +68,25 @@ def test_build_failure_shows_log_with_cl_file_and_line(device, tmp_path):
     assert f"{tmp_path / 'bad.cl'}:4:" in msg and "not_declared" in msg and "-DFOO=1" in msg
 
 
+def test_ctrl_c_before_rendering_exits_130_without_a_traceback(tmp_path):
+    """Ctrl-C while the kernels compile (an empty PoCL cache: seconds of it) ends the run
+    with one line and status 130, writing nothing."""
+    out = tmp_path / "never.exr"
+    env = dict(os.environ, POCL_CACHE_DIR=str(tmp_path / "kc"), POCL_KERNEL_CACHE="1")
+    p = subprocess.Popen([sys.executable, "-m", "clcache.cli", "render", "--spp", "4",
+                          "--resolution", "32x32", "-o", str(out)],
+                         stderr=subprocess.PIPE, text=True, env=env)
+    seen = ""
+    deadline = time.time() + 120
+    while "features" not in seen and time.time() < deadline:  # the header, then compiling
+        seen += p.stderr.read(1)
+    p.send_signal(signal.SIGINT)
+    rest = p.communicate(timeout=60)[1]
+    assert p.returncode == 130, seen + rest
+    assert "interrupted before rendering" in rest and "Traceback" not in rest, rest
+    assert not out.exists()
+
+
 def test_ctrl_c_writes_what_was_accumulated(tmp_path):
     out = tmp_path / "partial.exr"
     p = subprocess.Popen([sys.executable, "-m", "clcache.cli", "render", "--spp", "1000000",
