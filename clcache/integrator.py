@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import pyopencl as cl
@@ -222,11 +222,11 @@ class Renderer:
         Why: PoCL compiles a kernel's work-group function at its first launch with a given
         local size, and again at its first launch of >= 2^16 work-items (SMALL_GRID; measured:
         65,280 no, 65,536 yes), which costs seconds the first time a scene's feature set is
-        rendered (PoCL's disk cache serves later processes). The cache is built once with at most WARM_PHOTONS photons
-        (the same launch shapes as the real build up to there, and the same -D options, so
-        its shade build compiles too); each render stage is launched over no paths, once
-        below and once at SMALL_GRID where the render's waves reach it (~1 ms a launch)."""
-        from dataclasses import replace
+        rendered (PoCL's disk cache serves later processes). The cache is built once with at
+        most WARM_PHOTONS photons (the same launch shapes as the real build up to there, and
+        the same -D options, so its shade build compiles too); each render stage is launched
+        over no paths, once below and once at SMALL_GRID where the render's waves reach it
+        (~1 ms a launch)."""
         t0 = time.perf_counter()
         s = settings.validate()
         cache = None
