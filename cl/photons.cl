@@ -72,7 +72,7 @@ ALWAYS_INLINE void photon_bounce(PhotonPath *p, int k, int depth, const Hit *h,
         material_kind(sd->materials, sd->tri_info[h->slot].x, &kind, &mflags);
     } else {
         float3 dpdu = surface_material(sd, h->slot, h->bary, &sf, e1, e2);
-        sf.frame = frame_from_tangent(sf.ns, dpdu);
+        sf.frame = surface_frame(sf.ns, dpdu);
         kind = sf.m.kind;
         mflags = sf.m.flags;
     }

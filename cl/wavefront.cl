@@ -172,7 +172,7 @@ ALWAYS_INLINE int shade_path(int pid, int depth, int max_depth, float scene_eps,
 #else
     bool at_cache = false;
 #endif
-    sf.frame = frame_from_tangent(sf.ns, dpdu);
+    sf.frame = surface_frame(sf.ns, dpdu);
     ulong st = rng[pid];
     Material m = sf.m;
     float3 wo_l = frame_to_local(sf.frame, wo);

@@ -20,7 +20,7 @@ from .accel import Accel, ray_pairs
 from .device import Device, get_device
 from .film import Film
 from .lights import build_light_table
-from .materials import material_defines, pack_materials
+from .materials import anisotropic, material_defines, pack_materials
 from .textures import pack_textures
 from .scene.model import Scene
 
@@ -114,10 +114,7 @@ class Renderer:
         (only if the scene has any), as cl/surface.h reads them; a 16-byte dummy otherwise."""
         sc, d = self.scene, self.device
         f = sc.faces[order]
-        aniso = any(m.kind in ("conductor", "substrate") and
-                    m.params.get("uroughness") != m.params.get("vroughness")
-                    for m in sc.materials)
-        has_uv = sc.uv is not None and (textured or aniso)
+        has_uv = sc.uv is not None and (textured or anisotropic(sc))
         has_n = sc.normals is not None and bool(np.any(sc.normals))
         uv = np.zeros((len(f), 2, 4), np.float32)
         if has_uv:

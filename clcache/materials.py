@@ -50,14 +50,25 @@ CU_ETA = (0.200438, 0.924033, 1.10221)
 CU_K = (3.91295, 2.45285, 2.14219)
 
 
+def anisotropic(scene: Scene) -> bool:
+    """Does some face's material have an anisotropic lobe (its packed alpha_u != alpha_v)?
+    Only those need the shading frame's tangent along dp/du."""
+    used = np.unique(scene.face_material) if len(scene.face_material) else []
+    tex_ids = texture_indices(scene)
+    heads = (material_record(scene.materials[i], tex_ids)[SLOT_HEADER] for i in used)
+    return any(h[2] != h[3] for h in heads)
+
+
 def material_defines(scene: Scene) -> dict[str, int]:
-    """``{"MAT_DIFFUSE": 1, ...}`` for the kinds that some face of the scene uses."""
+    """``{"MAT_DIFFUSE": 1, ...}`` for the kinds that some face of the scene uses, and
+    MAT_ANISOTROPIC where one of them has an anisotropic lobe."""
     kinds = scene.features()
     unknown = [k for k in kinds if k not in KIND_IDS]
     if unknown:
         raise ValueError(f"{scene.source or scene.name}: unsupported material kind(s) "
                          f"{', '.join(unknown)} (supported: {', '.join(KIND_IDS)})")
-    return {f"MAT_{k.upper()}": 1 for k in kinds}
+    return {**{f"MAT_{k.upper()}": 1 for k in kinds},
+            **({"MAT_ANISOTROPIC": 1} if anisotropic(scene) else {})}
 
 
 def _rgb(v) -> tuple[float, float, float]:

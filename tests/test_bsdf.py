@@ -569,6 +569,10 @@ def test_defines_compile_only_used_kinds(device):
     scene.face_material = np.array([0, 2, 2], np.int32)  # the dielectric is unused
     d = material_defines(scene)
     assert d == {"MAT_CONDUCTOR": 1, "MAT_DIFFUSE": 1}
+    aniso = scene_of([Material("d", "diffuse"), conductor(0.1, 0.4)])
+    assert material_defines(aniso)["MAT_ANISOTROPIC"] == 1  # tangent frames along dp/du
+    aniso.face_material = np.array([0, 0], np.int32)  # the anisotropic conductor unused
+    assert "MAT_ANISOTROPIC" not in material_defines(aniso)
     k = device.kernel("bsdf_test.cl", "compiled_code", d)
     buf = device.empty(4)
     device.run(k, 1, buf, local=1)
@@ -625,3 +629,32 @@ def test_frames(device):
     t -= nrm[n // 2:-1] * np.sum(t * nrm[n // 2:-1], axis=1, keepdims=True)
     t /= np.linalg.norm(t, axis=1, keepdims=True)
     np.testing.assert_allclose(m[n // 2:-1, 0], t, atol=1e-5)
+
+
+def test_anisotropic_highlight_turns_with_dpdu(device):
+    """An anisotropic conductor floor under a small light, rendered with its uv axes
+    swapped: the highlight's long axis follows dp/du, so the images differ far beyond the
+    noise. (Isotropic scenes build their frames without dp/du: this shows the anisotropic
+    ones still use it.)"""
+    from clcache import Renderer, RenderSettings
+    from clcache.scene.model import Emitter, look_at
+    v = np.array([[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0],              # floor, +z
+                  [-0.1, -0.1, 1], [-0.1, 0.1, 1], [0.1, 0.1, 1], [0.1, -0.1, 1]], float)
+    f = np.array([[0, 1, 2], [0, 2, 3], [4, 5, 6], [4, 6, 7]])                  # light, -z
+    uv = np.zeros((8, 2))
+    uv[:4] = v[:4, :2]
+
+    def render(uvs, seed):
+        sc = Scene("aniso", v, f, np.array([0, 0, 1, 1], np.int32), np.array([-1, -1, 0, 0],
+                   np.int32), [conductor(0.05, 0.5), Material("l", "diffuse", (0, 0, 0))],
+                   [Emitter((20.0, 20.0, 20.0))],
+                   Camera(look_at((0, -1.2, 1.2), (0, 0, 0), (0, 0, 1)), 60.0), uv=uvs)
+        r = Renderer(sc, device)
+        assert "MAT_ANISOTROPIC" in r.features
+        return r.render(RenderSettings(spp=64, max_depth=1, resolution=(32, 32),
+                                       seed=seed)).image()
+
+    a, noise = render(uv, 0), render(uv, 1)
+    swapped = render(uv[:, ::-1].copy(), 0)
+    d_noise, d_swap = np.abs(a - noise).mean(), np.abs(a - swapped).mean()
+    assert a.mean() > 0 and d_swap > 5 * d_noise, (d_swap, d_noise)
