@@ -677,5 +677,7 @@ def test_shared_scene_renders_finite(request, device, fixture):
     cached = r.render(s, cache=r.build_cache(CacheSettings(cutoff=2, photons=2000))).image()
     assert np.isfinite(pt).all() and np.isfinite(cached).all() and pt.mean() > 0
     assert r.nan_report is None, r.nan_report
+    from clcache.materials import anisotropic
     kinds = {f"MAT_{k.upper()}" for k in scene.features()}
+    kinds |= {"MAT_ANISOTROPIC"} if anisotropic(scene) else set()
     assert {f for f in r.features if f.startswith("MAT_")} == kinds
