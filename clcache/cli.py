@@ -164,9 +164,14 @@ def cmd_render(args) -> int:
             print(f"clcache: cut-off {cs.cutoff} >= max depth {settings.max_depth}: the cache "
                   f"would never be read; rendering without it", file=sys.stderr)
             cs = None
-    t_compile = renderer.compile_kernels(settings, cs, seed=settings.seed)
-    print(f"clcache: kernels ready in {t_compile:.2f} s (compiled on a feature set's first "
-          f"use, then cached by PoCL; not in the times below)", file=sys.stderr)
+    print("clcache: compiling kernels (seconds on a feature set's first use, then cached by "
+          "PoCL) ...", end="", file=sys.stderr, flush=True)
+    try:
+        t_compile = renderer.compile_kernels(settings, cs, seed=settings.seed)
+    except KeyboardInterrupt:
+        print(file=sys.stderr)  # end the line; main() reports the interrupt
+        raise
+    print(f" ready in {t_compile:.2f} s (not in the times below)", file=sys.stderr)
     if cs is not None:
         cache = renderer.build_cache(cs, seed=settings.seed)
         cache_stats = cache.stats()
