@@ -335,6 +335,15 @@ class PhotonCache:
         reach = float(np.max(np.abs(renderer.bounds))) * float(inv_w)
         self.cells_saturate = not reach < 2.0 ** 60
         self.nbytes = 4 * CACHE_FLOATS * self.stride + 8 * self.num_buckets
+        # formed once: the renderer asks for both at every shade launch that reads the cache
+        nb = self.num_buckets
+        self.define_key = tuple(sorted({
+            **s.defines(), "CACHE_CELLS_SATURATE": int(self.cells_saturate),
+            "CACHE_CELL_IDS": int(self.box is not None),
+            "CACHE_BUCKETS_POW2": int(nb & (nb - 1) == 0)}.items()))
+        self._kernel_args = [self.start.data, self.count.data, self.rows,
+                             np.uint32(self.stride), self.params, np.uint32(nb),
+                             *box_args(self.box)]
 
     def at_cutoff(self, cutoff: int) -> "PhotonCache":
         """The same photons, read at another cut-off depth (e.g. 0 for the cache AOV)."""
@@ -355,16 +364,12 @@ class PhotonCache:
         Path(path).write_bytes(trimesh.exchange.ply.export_ply(cloud))
 
     def defines(self) -> dict[str, int]:
-        """Build options of the kernels that read this cache."""
-        nb = self.num_buckets
-        return {**self.settings.defines(), "CACHE_CELLS_SATURATE": int(self.cells_saturate),
-                "CACHE_CELL_IDS": int(self.box is not None),
-                "CACHE_BUCKETS_POW2": int(nb & (nb - 1) == 0)}
+        """Build options of the kernels that read this cache (``define_key`` as a dict)."""
+        return dict(self.define_key)
 
     def kernel_args(self) -> list:
         """Arguments the shade and lookup kernels take for the cache, in their order."""
-        return [self.start.data, self.count.data, self.rows, np.uint32(self.stride),
-                self.params, np.uint32(self.num_buckets), *box_args(self.box)]
+        return self._kernel_args
 
     def stats(self) -> dict:
         return {**asdict(self.settings), "voxel": self.voxel, "kernel_radius": self.h,

@@ -140,7 +140,7 @@ class Renderer:
     def _k(self, name: str, cache=None) -> cl.Kernel:
         """The wavefront kernel ``name``, the build that reads ``cache`` if one is given
         (memoised here: the stage launchers ask for it at every launch)."""
-        extra = tuple(sorted(cache.defines().items())) if cache else ()
+        extra = cache.define_key if cache else ()
         k = self._kernels.get((name, extra))
         if k is None:
             k = self._kernels[(name, extra)] = self.device.kernel(
