@@ -677,21 +677,31 @@ def section_render(res, spp, max_depth):
                      f"{bl:.2%} of the mean (catches flips / camera mismatches; noise-limited)")
         out["mitsuba"] = nsamp / mi_s / 1e6
         # both timed once more in alternating pairs: the machine's speed drifts by up to 25%
-        # between the two timings above, and a pair's ratio is taken in one stretch of it
-        pr = []
+        # between the two timings above, and a pair's ratio is taken in one stretch of it.
+        # Each pair renders new seeds, so with the timed images the pairs also give each
+        # renderer's per-pixel variance: samples/s alone hides how noisy a sample is
+        pr, imgs, times = [], {"cl": [img_cl], "mi": [img_mi]}, {"cl": [], "mi": []}
         for k in range(RENDER_PAIRS):
             t = {}
             for who in (("cl", "mi") if k % 2 == 0 else ("mi", "cl")):
-                fn = (lambda: r.render(RenderSettings(seed=0, **settings))) if who == "cl" \
-                    else (lambda: np.asarray(mi.render(ms, seed=0)))
+                fn = (lambda: r.render(RenderSettings(seed=k + 1, **settings)).image()) \
+                    if who == "cl" else (lambda: np.asarray(mi.render(ms, seed=k + 1)))
                 t0 = time.perf_counter()
-                fn()
+                imgs[who].append(np.asarray(fn(), np.float64))
                 t[who] = time.perf_counter() - t0
+                times[who].append(t[who])
             pr.append(t["mi"] / t["cl"])
         out["pairs"] = pr
         notes.append(f"alternating pairs (clcache, Mitsuba), samples/s ratio of each: "
                      f"{', '.join(f'{x:.3f}' for x in pr)}; median {np.median(pr):.3f} "
                      "(the target's figure)")
+        out["efficiency"] = eff = render_efficiency(imgs, times)
+        notes.append(f"efficiency = 1 / (MSE x time), MSE = the mean per-pixel variance of "
+                     f"{len(imgs['cl'])} renders of different seeds (both renderers are "
+                     f"unbiased and agree in mean, so it is each one's expected squared error); "
+                     f"variance clcache {eff['var_cl']:.3e}, Mitsuba {eff['var_mi']:.3e} "
+                     f"(clcache's roulette starts at depth 3, Mitsuba's at 5); at equal time "
+                     f"clcache's error is {1 / eff['ratio']:.2f}x Mitsuba's")
     prof = profile_render(r, RenderSettings(seed=2, **settings))
     table("3. Render: default Cornell box", ["renderer", "threads", "setup s", "first s",
                                              "timed s", "Msamples/s", "mean R", "mean G",
@@ -707,6 +717,16 @@ def section_render(res, spp, max_depth):
            "taking two rays (so rays = 2 x work-items); shade includes BSDF/light sampling "
            "and queue compaction, one path per work-item"])
     return out
+
+
+def render_efficiency(imgs, times):
+    """Equal-time comparison of two unbiased renderers from a few renders each of different
+    seeds: the mean per-pixel variance (ddof 1) is one render's expected MSE, so
+    var x median time compares them at equal time (ratio > 1: clcache ahead)."""
+    var = {who: float(np.var(np.array(v), axis=0, ddof=1).mean()) for who, v in imgs.items()}
+    t = {who: float(np.median(v)) for who, v in times.items()}
+    return {"var_cl": var["cl"], "var_mi": var["mi"],
+            "ratio": var["mi"] * t["mi"] / (var["cl"] * t["cl"])}
 
 
 def profile_render(r, settings):
@@ -1043,6 +1063,10 @@ def main():
         trows.append(["render samples/s: clcache / Mitsuba (median of alternating pairs)",
                       ">= 1x", f"{med:.3f} (best times: {render['clcache']:.3f} / "
                       f"{render['mitsuba']:.3f} Msamples/s)", med])
+        eff = render["efficiency"]
+        trows.append(["render efficiency 1 / (MSE x time): clcache / Mitsuba", "(info)",
+                      f"{eff['ratio']:.3f} (per-pixel variance {eff['var_cl']:.2e} / "
+                      f"{eff['var_mi']:.2e})", eff["ratio"]])
     else:
         trows.append(["render samples/s: clcache / Mitsuba", ">= 1x",
                       f"{render['clcache']:.3f} / (Mitsuba not available)", None])
