@@ -47,7 +47,7 @@ import os
 import sys
 import time
 import uuid
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -535,24 +535,22 @@ def _warm_up(renderer, runs: list, res, seed: int) -> None:
     buffers of the largest size they need, so neither compile time nor first-touch page
     faults (~9 us per 4 KiB page on this project's VMs: 0.5-1.3 s for the first run of a
     fresh process) land in a measurement."""
-    from .cache import CacheSettings
     from .integrator import RenderSettings
     npix = res[0] * res[1]
     spp = max((r.spp or renderer.max_paths) for r in runs) if runs else 1
     wave_spp = max(1, -(-min(renderer.max_paths, npix * spp) // npix))  # the largest wave
     renderer.render(RenderSettings(wave_spp, 1, res, seed))
-    caches = [r for r in runs if r.kind == "cache"]
-    for gather, mode in sorted({(r.gather, r.mode) for r in caches}):
-        photons = max(r.photons for r in caches)
-        depth = max(r.photon_depth for r in caches)
-        cache = renderer.build_cache(CacheSettings(cutoff=1, photons=photons,
-                                                   photon_depth=depth, gather=gather,
-                                                   mode=mode), seed)
-        # every kernel of the cache's program launched over the largest wave (cut-off 1 at
-        # depth 2: NEE, shadow rays and lookups), at both of PoCL's launch shapes
-        # (Renderer.compile_kernels says why): a 4x4 warm-up left 0.5-1.3 s of compiling in
-        # each sweep's first timed cache run
-        renderer.render(RenderSettings(wave_spp, 2, res, seed), cache=cache)
+    caches = [_cache_settings(r) for r in runs if r.kind == "cache"]
+    if not caches:
+        return
+    # the largest photon pass, for its scratch buffers
+    renderer.build_cache(replace(caches[0], photons=max(c.photons for c in caches),
+                                 photon_depth=max(c.photon_depth for c in caches)), seed)
+    # each distinct cache build: its -D options follow gather, mode, voxel and buckets (cut-off
+    # 1 at max depth 2: NEE, shadow rays and lookups all launch)
+    for cs in {(c.gather, c.mode, c.voxel, c.buckets): c for c in caches}.values():
+        renderer.compile_kernels(RenderSettings(wave_spp, 2, res, seed), replace(cs, cutoff=1),
+                                 seed)
 
 
 def _execute(renderer, run: Run, res, seed: int, measure: _Measure,

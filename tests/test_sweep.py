@@ -228,3 +228,43 @@ def test_changed_context_is_reported_and_not_reused(tmp_path, reference):
     assert len(calls) == 3 and any("different seed" in m for m in logs)
     data = json.loads((out / "results.json").read_text())
     assert len(data["runs"]) == 3 and len(data["earlier_runs"]) == 3
+
+
+WARM_UP_THEN_RUNS = """
+import sys
+from pathlib import Path
+from clcache import Renderer, RenderSettings
+from clcache.scene import load_scene
+from clcache.sweep import Run, _cache_settings, _warm_up
+kc = Path(sys.argv[1])
+def binaries():  # PoCL's compiled work-group functions, one per kernel and launch shape
+    return sorted(str(p) for p in kc.rglob("*.so"))
+r = Renderer(load_scene(None))
+res = (32, 32)
+# cache builds whose -D options differ from the default's: a bucket count that is no power
+# of two, the other gather and mode, a voxel width of its own
+runs = [Run("cache", "grid", 3, 4, cutoff=1, photons=500, photon_depth=3, gather="voxel",
+            mode="full", buckets=1000),
+        Run("cache", "grid", 3, 4, cutoff=2, photons=800, photon_depth=2, voxel=0.01,
+            gather="neighbours", mode="indirect", buckets=1000),
+        Run("pt", "grid", 3, 4)]
+_warm_up(r, runs, res, 0)
+first = binaries()
+for run in runs:
+    cache = r.build_cache(_cache_settings(run)) if run.kind == "cache" else None
+    r.render(RenderSettings(run.spp, run.max_depth, res, 0), cache=cache)
+assert first and binaries() == first, sorted(set(binaries()) - set(first))
+"""
+
+
+def test_warm_up_leaves_nothing_to_compile(device, tmp_path):
+    """A sweep's timed runs compile nothing after its warm-up, whatever -D options their
+    cache settings give the kernels (the warm-up once built only the default buckets')."""
+    import os
+    import subprocess
+    import sys
+    if "portable computing language" not in device.device.platform.name.lower():
+        pytest.skip("checks PoCL's kernel cache; the device is not PoCL")
+    kc = tmp_path / "kc"
+    env = dict(os.environ, POCL_CACHE_DIR=str(kc), POCL_KERNEL_CACHE="1", PYOPENCL_NO_CACHE="1")
+    subprocess.run([sys.executable, "-c", WARM_UP_THEN_RUNS, str(kc)], env=env, check=True)
