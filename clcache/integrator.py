@@ -20,7 +20,7 @@ from .accel import Accel, ray_pairs
 from .device import Device, get_device
 from .film import Film
 from .lights import build_light_table
-from .materials import anisotropic, material_defines, pack_materials
+from .materials import material_defines, pack_materials
 from .textures import pack_textures
 from .scene.model import Scene
 
@@ -83,7 +83,9 @@ class Renderer:
         self.materials = d.to_device(pack_materials(scene))
         records, texels, tex_defines = pack_textures(scene)
         self.tex_records, self.texels = d.to_device(records), d.to_device(texels)
-        attr_defines = self._upload_vertex_attributes(order, bool(tex_defines))
+        mat_defines = material_defines(scene)
+        attr_defines = self._upload_vertex_attributes(
+            order, bool(tex_defines) or "MAT_ANISOTROPIC" in mat_defines)
         self.lights = build_light_table(scene, order, self.accel.tris_host[:, :, :3])
         self.emitters = d.to_device(self.lights.emitters)
         self.light_rec = d.to_device(self.lights.records)
@@ -96,7 +98,7 @@ class Renderer:
         if self.lights.count == 0:
             scene.warnings.append("the scene has no emitter with positive power: "
                                   "the image will be black")
-        self.defines = {**self.accel.defines, **material_defines(scene), **tex_defines,
+        self.defines = {**self.accel.defines, **mat_defines, **tex_defines,
                         **attr_defines, "DEBUG_NAN": int(debug_nan)}
         self.nan_report: str | None = None  # debug_nan: first non-finite path found
         self.bounds = scene.bounds()  # of the geometry uploaded (np.unique over the faces)
@@ -109,12 +111,12 @@ class Renderer:
             self._k(k)
         self.timings["build_kernels"] = time.perf_counter() - t0
 
-    def _upload_vertex_attributes(self, order: np.ndarray, textured: bool) -> dict:
-        """Per-slot uv (only if textures or anisotropic lobes need it) and shading normals
+    def _upload_vertex_attributes(self, order: np.ndarray, uses_uv: bool) -> dict:
+        """Per-slot uv (only if ``uses_uv``: textures or anisotropic lobes) and shading normals
         (only if the scene has any), as cl/surface.h reads them; a 16-byte dummy otherwise."""
         sc, d = self.scene, self.device
         f = sc.faces[order]
-        has_uv = sc.uv is not None and (textured or anisotropic(sc))
+        has_uv = sc.uv is not None and uses_uv
         has_n = sc.normals is not None and bool(np.any(sc.normals))
         uv = np.zeros((len(f), 2, 4), np.float32)
         if has_uv:
