@@ -1,5 +1,6 @@
 /* accel.cl - ray queries for clcache/accel.py (tests, benchmarks, Python API).
- * The renderer calls the same trace_pair from wavefront.cl: two rays per work-item. */
+ * The renderer calls the same trace_pair from wavefront.cl (two rays per work-item), and
+ * trace8 for its camera rays (intersect_coherent here). */
 #include "traverse.h"
 
 __kernel void intersect_rays(__global const float4 *orig, __global const float4 *dir,
@@ -40,4 +41,30 @@ __kernel void occluded_rays(__global const float4 *orig, __global const float4 *
     out[i] = occ & 1;
     if (two)
         out[j] = occ >> 1;
+}
+
+/* Closest hits of coherent rays (e.g. a camera's, neighbouring pixels in neighbouring
+ * entries): eight per work-item, rays 8i .. 8i + 7 (a short last group repeats its last ray),
+ * traced as one packet where trace8 finds them coherent. Host: ceil(n / 8) work-items. */
+__kernel void intersect_coherent(__global const float4 *orig, __global const float4 *dir,
+                                 __global const float8 *nodes, __global const float *tris,
+                                 __global float *out_t, __global int *out_slot, int n)
+{
+    int b = 8 * get_global_id(0);
+    if (b >= n)
+        return;
+    int count = min(8, n - b);
+    Ray r[8];
+    Hit h[8];
+    for (int l = 0; l < 8; ++l) {
+        int i = b + min(l, count - 1);
+        r[l] = make_ray(orig[i].xyz, dir[i].xyz);
+        h[l].t = orig[i].w;
+        h[l].slot = -1;
+    }
+    trace8(nodes, tris, r, h, count);
+    for (int l = 0; l < count; ++l) {
+        out_t[b + l] = h[l].slot >= 0 ? h[l].t : INFINITY;
+        out_slot[b + l] = h[l].slot;
+    }
 }

@@ -1,5 +1,6 @@
-/* geometry.h - rays, the triangle planes, the watertight triangle test (four triangles at a
- * time) and robust ray offsets; the slab test of the 8-wide nodes is in traverse.h.
+/* geometry.h - rays, the triangle planes, the watertight triangle test (four triangles against
+ * one ray, or one triangle against a packet of eight rays) and robust ray offsets; the slab
+ * test of the 8-wide nodes is in traverse.h.
  *
  * Precision policy (float32 on the device):
  * - Triangles are tested with the watertight algorithm of Woop, Benthin & Wald (2013), as in
@@ -138,6 +139,98 @@ ALWAYS_INLINE int tri_hit4(const Ray *r, const TriPlanes *tp, int s, int count, 
     *tmax = none ? *tmax : best;
     *bary = (int2)(-none) ? *bary : b;
     return none ? -1 : lane;
+}
+
+/* Eight rays in float8 lanes, for packet traversal (traverse.h): rays that share their
+ * dominant axis kz, so the watertight test's permutation is the packet's and each triangle
+ * is loaded once for all eight (its coordinates broadcast to the lanes). Per lane the
+ * arithmetic is make_ray's and tri_hit4's, so a ray's hit has the same t either way. */
+typedef struct {
+    float8 ox, oy, oz, ix, iy, iz; /* origins, inverse directions (make_ray's clamp) */
+    float8 px, py, pz;             /* origins permuted by kz */
+    float8 sx, sy, sz;             /* shear coefficients (Ray.ds) */
+    float8 t, b1, b2;              /* nearest hit so far (tmax on entry), its barycentrics */
+    int8 slot;                     /* -1: none */
+} RayPacket;
+
+#define LANES8(r, f) (float8)((r)[0].f, (r)[1].f, (r)[2].f, (r)[3].f, (r)[4].f, (r)[5].f, \
+                              (r)[6].f, (r)[7].f)
+
+/* Rays further apart than ~18 degrees from a packet's first are not traced as one: a guard
+ * for callers of trace8 whose rays are not as coherent as a camera's (8 neighbouring pixels
+ * lie well inside it). */
+#define PACKET_COS 0.95f
+
+/* The packet of rays r[0..7] with tmax t[0..7]; false unless they share kz and every
+ * direction lies within acos(PACKET_COS) of ray 0's. */
+ALWAYS_INLINE bool packet_make(RayPacket *P, const Ray *r, const float *t)
+{
+    int kz = r[0].kz;
+    bool same = true;
+    for (int l = 1; l < 8; ++l)
+        same &= r[l].kz == kz;
+    if (!same)
+        return false;
+    /* directions scaled by 1 / |d_kz| (Ray.ds.z): largest component 1, no overflow */
+    float8 a = fabs(LANES8(r, ds.z));
+    float8 ux = LANES8(r, d.x) * a, uy = LANES8(r, d.y) * a, uz = LANES8(r, d.z) * a;
+    float8 dot = ux * ux.s0 + uy * uy.s0 + uz * uz.s0;
+    float8 n2 = ux * ux + uy * uy + uz * uz;
+    int8 in = (dot > 0.0f) & (dot * dot >= (PACKET_COS * PACKET_COS) * n2 * n2.s0);
+    int4 i4 = in.lo & in.hi;
+    int2 i2 = i4.lo & i4.hi;
+    if (!(i2.x & i2.y))
+        return false;
+    P->ox = LANES8(r, o.x);
+    P->oy = LANES8(r, o.y);
+    P->oz = LANES8(r, o.z);
+    P->ix = LANES8(r, inv_d.x);
+    P->iy = LANES8(r, inv_d.y);
+    P->iz = LANES8(r, inv_d.z);
+    P->sx = LANES8(r, ds.x);
+    P->sy = LANES8(r, ds.y);
+    P->sz = LANES8(r, ds.z);
+    /* permute_kz's cyclic shift, on whole lanes */
+    P->px = kz == 0 ? P->oy : (kz == 1 ? P->oz : P->ox);
+    P->py = kz == 0 ? P->oz : (kz == 1 ? P->ox : P->oy);
+    P->pz = kz == 0 ? P->ox : (kz == 1 ? P->oy : P->oz);
+    P->t = (float8)(t[0], t[1], t[2], t[3], t[4], t[5], t[6], t[7]);
+    P->b1 = P->b2 = (float8)(0.0f);
+    P->slot = (int8)(-1);
+    return true;
+}
+
+ALWAYS_INLINE float8 diff_of_products8(float8 a, float8 b, float8 c, float8 d)
+{
+    float8 cd = c * d;
+    return FMA8(a, b, -cd) + FMA8(-c, d, cd);
+}
+
+/* Watertight test of slot s against the packet's eight rays (tp: the packet's kz): lanes
+ * hit in (0, t) take it as their nearest (a tie keeps the earlier slot, as in tri_hit4). */
+ALWAYS_INLINE void tri_hit8(RayPacket *P, const TriPlanes *tp, int s)
+{
+    const int vs = tp->vstride;
+    float8 p0x = tp->x[s] - P->px, p0y = tp->y[s] - P->py, p0z = tp->z[s] - P->pz;
+    float8 p1x = tp->x[vs + s] - P->px, p1y = tp->y[vs + s] - P->py,
+           p1z = tp->z[vs + s] - P->pz;
+    float8 p2x = tp->x[2 * vs + s] - P->px, p2y = tp->y[2 * vs + s] - P->py,
+           p2z = tp->z[2 * vs + s] - P->pz;
+    p0x += P->sx * p0z; p0y += P->sy * p0z;
+    p1x += P->sx * p1z; p1y += P->sy * p1z;
+    p2x += P->sx * p2z; p2y += P->sy * p2z;
+    float8 e0 = diff_of_products8(p1x, p2y, p1y, p2x);
+    float8 e1 = diff_of_products8(p2x, p0y, p2y, p0x);
+    float8 e2 = diff_of_products8(p0x, p1y, p0y, p1x);
+    float8 det = e0 + e1 + e2;
+    float8 inv = 1.0f / (det == 0.0f ? 1.0f : det);
+    float8 t = (e0 * p0z + e1 * p1z + e2 * p2z) * P->sz * inv;
+    int8 ok = ((e0 >= 0.0f & e1 >= 0.0f & e2 >= 0.0f) | (e0 <= 0.0f & e1 <= 0.0f & e2 <= 0.0f)) &
+              (det != 0.0f) & (t > 0.0f) & (t < P->t);
+    P->t = ok ? t : P->t;
+    P->slot = ok ? (int8)(s) : P->slot;
+    P->b1 = ok ? e1 * inv : P->b1;
+    P->b2 = ok ? e2 * inv : P->b2;
 }
 
 /* Origin for a ray leaving point p on the side of unit normal n (n already faces the new

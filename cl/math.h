@@ -34,6 +34,7 @@
 #define FLOOR(x) __builtin_floorf(x)
 /* clang 14 (PoCL 3.0) has no element-wise vector fma builtin: name LLVM's intrinsic. */
 float4 FMA4(float4, float4, float4) __asm("llvm.fma.v4f32");
+float8 FMA8(float8, float8, float8) __asm("llvm.fma.v8f32");
 float4 FLOOR4(float4) __asm("llvm.floor.v4f32");
 /* An unaligned float4 load: a packed struct lowers to one unaligned vector load. */
 typedef struct __attribute__((packed)) { float4 v; } float4_unaligned;
@@ -44,6 +45,7 @@ typedef struct __attribute__((packed)) { float4 v; } float4_unaligned;
 #define SQRT(x) sqrt(x)
 #define FLOOR(x) floor(x)
 #define FMA4(a, b, c) fma((a), (b), (c))
+#define FMA8(a, b, c) fma((a), (b), (c))
 #define FLOOR4(x) floor(x)
 #define LOAD4(p) vload4(0, (p))
 #endif

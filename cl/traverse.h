@@ -256,4 +256,130 @@ ALWAYS_INLINE int trace_pair(__global const float8 *nodes, __global const float 
     return (s0.found ? 1 : 0) | (two && s1.found ? 2 : 0);
 }
 
+/* Packets: eight coherent rays (a camera's, through neighbouring pixels) visit nearly the same
+ * nodes, so one closest-hit traversal serves all eight, one ray per float8 lane (RayPacket,
+ * geometry.h): a node tests each child's box against the eight lanes and the packet enters
+ * the children any lane enters, nearest first by the lanes' smallest entry distance; a leaf
+ * tests each triangle against the eight (tri_hit8). Against trace_pair, camera rays are 2x
+ * faster on the Cornell box and 1.5-1.8x on the bedroom; incoherent rays sharing kz 0.6x on
+ * the bedroom (each lane pays for the union of the nodes), and shadow rays from the camera's
+ * hits 1.25x on the Cornell box but 0.65x on the bedroom (four lights), so only the camera's
+ * rays take them (extend_coherent, Accel.intersect(coherent=True)). The per-lane box and
+ * triangle arithmetic is trace_step's, so a ray's entered boxes and hit t are the same either
+ * way (on an exact tie of two triangles in different leaves the packet may keep the other). */
+
+ALWAYS_INLINE float hmin8(float8 v)
+{
+    float4 a = mn4(v.lo, v.hi);
+    return mn(mn(a.x, a.y), mn(a.z, a.w));
+}
+
+ALWAYS_INLINE float hmax8(float8 v)
+{
+    float4 a = mx4(v.lo, v.hi);
+    return mx(mx(a.x, a.y), mx(a.z, a.w));
+}
+
+/* The smallest entry distance of the packet's lanes into child c of the node whose rows (as
+ * floats) start at nd, +inf if no lane enters. Each lane's near planes follow its
+ * direction's signs, as in trace_step. */
+ALWAYS_INLINE float packet_enter(const RayPacket *P, __global const float *nd, int c,
+                                 int8 negx, int8 negy, int8 negz)
+{
+    const float g = 1.0f + 2.0f * GAMMA3;
+    float8 lx = nd[c], ly = nd[8 + c], lz = nd[16 + c];
+    float8 hx = nd[24 + c], hy = nd[32 + c], hz = nd[40 + c];
+    float8 tnx = ((negx ? hx : lx) - P->ox) * P->ix, tfx = ((negx ? lx : hx) - P->ox) * P->ix;
+    float8 tny = ((negy ? hy : ly) - P->oy) * P->iy, tfy = ((negy ? ly : hy) - P->oy) * P->iy;
+    float8 tnz = ((negz ? hz : lz) - P->oz) * P->iz, tfz = ((negz ? lz : hz) - P->oz) * P->iz;
+    float8 tn = mx8(mx8(tnx, tny), mx8(tnz, (float8)(0.0f)));
+    float8 tf = mn8(mn8(tfx, tfy), mn8(tfz, P->t));
+    return hmin8(tn <= tf * g ? tn : (float8)(INFINITY));
+}
+
+/* Closest hits of a packet (P->t: each lane's tmax on entry; the hits left in P). The stack
+ * holds node lanes and the packet's entry distances, sorted as trace_step's closest hit
+ * does; a pop skips entries beyond every lane's nearest hit. */
+ALWAYS_INLINE void trace_packet(__global const float8 *nodes, const TriPlanes *tp,
+                                RayPacket *P)
+{
+    int lstack[BVH_STACK];
+    float dstack[BVH_STACK];
+    int sp = 0, ref = 0, cnt = -1;
+    int8 negx = P->ix < 0.0f, negy = P->iy < 0.0f, negz = P->iz < 0.0f;
+    for (;;) {
+        bool descend = false;
+        if (cnt >= 0) {
+            for (int s = ref; s < ref + cnt; ++s)
+                tri_hit8(P, tp, s);
+        } else {
+            __global const float *nd = (__global const float *)(nodes + 8 * ref);
+            float d[8];
+            for (int c = 0; c < 8; ++c)
+                d[c] = packet_enter(P, nd, c, negx, negy, negz);
+            float8 dist = (float8)(d[0], d[1], d[2], d[3], d[4], d[5], d[6], d[7]);
+            int8 in = dist < INFINITY;
+            int8 key = in ? -(as_int8(dist) & ~7) | (int8)(7, 6, 5, 4, 3, 2, 1, 0)
+                          : (int8)(KEY_MISS);
+            key = sort8(key);
+            int8 lanes = (int8)(8 * ref) + KEY_LANE(key);
+            float8 kd = KEY_DIST8(key);
+            __builtin_memcpy(lstack + sp, &lanes, sizeof(lanes));
+            __builtin_memcpy(dstack + sp, &kd, sizeof(kd));
+            int8 c1 = in & 1;
+            int4 c4 = c1.lo + c1.hi;
+            int2 c2 = c4.lo + c4.hi;
+            int entered = c2.x + c2.y;
+            if (entered > 0) { /* the nearest is the last entered key */
+                sp += entered - 1;
+                descend = true;
+            }
+        }
+        if (!descend) {
+            float tmax = hmax8(P->t);
+            for (;;) {
+                if (sp == 0)
+                    return;
+                --sp;
+                if (dstack[sp] <= tmax)
+                    break;
+            }
+        }
+        int e = lstack[sp];
+        __global const int *lane = (__global const int *)(nodes + (e & ~7) + 6) + (e & 7);
+        ref = lane[0];
+        cnt = lane[8];
+    }
+}
+
+/* Closest hits of eight rays r[0..7] (h[l].t: tmax in; the hit out, as trace_pair leaves
+ * it), of which the first `count` are real: one packet where packet_make accepts them
+ * (coherent rays), else trace_pair on lanes (0, 1), (2, 3), ... */
+ALWAYS_INLINE void trace8(__global const float8 *nodes, __global const float *tris,
+                          const Ray *r, Hit *h, int count)
+{
+    RayPacket P;
+    float tmax[8];
+    for (int l = 0; l < 8; ++l)
+        tmax[l] = h[l].t;
+    if (packet_make(&P, r, tmax)) {
+        TriPlanes tp = tri_planes(tris, r);
+        trace_packet(nodes, &tp, &P);
+        float t[8], b1[8], b2[8];
+        int slot[8];
+        __builtin_memcpy(t, &P.t, sizeof(t));
+        __builtin_memcpy(b1, &P.b1, sizeof(b1));
+        __builtin_memcpy(b2, &P.b2, sizeof(b2));
+        __builtin_memcpy(slot, &P.slot, sizeof(slot));
+        for (int l = 0; l < 8; ++l) {
+            h[l].t = t[l];
+            h[l].bary = (float2)(b1[l], b2[l]);
+            h[l].slot = slot[l];
+        }
+    } else {
+        for (int l = 0; l < count; l += 2)
+            trace_pair(nodes, tris, r + l, h + l, r + l + 1, h + l + 1, l + 1 < count, false);
+    }
+}
+
 #endif

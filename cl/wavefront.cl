@@ -97,6 +97,31 @@ __kernel void extend(__global const int *queue, int n, __global const float4 *ra
         hit[p1] = (float4)(h1.t, h1.bary.x, h1.bary.y, as_float(h1.slot));
 }
 
+/* extend for the camera's rays (depth 0): neighbouring queue entries are neighbouring
+ * pixels, so entries 8i .. 8i + 7 are traced as one packet (trace8 in traverse.h; the
+ * Cornell box's camera rays 2x faster than in pairs); a short last group repeats its last
+ * ray. Host: ceil(n / 8) work-items. */
+__kernel void extend_coherent(__global const int *queue, int n, __global const float4 *ray_o,
+                              __global const float4 *ray_d, __global const float8 *nodes,
+                              __global const float *tris, __global float4 *hit)
+{
+    int b = 8 * get_global_id(0);
+    if (b >= n)
+        return;
+    int count = min(8, n - b), pid[8];
+    Ray r[8];
+    Hit h[8];
+    for (int l = 0; l < 8; ++l) {
+        pid[l] = queue[b + min(l, count - 1)];
+        r[l] = make_ray(ray_o[pid[l]].xyz, ray_d[pid[l]].xyz);
+        h[l].t = INFINITY;
+        h[l].slot = -1;
+    }
+    trace8(nodes, tris, r, h, count);
+    for (int l = 0; l < count; ++l)
+        hit[pid[l]] = (float4)(h[l].t, h[l].bary.x, h[l].bary.y, as_float(h[l].slot));
+}
+
 #if CACHE
 /* The cache's radiance leaving a diffuse hit toward wo. Its plane test works on geometric
  * normals turned to the viewer; a one-sided material seen from behind reflects nothing. */

@@ -33,6 +33,12 @@ def ray_pairs(n: int) -> int:
     return (n + 1) // 2
 
 
+def ray_packets(n: int) -> int:
+    """Work-items for ``n`` coherent rays: the _coherent kernels take eight each, traced as
+    one packet where they are coherent (trace8 in cl/traverse.h)."""
+    return (n + 7) // 8
+
+
 def triangle_planes(tri: np.ndarray) -> np.ndarray:
     """The device's triangle layout (TriPlanes in cl/geometry.h): structure-of-arrays planes,
     so the traversal tests a leaf's triangles with one float4 per coordinate.
@@ -52,7 +58,11 @@ class Accel:
     """A triangle mesh in a device BVH.
 
     ``intersect`` and ``occluded`` take (N,3) origins and directions (any length; ``t`` is in
-    units of the direction's length) and run the renderer's traversal kernels.
+    units of the direction's length) and run the renderer's traversal kernels: rays in pairs,
+    or in ``intersect(..., coherent=True)`` eight neighbours in the arrays at a time as one
+    packet where they are coherent (nearly parallel, like a camera's through neighbouring
+    pixels), as the renderer traces its camera rays. Both give the same t for every ray; only
+    an exact tie of two triangles (a ray through a shared edge) may name either one.
     """
 
     def __init__(self, vertices, faces, device: Device | None = None, max_leaf: int = 4,
@@ -90,7 +100,7 @@ class Accel:
         d4[:, :3] = dr
         return n, self.device.to_device(o4), self.device.to_device(d4)
 
-    def intersect(self, origins, directions, tmax=np.inf):
+    def intersect(self, origins, directions, tmax=np.inf, coherent=False):
         """Closest hit: ``(t, prim)`` with ``t = inf`` and ``prim = -1`` on a miss."""
         n, ob, db = self._rays(origins, directions, tmax)
         d = self.device
@@ -98,8 +108,10 @@ class Accel:
         slot = np.empty(n, np.int32)
         if n:
             tb, sb = d.empty(4 * n), d.empty(4 * n)
-            k = d.kernel("accel.cl", "intersect_rays", self.defines)
-            d.run(k, ray_pairs(n), ob, db, self.nodes, self.tris, tb, sb, np.int32(n))
+            name, items = (("intersect_coherent", ray_packets(n)) if coherent else
+                           ("intersect_rays", ray_pairs(n)))
+            k = d.kernel("accel.cl", name, self.defines)
+            d.run(k, items, ob, db, self.nodes, self.tris, tb, sb, np.int32(n))
             cl.enqueue_copy(d.queue, t, tb)
             cl.enqueue_copy(d.queue, slot, sb)
         lookup = np.append(self.prim_order, -1)  # slot -1 (miss) reads the appended -1

@@ -16,7 +16,7 @@ import numpy as np
 import pyopencl as cl
 import pyopencl.cltypes as clt
 
-from .accel import Accel, ray_pairs
+from .accel import Accel, ray_packets, ray_pairs
 from .device import Device, get_device
 from .film import Film
 from .lights import build_light_table
@@ -188,9 +188,10 @@ class Renderer:
                         np.int32(nw), np.int32(s0), np.int32(n), np.uint64(seed), *cols, screen,
                         self.ray_o, self.ray_d, self.beta, self.L, self.rng, self.queues[0])
 
-    def _extend(self, g, qin, n):
-        self.device.run(self._k("extend"), g, qin, np.int32(n), self.ray_o, self.ray_d,
-                        self.accel.nodes, self.accel.tris, self.hit)
+    def _extend(self, g, qin, n, coherent=False):
+        self.device.run(self._k("extend_coherent" if coherent else "extend"), g, qin,
+                        np.int32(n), self.ray_o, self.ray_d, self.accel.nodes,
+                        self.accel.tris, self.hit)
 
     def _shade(self, g, qin, n, depth, max_depth, qout, cache=None):
         """The path tracer's shade, or the cache's build where ``cache`` is read; the queue
@@ -239,6 +240,7 @@ class Renderer:
         for g in sorted({1, min(n, SMALL_GRID)}):
             self._generate(g, 0, w, h, 0, 1, 0, 0, cols, clt.make_float2(1, 1))
             self._extend(min(ray_pairs(n), g), q, 0)
+            self._extend(min(ray_packets(n), g), q, 0, coherent=True)
             self._shade(g, q, 0, 0, s.max_depth, self.queues[1])
             if cache is not None:
                 self._shade(g, q, 0, 0, s.max_depth, self.queues[1], cache)
@@ -279,7 +281,9 @@ class Renderer:
                 if active == 0:
                     break
                 qin, qout = self.queues[cur], self.queues[1 - cur]
-                self._extend(ray_pairs(active), qin, active)
+                camera = depth == 0  # coherent rays: packets of eight (cl/traverse.h)
+                self._extend((ray_packets if camera else ray_pairs)(active), qin, active,
+                             camera)
                 at_cache = cache is not None and depth >= cache.settings.cutoff
                 self._shade(active, qin, active, depth, s.max_depth, qout,
                             cache if at_cache else None)

@@ -248,18 +248,19 @@ class ClRays:
 
     def args(self, kname):
         a = self.acc
-        outs = (self.tb, self.sb) if kname == "intersect_rays" else (self.ub,)
+        outs = (self.tb, self.sb) if kname.startswith("intersect") else (self.ub,)
         return (self.ob, self.db, a.nodes, a.tris, *outs, np.int32(self.n))
 
     def _launch(self, kname, local):
-        from clcache.accel import ray_pairs
+        from clcache.accel import ray_packets, ray_pairs
         dev = self.acc.device
         k = dev.kernel("accel.cl", kname, self.acc.defines)
         args = self.args(kname)
+        items = (ray_packets if kname.endswith("_coherent") else ray_pairs)(self.n)
 
         def go():
             dev.queue.finish()
-            dev.run(k, ray_pairs(self.n), *args, local=local)  # two rays per work-item
+            dev.run(k, items, *args, local=local)  # two rays per work-item, or eight
             dev.queue.finish()
         return go
 
@@ -468,30 +469,37 @@ def section_traversal(meshes, accels, embrees, ray_sets, reps, count_limit):
     targets = {}
     breakdown = None
 
-    def record(mname, rname, query, rays, kernel, e2e, embree):
-        """Throughput, local-size sweep and test-count rows of one query on one ray set."""
+    def record(mname, rname, query, rays, kname, kernel, e2e, embree):
+        """Throughput, local-size sweep and test-count rows of one query on one ray set;
+        ``kname`` is the kernel timed (the coherent sets' packets), and the pairs kernel is
+        timed beside it where that is another."""
         n = rays.n
         (k_s, k_p), (e2e_s, e2e_p), (em_s, em_p) = kernel, e2e, embree
-        rows.append([mname, rname, query, n, n / k_s / 1e6, n / e2e_s / 1e6,
-                     n / em_s / 1e6, em_s / k_s, em_s / e2e_s, worst(k_p, e2e_p, em_p)])
+        pairs = ("occluded" if query == "any" else "intersect") + "_rays"
+        pr_s, pr_p = rays.time_kernel(pairs, reps=reps) if kname != pairs else (k_s, k_p)
+        rows.append([mname, rname, query, n, n / k_s / 1e6, n / pr_s / 1e6, n / e2e_s / 1e6,
+                     n / em_s / 1e6, em_s / k_s, em_s / e2e_s,
+                     worst(k_p, pr_p, e2e_p, em_p)])
         targets[(mname, rname, query)] = (n / k_s / 1e6, n / e2e_s / 1e6, n / em_s / 1e6)
-        kname = "occluded_rays" if query == "any" else "intersect_rays"
         sw = rays.sweep(kname, LOCALS, reps)
         lrows.append([mname, rname, query, *(n / t / 1e6 for t, _ in sw),
                       worst(*(p for _, p in sw))])
         nb, nt = count_tests(rays, query == "any", count_limit)
-        crows.append([mname, rname, query, nb, nt, k_s / n * 2 * 1e9,
-                      k_s * 2 * 1e9 / (n * (nb + nt))])
+        crows.append([mname, rname, query, nb, nt, pr_s / n * 2 * 1e9,
+                      pr_s * 2 * 1e9 / (n * (nb + nt))])
 
     for mname, sets in ray_sets.items():
         acc, es = accels[mname], embrees[mname]
         for rname, (o, d, tmax_any) in sets.items():
             n = len(o)
+            coh = rname.startswith("coherent")  # camera rays: packets, as the renderer's
+            kinds = "_coherent" if coh else "_rays"  # closest hit only: any hit is pairs
             # ---- closest hit
             rays = ClRays(acc, o, d, np.inf)
-            k_s, k_p = rays.time_kernel("intersect_rays", reps=reps)
+            k_s, k_p = rays.time_kernel("intersect" + kinds, reps=reps)
             t_cl, p_cl = rays.closest()
-            e2e_s, e2e_p, (t_e2e, p_e2e) = timed(lambda: acc.intersect(o, d), reps)
+            e2e_s, e2e_p, (t_e2e, p_e2e) = timed(lambda: acc.intersect(o, d, coherent=coh),
+                                                 reps)
             em_s, em_p, (t_em, p_em) = timed(lambda: embree_closest(es, o, d), reps)
             same_api = np.array_equal(p_e2e, p_cl) and np.array_equal(t_e2e, t_cl)
             if not same_api:
@@ -513,7 +521,8 @@ def section_traversal(meshes, accels, embrees, ray_sets, reps, count_limit):
                           float(hit_em.mean() * 100), hm * 100, pa * 100,
                           100 * float(tie.sum()) / nboth, pat * 100, ta * 100,
                           float(rel.max()) if both.any() else 0.0, "ok" if ok else "FAIL"])
-            record(mname, rname, "closest", rays, (k_s, k_p), (e2e_s, e2e_p), (em_s, em_p))
+            record(mname, rname, "closest", rays, "intersect" + kinds, (k_s, k_p),
+                   (e2e_s, e2e_p), (em_s, em_p))
             if mname == "bedroom" and rname == "incoherent" or breakdown is None:
                 breakdown = (mname, rname, e2e_breakdown(acc, o, d))
             del rays
@@ -530,16 +539,20 @@ def section_traversal(meshes, accels, embrees, ray_sets, reps, count_limit):
             vrows.append([mname, rname, "any", n, float(occ_cl.mean() * 100),
                           float(occ_em.mean() * 100), oa * 100, None, None, None, None,
                           None, "ok" if ok else "FAIL"])
-            record(mname, rname, "any", rays, (k_s, k_p), (e2e_s, e2e_p), (em_s, em_p))
+            record(mname, rname, "any", rays, "occluded_rays", (k_s, k_p), (e2e_s, e2e_p),
+                   (em_s, em_p))
             del rays
 
     table("2a. Traversal throughput, Mrays/s (clcache: PoCL CPU, 2 compute units; "
           "Embree: embreex, 1 thread)",
-          ["mesh", "rays", "query", "N", "cl kernel", "cl end-to-end", "embreex 1T",
-           "cl kernel / embree", "cl e2e / embree", "other CPU %"],
+          ["mesh", "rays", "query", "N", "cl kernel", "cl pairs", "cl end-to-end",
+           "embreex 1T", "cl kernel / embree", "cl e2e / embree", "other CPU %"],
           rows,
           ["cl kernel = one launch (local size 64, the Device.run default) between "
-           "queue.finish() calls, rays already on the device, outputs left there",
+           "queue.finish() calls, rays already on the device, outputs left there: coherent "
+           "closest hits in packets of eight (intersect_coherent, Accel.intersect(..., "
+           "coherent=True), as the renderer traces its camera rays), everything else in pairs "
+           "(intersect_rays / occluded_rays); cl pairs = the pairs kernel on the same rays",
            f"every time is the best of {reps} runs, plus up to {EXTRA_REPS} more while no run "
            f"had other processes below {QUIET_PCT:.0f}% of the CPUs",
            "cl end-to-end = Accel.intersect / Accel.occluded on (N,3) float32 arrays: float4 "
@@ -562,7 +575,8 @@ def section_traversal(meshes, accels, embrees, ray_sets, reps, count_limit):
            "triangles, where both answers are right; prim agree = same + ties (checked >= 99%)",
            "Embree scene is non-robust (embreex default); clcache's triangle test is "
            "watertight: rays through shared edges may pick either neighbour"])
-    table("2c. Work-group size sweep, kernel-only Mrays/s (Device.run(..., local=N))",
+    table("2c. Work-group size sweep, kernel-only Mrays/s (Device.run(..., local=N); the "
+          "'cl kernel' of 2a)",
           ["mesh", "rays", "query", *(f"local {L}" for L in LOCALS), "other CPU %"], lrows,
           ["one untimed launch per local size first: PoCL JIT-compiles a work-group "
            f"function per local size; best of {reps}, local sizes interleaved per rep",
@@ -573,7 +587,8 @@ def section_traversal(meshes, accels, embrees, ray_sets, reps, count_limit):
            "core-ns/test"], crows,
           ["core-ns = kernel wall time x 2 cores; a node test tests the 8 children's boxes "
            "at once; tri lanes = triangles tested (up to 4 per float4 test); a 'test' in "
-           "core-ns/test is one node test or one triangle lane"])
+           "core-ns/test is one node test or one triangle lane",
+           "counts and times are the per-ray step's (the pairs kernels), coherent rows too"])
     if breakdown:
         mname, rname, b = breakdown
         table(f"2e. Accel.intersect end-to-end breakdown ({mname}, {rname}, N={b['n']:,})",
@@ -714,7 +729,8 @@ def section_render(res, spp, max_depth):
           [f"render wall {total:.2f} s; 'host + sync' is the rest: Python, enqueue and the "
            "per-bounce counter read-backs",
            "extend = closest hit per path, shadow = any hit per NEE ray, each work-item "
-           "taking two rays (so rays = 2 x work-items); shade includes BSDF/light sampling "
+           "taking two rays (so rays = 2 x work-items); extend_coherent = the camera's rays "
+           "(depth 0), eight a work-item as one packet; shade includes BSDF/light sampling "
            "and queue compaction, one path per work-item"])
     return out
 

@@ -39,8 +39,32 @@ def near_edge(orig, dirs, tris, best_t, eps=1e-5):
     return out
 
 
-def compare(acc, orig, dirs, tris, tmax=np.inf):
-    t, prim = acc.intersect(orig, dirs, tmax)
+def packets(orig, dirs, tmax=None, coherent=True):
+    """With ``coherent``, the directions bent into bundles: each group of eight (the rays
+    intersect_coherent takes together) turned to within ~3 degrees of its first ray, so that
+    most groups pass the packet test (a shared dominant axis and directions within ~18
+    degrees, cl/geometry.h) and are traced as one packet, although their origins and tmax are
+    random; checks that it is so."""
+    if not coherent:
+        return orig, dirs, tmax
+    d = np.array(dirs, np.float64)
+    n = len(d)
+    unit = d / np.linalg.norm(d, axis=1, keepdims=True)
+    first = np.repeat(unit[::8], 8, axis=0)[:n]
+    scale = np.linalg.norm(d, axis=1, keepdims=True)  # lengths kept: t is in units of |d|
+    d = np.where((np.arange(n) % 8 == 0)[:, None], d, (first + 0.05 * unit) * scale)
+    a = np.abs(d)
+    kz = np.argmax(a, axis=1)
+    g = n // 8 * 8
+    kg, ug = kz[:g].reshape(-1, 8), (d / scale)[:g].reshape(-1, 8, 3)
+    cos = (ug * ug[:, :1]).sum(-1) / np.linalg.norm(ug, axis=-1)
+    passing = (kg == kg[:, :1]).all(1) & (cos >= 0.96).all(1)
+    assert g == 0 or passing.mean() > 0.8, passing.mean()
+    return orig, d, tmax
+
+
+def compare(acc, orig, dirs, tris, tmax=np.inf, coherent=False):
+    t, prim = acc.intersect(orig, dirs, tmax, coherent=coherent)
     bt, bp, second = brute_force_intersect(orig, dirs, tris, tmax)
     ambiguous = near_edge(orig, dirs, tris, bt) | (np.isfinite(bt) & (second <= bt * (1 + 1e-4)))
     ok = ~ambiguous
@@ -59,25 +83,44 @@ def scene(device):
     return v, f, v[f], Accel(v, f, device)
 
 
-def test_random_rays_match_brute_force(scene):
+@pytest.mark.parametrize("coherent", [False, True])
+def test_random_rays_match_brute_force(scene, coherent):
     v, f, tris, acc = scene
     rng = np.random.default_rng(2)
     o = rng.uniform(-2, 2, (10000, 3))
     d = rng.normal(size=(10000, 3))
     d /= np.linalg.norm(d, axis=1, keepdims=True)
-    t, prim, bt, bp, ok = compare(acc, o, d, tris)
+    o, d, _ = packets(o, d, None, coherent)
+    t, prim, bt, bp, ok = compare(acc, o, d, tris, coherent=coherent)
     assert (bp[ok] >= 0).sum() > 2000 and (bp[ok] < 0).sum() > 1000  # both cases exercised
 
 
-def test_tmax_limits_hits(scene):
+@pytest.mark.parametrize("coherent", [False, True])
+def test_tmax_limits_hits(scene, coherent):
     v, f, tris, acc = scene
     rng = np.random.default_rng(3)
     o = rng.uniform(-2, 2, (4000, 3))
-    d = rng.normal(size=(4000, 3))
-    compare(acc, o, d, tris, tmax=0.7)  # unnormalised directions: t in units of |d|
+    o, d, _ = packets(o, rng.normal(size=(4000, 3)), None, coherent)
+    compare(acc, o, d, tris, tmax=0.7, coherent=coherent)  # unnormalised: t in units of |d|
 
 
-def test_axis_parallel_rays_with_signed_zeros(scene):
+def test_camera_rays_in_packets_match_brute_force(scene):
+    """Pinhole rays through neighbouring pixels, as the renderer's camera traces them: eight
+    neighbours share a packet's traversal; hits equal the oracle's, and the pairs' t exactly."""
+    v, f, tris, acc = scene
+    n = 96
+    y, x = np.mgrid[0:n, 0:n]
+    d = np.stack([(x + 0.5) / n - 0.5, 0.5 - (y + 0.5) / n, -np.ones_like(x, float)], -1)
+    d = (d / np.linalg.norm(d, axis=-1, keepdims=True)).reshape(-1, 3)
+    o = np.tile([0.1, -0.2, 2.5], (len(d), 1))
+    t, prim, bt, bp, ok = compare(acc, o, d, tris, coherent=True)
+    assert (bp[ok] >= 0).mean() > 0.3 and (bp[ok] < 0).mean() > 0.1
+    t_pairs, _ = acc.intersect(o, d)
+    np.testing.assert_array_equal(t, t_pairs)
+
+
+@pytest.mark.parametrize("coherent", [False, True])
+def test_axis_parallel_rays_with_signed_zeros(scene, coherent):
     v, f, tris, acc = scene
     rng = np.random.default_rng(4)
     n = 6000
@@ -87,7 +130,10 @@ def test_axis_parallel_rays_with_signed_zeros(scene):
     d[np.arange(n), axis] = rng.choice([-1.0, 1.0], n)
     d[rng.random((n, 3)) < 0.5] *= -1.0  # flips some zeros to -0.0
     assert np.signbit(d[d == 0]).any() and (~np.signbit(d[d == 0])).any()
-    compare(acc, o, d, tris)
+    if coherent:  # eight rays along one axis and sense a group, zeros of either sign
+        order = np.lexsort((np.sign(d[np.arange(n), axis]), axis))
+        o, d = o[order], d[order]
+    compare(acc, o, d, tris, coherent=coherent)
 
 
 def test_rays_starting_on_surfaces(scene):
@@ -125,18 +171,20 @@ def test_occluded_matches_intersect(scene):
     np.testing.assert_array_equal(occ[clear], (t < tmax)[clear])
 
 
-def test_empty_and_degenerate_meshes(device):
+@pytest.mark.parametrize("coherent", [False, True])
+def test_empty_and_degenerate_meshes(device, coherent):
     acc = Accel(np.zeros((0, 3)), np.zeros((0, 3), int), device)
-    t, prim = acc.intersect([[0, 0, 0]], [[0, 0, 1]])
-    assert np.isinf(t[0]) and prim[0] == -1
-    assert not acc.occluded([[0, 0, 0]], [[0, 0, 1]], 10)[0]
+    t, prim = acc.intersect([[0, 0, 0]] * 9, [[0, 0, 1]] * 9, coherent=coherent)
+    assert np.isinf(t).all() and (prim == -1).all()
+    assert not acc.occluded([[0, 0, 0]] * 9, [[0, 0, 1]] * 9, 10).any()
     # zero-area and needle triangles next to one real one: only the real one is ever hit
     v = np.array([[0, 0, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0], [1, 0, 0], [2, 0, 0],
                   [-1, -1, 1], [1, -1, 1], [0, 1, 1]], float)
     f = np.array([[0, 1, 2], [3, 4, 5], [6, 7, 8]])
     acc = Accel(v, f, device)
-    t, prim = acc.intersect([[0, 0, 0], [0.5, 0, -1]], [[0, 0, 1], [0, 0, 1]])
-    assert prim.tolist() == [2, 2] and np.allclose(t, [1, 2])
+    o = [[0, 0, 0], [0.5, 0, -1]] * 4
+    t, prim = acc.intersect(o, [[0, 0, 1]] * 8, coherent=coherent)
+    assert prim.tolist() == [2, 2] * 4 and np.allclose(t, [1, 2] * 4)
 
 
 def test_non_finite_vertex_is_named(device):
@@ -145,26 +193,30 @@ def test_non_finite_vertex_is_named(device):
         Accel(v, [[0, 1, 2]], device)
 
 
-@pytest.mark.parametrize("n", [1, 2, 3, 5, 1001])
-def test_odd_ray_counts_pair_up(scene, n):
-    """The kernels take rays i and i + (n + 1) / 2 per work-item: every count, odd ones
-    included, answers each ray exactly as in a larger batch."""
+@pytest.mark.parametrize("coherent", [False, True])
+@pytest.mark.parametrize("n", [1, 2, 3, 5, 9, 1001])
+def test_odd_ray_counts_pair_up(scene, n, coherent):
+    """The kernels take rays i and i + (n + 1) / 2 per work-item, intersect_coherent 8i ..
+    8i + 7 (a short last group repeats its last ray): every count answers each ray exactly as
+    in a larger batch (t and occlusion; the prim too, away from exact ties)."""
     v, f, tris, acc = scene
     rng = np.random.default_rng(7)
-    o = rng.uniform(-2, 2, (2000, 3))
-    d = rng.normal(size=(2000, 3))
+    o, d, _ = packets(rng.uniform(-2, 2, (2000, 3)), rng.normal(size=(2000, 3)), None, coherent)
     t_all, p_all = acc.intersect(o, d)
     occ_all = acc.occluded(o, d, 1.0)
-    t, p = acc.intersect(o[:n], d[:n])
-    np.testing.assert_array_equal(p, p_all[:n])
+    t, p = acc.intersect(o[:n], d[:n], coherent=coherent)
+    bt = brute_force_intersect(o[:n], d[:n], tris)[0]
+    clear = ~near_edge(o[:n], d[:n], tris, bt)
+    np.testing.assert_array_equal(p[clear], p_all[:n][clear])
     np.testing.assert_array_equal(t, t_all[:n])
     np.testing.assert_array_equal(acc.occluded(o[:n], d[:n], 1.0), occ_all[:n])
 
 
-def test_rays_entering_every_child_fill_the_stack(device):
+@pytest.mark.parametrize("coherent", [False, True])
+def test_rays_entering_every_child_fill_the_stack(device, coherent):
     """A stack of 32768 parallel cards: a ray through it enters every child of every node it
     visits, so the closest-hit stack (seven pushes a level, eight entries written at once)
-    reaches its bound; hits still equal brute force, front and back."""
+    reaches its bound, a packet's too; hits still equal brute force, front and back."""
     k = 32768
     z = np.repeat(np.arange(k) * 1e-3, 3)
     xy = np.tile([[-1.0, -1.0], [3.0, -1.0], [-1.0, 3.0]], (k, 1))
@@ -179,32 +231,44 @@ def test_rays_entering_every_child_fill_the_stack(device):
     d = np.concatenate([np.tile([0.0, 0.0, 1.0], (64, 1)), np.tile([0.0, 0.0, -1.0], (64, 1))])
     d[::3, :2] += rng.normal(0, 0.05, (len(d[::3]), 2))
     d /= np.linalg.norm(d, axis=1, keepdims=True)
-    t, prim = acc.intersect(o, d)
+    t, prim = acc.intersect(o, d, coherent=coherent)
     bt, bp, _ = brute_force_intersect(o, d, v[f])
     np.testing.assert_array_equal(prim, bp)
     np.testing.assert_allclose(t, bt, rtol=1e-5)
     assert set(bp[:64]) == {0} and set(bp[64:]) == {k - 1}
 
 
-def test_extend_writes_the_hits_barycentrics(scene, device):
-    """The renderer's extend kernel: slot, t and the barycentrics (b1, b2) of v1 and v2 that
-    shading interpolates with: the point they give is the float64 oracle's hit point."""
+def run_extend(device, acc, o, d, coherent):
+    """The renderer's extend (or extend_coherent) over rays o, d queued in order: (n, 4) hits."""
     import pyopencl as cl
+    n = len(o)
+    o4, d4 = np.zeros((n, 4), np.float32), np.zeros((n, 4), np.float32)
+    o4[:, :3], d4[:, :3] = o, d
+    hit = device.empty(16 * n)
+    name, items = ("extend_coherent", (n + 7) // 8) if coherent else ("extend", (n + 1) // 2)
+    k = device.kernel("wavefront.cl", name, acc.defines)
+    device.run(k, items, device.to_device(np.arange(n, dtype=np.int32)), np.int32(n),
+               device.to_device(o4), device.to_device(d4), acc.nodes, acc.tris, hit)
+    out = np.empty((n, 4), np.float32)
+    cl.enqueue_copy(device.queue, out, hit)
+    return out
+
+
+@pytest.mark.parametrize("coherent", [False, True])
+def test_extend_writes_the_hits_barycentrics(scene, device, coherent):
+    """The renderer's extend kernels: slot, t and the barycentrics (b1, b2) of v1 and v2 that
+    shading interpolates with: the point they give is the float64 oracle's hit point."""
     v, f, tris, acc = scene
     rng = np.random.default_rng(9)
     n = 8000
     o = rng.uniform(-2, 2, (n, 3))
-    aim = np.einsum("rk,rkj->rj", rng.dirichlet([1, 1, 1], n), tris[rng.integers(0, len(f), n)])
+    bary, target = rng.dirichlet([1, 1, 1], n), rng.integers(0, len(f), n)
+    if coherent:  # each group of eight: one origin, aimed at points of one triangle
+        o, target = np.repeat(o[::8], 8, axis=0), np.repeat(target[::8], 8)
+    aim = np.einsum("rk,rkj->rj", bary, tris[target])
     d = (aim - o) / np.linalg.norm(aim - o, axis=1, keepdims=True)  # every ray hits something
     bt, bp, second = brute_force_intersect(o, d, tris)
-    o4, d4 = np.zeros((n, 4), np.float32), np.zeros((n, 4), np.float32)
-    o4[:, :3], d4[:, :3] = o, d
-    hit = device.empty(16 * n)
-    k = device.kernel("wavefront.cl", "extend", acc.defines)
-    device.run(k, (n + 1) // 2, device.to_device(np.arange(n, dtype=np.int32)), np.int32(n),
-               device.to_device(o4), device.to_device(d4), acc.nodes, acc.tris, hit)
-    out = np.empty((n, 4), np.float32)
-    cl.enqueue_copy(device.queue, out, hit)
+    out = run_extend(device, acc, o, d, coherent)
     slot = out[:, 3].view(np.int32)
     prim = np.where(slot >= 0, np.append(acc.prim_order, -1)[slot], -1)
     ok = ~near_edge(o, d, tris, bt) & (~np.isfinite(bt) | (second > bt * (1 + 1e-4)))
@@ -221,11 +285,11 @@ def test_extend_writes_the_hits_barycentrics(scene, device):
     assert (b1 > 0.05).mean() > 0.5 and (b2 > 0.05).mean() > 0.5  # not all at vertex 0
 
 
-def test_exact_ties_take_the_lowest_slot(device):
+@pytest.mark.parametrize("coherent", [False, True])
+def test_exact_ties_take_the_lowest_slot(device, coherent):
     """Four overlapping triangles in one plane, in one leaf, all hit at exactly t = 1 (their
     edge functions and determinants are exact in float32): the hit is the leaf's first slot,
     with that triangle's own barycentrics, as a loop over the slots would report it."""
-    import pyopencl as cl
     z = 1.0
     v = np.array([[0, 0, z], [4, 0, z], [0, 4, z], [-2, -2, z], [2, 2, z], [-2, 6, z],
                   [0, -4, z], [4, 4, z], [-4, 4, z], [1, 1, z], [1, -3, z], [-3, 1, z]], float)
@@ -234,16 +298,8 @@ def test_exact_ties_take_the_lowest_slot(device):
     n = 64
     rng = np.random.default_rng(10)
     xy = rng.integers(1, 8, (n, 2)) / 16.0  # dyadic points inside all four triangles
-    o4 = np.zeros((n, 4), np.float32)
-    o4[:, :2] = xy
-    d4 = np.zeros((n, 4), np.float32)
-    d4[:, 2] = 1.0
-    hit = device.empty(16 * n)
-    k = device.kernel("wavefront.cl", "extend", acc.defines)
-    device.run(k, n // 2, device.to_device(np.arange(n, dtype=np.int32)), np.int32(n),
-               device.to_device(o4), device.to_device(d4), acc.nodes, acc.tris, hit)
-    out = np.empty((n, 4), np.float32)
-    cl.enqueue_copy(device.queue, out, hit)
+    o = np.column_stack([xy, np.zeros(n)])
+    out = run_extend(device, acc, o, np.tile([0.0, 0.0, 1.0], (n, 1)), coherent)
     np.testing.assert_array_equal(out[:, 0], 1.0)
     slot = out[:, 3].view(np.int32)
     np.testing.assert_array_equal(slot, 0)
