@@ -97,7 +97,8 @@ def peak_rss_mib():
 
 QUIET_PCT = 10.0
 EXTRA_REPS = 4
-RENDER_PAIRS = 3  # alternating (clcache, Mitsuba) render pairs for the target's ratio
+RENDER_PAIRS = 5  # alternating (clcache, Mitsuba) render pairs for the target's ratio: with 3,
+# one noisy stretch read 0.967, 1.132, 0.811 (median 0.967) where calm runs agree within 2%
 FRESH_BUILDS = 3  # first BVH builds in fresh processes, for the build target
 
 
