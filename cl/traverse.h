@@ -116,13 +116,32 @@ ALWAYS_INLINE float8 mx8(float8 a, float8 b) { return a > b ? a : b; }
         sp += in.s##l & 1;                                                             \
     }
 
-/* The child in lane e & 7 of node e / 8 (a closest-hit stack entry) becomes the next visit:
- * its reference and count from the node's rows 6 and 7. */
-ALWAYS_INLINE void lane_child(Trav *st, __global const float8 *nodes, int e)
+/* The child in lane e & 7 of node e / 8 (a closest-hit stack entry): its reference and
+ * count, from the node's rows 6 and 7. */
+ALWAYS_INLINE void lane_child(__global const float8 *nodes, int e, int *ref, int *cnt)
 {
     __global const int *lane = (__global const int *)(nodes + (e & ~7) + 6) + (e & 7);
-    st->ref = lane[0];
-    st->cnt = lane[8];
+    *ref = lane[0];
+    *cnt = lane[8];
+}
+
+/* Closest hit: the children of node ref that were entered (lanes `in`, entry distances tn)
+ * onto the stack at sp, far to near: all eight sorted keys go as two vector stores (lanes,
+ * distances), missed ones last. Returns how many were entered; the nearest is then entry
+ * sp + entered - 1. */
+ALWAYS_INLINE int push_entered(int *lstack, float *dstack, int sp, int ref, int8 in,
+                               float8 tn)
+{
+    int8 key = in ? -(as_int8(tn) & ~7) | (int8)(7, 6, 5, 4, 3, 2, 1, 0) : (int8)(KEY_MISS);
+    key = sort8(key);
+    int8 lanes = (int8)(8 * ref) + KEY_LANE(key);
+    float8 dist = KEY_DIST8(key);
+    __builtin_memcpy(lstack + sp, &lanes, sizeof(lanes)); /* unaligned stores */
+    __builtin_memcpy(dstack + sp, &dist, sizeof(dist));
+    int8 c = in & 1;
+    int4 c4 = c.lo + c.hi;
+    int2 c2 = c4.lo + c4.hi;
+    return c2.x + c2.y;
 }
 
 /* One visit; true when the ray is done (with ``any``: at its first hit in (0, h->t)).
@@ -171,20 +190,10 @@ ALWAYS_INLINE bool trav_step(Trav *st, __global const float8 *nodes, const Ray *
                 return false;
             }
         } else {
-            int8 key = in ? -(as_int8(tn) & ~7) | (int8)(7, 6, 5, 4, 3, 2, 1, 0)
-                          : (int8)(KEY_MISS);
-            key = sort8(key);
-            int8 lanes = (int8)(8 * ref) + KEY_LANE(key);
-            float8 dist = KEY_DIST8(key);
-            __builtin_memcpy(st->lstack + sp, &lanes, sizeof(lanes)); /* unaligned stores */
-            __builtin_memcpy(st->dstack + sp, &dist, sizeof(dist));
-            int8 c = in & 1;
-            int4 c4 = c.lo + c.hi;
-            int2 c2 = c4.lo + c4.hi;
-            int entered = c2.x + c2.y;
+            int entered = push_entered(st->lstack, st->dstack, sp, ref, in, tn);
             if (entered > 0) { /* the nearest is the last entered key */
                 sp += entered - 1;
-                lane_child(st, nodes, st->lstack[sp]);
+                lane_child(nodes, st->lstack[sp], &st->ref, &st->cnt);
                 st->sp = sp;
                 return false;
             }
@@ -206,7 +215,7 @@ ALWAYS_INLINE bool trav_step(Trav *st, __global const float8 *nodes, const Ray *
         if (st->dstack[sp] <= h->t)
             break;
     }
-    lane_child(st, nodes, st->lstack[sp]);
+    lane_child(nodes, st->lstack[sp], &st->ref, &st->cnt);
     st->sp = sp;
     return false;
 }
@@ -318,18 +327,7 @@ ALWAYS_INLINE void trace_packet(__global const float8 *nodes, const TriPlanes *t
             for (int c = 0; c < 8; ++c)
                 d[c] = packet_enter(P, nd, c, negx, negy, negz);
             float8 dist = (float8)(d[0], d[1], d[2], d[3], d[4], d[5], d[6], d[7]);
-            int8 in = dist < INFINITY;
-            int8 key = in ? -(as_int8(dist) & ~7) | (int8)(7, 6, 5, 4, 3, 2, 1, 0)
-                          : (int8)(KEY_MISS);
-            key = sort8(key);
-            int8 lanes = (int8)(8 * ref) + KEY_LANE(key);
-            float8 kd = KEY_DIST8(key);
-            __builtin_memcpy(lstack + sp, &lanes, sizeof(lanes));
-            __builtin_memcpy(dstack + sp, &kd, sizeof(kd));
-            int8 c1 = in & 1;
-            int4 c4 = c1.lo + c1.hi;
-            int2 c2 = c4.lo + c4.hi;
-            int entered = c2.x + c2.y;
+            int entered = push_entered(lstack, dstack, sp, ref, dist < INFINITY, dist);
             if (entered > 0) { /* the nearest is the last entered key */
                 sp += entered - 1;
                 descend = true;
@@ -345,10 +343,7 @@ ALWAYS_INLINE void trace_packet(__global const float8 *nodes, const TriPlanes *t
                     break;
             }
         }
-        int e = lstack[sp];
-        __global const int *lane = (__global const int *)(nodes + (e & ~7) + 6) + (e & 7);
-        ref = lane[0];
-        cnt = lane[8];
+        lane_child(nodes, lstack[sp], &ref, &cnt);
     }
 }
 
