@@ -696,21 +696,27 @@ def section_render(res, spp, max_depth):
         # between the two timings above, and a pair's ratio is taken in one stretch of it.
         # Each pair renders new seeds, so with the timed images the pairs also give each
         # renderer's per-pixel variance: samples/s alone hides how noisy a sample is
-        pr, imgs, times = [], {"cl": [img_cl], "mi": [img_mi]}, {"cl": [], "mi": []}
+        # CPU time (this process: PoCL's and drjit's threads) beside the wall time: a
+        # stretch where the host lends the cores out slows the wall clock, not the CPU
+        # clock, so the CPU ratio shows whether a pair's wall ratio is the code or the host
+        pr, pc, imgs, times = [], [], {"cl": [img_cl], "mi": [img_mi]}, {"cl": [], "mi": []}
         for k in range(RENDER_PAIRS):
-            t = {}
+            t, c = {}, {}
             for who in (("cl", "mi") if k % 2 == 0 else ("mi", "cl")):
                 fn = (lambda: r.render(RenderSettings(seed=k + 1, **settings)).image()) \
                     if who == "cl" else (lambda: np.asarray(mi.render(ms, seed=k + 1)))
-                t0 = time.perf_counter()
+                c0, t0 = time.process_time(), time.perf_counter()
                 imgs[who].append(np.asarray(fn(), np.float64))
                 t[who] = time.perf_counter() - t0
+                c[who] = time.process_time() - c0
                 times[who].append(t[who])
             pr.append(t["mi"] / t["cl"])
-        out["pairs"] = pr
+            pc.append(c["mi"] / c["cl"])
+        out["pairs"], out["cpu_pairs"] = pr, pc
         notes.append(f"alternating pairs (clcache, Mitsuba), samples/s ratio of each: "
                      f"{', '.join(f'{x:.3f}' for x in pr)}; median {np.median(pr):.3f} "
-                     "(the target's figure)")
+                     "(the target's figure); the same pairs' CPU-time ratio (Mitsuba CPU s / "
+                     f"clcache CPU s): {', '.join(f'{x:.3f}' for x in pc)}")
         out["efficiency"] = eff = render_efficiency(imgs, times)
         notes.append(f"efficiency = 1 / (MSE x time), MSE = the mean per-pixel variance of "
                      f"{len(imgs['cl'])} renders of different seeds (both renderers are "
@@ -1080,6 +1086,9 @@ def main():
         trows.append(["render samples/s: clcache / Mitsuba (median of alternating pairs)",
                       ">= 1x", f"{med:.3f} (best times: {render['clcache']:.3f} / "
                       f"{render['mitsuba']:.3f} Msamples/s)", med])
+        cpu = float(np.median(render["cpu_pairs"]))
+        trows.append(["render CPU time: Mitsuba / clcache (median of the same pairs)",
+                      "(info)", f"{cpu:.3f} (both use both cores)", cpu])
         eff = render["efficiency"]
         trows.append(["render efficiency 1 / (MSE x time): clcache / Mitsuba", "(info)",
                       f"{eff['ratio']:.3f} (per-pixel variance {eff['var_cl']:.2e} / "
