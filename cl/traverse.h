@@ -1,4 +1,5 @@
-/* traverse.h - BVH traversal: closest hit and any hit, two rays at a time, one visit step.
+/* traverse.h - BVH traversal: closest hit and any hit, two rays at a time, one visit step;
+ * and closest hits of coherent rays as packets of eight (trace8, at the end).
  *
  * Layout (clcache/bvh8.py collapses clcache/bvh.py's binary BVH; clcache/accel.py uploads):
  *   nodes: 8 float8 per 8-wide node: rows 0-2 the children's box minima x, y, z, rows 3-5
@@ -14,8 +15,9 @@
  * distances, 20% less than 4-wide nodes took). Every visited node pushes at most seven
  * children, so the stack holds at most 7 * levels + 1 entries; a closest-hit push writes
  * eight from the top at once, so BVH_STACK (a -D option, clcache/accel.py stack_size) is
- * set at least seven entries above that. Kernels give each work-item two rays (ray_pair,
- * trace_pair below). */
+ * set at least seven entries above that (a packet's stack is the closest hit's). Kernels
+ * give each work-item two rays (ray_pair, trace_pair below), or eight coherent ones
+ * (trace8). */
 #ifndef CLCACHE_TRAVERSE_H
 #define CLCACHE_TRAVERSE_H
 #include "geometry.h"
