@@ -88,12 +88,36 @@ ALWAYS_INLINE float3 tri_vertex(__global const float *tris, int slot, int v)
     return (float3)(p[0], p[np], p[2 * np]);
 }
 
-/* a*b - c*d to within an ulp (Kahan's FMA trick), four lanes at once. */
+/* a*b - c*d to within an ulp (Kahan's FMA trick), four or eight lanes at once. */
 ALWAYS_INLINE float4 diff_of_products4(float4 a, float4 b, float4 c, float4 d)
 {
     float4 cd = c * d;
     return FMA4(a, b, -cd) + FMA4(-c, d, cd);
 }
+
+ALWAYS_INLINE float8 diff_of_products8(float8 a, float8 b, float8 c, float8 d)
+{
+    float8 cd = c * d;
+    return FMA8(a, b, -cd) + FMA8(-c, d, cd);
+}
+
+/* The watertight test's arithmetic on lanes of vector type V (mask type VI), one body for
+ * tri_hit4 (lanes: four triangles, one ray) and tri_hit8 (lanes: eight rays, one triangle),
+ * so a ray's hit t is the same either way. With the vertices p0x .. p2z in scope (translated
+ * to the ray origin, permuted by its kz), it shears them by (sx, sy, sz) and declares the
+ * edge functions e0, e1, e2 (DOP: diff_of_products of type V), det, inv = 1 / det (1 where
+ * det is 0), t, and the mask ok of lanes inside the triangle with det != 0, 0 < t < tmax. */
+#define WATERTIGHT(V, VI, DOP, sx, sy, sz, tmax)                                          \
+    p0x += (sx) * p0z; p0y += (sy) * p0z;                                                 \
+    p1x += (sx) * p1z; p1y += (sy) * p1z;                                                 \
+    p2x += (sx) * p2z; p2y += (sy) * p2z;                                                 \
+    V e0 = DOP(p1x, p2y, p1y, p2x), e1 = DOP(p2x, p0y, p2y, p0x),                         \
+      e2 = DOP(p0x, p1y, p0y, p1x);                                                       \
+    V det = e0 + e1 + e2;                                                                 \
+    V inv = 1.0f / (det == 0.0f ? 1.0f : det);                                            \
+    V t = (e0 * p0z + e1 * p1z + e2 * p2z) * (sz) * inv;                                  \
+    VI ok = ((e0 >= 0.0f & e1 >= 0.0f & e2 >= 0.0f) | (e0 <= 0.0f & e1 <= 0.0f & e2 <= 0.0f)) & \
+            (det != 0.0f) & (t > 0.0f) & (t < (tmax));
 
 /* Watertight test of slots s .. s+count-1, one float4 lane per triangle (count >= 4: all
  * four lanes). Returns the lane of the closest hit with 0 < t < *tmax (the lowest lane on a
@@ -112,18 +136,8 @@ ALWAYS_INLINE int tri_hit4(const Ray *r, const TriPlanes *tp, int s, int count, 
            p1z = LOAD4(tp->z + vs + s) - tp->o.z;
     float4 p2x = LOAD4(tp->x + 2 * vs + s) - tp->o.x, p2y = LOAD4(tp->y + 2 * vs + s) - tp->o.y,
            p2z = LOAD4(tp->z + 2 * vs + s) - tp->o.z;
-    float sx = r->ds.x, sy = r->ds.y, sz = r->ds.z;
-    p0x += sx * p0z; p0y += sy * p0z;
-    p1x += sx * p1z; p1y += sy * p1z;
-    p2x += sx * p2z; p2y += sy * p2z;
-    float4 e0 = diff_of_products4(p1x, p2y, p1y, p2x);
-    float4 e1 = diff_of_products4(p2x, p0y, p2y, p0x);
-    float4 e2 = diff_of_products4(p0x, p1y, p0y, p1x);
-    float4 det = e0 + e1 + e2;
-    float4 inv = 1.0f / (det == 0.0f ? 1.0f : det);
-    float4 t = (e0 * p0z + e1 * p1z + e2 * p2z) * sz * inv;
-    int4 ok = ((e0 >= 0.0f & e1 >= 0.0f & e2 >= 0.0f) | (e0 <= 0.0f & e1 <= 0.0f & e2 <= 0.0f)) &
-              (det != 0.0f) & (t > 0.0f) & (t < *tmax) & ((int4)(0, 1, 2, 3) < count);
+    WATERTIGHT(float4, int4, diff_of_products4, r->ds.x, r->ds.y, r->ds.z, *tmax)
+    ok &= (int4)(0, 1, 2, 3) < count;
     if (any)
         return (ok.x | ok.y | ok.z | ok.w) ? 0 : -1;
     float4 tv = ok ? t : INFINITY;
@@ -144,7 +158,7 @@ ALWAYS_INLINE int tri_hit4(const Ray *r, const TriPlanes *tp, int s, int count, 
 /* Eight rays in float8 lanes, for packet traversal (traverse.h): rays that share their
  * dominant axis kz, so the watertight test's permutation is the packet's and each triangle
  * is loaded once for all eight (its coordinates broadcast to the lanes). Per lane the
- * arithmetic is make_ray's and tri_hit4's, so a ray's hit has the same t either way. */
+ * arithmetic is make_ray's and WATERTIGHT's, so a ray's hit has the same t either way. */
 typedef struct {
     float8 ox, oy, oz, ix, iy, iz; /* origins, inverse directions (make_ray's clamp) */
     float8 px, py, pz;             /* origins permuted by kz */
@@ -200,12 +214,6 @@ ALWAYS_INLINE bool packet_make(RayPacket *P, const Ray *r, const float *t)
     return true;
 }
 
-ALWAYS_INLINE float8 diff_of_products8(float8 a, float8 b, float8 c, float8 d)
-{
-    float8 cd = c * d;
-    return FMA8(a, b, -cd) + FMA8(-c, d, cd);
-}
-
 /* Watertight test of slot s against the packet's eight rays (tp: the packet's kz): lanes
  * hit in (0, t) take it as their nearest (a tie keeps the earlier slot, as in tri_hit4). */
 ALWAYS_INLINE void tri_hit8(RayPacket *P, const TriPlanes *tp, int s)
@@ -216,17 +224,7 @@ ALWAYS_INLINE void tri_hit8(RayPacket *P, const TriPlanes *tp, int s)
            p1z = tp->z[vs + s] - P->pz;
     float8 p2x = tp->x[2 * vs + s] - P->px, p2y = tp->y[2 * vs + s] - P->py,
            p2z = tp->z[2 * vs + s] - P->pz;
-    p0x += P->sx * p0z; p0y += P->sy * p0z;
-    p1x += P->sx * p1z; p1y += P->sy * p1z;
-    p2x += P->sx * p2z; p2y += P->sy * p2z;
-    float8 e0 = diff_of_products8(p1x, p2y, p1y, p2x);
-    float8 e1 = diff_of_products8(p2x, p0y, p2y, p0x);
-    float8 e2 = diff_of_products8(p0x, p1y, p0y, p1x);
-    float8 det = e0 + e1 + e2;
-    float8 inv = 1.0f / (det == 0.0f ? 1.0f : det);
-    float8 t = (e0 * p0z + e1 * p1z + e2 * p2z) * P->sz * inv;
-    int8 ok = ((e0 >= 0.0f & e1 >= 0.0f & e2 >= 0.0f) | (e0 <= 0.0f & e1 <= 0.0f & e2 <= 0.0f)) &
-              (det != 0.0f) & (t > 0.0f) & (t < P->t);
+    WATERTIGHT(float8, int8, diff_of_products8, P->sx, P->sy, P->sz, P->t)
     P->t = ok ? t : P->t;
     P->slot = ok ? (int8)(s) : P->slot;
     P->b1 = ok ? e1 * inv : P->b1;
