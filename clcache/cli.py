@@ -135,6 +135,14 @@ def cmd_render(args) -> int:
     from .scene import load_scene
 
     t_start = time.perf_counter()
+    # outputs made from the cache itself: asked for, they are written, or the run fails here
+    cache_outputs = [name for name, on in (("--aov cache", "cache" in args.aov),
+                                           ("--export-photons", bool(args.export_photons)))
+                     if on]
+    if args.no_cache and cache_outputs:
+        verb = "read" if len(cache_outputs) > 1 else "reads"
+        raise ValueError(f"{' and '.join(cache_outputs)} {verb} the photon cache, which "
+                         f"--no-cache turns off: drop one or the other")
     device = get_device(args.device)
     t0 = time.perf_counter()
     scene = load_scene(args.scene, skip_missing=args.skip_missing,
@@ -161,9 +169,14 @@ def cmd_render(args) -> int:
                            gather=args.cache_gather, mode=args.cache_mode,
                            buckets=args.hash_buckets).validate()
         if cs.cutoff >= settings.max_depth:
-            print(f"clcache: cut-off {cs.cutoff} >= max depth {settings.max_depth}: the cache "
-                  f"would never be read; rendering without it", file=sys.stderr)
-            cs = None
+            if cache_outputs:
+                print(f"clcache: cut-off {cs.cutoff} >= max depth {settings.max_depth}: the "
+                      f"render does not read the cache; it is built for "
+                      f"{' and '.join(cache_outputs)}", file=sys.stderr)
+            else:
+                print(f"clcache: cut-off {cs.cutoff} >= max depth {settings.max_depth}: the "
+                      f"cache would never be read; rendering without it", file=sys.stderr)
+                cs = None
     print("clcache: compiling kernels (seconds on a feature set's first use, then cached by "
           "PoCL) ...", end="", file=sys.stderr, flush=True)
     try:
@@ -206,6 +219,7 @@ def cmd_render(args) -> int:
         "interrupted": interrupted,
         "nan_report": renderer.nan_report,
         "cache": cache_stats or None,
+        "cache_read": cache is not None and cache.settings.cutoff < settings.max_depth,
         "photons_traced": cache_stats.get("photons_traced", 0),
         "photons_stored": cache_stats.get("photons_stored", 0),
         "cache_buckets": cache_stats.get("cache_buckets", 0),

@@ -223,14 +223,16 @@ class Renderer:
         local size, and again at its first launch of >= 2^16 work-items (SMALL_GRID; measured:
         65,280 no, 65,536 yes), which costs seconds the first time a scene's feature set is
         rendered (PoCL's disk cache serves later processes). The cache is built once with at
-        most WARM_PHOTONS photons (the same launch shapes as the real build up to there, and
-        the same -D options, so its shade build compiles too); each render stage is launched
+        most WARM_PHOTONS photons whenever ``cache_settings`` are given, read by the render or
+        not (the CLI builds one for --aov cache and --export-photons alone), with the same
+        launch shapes as the real build up to there and the same -D options, so its shade
+        build compiles too where the render reads the cache; each render stage is launched
         over no paths, once below and once at SMALL_GRID where the render's waves reach it
         (~1 ms a launch)."""
         t0 = time.perf_counter()
         s = settings.validate()
         cache = None
-        if cache_settings is not None and cache_settings.cutoff < s.max_depth:
+        if cache_settings is not None:
             cache = self.build_cache(replace(cache_settings, photons=min(
                 cache_settings.photons, WARM_PHOTONS)), seed)
         w, h = s.resolution
@@ -242,7 +244,7 @@ class Renderer:
             self._extend(min(ray_pairs(n), g), q, 0)
             self._extend(min(ray_packets(n), g), q, 0, coherent=True)
             self._shade(g, q, 0, 0, s.max_depth, self.queues[1])
-            if cache is not None:
+            if cache is not None and cache.settings.cutoff < s.max_depth:
                 self._shade(g, q, 0, 0, s.max_depth, self.queues[1], cache)
             self._shadow(min(ray_pairs(n), g), 0)
             self._accumulate(min(w * h, g), 0, 1)

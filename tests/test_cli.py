@@ -131,6 +131,7 @@ def test_cache_options_stats_aov_and_photon_export(tmp_path):
     assert rc == 0
     stats = json.loads(st.read_text())
     assert stats["photons_traced"] == 3000 and stats["photons_stored"] > 0
+    assert stats["cache_read"] is True
     assert stats["cache_buckets"] == 1000 and stats["cache_bytes"] > 0
     assert {"photon_trace", "photon_sort"} <= set(stats["time_s"])
     assert stats["time_s"]["preprocess"] == pytest.approx(
@@ -157,3 +158,32 @@ def test_no_cache_and_cutoff_beyond_depth_render_the_same(tmp_path):
 def test_invalid_cache_arguments_exit_2(args, word, capsys, tmp_path):
     assert exit_code(["render", "--quiet", "-o", str(tmp_path / "x.exr")] + args) == 2
     assert word in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("extra", [["--aov", "cache"], ["--export-photons", "ph.ply"]])
+def test_cache_outputs_refuse_no_cache(extra, capsys, tmp_path):
+    out = tmp_path / "x.exr"
+    argv = ["render", "--quiet", "--no-cache", "--spp", "1", "--resolution", "8x8",
+            "-o", str(out)] + [str(tmp_path / a) if a.endswith(".ply") else a for a in extra]
+    assert exit_code(argv) == 2
+    err = capsys.readouterr().err
+    assert extra[0] in err and "--no-cache" in err and len(err.strip().splitlines()) == 1
+    assert not list(tmp_path.iterdir())  # nothing written
+
+
+def test_cache_outputs_written_where_the_render_does_not_read_the_cache(tmp_path):
+    """A cut-off at or past --max-depth: the image is the path tracer's, bit for bit, and
+    the asked-for AOV and photon cloud still come from a real cache."""
+    a, b, st, ply = tmp_path / "a.exr", tmp_path / "b.exr", tmp_path / "s.json", tmp_path / "p.ply"
+    base = ["render", "--spp", "1", "--resolution", "16x16", "--max-depth", "2", "--quiet"]
+    assert cli.main(base + ["--no-cache", "-o", str(a)]) == 0
+    assert cli.main(base + ["--cutoff", "2", "--photons", "2000", "--aov", "cache",
+                            "--export-photons", str(ply), "--stats", str(st), "-o", str(b)]) == 0
+    np.testing.assert_array_equal(read_image(a)[0], read_image(b)[0])
+    stats = json.loads(st.read_text())
+    assert stats["cache_read"] is False and stats["photons_stored"] > 0
+    assert read_image(b)[1]["cache_read"] is False
+    aov, ameta = read_image(b.with_suffix(".cache.exr"))
+    assert ameta["aov"] == "cache" and np.isfinite(aov).all() and aov.mean() > 0
+    import trimesh
+    assert len(trimesh.load(ply).vertices) == stats["photons_stored"]
