@@ -208,6 +208,46 @@ def count_sort(device: Device, keys: cla.Array, num_buckets: int):
     return perm[:m] if m else perm[:0], start, count
 
 
+#: device bytes a photon slot of the trace takes (float4 position and flux, uint key), and a
+#: stored photon of the sort (staged position and flux, its rank, the cache's words)
+SLOT_BYTES = 36
+SORTED_BYTES = 36 + 4 * CACHE_FLOATS
+
+
+def check_memory(device: Device, photons: int, depth: int, stored: int | None = None,
+                 buckets: int = 0, buckets_set: bool = False) -> None:
+    """ValueError, naming the parameter to lower and how far, where the photon pass (before
+    tracing: ``stored`` None) or the sort (``stored`` photons into ``buckets``) would not fit
+    the device: a buffer beyond its largest allocation, slot indices beyond int32 (the
+    kernels' index type), or all of them beyond its global memory. Checked before anything
+    is allocated, so an oversized request fails with this message instead of an OpenCL
+    error or the host running out of memory."""
+    slots = photons * depth
+    per_slot = max(1, min(device.max_alloc // 16, 2**31 - 1, device.global_mem // SLOT_BYTES))
+    if slots > per_slot:
+        raise ValueError(f"photons x photon_depth = {photons} x {depth} = {slots} photon "
+                         f"slots do not fit this device (at most {per_slot}: 16 bytes each "
+                         f"within its largest allocation of {device.max_alloc} bytes, "
+                         f"{SLOT_BYTES} within its global memory of {device.global_mem} "
+                         f"bytes, int32 indices): use photons <= {per_slot // depth} at "
+                         f"photon_depth {depth}")
+    if stored is None:
+        return
+    if 8 * buckets > device.max_alloc:
+        raise ValueError(f"hash_buckets {buckets} needs {8 * buckets} bytes of bucket arrays, "
+                         f"beyond the device's largest allocation ({device.max_alloc} bytes): "
+                         f"use at most {device.max_alloc // 8}")
+    need = SLOT_BYTES * slots + SORTED_BYTES * (stored + ROW_PAD) + 8 * buckets
+    if 4 * CACHE_FLOATS * (stored + ROW_PAD) > device.max_alloc or need > device.global_mem:
+        fix = ("fewer photons or a smaller photon_depth" if buckets_set else
+               "fewer photons or a smaller photon_depth (the default hash_buckets grows with "
+               "the photons stored)")
+        raise ValueError(f"{stored} stored photons of photons x photon_depth = {photons} x "
+                         f"{depth} need {need} bytes to sort into {buckets} buckets, beyond "
+                         f"this device (global memory {device.global_mem} bytes, largest "
+                         f"allocation {device.max_alloc} bytes): use {fix}")
+
+
 def grid_box(bounds, inv_w) -> tuple[np.ndarray, np.ndarray] | None:
     """The box of cells the cache numbers (cl/hashgrid.h): ``(lo, dims)`` as the kernels'
     int4 and uint4 (dims.w = x * y cells), or None where ids would not be exact: 2^32 cells
@@ -290,6 +330,7 @@ class PhotonCache:
                      "scan_chunks", "partition_scatter_photons", "partition_sort_photons",
                      "photon_rows"):
             d.kernel("hashgrid.cl", name)
+        check_memory(d, n, depth)
         t0 = time.perf_counter()
         pos, flux = d.scratch("photon_pos", 16 * slots), d.scratch("photon_flux", 16 * slots)
         keys = cla.Array(q, max(slots, 1), np.uint32,
@@ -307,11 +348,7 @@ class PhotonCache:
         t1 = time.perf_counter()
         self.num_buckets = s.buckets or max(
             1, 1 << max(0, 2 * self.photons_stored - 1).bit_length())
-        need = 8 * self.num_buckets
-        if need > d.max_alloc:
-            raise ValueError(f"hash_buckets {self.num_buckets} needs {need} bytes of bucket "
-                             f"arrays, beyond the device's largest allocation "
-                             f"({d.max_alloc} bytes): use at most {d.max_alloc // 8}")
+        check_memory(d, n, depth, self.photons_stored, self.num_buckets, s.buckets is not None)
         inv_w = np.float32(1.0 / self.voxel)
         m = self.photons_stored
         self.stride = m + ROW_PAD

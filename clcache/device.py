@@ -160,6 +160,10 @@ class Device:
     def max_alloc(self) -> int:
         return int(self.device.max_mem_alloc_size)
 
+    @property
+    def global_mem(self) -> int:
+        return int(self.device.global_mem_size)
+
     def program(self, source_name: str, defines: dict | None = None) -> cl.Program:
         """``cl/<source_name>`` built with ``defines``, once per device and option set."""
         opts = tuple(define_options(defines or {}))
