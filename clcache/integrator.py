@@ -65,6 +65,13 @@ def screen_scale(fov_deg: float, width: int, height: int) -> tuple[float, float]
     return (t * aspect, t) if aspect >= 1 else (t, t / aspect)
 
 
+#: Device bytes of one path in flight (Renderer._alloc): ray origin and direction,
+#: throughput, radiance and hit (a float4 each), the RNG state (ulong), two queues and the
+#: shadow queue (int each), the shadow ray's origin, direction and contribution (float4s),
+#: and the wave's compensated pixel sums (two float4s; at most one pixel a path).
+PATH_BYTES = 5 * 16 + 8 + 3 * 4 + 3 * 16 + 32
+
+
 class Renderer:
     """A scene on a device, ready to render any number of times."""
 
@@ -158,6 +165,13 @@ class Renderer:
         if self._buffers_for >= n:
             return
         d = self.device
+        if PATH_BYTES * n > d.global_mem or 32 * n > d.max_alloc:
+            fit = max(1, min(d.global_mem // PATH_BYTES, d.max_alloc // 32))
+            raise ValueError(f"max_paths {self.max_paths}: a wave of {n} paths needs "
+                             f"{PATH_BYTES * n} bytes of path state ({PATH_BYTES} a path, "
+                             f"32 of them in one buffer), beyond this device (global memory "
+                             f"{d.global_mem} bytes, largest allocation {d.max_alloc} "
+                             f"bytes): use max_paths <= {fit}")
         e = d.empty
         self.ray_o, self.ray_d, self.beta, self.L, self.hit = (e(16 * n) for _ in range(5))
         self.rng = e(8 * n)

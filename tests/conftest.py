@@ -19,3 +19,15 @@ def shared_scene(name: str, file: str) -> Path:
     if not p.exists():
         pytest.skip(f"{p} is absent: the shared scenes are not next to this checkout")
     return p
+
+
+@pytest.fixture
+def limit_device(monkeypatch):
+    """``limit(max_alloc, global_mem)`` makes every Device report these limits for the test
+    (a small device, or one larger than int32 indices reach)."""
+    from clcache.device import Device
+
+    def limit(max_alloc, global_mem):
+        monkeypatch.setattr(Device, "max_alloc", property(lambda self: max_alloc))
+        monkeypatch.setattr(Device, "global_mem", property(lambda self: global_mem))
+    return limit

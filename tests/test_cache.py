@@ -269,47 +269,40 @@ def test_stats_and_memory_bound(cornell):
     assert set(c.timings) == {"photon_trace", "photon_sort"}
 
 
-def limit_device(monkeypatch, max_alloc, global_mem):
-    """Make every Device report these limits (a small device, or a huge one)."""
-    from clcache.device import Device
-    monkeypatch.setattr(Device, "max_alloc", property(lambda self: max_alloc))
-    monkeypatch.setattr(Device, "global_mem", property(lambda self: global_mem))
-
-
-def test_photon_slots_beyond_the_device_are_refused_before_tracing(cornell, monkeypatch):
+def test_photon_slots_beyond_the_device_are_refused_before_tracing(cornell, limit_device):
     """A slot buffer past the largest allocation, or slot indices past int32 (a device with
     more memory than int32 slots can index), is a ValueError naming photons and photon_depth
     with the largest count that fits, raised before any buffer is made; that count works."""
-    limit_device(monkeypatch, 16 * 1000, 1 << 40)
+    limit_device(16 * 1000, 1 << 40)
     for photons, depth, fits in ((400, 3, 333), (2000, 1, 1000)):
         with pytest.raises(ValueError, match=rf"photons x photon_depth = {photons} x {depth}"
                                              rf".*use photons <= {fits} at photon_depth {depth}"):
             cornell.build_cache(CacheSettings(photons=photons, photon_depth=depth))
-    limit_device(monkeypatch, 1 << 45, 1 << 46)  # int32 slot indices bind first
+    limit_device(1 << 45, 1 << 46)  # int32 slot indices bind first
     with pytest.raises(ValueError, match=r"at most 2147483647.*use photons <= 33554431 at "
                                          r"photon_depth 64"):
         cornell.build_cache(CacheSettings(photons=1 << 27, photon_depth=64))
-    limit_device(monkeypatch, 1 << 33, SLOT_BYTES * 999 + (1 << 20))
+    limit_device(1 << 33, SLOT_BYTES * 999 + (1 << 20))
     c = cornell.build_cache(CacheSettings(photons=333, photon_depth=3))
     assert c.photons_stored > 0
 
 
-def test_a_sort_beyond_the_device_is_refused(cornell, monkeypatch):
+def test_a_sort_beyond_the_device_is_refused(cornell, limit_device):
     """Traced photons whose sort (staging, cache rows, buckets) would pass the device's
     global memory, or whose rows or buckets pass its largest allocation: a ValueError saying
     what to lower, not an OpenCL error."""
-    limit_device(monkeypatch, 1 << 33, SLOT_BYTES * 3000 + 1000)
+    limit_device(1 << 33, SLOT_BYTES * 3000 + 1000)
     with pytest.raises(ValueError, match=r"stored photons of photons x photon_depth = 1000 x 3"
                                          r".*use fewer photons or a smaller photon_depth"):
         cornell.build_cache(CacheSettings(photons=1000))
     # the cache rows (44 bytes a stored photon) beyond the largest allocation; the 2700
     # slots (16 bytes each) still fit it
-    limit_device(monkeypatch, 4 * CACHE_FLOATS * 1000, 1 << 40)
+    limit_device(4 * CACHE_FLOATS * 1000, 1 << 40)
     with pytest.raises(ValueError, match=r"stored photons of photons x photon_depth = 900 x 3"
                                          r".*largest allocation 44000 bytes.*use fewer photons "
                                          r"or a smaller photon_depth$"):
         cornell.build_cache(CacheSettings(photons=900, buckets=16))
-    limit_device(monkeypatch, 8 * 4096 - 1, 1 << 40)
+    limit_device(8 * 4096 - 1, 1 << 40)
     with pytest.raises(ValueError, match=r"hash_buckets 4096 needs 32768 bytes.*at most 4095"):
         cornell.build_cache(CacheSettings(photons=10, buckets=4096))
 

@@ -61,6 +61,24 @@ def test_wave_split_does_not_change_the_image(device):
     np.testing.assert_allclose(a, c, rtol=1e-6, atol=1e-7)
 
 
+def test_path_state_beyond_the_device_is_refused(device, limit_device):
+    """A wave whose path state would not fit the device is a ValueError naming max_paths and
+    the largest that fits; with it, the render gives the image of the default waves."""
+    from clcache.integrator import PATH_BYTES
+    scene = load_scene(None)
+    s = RenderSettings(spp=2, max_depth=3, resolution=(20, 10), seed=3)
+    ref = Renderer(scene, device).render(s).image()
+    limit_device(1 << 30, PATH_BYTES * 150)
+    with pytest.raises(ValueError, match=r"max_paths 1048576: a wave of 400 paths.*"
+                                         r"use max_paths <= 150$"):
+        Renderer(scene, device).render(s)
+    limit_device(32 * 99, 1 << 30)  # the wave's pixel sums: one buffer of 32 bytes a path
+    with pytest.raises(ValueError, match=r"use max_paths <= 99$"):
+        Renderer(scene, device, max_paths=100).render(s)
+    np.testing.assert_allclose(Renderer(scene, device, max_paths=99).render(s).image(), ref,
+                               rtol=1e-6, atol=1e-7)
+
+
 def test_direct_light_only_is_darker_and_ceiling_light_visible(cornell):
     s1 = RenderSettings(spp=8, max_depth=1, resolution=(64, 64), seed=0)
     s5 = RenderSettings(spp=8, max_depth=5, resolution=(64, 64), seed=0)
