@@ -2,6 +2,7 @@
 with the same OpenCL traversal (``cl/traverse.h``) the renderer uses."""
 from __future__ import annotations
 
+import math
 import time
 
 import numpy as np
@@ -54,6 +55,23 @@ def triangle_planes(tri: np.ndarray) -> np.ndarray:
     return buf
 
 
+def unit_scale(vertices: np.ndarray, faces: np.ndarray) -> float:
+    """The power of two that brings the largest |coordinate| of the vertices the faces use
+    into [0.5, 1) (1 for no or all-zero geometry).
+
+    Why: the device works in float32, and the triangle test's edge functions and t (products
+    of two and three coordinates) and the shading normals' squared lengths (four) overflow
+    for meshes a few 1e9 across and underflow below a few 1e-10 (their images were black).
+    Scaled by this unit they stay near 1; a power of two scales every float exactly, so a
+    mesh renders to the same bits at any size where it rendered before (tested)."""
+    if not faces.size:
+        return 1.0
+    used = np.zeros(len(vertices), bool)
+    used[faces.reshape(-1)] = True
+    m = float(np.max(np.abs(vertices[used])))
+    return 2.0 ** -math.frexp(m)[1] if m > 0 else 1.0
+
+
 class Accel:
     """A triangle mesh in a device BVH.
 
@@ -63,6 +81,10 @@ class Accel:
     packet where they are coherent (nearly parallel, like a camera's through neighbouring
     pixels), as the renderer traces its camera rays. Both give the same t for every ray; only
     an exact tie of two triangles (a ray through a shared edge) may name either one.
+
+    On the device the mesh is in *device units*: scene coordinates times ``unit``
+    (:func:`unit_scale`); ``tris_host`` and the BVH are in them too, and the queries convert
+    rays and distances both ways, so callers see scene units only.
     """
 
     def __init__(self, vertices, faces, device: Device | None = None, max_leaf: int = 4,
@@ -74,6 +96,8 @@ class Accel:
         if f.size and (f.min() < 0 or f.max() >= len(v)):
             raise ValueError(f"faces index vertices outside [0, {len(v)})")
         t0 = time.perf_counter()
+        self.unit = unit_scale(v, f)
+        v = v * self.unit
         self.bvh = build_bvh_triangles(v, f, max_leaf=max_leaf, bins=bins)
         self.build_s = time.perf_counter() - t0
         self.prim_order = self.bvh.prim_order.astype(np.int64)
@@ -87,18 +111,29 @@ class Accel:
         self.defines = {"BVH_STACK": stack_size(self.levels)}
         self.nbytes = wide.nbytes + planes.nbytes
 
-    def _rays(self, origins, directions, tmax):
+    def pack_rays(self, origins, directions, tmax=np.inf):
+        """The kernels' (N, 4) float32 origin and direction rows, in device units: origins
+        and tmax (in .w) times ``unit``, directions as given (scaled, tiny ones would meet
+        make_ray's 1e-30 clamp), so a device t is the caller's times ``unit``."""
         o = np.asarray(origins, dtype=np.float32).reshape(-1, 3)
         dr = np.asarray(directions, dtype=np.float32).reshape(-1, 3)
         if o.shape != dr.shape:
             raise ValueError("origins and directions must have the same shape")
         n = len(o)
         o4 = np.empty((n, 4), np.float32)
-        o4[:, :3] = o
-        o4[:, 3] = np.broadcast_to(np.asarray(tmax, np.float32), (n,))
+        o4[:, :3] = o.astype(np.float64) * self.unit
+        o4[:, 3] = np.broadcast_to(np.asarray(tmax, np.float64) * self.unit, (n,))
         d4 = np.zeros((n, 4), np.float32)
         d4[:, :3] = dr
-        return n, self.device.to_device(o4), self.device.to_device(d4)
+        return o4, d4
+
+    def scene_t(self, t):
+        """Device distances back in the caller's units (inf stays inf)."""
+        return (np.asarray(t, np.float64) / self.unit).astype(np.float32)
+
+    def _rays(self, origins, directions, tmax):
+        o4, d4 = self.pack_rays(origins, directions, tmax)
+        return len(o4), self.device.to_device(o4), self.device.to_device(d4)
 
     def intersect(self, origins, directions, tmax=np.inf, coherent=False):
         """Closest hit: ``(t, prim)`` with ``t = inf`` and ``prim = -1`` on a miss."""
@@ -115,7 +150,7 @@ class Accel:
             cl.enqueue_copy(d.queue, t, tb)
             cl.enqueue_copy(d.queue, slot, sb)
         lookup = np.append(self.prim_order, -1)  # slot -1 (miss) reads the appended -1
-        return t, lookup[slot]
+        return self.scene_t(t), lookup[slot]
 
     def occluded(self, origins, directions, tmax=np.inf):
         """Any hit within ``(0, tmax)``: a bool per ray."""

@@ -320,8 +320,12 @@ class PhotonCache:
         self.settings = s = settings.validate()
         d = self.device = renderer.device
         q = d.queue
-        self.voxel = s.voxel_width(renderer.extent)
+        # voxel and h in scene units (the settings', the stats'); the device's are times
+        # the renderer's unit (a power of two: the same cells, exactly)
+        u = self.unit = renderer.unit
+        self.voxel = s.voxel_width(renderer.extent / u)
         self.h = math.sqrt(2) * self.voxel if s.gather == "voxel" else 0.5 * self.voxel
+        w_dev, h_dev = self.voxel * u, self.h * u
         n, depth = s.photons, s.photon_depth
         slots = n * depth
         defines = {**renderer.defines, **s.defines()}
@@ -349,7 +353,7 @@ class PhotonCache:
         self.num_buckets = s.buckets or max(
             1, 1 << max(0, 2 * self.photons_stored - 1).bit_length())
         check_memory(d, n, depth, self.photons_stored, self.num_buckets, s.buckets is not None)
-        inv_w = np.float32(1.0 / self.voxel)
+        inv_w = np.float32(1.0 / w_dev)
         m = self.photons_stored
         self.stride = m + ROW_PAD
         self.rows = d.pooled(4 * CACHE_FLOATS * self.stride)
@@ -360,11 +364,12 @@ class PhotonCache:
         q.finish()
         t2 = time.perf_counter()
         self.timings = {"photon_trace": t1 - t0, "photon_sort": t2 - t1}
-        norm = 3.0 / (math.pi ** 2 * max(n, 1) * self.h ** 2)
-        # 1/h^2 scales squared distances; below h ~ 1e-19 it passes float32's range, where
-        # positions are far coarser than h (a distance is 0 or >> h): FLT_MAX ranks them alike
-        ih2 = min(1.0 / self.h ** 2, float(np.finfo(np.float32).max))
-        self.params = clt.make_float4(inv_w, ih2, norm, PLANE_FRACTION * self.voxel)
+        norm = 3.0 / (math.pi ** 2 * max(n, 1) * h_dev ** 2)
+        # 1/h^2 scales squared distances; below h ~ 1e-19 scene extents it passes float32's
+        # range, where positions are far coarser than h (a distance is 0 or >> h): FLT_MAX
+        # ranks them alike
+        ih2 = min(1.0 / h_dev ** 2, float(np.finfo(np.float32).max))
+        self.params = clt.make_float4(inv_w, ih2, norm, PLANE_FRACTION * w_dev)
         self.photons_traced = n
         # Cells saturate (hashgrid.h) only past 2^63 voxels from the origin; while the
         # scene's bounds stay below 2^60 of them (margin for the points' rounding), the
@@ -414,18 +419,23 @@ class PhotonCache:
                 "cache_buckets": self.num_buckets, "cache_bytes": self.nbytes}
 
     def photons(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Stored photons in bucket order: positions (M,3), normals (M,3), flux (M,3) with
-        the 1/N of the estimate applied (so flux sums to the stored power)."""
+        """Stored photons in bucket order, in scene units: positions (M,3) float64, normals
+        (M,3) float32, flux (M,3) float64 with the 1/N of the estimate applied (so flux sums
+        to the stored power). float64, because a scene near float32's ends has positions
+        (tiny ones) or photon powers (areas of huge ones) that float32 cannot hold."""
         m = self.photons_stored
         buf = np.zeros(CACHE_FLOATS * self.stride, np.float32)
         if m:
             cl.enqueue_copy(self.device.queue, buf, self.rows)
         flux, rows = unpack(buf, self.stride)
-        return rows[0:3, :m].T, rows[3:6, :m].T, flux[:m, :3] / max(self.photons_traced, 1)
+        u = self.unit  # flux is power, an area times radiance: u^2 on the device
+        return (rows[0:3, :m].T.astype(np.float64) / u, rows[3:6, :m].T,
+                flux[:m, :3].astype(np.float64) / (max(self.photons_traced, 1) * u * u))
 
     def lookup(self, points, normals, reflectance) -> np.ndarray:
-        """Cache radiance at points with unit normals (facing the viewer): (M,3) float32."""
-        p = _float4(points)
+        """Cache radiance at points (scene units) with unit normals (facing the viewer):
+        (M,3) float32."""
+        p = _float4(np.asarray(points, np.float64).reshape(-1, 3) * self.unit)
         k = len(p)
         out = np.empty((k, 4), np.float32)
         if k:

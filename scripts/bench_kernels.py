@@ -223,23 +223,13 @@ def random_rays(lo, hi, n, seed):
 
 # ----------------------------------------------------------------------------- clcache side
 
-def pack(o, d, tmax):
-    n = len(o)
-    o4 = np.empty((n, 4), np.float32)
-    o4[:, :3] = o
-    o4[:, 3] = tmax
-    d4 = np.zeros((n, 4), np.float32)
-    d4[:, :3] = d
-    return o4, d4
-
-
 class ClRays:
     """Rays uploaded once, so kernels can be timed alone."""
 
     def __init__(self, acc, o, d, tmax):
         dev = acc.device
         self.acc, self.n = acc, len(o)
-        o4, d4 = pack(o, d, tmax)
+        o4, d4 = acc.pack_rays(o, d, tmax)  # in the device units of acc.unit
         dev.queue.finish()
         t0 = time.perf_counter()
         self.ob, self.db = dev.to_device(o4), dev.to_device(d4)
@@ -300,7 +290,7 @@ class ClRays:
         q = self.acc.device.queue
         cl.enqueue_copy(q, t, self.tb)
         cl.enqueue_copy(q, s, self.sb)
-        return t, np.append(self.acc.prim_order, -1)[s]
+        return self.acc.scene_t(t), np.append(self.acc.prim_order, -1)[s]
 
     def any(self):
         import pyopencl as cl
@@ -557,7 +547,8 @@ def section_traversal(meshes, accels, embrees, ray_sets, reps, count_limit):
            f"every time is the best of {reps} runs, plus up to {EXTRA_REPS} more while no run "
            f"had other processes below {QUIET_PCT:.0f}% of the CPUs",
            "cl end-to-end = Accel.intersect / Accel.occluded on (N,3) float32 arrays: float4 "
-           "packing, upload, kernel, download, prim_order lookup",
+           "packing (in device units, Accel.unit), upload, kernel, download, t to scene "
+           "units, prim_order lookup",
            "embreex 1T = EmbreeScene.run (a serial Cython loop of rtcIntersect1 / "
            "rtcOccluded1 in the calling thread; closest with output=1, so tfar+primID+u,v,Ng "
            "are written, as clcache writes t+slot)",
@@ -608,7 +599,7 @@ def e2e_breakdown(acc, o, d):
     out = {"n": n}
     q.finish()
     t0 = time.perf_counter()
-    o4, d4 = pack(np.asarray(o, np.float32), np.asarray(d, np.float32), np.inf)
+    o4, d4 = acc.pack_rays(o, d)
     t1 = time.perf_counter()
     ob, db = dev.to_device(o4), dev.to_device(d4)
     tb, sb = dev.empty(4 * n), dev.empty(4 * n)
@@ -625,10 +616,11 @@ def e2e_breakdown(acc, o, d):
     cl.enqueue_copy(q, s, sb)
     q.finish()
     t4 = time.perf_counter()
-    np.append(acc.prim_order, -1)[s]
+    acc.scene_t(t), np.append(acc.prim_order, -1)[s]
     t5 = time.perf_counter()
     out.update({"pack float4 (numpy)": t1 - t0, "upload (to_device x2 + alloc)": t2 - t1,
-                "kernel": t3 - t2, "download (t, slot)": t4 - t3, "prim_order lookup": t5 - t4})
+                "kernel": t3 - t2, "download (t, slot)": t4 - t3,
+                "t to scene units, prim_order lookup": t5 - t4})
     out["total"] = t5 - t0
     return out
 

@@ -40,7 +40,7 @@ def scale_invariance(cache: bool):
     base = load_scene(None)
     means = {}
     imgs = {}
-    for s in (1e-4, 1e-2, 1.0, 1e2, 1e4, 1e6):
+    for s in (1e-30, 1e-12, 1e-4, 1.0, 1e6, 1e12, 1e30):
         r = Renderer(base.transformed(s), debug_nan=True)
         c = r.build_cache(CacheSettings(cutoff=2, photons=4000), seed=1) if cache else None
         imgs[s] = _finite(r.render(SMALL, cache=c).image())
@@ -51,7 +51,27 @@ def scale_invariance(cache: bool):
         d = abs(means[s] - means[1.0])
         assert d <= 4 * _se(img, imgs[1.0]) + 1e-6, (s, means[s], means[1.0])
         worst = max(worst, d / means[1.0])
-    return f"means equal across 1e-4..1e6 (worst rel diff {worst:.1e})"
+    return f"means equal across 1e-30..1e30 (worst rel diff {worst:.1e})"
+
+
+def power_of_two_scales():
+    """Scaled by powers of two across float32's range, the Cornell box renders to the same
+    bits with and without the cache, and its photons (positions, and flux, an area times
+    radiance) scale exactly: the device works in Accel.unit's units, so only that unit
+    changes (before it, the image was black from about 2^+-33 on)."""
+    base = load_scene(None)
+    ref = None
+    for k in (-120, -60, -20, 0, 20, 60, 120):
+        s = 2.0 ** k
+        r = Renderer(base.transformed(s))
+        c = r.build_cache(CacheSettings(cutoff=2, photons=2000, voxel=0.125 * s), seed=1)
+        pos, _, flux = c.photons()
+        got = (_finite(r.render(SMALL).image()), _finite(r.render(SMALL, cache=c).image()),
+               pos / s, flux / (s * s))
+        ref = ref or got
+        for a, b in zip(got, ref):
+            np.testing.assert_array_equal(a, b)
+    return "images and photons bit-identical for scales 2^-120 .. 2^120 (with and without cache)"
 
 
 def linearity():
@@ -325,6 +345,7 @@ def zero_shading_normals():
 
 QUICK = [("scale invariance, path tracer", lambda: scale_invariance(False)),
          ("scale invariance, cache", lambda: scale_invariance(True)),
+         ("power-of-two scales 2^-120 .. 2^120", power_of_two_scales),
          ("linearity in emission", linearity),
          ("emission near float32 overflow", overflow_edge),
          ("furnace albedo 1, depth 10000", furnace_white_deep),

@@ -95,6 +95,31 @@ def test_random_rays_match_brute_force(scene, coherent):
     assert (bp[ok] >= 0).sum() > 2000 and (bp[ok] < 0).sum() > 1000  # both cases exercised
 
 
+def test_any_mesh_size_across_float_range(scene, device):
+    """The device works in Accel.unit's units, a power of two: a mesh scaled by 2^k (float
+    products of three coordinates leave float32 past ~1e12 and below ~1e-13) gives the same
+    prims and t times 2^k, to the bit; scaled by 1e30 or 1e-30 it matches the float64 oracle.
+    Rays and tmax scale with it; directions are unit vectors."""
+    v, f, tris, acc = scene
+    rng = np.random.default_rng(12)
+    o = rng.uniform(-2, 2, (4000, 3))
+    d = rng.normal(size=(4000, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    tmax = rng.uniform(0.5, 3, 4000)
+    t0, p0 = acc.intersect(o, d)
+    occ0 = acc.occluded(o, d, tmax)
+    for k in (-100, -45, 45, 120):  # (2^-120 would leave t itself float32 denormals)
+        s = 2.0 ** k
+        big = Accel(v * s, f, device)
+        assert big.unit == acc.unit / s
+        t, prim = big.intersect(o * s, d)
+        np.testing.assert_array_equal(prim, p0)
+        np.testing.assert_array_equal(t.astype(np.float64), t0.astype(np.float64) * s)
+        np.testing.assert_array_equal(big.occluded(o * s, d, tmax * s), occ0)
+    for s in (1e-30, 1e30):
+        compare(Accel(v * s, f, device), o * s, d, tris * s)
+
+
 @pytest.mark.parametrize("coherent", [False, True])
 def test_tmax_limits_hits(scene, coherent):
     v, f, tris, acc = scene
@@ -239,11 +264,13 @@ def test_rays_entering_every_child_fill_the_stack(device, coherent):
 
 
 def run_extend(device, acc, o, d, coherent):
-    """The renderer's extend (or extend_coherent) over rays o, d queued in order: (n, 4) hits."""
+    """The renderer's extend (or extend_coherent) over rays o, d queued in order: (n, 4) hits,
+    t in scene units (the kernels work in the device units of Accel.unit, as the renderer's
+    rays are)."""
     import pyopencl as cl
     n = len(o)
     o4, d4 = np.zeros((n, 4), np.float32), np.zeros((n, 4), np.float32)
-    o4[:, :3], d4[:, :3] = o, d
+    o4[:, :3], d4[:, :3] = np.asarray(o) * acc.unit, d
     hit = device.empty(16 * n)
     name, items = ("extend_coherent", (n + 7) // 8) if coherent else ("extend", (n + 1) // 2)
     k = device.kernel("wavefront.cl", name, acc.defines)
@@ -251,6 +278,7 @@ def run_extend(device, acc, o, d, coherent):
                device.to_device(o4), device.to_device(d4), acc.nodes, acc.tris, hit)
     out = np.empty((n, 4), np.float32)
     cl.enqueue_copy(device.queue, out, hit)
+    out[:, 0] /= acc.unit
     return out
 
 
