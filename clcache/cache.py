@@ -399,7 +399,13 @@ class PhotonCache:
         import trimesh
         from .images import to_srgb8
         pos, nrm, flux = self.photons()
-        scale = np.percentile(flux.max(axis=1), 99) if len(flux) else 1.0
+        if not len(pos):  # trimesh exports no empty cloud: its header for one, no vertex
+            one = trimesh.exchange.ply.export_ply(trimesh.PointCloud(
+                np.zeros((1, 3)), colors=np.array([[0, 0, 0, 255]], np.uint8)))
+            head = one[:one.index(b"end_header\n") + len(b"end_header\n")]
+            Path(path).write_bytes(head.replace(b"element vertex 1\n", b"element vertex 0\n"))
+            return
+        scale = np.percentile(flux.max(axis=1), 99)
         rgb = to_srgb8(flux / (scale or 1.0))
         colors = np.concatenate([rgb, np.full((len(rgb), 1), 255, np.uint8)], axis=1)
         cloud = trimesh.PointCloud(pos, colors=colors)

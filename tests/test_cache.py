@@ -307,12 +307,17 @@ def test_a_sort_beyond_the_device_is_refused(cornell, limit_device):
         cornell.build_cache(CacheSettings(photons=10, buckets=4096))
 
 
-def test_zero_photons_or_no_light_adds_nothing(device):
+def test_zero_photons_or_no_light_adds_nothing(device, tmp_path):
     scene = load_scene(None)
     r = Renderer(scene, device)
     s = RenderSettings(spp=2, max_depth=5, resolution=(24, 24), seed=1)
     c = r.build_cache(CacheSettings(photons=0, cutoff=1))
     assert c.photons_stored == 0
+    import trimesh
+    c.export_ply(tmp_path / "none.ply")  # a valid cloud of no points
+    with open(tmp_path / "none.ply", "rb") as fh:
+        ply = trimesh.exchange.ply.load_ply(fh)["metadata"]["_ply_raw"]["vertex"]
+    assert ply["length"] == 0 and list(ply["properties"])[:3] == ["x", "y", "z"]
     img = r.render(s, cache=c).image()
     pt1 = r.render(RenderSettings(spp=2, max_depth=1, resolution=(24, 24), seed=1)).image()
     assert np.isfinite(img).all()
