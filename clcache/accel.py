@@ -55,21 +55,17 @@ def triangle_planes(tri: np.ndarray) -> np.ndarray:
     return buf
 
 
-def unit_scale(vertices: np.ndarray, faces: np.ndarray) -> float:
-    """The power of two that brings the largest |coordinate| of the vertices the faces use
-    into [0.5, 1) (1 for no or all-zero geometry).
+def unit_scale(lo, hi) -> float:
+    """The power of two that brings the largest |coordinate| of the box (lo, hi) into
+    [0.5, 1) (1 for an empty or all-zero box).
 
     Why: the device works in float32, and the triangle test's edge functions and t (products
     of two and three coordinates) and the shading normals' squared lengths (four) overflow
     for meshes a few 1e9 across and underflow below a few 1e-10 (their images were black).
     Scaled by this unit they stay near 1; a power of two scales every float exactly, so a
     mesh renders to the same bits at any size where it rendered before (tested)."""
-    if not faces.size:
-        return 1.0
-    used = np.zeros(len(vertices), bool)
-    used[faces.reshape(-1)] = True
-    m = float(np.max(np.abs(vertices[used])))
-    return 2.0 ** -math.frexp(m)[1] if m > 0 else 1.0
+    m = float(np.max(np.abs(np.concatenate([lo, hi]).astype(np.float64))))
+    return 2.0 ** -math.frexp(m)[1] if 0 < m < np.inf else 1.0
 
 
 class Accel:
@@ -96,12 +92,19 @@ class Accel:
         if f.size and (f.min() < 0 or f.max() >= len(v)):
             raise ValueError(f"faces index vertices outside [0, {len(v)})")
         t0 = time.perf_counter()
-        self.unit = unit_scale(v, f)
-        v = v * self.unit
         self.bvh = build_bvh_triangles(v, f, max_leaf=max_leaf, bins=bins)
         self.build_s = time.perf_counter() - t0
         self.prim_order = self.bvh.prim_order.astype(np.int64)
-        self.tris_host = v[f[self.prim_order]].astype(np.float32)  # (F, 3, 3) in slot order
+        # the tree of the mesh times a power of two is this tree times it, to the bit (the
+        # binned SAH is scale-free), so the unit comes from the root box of the faces used
+        root = self.bvh.nodes[0]
+        self.unit = unit_scale(root["lo"], root["hi"])
+        tris = v[f[self.prim_order]]  # (F, 3, 3) in slot order
+        if self.unit != 1.0:
+            np.multiply(tris, self.unit, out=tris)
+            for k in ("lo", "hi"):  # in float64: the unit itself may pass float32's range
+                self.bvh.nodes[k] = self.bvh.nodes[k].astype(np.float64) * self.unit
+        self.tris_host = tris.astype(np.float32)
         planes = triangle_planes(self.tris_host)
         d = self.device
         wide, self.levels = collapse(self.bvh.nodes)

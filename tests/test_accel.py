@@ -99,7 +99,8 @@ def test_any_mesh_size_across_float_range(scene, device):
     """The device works in Accel.unit's units, a power of two: a mesh scaled by 2^k (float
     products of three coordinates leave float32 past ~1e12 and below ~1e-13) gives the same
     prims and t times 2^k, to the bit; scaled by 1e30 or 1e-30 it matches the float64 oracle.
-    Rays and tmax scale with it; directions are unit vectors."""
+    Rays and tmax scale with it; directions are unit vectors. The unit follows the faces'
+    vertices only: an unused one far away changes nothing."""
     v, f, tris, acc = scene
     rng = np.random.default_rng(12)
     o = rng.uniform(-2, 2, (4000, 3))
@@ -118,6 +119,9 @@ def test_any_mesh_size_across_float_range(scene, device):
         np.testing.assert_array_equal(big.occluded(o * s, d, tmax * s), occ0)
     for s in (1e-30, 1e30):
         compare(Accel(v * s, f, device), o * s, d, tris * s)
+    far = Accel(np.vstack([v, [[1e30, -1e30, 1e30]]]), f, device)  # an unused vertex
+    assert far.unit == acc.unit
+    np.testing.assert_array_equal(far.intersect(o, d)[0], t0)
 
 
 @pytest.mark.parametrize("coherent", [False, True])
