@@ -77,6 +77,7 @@ class Renderer:
 
     def __init__(self, scene: Scene, device: Device | None = None,
                  max_paths: int = DEFAULT_MAX_PATHS, debug_nan: bool = False):
+        scene.check()
         self.scene = scene
         self.device = d = device or get_device()
         self.max_paths = check_int("max_paths", max_paths, 1, 1 << 26)

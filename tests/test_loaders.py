@@ -107,6 +107,35 @@ def test_malformed_pbrt_errors_name_file_and_line(tmp_path, body, line, what):
     assert what in msg
 
 
+LIGHT = 'AttributeBegin\nAreaLightSource "diffuse" "rgb L" [ {} ]\n' + QUAD + '\nAttributeEnd\n'
+
+
+@pytest.mark.parametrize("body, line, what", [
+    (LIGHT.format("nan 1 1"), 3, "'nan' is not a finite number"),
+    (LIGHT.format("1 inf 1"), 3, "'inf' is not a finite number"),
+    (LIGHT.format("1 1 1e999"), 3, "'1e999' is not a finite number"),
+    (LIGHT.format("-1 1 1"), 3, "radiance must be three finite numbers >= 0"),
+    (LIGHT.format("1e39 1 1"), 3, "below float32's 3.403e+38"),
+    (LIGHT.replace('"rgb L" [ {} ]', '"rgb L" [ 1 1 1 ] "float scale" -2'), 3,
+     "radiance must be three finite numbers >= 0"),
+])
+def test_nonfinite_or_negative_light_names_file_and_line(tmp_path, body, line, what):
+    """NaN, Inf and negative light reached the image (NaN or negative pixels, with a
+    misleading 'no emitter with positive power' warning): each is an error where it is set."""
+    p = write(tmp_path, "light.pbrt", "WorldBegin\n" + body)
+    with pytest.raises(SceneError) as e:
+        load_scene(str(p))
+    assert str(e.value).startswith(f"{p}:{line}: ") and what in str(e.value), str(e.value)
+
+
+@pytest.mark.parametrize("fov", ["0", "180", "-10", "400"])
+def test_camera_fov_outside_0_180_is_an_error(tmp_path, fov):
+    p = write(tmp_path, "cam.pbrt", f'Camera "perspective" "float fov" [ {fov} ]\n'
+                                    "WorldBegin\n" + QUAD + "\n")
+    with pytest.raises(SceneError, match=rf"^{p}:1: .*fov must be in \(0, 180\) degrees"):
+        load_scene(str(p))
+
+
 def test_missing_mesh_is_an_error_unless_skipped(tmp_path):
     body = 'Material "matte"\n\nShape "plymesh" "string filename" "models/none.ply"\n' + QUAD
     with pytest.raises(SceneError) as e:
@@ -404,6 +433,43 @@ def test_mitsuba_defaults_camera_flip_and_depth(tmp_path):
                 .replace('<float name="fov" value="$fov"/>',
                          '<float name="fov" value="$fov"/><string name="fov_axis" value="y"/>'))
     assert s.max_depth == 1000 and s.camera.fov == pytest.approx(40)
+
+
+@pytest.mark.parametrize("edit, what", [
+    (('value="$fov"', 'value="0"'), "sensor: fov must be in (0, 180) degrees"),
+    (('value="$fov"', 'value="nan"'), "is not a finite number: 'nan'"),
+    (('<float name="fov" value="$fov"/>', '<string name="focal_length" value="0mm"/>'),
+     "focal_length must be > 0 mm"),
+    (('<shape type="rectangle"/>', '<shape type="rectangle"><emitter type="area">'
+      '<rgb name="radiance" value="1, -1, 1"/></emitter></shape>'),
+     'emitter "area": radiance must be three finite numbers >= 0'),
+    (('<shape type="rectangle"/>', '<shape type="rectangle"><emitter type="area">'
+      '<rgb name="radiance" value="1, inf, 1"/></emitter></shape>'), "not finite numbers"),
+    (('<shape type="rectangle"/>', '<shape type="rectangle"><emitter type="area">'
+      '<float name="radiance" value="nan"/></emitter></shape>'),
+     "<float>: 'nan' is not a finite number"),
+])
+def test_mitsuba_nonfinite_negative_or_impossible_values_name_the_line(tmp_path, edit, what):
+    body = ('<default name="fov" value="40"/><default name="spp" value="4"/>\n' + SENSOR +
+            '\n<shape type="rectangle"/>').replace(*edit)
+    with pytest.raises(SceneError) as e:
+        mitsuba(tmp_path, body)
+    assert str(e.value).startswith(f"{tmp_path / 'scene.xml'}:") and what in str(e.value), \
+        str(e.value)
+
+
+def test_scene_built_in_code_is_checked_too(device):
+    """A Scene made without a loader: the Renderer names the emitter or camera setting."""
+    from clcache import Renderer
+    from clcache.scene.model import Camera, Emitter
+    sc = load_scene(None)
+    sc.emitters[0] = Emitter((np.nan, 1.0, 1.0))
+    with pytest.raises(ValueError, match=r"emitter 0: radiance must be three finite"):
+        Renderer(sc, device)
+    sc = load_scene(None)
+    sc.camera = Camera(sc.camera.to_world, 0.0)
+    with pytest.raises(ValueError, match=r"camera: fov must be in \(0, 180\)"):
+        Renderer(sc, device)
 
 
 def test_mitsuba_include(tmp_path):

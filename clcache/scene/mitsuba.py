@@ -32,7 +32,7 @@ from . import SceneError
 from .meshes import (IMAGE_EXTS, LINEAR_IMAGE_EXTS, angle_weighted_normals, LoaderBase,
                      resolve_file, reverse_faces, rotate, scale, scene_name, swaps_handedness,
                      texture_mean, transform_normals, transform_points, translate)
-from .model import Camera, Emitter, Texture, look_at
+from .model import Camera, Emitter, Texture, emission_problem, fov_problem, look_at
 
 BIG_DEPTH = 1000
 
@@ -146,9 +146,17 @@ def _as_texture(c) -> Texture:
     return c if isinstance(c, Texture) else Texture("constant", value=tuple(c))
 
 
+def _number(text: str) -> float:
+    """float(text), finite only: "nan", "inf" or 1e999 is never a meaningful parameter."""
+    v = float(text)
+    if not math.isfinite(v):
+        raise ValueError(f"{text.strip()!r} is not a finite number")
+    return v
+
+
 def _numbers(text: str) -> list[float]:
     parts = [p for p in re.split(r"[,\s]+", text.strip()) if p]
-    return [float(p) for p in parts]
+    return [_number(p) for p in parts]
 
 
 def _srgb_decode(c):
@@ -218,7 +226,7 @@ class Props:
         try:
             v = _numbers(self.value(n))
         except ValueError:
-            self._err(n, f"is not a number: {self.value(n)!r}")
+            self._err(n, f"is not a finite number: {self.value(n)!r}")
         if len(v) != 1:
             self._err(n, "expects one number")
         return v[0]
@@ -322,9 +330,10 @@ class MitsubaLoader(LoaderBase):
                 raise SceneError(f"{node.where}: <{node.tag} value=...>: expects 3 numbers")
             return v
         try:
-            return [float(self.attr(node, k, str(default))) for k in ("x", "y", "z")]
+            return [_number(self.attr(node, k, str(default))) for k in ("x", "y", "z")]
         except ValueError:
-            raise SceneError(f"{node.where}: <{node.tag}>: x/y/z must be numbers") from None
+            raise SceneError(f"{node.where}: <{node.tag}>: x/y/z must be finite numbers") \
+                from None
 
     # -- values --------------------------------------------------------------------------------
 
@@ -340,7 +349,7 @@ class MitsubaLoader(LoaderBase):
             elif op.tag == "rotate":
                 axis = self._xyz(op, 0.0)
                 try:
-                    t = rotate(float(self.attr(op, "angle")), axis)
+                    t = rotate(_number(self.attr(op, "angle")), axis)
                 except ValueError as e:
                     raise SceneError(f"{op.where}: <rotate>: {e}") from None
             elif op.tag == "matrix":
@@ -374,7 +383,7 @@ class MitsubaLoader(LoaderBase):
             try:
                 v = _numbers(self.attr(n, "value"))
             except ValueError:
-                raise SceneError(f"{n.where}: <{n.tag}>: not numbers") from None
+                raise SceneError(f"{n.where}: <{n.tag}>: not finite numbers") from None
             if len(v) == 1:
                 v = v * 3
             if len(v) != 3:
@@ -383,7 +392,7 @@ class MitsubaLoader(LoaderBase):
                 v = list(_srgb_decode(v))
             return tuple(float(x) for x in v)
         if n.tag in ("float", "integer"):
-            v = float(self.attr(n, "value"))
+            v = self._finite(n, owner, lambda: _number(self.attr(n, "value")))
             return (v, v, v)
         if n.tag == "spectrum":
             if "filename" in n.attrs:
@@ -392,10 +401,10 @@ class MitsubaLoader(LoaderBase):
                 return (0.5, 0.5, 0.5)
             text = self.attr(n, "value")
             if ":" not in text:
-                v = float(_numbers(text)[0])
+                v = self._finite(n, owner, lambda: _numbers(text)[0])
                 return (v, v, v)
             pairs = [p.split(":") for p in re.split(r"[,\s]+", text.strip()) if p]
-            vals = [float(b) for _, b in pairs]
+            vals = self._finite(n, owner, lambda: [_number(b) for _, b in pairs])
             mean = float(np.mean(vals))
             self.warn(("spectrum", owner, n.attrs.get("name")), n.where,
                       f"{owner}: sampled spectrum approximated by its mean value {mean:g}")
@@ -415,6 +424,14 @@ class MitsubaLoader(LoaderBase):
                 raise SceneError(f"{n.where}: {owner}: a texture is not supported here")
             return obj[1]
         raise SceneError(f"{n.where}: {owner}: <{n.tag}> is not a colour")
+
+    @staticmethod
+    def _finite(n: Node, owner: str, parse):
+        """``parse()``, its ValueError (not a finite number) as a SceneError at ``n``."""
+        try:
+            return parse()
+        except ValueError as e:
+            raise SceneError(f"{n.where}: {owner}: <{n.tag}>: {e}") from None
 
     def texture(self, n: Node) -> Texture:
         ttype = self.attr(n, "type")
@@ -628,6 +645,9 @@ class MitsubaLoader(LoaderBase):
                                   "emitter \"area\": textured radiance is not supported: its "
                                   "mean is used")
                         L = texture_mean(L)
+                    problem = emission_problem(L)
+                    if problem:
+                        raise SceneError(f'{c.where}: emitter "area": {problem}')
                     emitter = Emitter(tuple(float(x) for x in L), twosided=False)
                 self.report_unused(ep)
             elif c.tag == "medium":
@@ -722,12 +742,18 @@ class MitsubaLoader(LoaderBase):
         if props.has("fov"):
             fov = props.float("fov", 90.0)
             axis = props.string("fov_axis", "x")
+            problem = fov_problem(fov)
+            if problem:
+                raise SceneError(f"{n.where}: sensor: {problem}")
         else:
             f = props.string("focal_length", "50mm")
             mm = re.fullmatch(r"\s*([0-9.eE+-]+)\s*(mm)?\s*", f)
             if not mm:
                 raise SceneError(f"{n.where}: sensor: cannot read focal_length {f!r}")
-            fov = math.degrees(2 * math.atan(math.hypot(36, 24) / (2 * float(mm.group(1)))))
+            f_mm = float(mm.group(1))
+            if not (0 < f_mm < math.inf):
+                raise SceneError(f"{n.where}: sensor: focal_length must be > 0 mm, got {f!r}")
+            fov = math.degrees(2 * math.atan(math.hypot(36, 24) / (2 * f_mm)))
             axis = "diagonal"
         props.mark("near_clip", "far_clip")   # clipping planes: irrelevant for closed scenes
         self.camera = (m @ np.diag([-1.0, 1.0, 1.0, 1.0]), self._shorter_fov(fov, axis, w, h, n))

@@ -68,6 +68,24 @@ class Camera:
         return self.to_world[:3, 3]
 
 
+def emission_problem(radiance) -> str | None:
+    """Why ``radiance`` cannot be an emitter's (None if it can): every channel >= 0 and
+    finite in float32 (the device's type), or the image would carry NaN, Inf or negative
+    light."""
+    r = np.asarray(radiance, np.float64).reshape(-1)
+    if r.size != 3 or not ((r >= 0) & (r <= np.finfo(np.float32).max)).all():  # NaN fails
+        return (f"radiance must be three finite numbers >= 0 (below float32's "
+                f"{float(np.finfo(np.float32).max):.4g}), got {tuple(r.tolist())}")
+    return None
+
+
+def fov_problem(fov) -> str | None:
+    """Why ``fov`` (degrees) cannot be a perspective camera's (None if it can)."""
+    if not (isinstance(fov, (int, float, np.floating)) and 0 < fov < 180):
+        return f"fov must be in (0, 180) degrees, got {fov!r}"
+    return None
+
+
 def look_at(eye, target, up) -> np.ndarray:
     """Camera-to-world matrix of pbrt's ``LookAt`` (right = up x dir, as pbrt computes it)."""
     eye, target, up = (np.asarray(a, np.float64) for a in (eye, target, up))
@@ -107,6 +125,19 @@ class Scene:
     @property
     def num_triangles(self) -> int:
         return len(self.faces)
+
+    def check(self) -> None:
+        """ValueError naming the first emitter or camera setting that cannot be rendered
+        (the loaders say so with file and line first; this covers scenes built in code)."""
+        for i, e in enumerate(self.emitters):
+            problem = emission_problem(e.radiance)
+            if problem:
+                raise ValueError(f"scene {self.name!r}: emitter {i}: {problem}")
+        problem = fov_problem(self.camera.fov)
+        if problem:
+            raise ValueError(f"scene {self.name!r}: camera: {problem}")
+        if not np.isfinite(self.camera.to_world).all():
+            raise ValueError(f"scene {self.name!r}: camera: the transform is not finite")
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         if len(self.vertices) == 0:

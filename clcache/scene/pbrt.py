@@ -36,7 +36,7 @@ from . import SceneError
 from .meshes import (IMAGE_EXTS, LINEAR_IMAGE_EXTS, LoaderBase, MeshData,
                      orient_to_normals, resolve_file, reverse_faces, rotate, scale, scene_name,
                      swaps_handedness, transform_normals, transform_points, translate)
-from .model import Camera, Emitter, Texture
+from .model import Camera, Emitter, Texture, emission_problem, fov_problem
 
 # ---------------------------------------------------------------------------------------------
 # Tokens
@@ -96,9 +96,13 @@ def tokenize(text: str, file: str) -> list[Token]:
         else:
             w = m.group()
             try:
-                out.append(Token("num", float(w), file, line))
+                v = float(w)
             except ValueError:
                 out.append(Token("id", w, file, line))
+                continue
+            if not math.isfinite(v):  # "nan", "inf", 1e999: never a meaningful parameter
+                raise SceneError(f"{file}:{line}: {w!r} is not a finite number")
+            out.append(Token("num", v, file, line))
     return out
 
 
@@ -633,6 +637,9 @@ class PbrtLoader(LoaderBase):
         half = ps.float("halffov", -1.0)
         if half > 0:
             fov = 2 * half
+        problem = fov_problem(fov)
+        if problem:
+            raise SceneError(f'{d.where}: Camera "perspective": {problem}')
         lens = ps.float("lensradius", 0.0)
         ps.mark("focaldistance")   # only meaningful with a lens
         if lens > 0:
@@ -1035,7 +1042,11 @@ class PbrtLoader(LoaderBase):
                       'AreaLightSource: "power" is not supported (ignored; L is used)')
             ps.mark("power")
         self.report_unused(ps)
-        self.gs.area = AreaLight(tuple(float(a * b) for a, b in zip(L, sc)), two, d.where)
+        radiance = tuple(float(a * b) for a, b in zip(L, sc))
+        problem = emission_problem(radiance)
+        if problem:
+            raise SceneError(f'{d.where}: AreaLightSource "diffuse": "L" x "scale": {problem}')
+        self.gs.area = AreaLight(radiance, two, d.where)
 
     # -- shapes --------------------------------------------------------------------------------
 
