@@ -24,6 +24,8 @@ Constant textures are folded into the rgb here and never reach the device.
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .scene.model import Material, Scene, Texture
@@ -80,20 +82,30 @@ def _rgb(v) -> tuple[float, float, float]:
     return t
 
 
-def _slot(value, tex_ids: dict, where: str) -> tuple[float, float, float, float]:
-    """(r, g, b, texture index or -1) for an RGB tuple, a float or a Texture."""
+def _slot(value, tex_ids: dict, where: str, name: str,
+          most: float = math.inf) -> tuple[float, float, float, float]:
+    """(r, g, b, texture index or -1) for an RGB tuple, a float or a Texture: parameter
+    ``name``, a fraction of light, so never negative (a negative one gave negative pixels),
+    and at most ``most`` where more is meaningless."""
     if isinstance(value, Texture):
-        if value.kind == "constant":
-            return (*(c * value.scale for c in _rgb(value.value)), -1.0)
-        idx = tex_ids.get(texture_key(value))
-        if idx is None:  # a material no face uses: its textures are not loaded
-            return (1.0, 1.0, 1.0, -1.0)
-        return (1.0, 1.0, 1.0, float(idx))
-    try:
-        return (*_rgb(value), -1.0)
-    except (TypeError, ValueError):
-        raise ValueError(f"{where}: expected an RGB value or a texture, got {value!r}") \
-            from None
+        if not value.scale >= 0:
+            raise ValueError(f"{where}: {name}: texture scale must be >= 0, got {value.scale}")
+        if value.kind != "constant":
+            idx = tex_ids.get(texture_key(value))
+            if idx is None:  # a material no face uses: its textures are not loaded
+                return (1.0, 1.0, 1.0, -1.0)
+            return (1.0, 1.0, 1.0, float(idx))
+        rgb = tuple(c * value.scale for c in _rgb(value.value))
+    else:
+        try:
+            rgb = _rgb(value)
+        except (TypeError, ValueError):
+            raise ValueError(f"{where}: expected an RGB value or a texture, got {value!r}") \
+                from None
+    if not all(0 <= c <= most and c < math.inf for c in rgb):
+        bound = "finite" if most == math.inf else f"<= {most:g}"
+        raise ValueError(f"{where}: {name} must be {bound} and >= 0, got {rgb}")
+    return (*rgb, -1.0)
 
 
 def _distribution_flag(p: dict, where: str) -> int:
@@ -117,7 +129,7 @@ def material_record(m: Material, tex_ids: dict | None = None) -> np.ndarray:
     flags = FLAG_TWOSIDED if m.twosided else 0
     au = av = 0.0
     if m.kind in ("diffuse", "mirror"):
-        rec[SLOT_A] = _slot(p.get("reflectance", m.reflectance), tex_ids, where)
+        rec[SLOT_A] = _slot(p.get("reflectance", m.reflectance), tex_ids, where, "reflectance")
     elif m.kind == "dielectric":
         eta = float(p.get("eta", 1.5))
         if not eta > 0:
@@ -125,9 +137,13 @@ def material_record(m: Material, tex_ids: dict | None = None) -> np.ndarray:
         rec[SLOT_B, :3] = (eta, eta, eta)
         flags |= FLAG_TWOSIDED  # a dielectric has two sides by nature (Mitsuba too)
     elif m.kind == "conductor":
-        rec[SLOT_A] = _slot(p.get("reflectance", (1.0, 1.0, 1.0)), tex_ids, where)
-        rec[SLOT_B, :3] = _rgb(p.get("eta", CU_ETA))
-        rec[SLOT_C, :3] = _rgb(p.get("k", CU_K))
+        rec[SLOT_A] = _slot(p.get("reflectance", (1.0, 1.0, 1.0)), tex_ids, where,
+                            "reflectance")
+        eta, k = _rgb(p.get("eta", CU_ETA)), _rgb(p.get("k", CU_K))
+        if not all(0 <= c < math.inf for c in eta + k):  # (eta 0, k large: a perfect mirror)
+            raise ValueError(f"{where}: eta and k must be finite and >= 0, got {eta}, {k}")
+        rec[SLOT_B, :3] = eta
+        rec[SLOT_C, :3] = k
         au = float(p.get("uroughness", 0.0))
         av = float(p.get("vroughness", au))
         flags |= _distribution_flag(p, where)
@@ -136,14 +152,15 @@ def material_record(m: Material, tex_ids: dict | None = None) -> np.ndarray:
         else:
             au, av = max(au, SMOOTH_ALPHA), max(av, SMOOTH_ALPHA)
     elif m.kind == "substrate":
-        rec[SLOT_A] = _slot(p.get("Kd", (0.5, 0.5, 0.5)), tex_ids, where)
-        rec[SLOT_B] = _slot(p.get("Ks", (0.5, 0.5, 0.5)), tex_ids, where)
+        rec[SLOT_A] = _slot(p.get("Kd", (0.5, 0.5, 0.5)), tex_ids, where, "Kd")
+        rec[SLOT_B] = _slot(p.get("Ks", (0.5, 0.5, 0.5)), tex_ids, where, "Ks")
         au = max(float(p.get("uroughness", 0.1)), MIN_SUBSTRATE_ALPHA)
         av = max(float(p.get("vroughness", au)), MIN_SUBSTRATE_ALPHA)
         flags |= _distribution_flag(p, where)
     elif m.kind == "uber":
-        rec[SLOT_A] = _slot(p.get("Kd", (0.25, 0.25, 0.25)), tex_ids, where)
-        rec[SLOT_B] = _slot(p.get("opacity", (1.0, 1.0, 1.0)), tex_ids, where)
+        rec[SLOT_A] = _slot(p.get("Kd", (0.25, 0.25, 0.25)), tex_ids, where, "Kd")
+        rec[SLOT_B] = _slot(p.get("opacity", (1.0, 1.0, 1.0)), tex_ids, where, "opacity",
+                            most=1.0)
     rec[SLOT_HEADER] = (kind, flags, au, av)
     return rec
 

@@ -562,6 +562,28 @@ def test_material_load_and_records(device):
     assert list(out[:, 2, 3].astype(int)) == [0, 1, 1, 0, 1, 0, 0, 0]
 
 
+@pytest.mark.parametrize("mat, what", [
+    (Material("neg", "diffuse", params=dict(reflectance=(-0.5, 0.5, 0.5))),
+     "reflectance must be finite and >= 0"),
+    (Material("big", "diffuse", params=dict(reflectance=(np.inf, 0.5, 0.5))),
+     "reflectance must be finite and >= 0"),
+    (Material("tex", "diffuse", params=dict(reflectance=Texture("image", filename="x.png",
+                                                                scale=-1.0))),
+     "reflectance: texture scale must be >= 0"),
+    (Material("ks", "substrate", params=dict(Kd=(0.5, 0.5, 0.5), Ks=(0.1, -0.1, 0.1))),
+     "Ks must be finite and >= 0"),
+    (Material("op", "uber", params=dict(Kd=(0.5, 0.5, 0.5), opacity=(1.5, 1.0, 1.0))),
+     "opacity must be <= 1 and >= 0"),
+    (Material("cu", "conductor", params=dict(eta=(0.2, -1.0, 1.0))),
+     "eta and k must be finite and >= 0"),
+])
+def test_impossible_material_values_are_errors(mat, what):
+    """Negative fractions of light gave negative pixels, an opacity above 1 a negative
+    pass-through: each names the material and the parameter."""
+    with pytest.raises(ValueError, match=rf"material '{mat.name}' .*{re.escape(what)}"):
+        material_record(mat)
+
+
 def test_defines_compile_only_used_kinds(device):
     mats = [Material("d", "diffuse"), Material("g", "dielectric", params=dict(eta=1.5)),
             conductor(0.1)]
