@@ -22,7 +22,11 @@ def test_debug_nan_mode_reports_first_bad_pixel_and_is_silent_otherwise(device):
     r = Renderer(sc, device, debug_nan=True)
     r.render(s)
     assert r.nan_report is None
-    sc.materials[1].reflectance = (np.nan, 0.1, 0.1)     # poison the red wall
-    r = Renderer(sc, device, debug_nan=True)
+    # poison the red wall on the device (a scene with a NaN reflectance is refused before)
+    import pyopencl as cl
+    from clcache.materials import MAT_STRIDE, SLOT_A, pack_materials
+    recs = pack_materials(sc)
+    recs[MAT_STRIDE * 1 + SLOT_A, 0] = np.nan
+    cl.enqueue_copy(device.queue, r.materials, recs)
     r.render(s)
     assert r.nan_report and "pixel" in r.nan_report and "bounce" in r.nan_report
