@@ -131,6 +131,15 @@ def srgb_decode(encoded) -> np.ndarray:
     return np.where(x <= 0.04045, x / 12.92, np.power((x + 0.055) / 1.055, 2.4))
 
 
+def nonfinite(image) -> tuple[int, tuple[int, int] | None]:
+    """(pixels with a NaN or infinite channel, (x, y) of the first in row order or None)."""
+    bad = ~np.isfinite(rgb(image)).all(axis=2)
+    if not bad.any():
+        return 0, None
+    y, x = np.unravel_index(int(np.argmax(bad)), bad.shape)
+    return int(bad.sum()), (int(x), int(y))
+
+
 def compare(test, ref, ldr: bool = False) -> tuple[dict, np.ndarray]:
     """All metrics of ``test`` against ``ref`` (same resolution) and the FLIP map.
 

@@ -131,3 +131,16 @@ def test_compare_command_prints_metrics_and_writes_flip_map(tmp_path, capsys):
                      "--flip-map", str(tmp_path / "x" / "map.png")]) == 0
     assert (tmp_path / "x" / "map.png").exists()
     assert cli.main(["compare", str(tmp_path / "nope.exr"), str(tmp_path / "ref.exr")]) == 2
+
+
+def test_compare_command_names_nonfinite_pixels(tmp_path, capsys):
+    """A NaN or Inf pixel makes MSE NaN (FLIP counts it as 0): the command says where."""
+    a, b = pair((8, 10, 3), seed=7)
+    a[3, 5, 1], a[6, 2, 0] = np.nan, np.inf
+    write_exr(tmp_path / "img.exr", a)
+    write_exr(tmp_path / "ref.exr", b)
+    assert cli.main(["compare", str(tmp_path / "img.exr"), str(tmp_path / "ref.exr")]) == 0
+    out = capsys.readouterr()
+    assert "img.exr has 2 pixel(s) with NaN or Inf (the first at x=5, y=3)" in out.err
+    assert "ref.exr" not in out.err and "MSE      nan" in out.out
+    assert metrics.nonfinite(b) == (0, None)
