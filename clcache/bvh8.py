@@ -28,11 +28,18 @@ WIDTH = 8  # children per node: = the float8 lanes of cl/traverse.h
 
 def collapse(nodes: np.ndarray) -> tuple[np.ndarray, int]:
     """(wide nodes as float32 (M * ROWS, WIDTH), levels) from ``NODE_DTYPE`` binary nodes."""
-    lo, hi = nodes["lo"].astype(np.float32), nodes["hi"].astype(np.float32)
     a, b = nodes["a"].astype(np.int64), nodes["b"]
     interior = b < 0
-    ext = np.maximum(hi.astype(np.float64) - lo, 0.0)
+    box = np.empty((len(nodes) + 1, 6), np.float32)  # lo, hi per node; the last an empty box
+    box[:-1, :3], box[:-1, 3:] = nodes["lo"], nodes["hi"]
+    box[-1, :3], box[-1, 3:] = np.inf, -np.inf
+    ext = np.maximum(box[:-1, 3:].astype(np.float64) - box[:-1, :3], 0.0)
     area = ext[:, 0] * ext[:, 1] + ext[:, 1] * ext[:, 2] + ext[:, 2] * ext[:, 0]
+
+    def openable(ids):
+        """The surface area of each child in ``ids`` that is an interior node, else -1."""
+        safe = np.maximum(ids, 0)
+        return np.where((ids >= 0) & interior[safe], area[safe], -1.0)
 
     if interior[0]:
         groups = [np.array([[a[0], a[0] + 1] + [-1] * (WIDTH - 2)])]
@@ -40,16 +47,15 @@ def collapse(nodes: np.ndarray) -> tuple[np.ndarray, int]:
         groups = [np.array([[0] + [-1] * (WIDTH - 1)])]
     while True:
         c = groups[-1]
-        rows = np.arange(len(c))
+        ar = openable(c)  # kept up to date: only the two lanes an opening writes change
         for col in range(2, WIDTH):
-            safe = np.maximum(c, 0)
-            ar = np.where((c >= 0) & interior[safe], area[safe], -1.0)
             j = ar.argmax(axis=1)
-            ok = ar[rows, j] >= 0
-            opened = c[rows[ok], j[ok]]
-            c[rows[ok], j[ok]] = a[opened]
-            c[ok, col] = a[opened] + 1
-        inner = (c >= 0) & interior[np.maximum(c, 0)]
+            ok = np.flatnonzero(ar[np.arange(len(c)), j] >= 0)
+            j = j[ok]
+            left = a[c[ok, j]]
+            c[ok, j], c[ok, col] = left, left + 1
+            ar[ok, j], ar[ok, col] = openable(left), openable(left + 1)
+        inner = ar >= 0  # the interior children left: the next level's nodes
         if not inner.any():
             break
         nxt = a[c[inner]]
@@ -60,16 +66,15 @@ def collapse(nodes: np.ndarray) -> tuple[np.ndarray, int]:
     out = np.empty((base[-1], ROWS, WIDTH), np.float32)
     for level, c in enumerate(groups):
         used = c >= 0
-        src = np.maximum(c, 0)
-        inner = used & interior[src]
+        safe = np.maximum(c, 0)
+        inner = used & interior[safe]
         blk = out[base[level]:base[level + 1]]
-        for axis in range(3):
-            blk[:, axis] = np.where(used, lo[src, axis], np.inf)
-            blk[:, 3 + axis] = np.where(used, hi[src, axis], -np.inf)
-        ref = np.where(used, a[src], 0)
+        # one gather of six floats a lane; unused lanes read the empty box
+        blk[:, :6] = box[np.where(used, c, len(nodes))].transpose(0, 2, 1)
+        ref = np.where(used, a[safe], 0)
         # interior children are the next level's nodes, numbered in row-major order
         ref[inner] = base[level + 1] + np.arange(int(inner.sum()))
-        cnt = np.where(inner, -1, np.where(used, b[src], 0))
+        cnt = np.where(inner, -1, np.where(used, b[safe], 0))
         blk[:, 6] = ref.astype(np.int32).view(np.float32)
         blk[:, 7] = cnt.astype(np.int32).view(np.float32)
     return out.reshape(-1, WIDTH), len(groups)
