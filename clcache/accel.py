@@ -99,12 +99,12 @@ class Accel:
         # binned SAH is scale-free), so the unit comes from the root box of the faces used
         root = self.bvh.nodes[0]
         self.unit = unit_scale(root["lo"], root["hi"])
-        tris = v[f[self.prim_order]]  # (F, 3, 3) in slot order
         if self.unit != 1.0:
-            np.multiply(tris, self.unit, out=tris)
             for k in ("lo", "hi"):  # in float64: the unit itself may pass float32's range
                 self.bvh.nodes[k] = self.bvh.nodes[k].astype(np.float64) * self.unit
-        self.tris_host = tris.astype(np.float32)
+        # (F, 3, 3) in slot order, gathered from the vertices already in float32 device
+        # units (the same floats as scaling and casting every corner: 1/4 of the traffic)
+        self.tris_host = (v * self.unit).astype(np.float32)[f[self.prim_order]]
         planes = triangle_planes(self.tris_host)
         d = self.device
         wide, self.levels = collapse(self.bvh.nodes)
