@@ -129,11 +129,11 @@ class Renderer:
         f = sc.faces[order]
         has_uv = sc.uv is not None and uses_uv
         has_n = sc.normals is not None and bool(np.any(sc.normals))
-        uv = np.zeros((len(f), 2, 4), np.float32)
+        uv = np.zeros((len(f) if has_uv else 0, 2, 4), np.float32)
         if has_uv:
             t = sc.uv[f]                                   # (F, 3, 2)
             uv[:, 0, :2], uv[:, 0, 2:], uv[:, 1, :2] = t[:, 0], t[:, 1], t[:, 2]
-        nrm = np.zeros((len(f), 3, 4), np.float32)
+        nrm = np.zeros((len(f) if has_n else 0, 3, 4), np.float32)
         if has_n:
             nrm[:, :, :3] = sc.normals[f]
         self.tri_uv = d.to_device(uv.reshape(-1, 4) if has_uv else np.zeros((1, 4), np.float32))
