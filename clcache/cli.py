@@ -11,6 +11,7 @@ import math
 import re
 import sys
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 from .cache import DEFAULT_VOXELS_PER_EXTENT, GATHERS, MODES
@@ -125,6 +126,19 @@ def cmd_devices(args) -> int:
     return 0
 
 
+@contextmanager
+def _step(text: str):
+    """Print ``text ...`` to stderr without ending the line, for a step that can take
+    seconds; the caller ends it with the result. A step that fails ends the line first, so
+    its error (or main's interrupt message) starts a line of its own."""
+    print(f"clcache: {text} ...", end="", file=sys.stderr, flush=True)
+    try:
+        yield
+    except BaseException:
+        print(file=sys.stderr)
+        raise
+
+
 def cmd_render(args) -> int:
     from .device import get_device
     from .film import Film
@@ -145,16 +159,21 @@ def cmd_render(args) -> int:
                          f"--no-cache turns off: drop one or the other")
     device = get_device(args.device)
     t0 = time.perf_counter()
-    scene = load_scene(args.scene, skip_missing=args.skip_missing,
-                       substitute_unsupported=args.substitute_unsupported)
+    with _step(f"loading {args.scene or 'the default scene'}"):
+        scene = load_scene(args.scene, skip_missing=args.skip_missing,
+                           substitute_unsupported=args.substitute_unsupported)
     t_load = time.perf_counter() - t0
+    print(f" {t_load:.2f} s", file=sys.stderr)
     settings = RenderSettings(spp=args.spp or scene.spp,
                               max_depth=scene.max_depth if args.max_depth is None
                               else args.max_depth,
                               resolution=args.resolution or scene.resolution,
                               seed=args.seed).validate()
-    renderer = Renderer(scene, device, max_paths=args.max_paths or DEFAULT_MAX_PATHS,
-                        debug_nan=args.debug_nan)
+    with _step(f"building the BVH of {scene.num_triangles:,} triangles and uploading the "
+               f"scene"):
+        renderer = Renderer(scene, device, max_paths=args.max_paths or DEFAULT_MAX_PATHS,
+                            debug_nan=args.debug_nan)
+    print(f" {renderer.timings['bvh']:.2f} s", file=sys.stderr)
     for warning in scene.warnings:
         print(f"clcache: warning: {warning}", file=sys.stderr)
     w, h = settings.resolution
@@ -177,13 +196,9 @@ def cmd_render(args) -> int:
                 print(f"clcache: cut-off {cs.cutoff} >= max depth {settings.max_depth}: the "
                       f"cache would never be read; rendering without it", file=sys.stderr)
                 cs = None
-    print("clcache: compiling kernels (seconds on a feature set's first use, then cached by "
-          "PoCL) ...", end="", file=sys.stderr, flush=True)
-    try:
+    with _step("compiling kernels (seconds on a feature set's first use, then cached by "
+               "PoCL)"):
         t_compile = renderer.compile_kernels(settings, cs, seed=settings.seed)
-    except KeyboardInterrupt:
-        print(file=sys.stderr)  # end the line; main() reports the interrupt
-        raise
     print(f" ready in {t_compile:.2f} s (not in the times below)", file=sys.stderr)
     if cs is not None:
         cache = renderer.build_cache(cs, seed=settings.seed)
