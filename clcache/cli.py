@@ -201,11 +201,13 @@ def cmd_render(args) -> int:
         t_compile = renderer.compile_kernels(settings, cs, seed=settings.seed)
     print(f" ready in {t_compile:.2f} s (not in the times below)", file=sys.stderr)
     if cs is not None:
-        cache = renderer.build_cache(cs, seed=settings.seed)
+        with _step(f"tracing {cs.photons:,} photons into the cache"):
+            cache = renderer.build_cache(cs, seed=settings.seed)
+        print(f" preprocessing {1e3 * sum(cache.timings.values()):.2f} ms", file=sys.stderr)
         cache_stats = cache.stats()
-        print("clcache: cache: " + ", ".join(f"{k} {v:.4g}" if isinstance(v, float) else
-                                             f"{k} {v}" for k, v in cache_stats.items()) +
-              f"; preprocessing {1e3 * sum(cache.timings.values()):.2f} ms", file=sys.stderr)
+        print("clcache: cache: " + ", ".join(
+            f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {'auto' if v is None else v}"
+            for k, v in cache_stats.items()), file=sys.stderr)
     film = Film(w, h)
     bar = Progress("rendering", w * h * settings.spp, enabled=not args.quiet)
     interrupted = False
