@@ -55,6 +55,26 @@ def triangle_planes(tri: np.ndarray) -> np.ndarray:
     return buf
 
 
+#: A mesh whose centre lies more than this many of its extents from the origin is moved
+#: to it on the device (float32 keeps ~7 digits of a coordinate, so a 1 m object 1e7 m
+#: away had 1 m steps); nearer ones keep their coordinates, and their bits.
+RECENTER_AT = 16.0
+
+
+def scene_origin(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """The device's origin in scene coordinates (float64): the centre of the box of the
+    vertices the faces use where it is far off (:data:`RECENTER_AT`), else zeros."""
+    if not faces.size:
+        return np.zeros(3)
+    used = np.zeros(len(vertices), bool)
+    used[faces.reshape(-1)] = True
+    lo, hi = vertices[used].min(axis=0), vertices[used].max(axis=0)
+    centre = 0.5 * (lo + hi)
+    if np.max(np.abs(centre)) > RECENTER_AT * np.max(hi - lo):
+        return centre
+    return np.zeros(3)
+
+
 def unit_scale(lo, hi) -> float:
     """The power of two that brings the largest |coordinate| of the box (lo, hi) into
     [0.5, 1) (1 for an empty or all-zero box).
@@ -78,7 +98,8 @@ class Accel:
     pixels), as the renderer traces its camera rays. Both give the same t for every ray; only
     an exact tie of two triangles (a ray through a shared edge) may name either one.
 
-    On the device the mesh is in *device units*: scene coordinates times ``unit``
+    On the device the mesh is in *device units*: scene coordinates minus ``origin``
+    (:func:`scene_origin`, zero unless the mesh is far from the origin) times ``unit``
     (:func:`unit_scale`); ``tris_host`` and the BVH are in them too, and the queries convert
     rays and distances both ways, so callers see scene units only.
     """
@@ -91,6 +112,9 @@ class Accel:
         check_finite_vertices(v)
         if f.size and (f.min() < 0 or f.max() >= len(v)):
             raise ValueError(f"faces index vertices outside [0, {len(v)})")
+        self.origin = scene_origin(v, f)
+        if self.origin.any():
+            v = v - self.origin
         t0 = time.perf_counter()
         self.bvh = build_bvh_triangles(v, f, max_leaf=max_leaf, bins=bins)
         self.build_s = time.perf_counter() - t0
@@ -116,19 +140,28 @@ class Accel:
 
     def pack_rays(self, origins, directions, tmax=np.inf):
         """The kernels' (N, 4) float32 origin and direction rows, in device units: origins
-        and tmax (in .w) times ``unit``, directions as given (scaled, tiny ones would meet
-        make_ray's 1e-30 clamp), so a device t is the caller's times ``unit``."""
-        o = np.asarray(origins, dtype=np.float32).reshape(-1, 3)
+        less ``origin``, they and tmax (in .w) times ``unit``, directions as given (scaled,
+        tiny ones would meet make_ray's 1e-30 clamp), so a device t is the caller's times
+        ``unit``."""
+        o = np.asarray(origins, dtype=np.float64).reshape(-1, 3)  # float32 after the move
         dr = np.asarray(directions, dtype=np.float32).reshape(-1, 3)
         if o.shape != dr.shape:
             raise ValueError("origins and directions must have the same shape")
         n = len(o)
         o4 = np.empty((n, 4), np.float32)
-        o4[:, :3] = o.astype(np.float64) * self.unit
+        o4[:, :3] = self.to_device_units(o)
         o4[:, 3] = np.broadcast_to(np.asarray(tmax, np.float64) * self.unit, (n,))
         d4 = np.zeros((n, 4), np.float32)
         d4[:, :3] = dr
         return o4, d4
+
+    def to_device_units(self, points) -> np.ndarray:
+        """Scene points (N, 3) in device units, float64."""
+        return (np.asarray(points, np.float64) - self.origin) * self.unit
+
+    def to_scene_units(self, points) -> np.ndarray:
+        """Device points (N, 3) back in scene units, float64."""
+        return np.asarray(points, np.float64) / self.unit + self.origin
 
     def scene_t(self, t):
         """Device distances back in the caller's units (inf stays inf)."""

@@ -323,6 +323,7 @@ class PhotonCache:
         # voxel and h in scene units (the settings', the stats'); the device's are times
         # the renderer's unit (a power of two: the same cells, exactly)
         u = self.unit = renderer.unit
+        self.accel = renderer.accel  # its origin and unit convert positions
         self.voxel = s.voxel_width(renderer.extent / u)
         self.h = math.sqrt(2) * self.voxel if s.gather == "voxel" else 0.5 * self.voxel
         w_dev, h_dev = self.voxel * u, self.h * u
@@ -435,13 +436,13 @@ class PhotonCache:
             cl.enqueue_copy(self.device.queue, buf, self.rows)
         flux, rows = unpack(buf, self.stride)
         u = self.unit  # flux is power, an area times radiance: u^2 on the device
-        return (rows[0:3, :m].T.astype(np.float64) / u, rows[3:6, :m].T,
+        return (self.accel.to_scene_units(rows[0:3, :m].T), rows[3:6, :m].T,
                 flux[:m, :3].astype(np.float64) / (max(self.photons_traced, 1) * u * u))
 
     def lookup(self, points, normals, reflectance) -> np.ndarray:
         """Cache radiance at points (scene units) with unit normals (facing the viewer):
         (M,3) float32."""
-        p = _float4(np.asarray(points, np.float64).reshape(-1, 3) * self.unit)
+        p = _float4(self.accel.to_device_units(np.reshape(points, (-1, 3))))
         k = len(p)
         out = np.empty((k, 4), np.float32)
         if k:

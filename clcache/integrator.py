@@ -109,10 +109,10 @@ class Renderer:
         self.defines = {**self.accel.defines, **mat_defines, **tex_defines,
                         **attr_defines, "DEBUG_NAN": int(debug_nan)}
         self.nan_report: str | None = None  # debug_nan: first non-finite path found
-        # the device's coordinates are the scene's times accel.unit (a power of two, see
-        # clcache/accel.py): bounds, extent and scene_eps are in these device units
+        # the device's coordinates are the scene's less accel.origin times accel.unit (a
+        # power of two, see clcache/accel.py): bounds, extent and scene_eps are in them
         self.unit = self.accel.unit
-        self.bounds = tuple(b * self.unit for b in scene.bounds())  # of the faces' vertices
+        self.bounds = tuple(self.accel.to_device_units(b) for b in scene.bounds())
         self.extent = float(np.max(self.bounds[1] - self.bounds[0]))
         self.scene_eps = np.float32(max(self.extent, 1e-30) * 2.0 ** -16)
         self._buffers_for = 0
@@ -286,7 +286,7 @@ class Renderer:
         q = self.device.queue
         self._alloc(min(self.max_paths, npix * s.spp))
         cam = self.scene.camera.to_world.copy()
-        cam[:3, 3] *= self.unit
+        cam[:3, 3] = self.accel.to_device_units(cam[:3, 3])
         cam = cam.astype(np.float32)
         sx, sy = screen_scale(self.scene.camera.fov, w, h)
         cols = [clt.make_float4(*cam[:3, c], 0.0) for c in range(4)]

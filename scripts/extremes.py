@@ -74,6 +74,42 @@ def power_of_two_scales():
     return "images and photons bit-identical for scales 2^-120 .. 2^120 (with and without cache)"
 
 
+def far_from_origin():
+    """The Cornell box (about 4 across) 1e7 from the origin, where float32 steps are 1: the
+    device works about its centre (Accel.origin), so the image and the cache's photons are
+    those at the origin, moved (means within noise; the photons' positions within float32
+    steps of the box)."""
+    from dataclasses import replace
+    base = load_scene(None)
+    off = np.array([1e7, -3e6, 5e6])
+    cam = base.camera.to_world.copy()
+    cam[:3, 3] += off
+    far = replace(base, vertices=base.vertices + off,
+                  camera=type(base.camera)(cam, base.camera.fov), warnings=[])
+    out = {}
+    for name, sc in (("origin", base), ("far", far)):
+        r = Renderer(sc, debug_nan=True)
+        c = r.build_cache(CacheSettings(cutoff=2, photons=4000), seed=1)
+        out[name] = (_finite(r.render(SMALL).image()), _finite(r.render(SMALL, cache=c).image()),
+                     c.photons()[0])
+        assert r.nan_report is None, r.nan_report
+    worst = 0.0
+    for k in (0, 1):
+        a, b = out["far"][k], out["origin"][k]
+        d = abs(a.mean() - b.mean())
+        assert d <= 4 * _se(a, b) + 1e-6, (k, a.mean(), b.mean())
+        worst = max(worst, d / b.mean())
+    # the photons: as many, inside the box, with the same centroid (float rounding lets a
+    # few paths part ways, so they are not compared one by one)
+    moved, home = out["far"][2] - off, out["origin"][2]
+    lo, hi = base.bounds()
+    assert abs(len(moved) - len(home)) <= 0.02 * len(home), (len(moved), len(home))
+    assert (moved >= lo - 1e-3).all() and (moved <= hi + 1e-3).all()
+    np.testing.assert_allclose(moved.mean(0), home.mean(0), atol=0.02 * base.extent())
+    return (f"offset 1e7: image means as at the origin (worst rel diff {worst:.1e}); "
+            f"{len(moved)} vs {len(home)} photons, in the moved box")
+
+
 def linearity():
     base = None
     for k in (1e-20, 1e-6, 1.0, 1e6, 1e20):
@@ -346,6 +382,7 @@ def zero_shading_normals():
 QUICK = [("scale invariance, path tracer", lambda: scale_invariance(False)),
          ("scale invariance, cache", lambda: scale_invariance(True)),
          ("power-of-two scales 2^-120 .. 2^120", power_of_two_scales),
+         ("1e7 from the origin", far_from_origin),
          ("linearity in emission", linearity),
          ("emission near float32 overflow", overflow_edge),
          ("furnace albedo 1, depth 10000", furnace_white_deep),

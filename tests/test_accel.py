@@ -63,7 +63,7 @@ def packets(orig, dirs, tmax=None, coherent=True):
     return orig, d, tmax
 
 
-def compare(acc, orig, dirs, tris, tmax=np.inf, coherent=False):
+def compare(acc, orig, dirs, tris, tmax=np.inf, coherent=False, atol=0.0):
     t, prim = acc.intersect(orig, dirs, tmax, coherent=coherent)
     bt, bp, second = brute_force_intersect(orig, dirs, tris, tmax)
     ambiguous = near_edge(orig, dirs, tris, bt) | (np.isfinite(bt) & (second <= bt * (1 + 1e-4)))
@@ -71,7 +71,7 @@ def compare(acc, orig, dirs, tris, tmax=np.inf, coherent=False):
     assert ok.mean() > 0.9, "test rays are mostly ambiguous; the test would prove little"
     np.testing.assert_array_equal(prim[ok], bp[ok])
     hit = ok & (bp >= 0)
-    np.testing.assert_allclose(t[hit], bt[hit], rtol=1e-4)
+    np.testing.assert_allclose(t[hit], bt[hit], rtol=1e-4, atol=atol)
     assert np.all(np.isinf(t[ok & (bp < 0)]))
     return t, prim, bt, bp, ok
 
@@ -120,8 +120,25 @@ def test_any_mesh_size_across_float_range(scene, device):
     for s in (1e-30, 1e30):
         compare(Accel(v * s, f, device), o * s, d, tris * s)
     far = Accel(np.vstack([v, [[1e30, -1e30, 1e30]]]), f, device)  # an unused vertex
-    assert far.unit == acc.unit
+    assert far.unit == acc.unit and not far.origin.any()
     np.testing.assert_array_equal(far.intersect(o, d)[0], t0)
+
+
+def test_mesh_far_from_the_origin(scene, device):
+    """A mesh ~3 across, 1e7 from the origin, where float32 steps are 1: the device works
+    about its centre (Accel.origin), so hits match the float64 oracle as at the origin."""
+    v, f, tris, acc = scene
+    off = np.array([1e7, -3e6, 5e6])
+    far = Accel(v + off, f, device)
+    np.testing.assert_allclose(far.origin, off + 0.5 * (v.min(0) + v.max(0)))
+    rng = np.random.default_rng(13)
+    o = rng.uniform(-2, 2, (4000, 3))
+    d = rng.normal(size=(4000, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    # (atol: the device's float32 coordinates near the centre, ~1e-7 of its extent, against
+    # the oracle's float64 ones, on the few rays that start within ~1e-4 of a surface)
+    compare(far, o + off, d, tris + off, atol=1e-6)
+    assert not acc.origin.any()  # near the origin: coordinates (and bits) kept
 
 
 @pytest.mark.parametrize("coherent", [False, True])
