@@ -17,6 +17,11 @@ The kernel stores the 1/N-free flux Le pi sides / p_A, so all constants - 1/N, 1
 and 1/pi - are one multiplication after the sum: L = rho * sum * 3/(pi^2 N h^2), the
 factor formed in float64 (1/h^2 alone overflows float32 for voxels below ~1e-19).
 
+Units: the kernels see device coordinates (clcache/accel.py: the scene's less Accel.origin,
+times Accel.unit, a power of two), so cells are floor(p / w) of those: the scene's own cells
+wherever the origin stays 0, and cells anchored at its centre for a scene moved there. Voxel
+widths, kernel widths, stats, lookups and photons() are in scene units.
+
 Gather modes: "voxel" (the seed paper) sums the photons of the query's voxel with h = sqrt(2) w;
 "neighbours" sums the 2x2x2 voxels nearest the query with h = w/2, the radius that block
 always covers, so no photon of positive weight is missed and voxel faces leave no seams.
