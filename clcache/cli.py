@@ -169,6 +169,8 @@ def cmd_render(args) -> int:
                               else args.max_depth,
                               resolution=args.resolution or scene.resolution,
                               seed=args.seed).validate()
+    w, h = settings.resolution
+    film = Film(w, h)  # before the long steps: a film too large for the host fails here
     with _step(f"building the BVH of {scene.num_triangles:,} triangles and uploading the "
                f"scene"):
         renderer = Renderer(scene, device, max_paths=args.max_paths or DEFAULT_MAX_PATHS,
@@ -176,7 +178,6 @@ def cmd_render(args) -> int:
     print(f" {renderer.timings['bvh']:.2f} s", file=sys.stderr)
     for warning in scene.warnings:
         print(f"clcache: warning: {warning}", file=sys.stderr)
-    w, h = settings.resolution
     print(f"clcache: {scene.name}: {scene.num_triangles} triangles, {w}x{h}, "
           f"{settings.spp} spp, max depth {settings.max_depth} (scattering events, pbrt "
           f"convention), device {device.name}, features {' '.join(renderer.features)}",
@@ -208,7 +209,6 @@ def cmd_render(args) -> int:
         print("clcache: cache: " + ", ".join(
             f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {'auto' if v is None else v}"
             for k, v in cache_stats.items()), file=sys.stderr)
-    film = Film(w, h)
     bar = Progress("rendering", w * h * settings.spp, enabled=not args.quiet)
     interrupted = False
     t0 = time.perf_counter()

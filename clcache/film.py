@@ -3,11 +3,30 @@ samples stays exact to float64 and an interrupted render still has a valid image
 is divided by its own count)."""
 from __future__ import annotations
 
+import os
+
 import numpy as np
+
+#: Host bytes a pixel takes from render to file: the float64 sums and int64 count here, the
+#: float64 image they give, and its float32 copy for the EXR.
+PIXEL_BYTES = 24 + 8 + 24 + 12
+
+
+def host_memory() -> int | None:
+    """This machine's physical memory in bytes, or None where the OS does not say."""
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (AttributeError, ValueError, OSError):
+        return None
 
 
 class Film:
     def __init__(self, width: int, height: int):
+        need, have = PIXEL_BYTES * width * height, host_memory()
+        if have is not None and need > have:  # refused here, not killed by the OS later
+            raise ValueError(f"resolution {width}x{height}: the film needs about "
+                             f"{need / 2**30:.1f} GiB of host memory (float64 sums, counts "
+                             f"and the image), beyond this machine's {have / 2**30:.1f} GiB")
         self.width, self.height = width, height
         self.sum = np.zeros((width * height, 3), np.float64)
         self.count = np.zeros(width * height, np.int64)

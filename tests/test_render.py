@@ -139,3 +139,16 @@ def test_compile_kernels_changes_no_image(cornell):
     assert r.compile_kernels(s, cs) > 0
     after = r.render(s, cache=r.build_cache(cs)).image()
     np.testing.assert_array_equal(before, after)
+
+
+def test_film_beyond_host_memory_is_refused(monkeypatch, capsys, tmp_path):
+    """A resolution whose film cannot fit the host's memory: a ValueError (exit 2 from the
+    CLI, before the BVH is built) instead of the OS killing the render later."""
+    from clcache import cli, film
+    monkeypatch.setattr(film, "host_memory", lambda: film.PIXEL_BYTES * 1000)
+    with pytest.raises(ValueError, match=r"resolution 40x30: the film needs .* GiB of host"):
+        film.Film(40, 30)
+    film.Film(40, 25)
+    assert cli.main(["render", "--resolution", "40x30", "--quiet",
+                     "-o", str(tmp_path / "x.exr")]) == 2
+    assert "resolution 40x30" in capsys.readouterr().err and not list(tmp_path.iterdir())
