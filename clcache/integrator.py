@@ -293,6 +293,9 @@ class Renderer:
         screen = clt.make_float2(sx, sy)
         counts = np.zeros(3, np.int32)
         total, done = npix * s.spp, 0
+        if cache is not None and cache.accel is not self.accel:  # its photons lie elsewhere
+            raise ValueError(f"the cache was built for another renderer's scene, not "
+                             f"{self.scene.name!r}: build it with this renderer's build_cache")
         if cache is not None and cache.settings.cutoff >= s.max_depth:
             cache = None
         for p0, nw, s0, ns in self.waves(s.spp, npix):

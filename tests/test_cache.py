@@ -307,6 +307,18 @@ def test_a_sort_beyond_the_device_is_refused(cornell, limit_device):
         cornell.build_cache(CacheSettings(photons=10, buckets=4096))
 
 
+def test_a_cache_renders_only_with_its_own_renderer(cornell, device):
+    """Another renderer's cache (its photons in another scene) is refused, not read."""
+    other = Renderer(furnace_box(), device)
+    c = other.build_cache(CacheSettings(cutoff=1, photons=100))
+    with pytest.raises(ValueError, match=r"another renderer's scene, not 'cornell'"):
+        cornell.render(RenderSettings(spp=1, max_depth=3, resolution=(8, 8)), cache=c)
+    with pytest.raises(ValueError, match=r"another renderer's scene"):
+        cornell.render(RenderSettings(spp=1, max_depth=3, resolution=(8, 8)),
+                       cache=c.at_cutoff(0))
+    other.render(RenderSettings(spp=1, max_depth=3, resolution=(8, 8)), cache=c)
+
+
 def test_zero_photons_or_no_light_adds_nothing(device, tmp_path):
     scene = load_scene(None)
     r = Renderer(scene, device)
