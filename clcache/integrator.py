@@ -41,6 +41,10 @@ def check_int(name: str, value, lo: int, hi: int | None = None) -> int:
     return int(value)
 
 
+#: The kernels index a pixel's samples with a 32-bit int (generate's s0 and i / npix).
+MAX_SAMPLE = (1 << 31) - 1
+
+
 @dataclass
 class RenderSettings:
     spp: int
@@ -49,7 +53,7 @@ class RenderSettings:
     seed: int = 0
 
     def validate(self) -> "RenderSettings":
-        check_int("spp", self.spp, 1)
+        check_int("spp", self.spp, 1, MAX_SAMPLE)
         check_int("max_depth", self.max_depth, 0)
         w, h = self.resolution
         check_int("resolution width", w, 1, 1 << 15)
@@ -281,6 +285,10 @@ class Renderer:
         """
         s = settings.validate()
         w, h = s.resolution
+        check_int("sample_offset", sample_offset, 0, MAX_SAMPLE - s.spp)
+        if film is not None and (film.width, film.height) != (w, h):
+            raise ValueError(f"the film is {film.width}x{film.height}, the settings' "
+                             f"resolution {w}x{h}")
         film = film or Film(w, h)
         npix = w * h
         q = self.device.queue

@@ -141,6 +141,23 @@ def test_compile_kernels_changes_no_image(cornell):
     np.testing.assert_array_equal(before, after)
 
 
+def test_film_of_another_size_or_bad_sample_offset_is_refused(cornell):
+    """A film of another resolution was filled as if it were the settings' (a bigger one
+    silently, row-shifted); sample indices are 32-bit on the device."""
+    from clcache.film import Film
+    from clcache.integrator import MAX_SAMPLE
+    s = RenderSettings(spp=1, max_depth=2, resolution=(16, 16))
+    for film in (Film(8, 8), Film(32, 32), Film(16, 8)):
+        with pytest.raises(ValueError, match=r"the film is \d+x\d+, the settings' resolution"):
+            cornell.render(s, film)
+    for off in (-1, MAX_SAMPLE):
+        with pytest.raises(ValueError, match=r"sample_offset must be an integer \[0, "):
+            cornell.render(s, Film(16, 16), sample_offset=off)
+    with pytest.raises(ValueError, match=r"spp must be an integer \[1, 2147483647\]"):
+        cornell.render(RenderSettings(spp=MAX_SAMPLE + 1, max_depth=2, resolution=(4, 4)))
+    cornell.render(s, Film(16, 16), sample_offset=MAX_SAMPLE - 1)
+
+
 def test_film_beyond_host_memory_is_refused(monkeypatch, capsys, tmp_path):
     """A resolution whose film cannot fit the host's memory: a ValueError (exit 2 from the
     CLI, before the BVH is built) instead of the OS killing the render later."""
