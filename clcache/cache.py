@@ -447,7 +447,10 @@ class PhotonCache:
     def lookup(self, points, normals, reflectance) -> np.ndarray:
         """Cache radiance at points (scene units) with unit normals (facing the viewer):
         (M,3) float32."""
-        p = _float4(self.accel.to_device_units(np.reshape(points, (-1, 3))))
+        points, normals = np.reshape(points, (-1, 3)), np.reshape(normals, (-1, 3))
+        if len(normals) != len(points):  # the kernel would read past the normals' buffer
+            raise ValueError(f"lookup: {len(points)} points but {len(normals)} normals")
+        p = _float4(self.accel.to_device_units(points))
         k = len(p)
         out = np.empty((k, 4), np.float32)
         if k:

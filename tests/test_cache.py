@@ -307,6 +307,15 @@ def test_a_sort_beyond_the_device_is_refused(cornell, limit_device):
         cornell.build_cache(CacheSettings(photons=10, buckets=4096))
 
 
+def test_lookup_needs_a_normal_per_point(cornell):
+    c = cornell.build_cache(CacheSettings(photons=100))
+    with pytest.raises(ValueError, match=r"lookup: 3 points but 2 normals"):
+        c.lookup(np.zeros((3, 3)), np.tile([0.0, 1.0, 0.0], (2, 1)), 0.5)
+    with pytest.raises(ValueError):  # reflectance that does not broadcast to the points
+        c.lookup(np.zeros((3, 3)), np.tile([0.0, 1.0, 0.0], (3, 1)), np.ones((2, 3)))
+    assert c.lookup(np.zeros((0, 3)), np.zeros((0, 3)), 0.5).shape == (0, 3)
+
+
 def test_a_cache_renders_only_with_its_own_renderer(cornell, device):
     """Another renderer's cache (its photons in another scene) is refused, not read."""
     other = Renderer(furnace_box(), device)
