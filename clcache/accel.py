@@ -113,8 +113,15 @@ class Accel:
     def __init__(self, vertices, faces, device: Device | None = None, max_leaf: int = 4,
                  bins: int = 16):
         self.device = device or get_device()
-        v = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
-        f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+        v = np.asarray(vertices, dtype=np.float64)
+        f = np.asarray(faces)
+        if v.ndim != 2 or v.shape[1] != 3 or f.ndim != 2 or f.shape[1] != 3:
+            raise ValueError(f"vertices and faces must be (V, 3) and (F, 3), got {v.shape} "
+                             f"and {f.shape}")
+        if f.size and not np.issubdtype(f.dtype, np.integer):
+            if not np.array_equal(f, np.round(f)):  # float indices were truncated silently
+                raise ValueError("faces must hold integer vertex indices")
+        f = f.astype(np.int64, copy=False)
         check_finite_vertices(v)
         if f.size and (f.min() < 0 or f.max() >= len(v)):
             raise ValueError(f"faces index vertices outside [0, {len(v)})")

@@ -124,6 +124,15 @@ def test_any_mesh_size_across_float_range(scene, device):
     np.testing.assert_array_equal(far.intersect(o, d)[0], t0)
 
 
+def test_bad_mesh_arrays_are_refused(device):
+    v = np.eye(3)
+    with pytest.raises(ValueError, match="integer vertex indices"):
+        Accel(v, np.array([[0.0, 1.7, 2.0]]), device)  # was truncated to [0, 1, 2]
+    with pytest.raises(ValueError, match=r"must be \(V, 3\) and \(F, 3\)"):
+        Accel(v, np.array([[0, 1, 2, 0]]), device)
+    assert Accel(v, np.array([[0.0, 1.0, 2.0]]), device).num_triangles == 1  # integral floats
+
+
 def test_mesh_far_from_the_origin(scene, device):
     """A mesh ~3 across, 1e7 from the origin, where float32 steps are 1: the device works
     about its centre (Accel.origin), so hits match the float64 oracle as at the origin."""
