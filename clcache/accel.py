@@ -40,6 +40,27 @@ def ray_packets(n: int) -> int:
     return (n + 7) // 8
 
 
+def plane_stride(n: int) -> int:
+    """Floats from one plane of ``n`` triangles to the next (triangle_planes)."""
+    return (n + 3 + 3) // 4 * 4
+
+
+def check_fits(device: Device, n_tri: int, wide_bytes: int | None = None) -> None:
+    """ValueError where a mesh's device buffers pass the device's largest allocation: the
+    triangle planes (known from the count, so checked before the build) or, once collapsed,
+    the nodes; an OpenCL INVALID_BUFFER_SIZE otherwise."""
+    cap = device.max_alloc
+    need = 4 * (4 + 9 * plane_stride(n_tri))
+    if need > cap:
+        fit = max(0, (cap // 4 - 4) // 9 - 6)
+        raise ValueError(f"{n_tri} triangles need {need} bytes of triangle planes, beyond "
+                         f"the device's largest allocation ({cap} bytes): at most about "
+                         f"{fit} triangles fit")
+    if wide_bytes is not None and wide_bytes > cap:
+        raise ValueError(f"the BVH of {n_tri} triangles needs {wide_bytes} bytes of nodes, "
+                         f"beyond the device's largest allocation ({cap} bytes)")
+
+
 def triangle_planes(tri: np.ndarray) -> np.ndarray:
     """The device's triangle layout (TriPlanes in cl/geometry.h): structure-of-arrays planes,
     so the traversal tests a leaf's triangles with one float4 per coordinate.
@@ -48,7 +69,7 @@ def triangle_planes(tri: np.ndarray) -> np.ndarray:
     plane ``3 * vertex + axis`` holds that coordinate of every slot; ``np >= slots + 3`` with
     zero padding, so a 4-wide load at the last slot stays in the buffer."""
     n = len(tri)
-    stride = (n + 3 + 3) // 4 * 4
+    stride = plane_stride(n)
     buf = np.zeros(4 + 9 * stride, np.float32)
     buf[:1].view(np.int32)[0] = stride
     buf[4:].reshape(9, stride)[:, :n] = tri.reshape(n, 9).T
@@ -125,6 +146,7 @@ class Accel:
         check_finite_vertices(v)
         if f.size and (f.min() < 0 or f.max() >= len(v)):
             raise ValueError(f"faces index vertices outside [0, {len(v)})")
+        check_fits(self.device, len(f))
         self.origin = scene_origin(v, f)
         if self.origin.any():
             v = v - self.origin
@@ -145,6 +167,7 @@ class Accel:
         planes = triangle_planes(self.tris_host)
         d = self.device
         wide, self.levels = collapse(self.bvh.nodes)
+        check_fits(d, len(f), wide.nbytes)
         self.nodes = d.to_device(wide)
         self.tris = d.to_device(planes)
         self.num_triangles = len(f)

@@ -133,6 +133,24 @@ def test_bad_mesh_arrays_are_refused(device):
     assert Accel(v, np.array([[0.0, 1.0, 2.0]]), device).num_triangles == 1  # integral floats
 
 
+def test_mesh_beyond_the_device_is_refused(scene, device, limit_device):
+    """Triangle planes (36 bytes a triangle) or nodes past the largest allocation: a
+    ValueError naming the triangles, before the build where the count tells."""
+    from clcache.accel import plane_stride
+    v, f, tris, acc = scene
+    planes = 4 * (4 + 9 * plane_stride(len(f)))
+    limit_device(planes - 1, 1 << 40)
+    with pytest.raises(ValueError, match=rf"{len(f)} triangles need {planes} bytes of triangle "
+                                         r"planes.*at most about \d+ triangles fit"):
+        Accel(v, f, device)
+    from clcache.accel import check_fits
+    limit_device(planes, 1 << 40)  # the planes fit; nodes one byte past the limit do not
+    check_fits(device, len(f), planes)
+    with pytest.raises(ValueError, match=rf"{planes + 1} bytes of nodes, beyond"):
+        check_fits(device, len(f), planes + 1)
+    assert Accel(v, f, device).nbytes <= 2 * planes
+
+
 def test_mesh_far_from_the_origin(scene, device):
     """A mesh ~3 across, 1e7 from the origin, where float32 steps are 1: the device works
     about its centre (Accel.origin), so hits match the float64 oracle as at the origin."""
