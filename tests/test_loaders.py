@@ -472,6 +472,12 @@ def test_scene_built_in_code_is_checked_too(device):
         Renderer(sc, device)
 
 
+def test_mitsuba_max_depth_below_minus_one_is_an_error(tmp_path):
+    body = '<integrator type="path"><integer name="max_depth" value="-5"/></integrator>'
+    with pytest.raises(SceneError, match=r"scene\.xml:2: integrator: max_depth must be -1"):
+        mitsuba(tmp_path, body + '\n<shape type="rectangle"/>')
+
+
 def test_mitsuba_include(tmp_path):
     write(tmp_path, "inc.xml", '<scene version="3.0.0"><shape type="cube"/></scene>')
     s = mitsuba(tmp_path, '<include filename="inc.xml"/><shape type="rectangle"/>')

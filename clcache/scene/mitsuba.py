@@ -813,7 +813,10 @@ class MitsubaLoader(LoaderBase):
         md = props.int("max_depth", None)
         if md is not None:
             self.depth_seen = True
-            if md < 0:
+            if md < -1:  # as Mitsuba itself refuses it
+                raise SceneError(f"{n.where}: integrator: max_depth must be -1 (infinite) or "
+                                 f">= 0, got {md}")
+            if md == -1:
                 self.max_depth = BIG_DEPTH
             elif md == 0:
                 self.warn("depth0", n.where, "integrator: max_depth 0 renders nothing in "
