@@ -128,6 +128,13 @@ def test_nonfinite_or_negative_light_names_file_and_line(tmp_path, body, line, w
     assert str(e.value).startswith(f"{p}:{line}: ") and what in str(e.value), str(e.value)
 
 
+def test_negative_maxdepth_names_file_and_line(tmp_path):
+    p = write(tmp_path, "d.pbrt", 'Integrator "path" "integer maxdepth" [ -3 ]\nWorldBegin\n'
+                                  + QUAD + "\n")
+    with pytest.raises(SceneError, match=rf'^{p}:1: Integrator "path": "maxdepth" must be >= 0'):
+        load_scene(str(p))
+
+
 @pytest.mark.parametrize("fov", ["0", "180", "-10", "400"])
 def test_camera_fov_outside_0_180_is_an_error(tmp_path, fov):
     p = write(tmp_path, "cam.pbrt", f'Camera "perspective" "float fov" [ {fov} ]\n'

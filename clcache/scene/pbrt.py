@@ -685,6 +685,9 @@ class PbrtLoader(LoaderBase):
         itype = self._string(d, "an integrator type")
         ps = self._params(d, f'Integrator "{itype}"')
         self.max_depth = ps.int("maxdepth", 5)
+        if self.max_depth < 0:
+            raise SceneError(f'{d.where}: Integrator "{itype}": "maxdepth" must be >= 0, got '
+                             f'{self.max_depth}')
         if itype not in ("path", "volpath"):
             self.warn(("Integrator", itype), d.where,
                       f'Integrator "{itype}" is rendered by the path tracer (maxdepth '
