@@ -128,6 +128,13 @@ def test_nonfinite_or_negative_light_names_file_and_line(tmp_path, body, line, w
     assert str(e.value).startswith(f"{p}:{line}: ") and what in str(e.value), str(e.value)
 
 
+def test_zero_pixelsamples_names_file_and_line(tmp_path):
+    p = write(tmp_path, "s.pbrt", 'Sampler "halton" "integer pixelsamples" [ 0 ]\nWorldBegin\n'
+                                  + QUAD + "\n")
+    with pytest.raises(SceneError, match=rf'^{p}:1: Sampler "halton": the sample count must be'):
+        load_scene(str(p))
+
+
 def test_negative_maxdepth_names_file_and_line(tmp_path):
     p = write(tmp_path, "d.pbrt", 'Integrator "path" "integer maxdepth" [ -3 ]\nWorldBegin\n'
                                   + QUAD + "\n")

@@ -676,6 +676,9 @@ class PbrtLoader(LoaderBase):
             ps.mark("jitter")
         else:
             self.spp = ps.int("pixelsamples", 16)
+        if self.spp < 1:  # (xsamples x ysamples for the stratified sampler)
+            raise SceneError(f'{d.where}: Sampler "{stype}": the sample count must be >= 1, '
+                             f'got {self.spp}')
         self.warn(("Sampler", stype), d.where,
                   f'Sampler "{stype}": the sample pattern is not modelled (the renderer uses '
                   f'its own sampler); only the sample count ({self.spp} spp) is used')
