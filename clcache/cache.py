@@ -359,7 +359,8 @@ class PhotonCache:
         self.num_buckets = s.buckets or max(
             1, 1 << max(0, 2 * self.photons_stored - 1).bit_length())
         check_memory(d, n, depth, self.photons_stored, self.num_buckets, s.buckets is not None)
-        inv_w = np.float32(1.0 / w_dev)
+        f32_max = float(np.finfo(np.float32).max)
+        inv_w = np.float32(min(1.0 / w_dev, f32_max))  # (a point at 0 then stays in cell 0)
         m = self.photons_stored
         self.stride = m + ROW_PAD
         self.rows = d.pooled(4 * CACHE_FLOATS * self.stride)
@@ -370,11 +371,12 @@ class PhotonCache:
         q.finish()
         t2 = time.perf_counter()
         self.timings = {"photon_trace": t1 - t0, "photon_sort": t2 - t1}
-        norm = 3.0 / (math.pi ** 2 * max(n, 1) * h_dev ** 2)
-        # 1/h^2 scales squared distances; below h ~ 1e-19 scene extents it passes float32's
-        # range, where positions are far coarser than h (a distance is 0 or >> h): FLT_MAX
-        # ranks them alike
-        ih2 = min(1.0 / h_dev ** 2, float(np.finfo(np.float32).max))
+        # 1/h^2 scales squared distances, and 3/(pi^2 N h^2) the sum; below h ~ 1e-19 (and
+        # ~1e-21 for 1000 photons) scene extents they pass float32's range, where positions
+        # are far coarser than h (a distance is 0 or >> h): FLT_MAX ranks the distances
+        # alike and keeps an empty sum 0 (inf made it 0 x inf = NaN in every pixel)
+        norm = min(3.0 / (math.pi ** 2 * max(n, 1) * h_dev ** 2), f32_max)
+        ih2 = min(1.0 / h_dev ** 2, f32_max)
         self.params = clt.make_float4(inv_w, ih2, norm, PLANE_FRACTION * w_dev)
         self.photons_traced = n
         # Cells saturate (hashgrid.h) only past 2^63 voxels from the origin; while the

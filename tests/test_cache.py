@@ -307,6 +307,18 @@ def test_a_sort_beyond_the_device_is_refused(cornell, limit_device):
         cornell.build_cache(CacheSettings(photons=10, buckets=4096))
 
 
+@pytest.mark.parametrize("voxel", [1e-25, 1e-38])
+def test_voxels_below_float32_normalisation_add_nothing(cornell, voxel):
+    """Voxels so small that 3/(pi^2 N h^2) and 1/w pass float32 (~1e-21 of the scene for
+    1000 photons): no photon lies within h of a query, so the cache adds exactly what an
+    empty one adds; the constant was inf, and 0 x inf made every pixel NaN."""
+    s = RenderSettings(spp=2, max_depth=5, resolution=(16, 16), seed=4)
+    empty = cornell.render(s, cache=cornell.build_cache(CacheSettings(cutoff=1, photons=0)))
+    tiny = cornell.render(s, cache=cornell.build_cache(CacheSettings(cutoff=1, voxel=voxel)))
+    np.testing.assert_array_equal(tiny.image(), empty.image())
+    assert np.isfinite(tiny.image()).all()
+
+
 def test_lookup_needs_a_normal_per_point(cornell):
     c = cornell.build_cache(CacheSettings(photons=100))
     with pytest.raises(ValueError, match=r"lookup: 3 points but 2 normals"):
