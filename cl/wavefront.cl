@@ -376,7 +376,9 @@ __kernel void shadow(__global const int *shadow_queue, int n,
  * correction is fed back into every addition, so it stays below an ulp of the sum (kept
  * apart, as in Neumaier's variant, it grew on long constant runs and lost digits); both words
  * go to the host (out[2i] = sum, out[2i+1] = low part), which adds them in float64: 1e5
- * samples of one pixel in one wave sum exactly. */
+ * samples of one pixel in one wave sum exactly. A sum past float32's range stays Inf with no
+ * correction (inf - inf would make the next addition, and the pixel, NaN: emission near
+ * FLT_MAX did). */
 __kernel void accumulate(int npix, int ns, __global const float4 *L, __global float4 *out)
 {
     int i = get_global_id(0);
@@ -387,6 +389,7 @@ __kernel void accumulate(int npix, int ns, __global const float4 *L, __global fl
         float4 y = L[s * npix + i] - c;
         float4 t = sum + y;
         c = (t - sum) - y;
+        c = t - t == (float4)(0.0f) ? c : (float4)(0.0f); /* x - x is 0 only when finite */
         sum = t;
     }
     out[2 * i] = sum;

@@ -137,7 +137,15 @@ def overflow_edge():
         assert not np.isnan(img).any() and r.nan_report is None, r.nan_report
         assert np.isfinite(img).all(), f"Inf at emission x {k:g} although the image fits"
         out.append(f"{k:g}: max {img.max():.2g}")
-    return "finite: " + ", ".join(out)
+    # the largest emission a scene may give (float32's max): a wave's sum of a light pixel
+    # passes float32, and Inf is then the right answer; NaN never is
+    sc = load_scene(None)
+    top = float(np.finfo(np.float32).max) / max(max(e.radiance) for e in sc.emitters)
+    sc.emitters = [Emitter(tuple(top * np.array(e.radiance)), e.twosided) for e in sc.emitters]
+    r = Renderer(sc, debug_nan=True)
+    img = r.render(SMALL).image()
+    assert not np.isnan(img).any() and r.nan_report is None, (np.isnan(img).sum(), r.nan_report)
+    return "finite: " + ", ".join(out) + f"; at FLT_MAX no NaN ({int(np.isinf(img).sum())} Inf)"
 
 
 def furnace_white_deep():
