@@ -121,6 +121,13 @@ def read_image(path: Path) -> tuple[np.ndarray, bool]:
         px = px[:, :, :3]
     if px.shape[0] == 0 or px.shape[1] == 0:
         raise ValueError(f"texture image {path}: empty image")
+    if not eight_bit:  # a reflectance: one NaN or Inf texel spread by filtering over pixels
+        bad = ~((px >= 0) & (px < np.inf)).all(axis=2)
+        if bad.any():
+            y, x = np.unravel_index(int(np.argmax(bad)), bad.shape)
+            raise ValueError(f"texture image {path}: {int(bad.sum())} texel(s) NaN, infinite "
+                             f"or negative (the first at x={x}, y={y}): a reflectance must be "
+                             f"finite and >= 0")
     return np.ascontiguousarray(px), not eight_bit
 
 

@@ -217,6 +217,19 @@ def test_missing_image_names_the_file(tmp_path):
         pack_textures(scene_of([Material("m", "diffuse", params=dict(reflectance=t))]))
 
 
+@pytest.mark.parametrize("value", [np.nan, np.inf, -0.25])
+def test_float_texture_with_nan_inf_or_negative_texels_names_the_file(tmp_path, value):
+    """One such texel, filtered, spread Inf over a quarter of an image: an error instead."""
+    from clcache.images import write_exr
+    px = np.full((4, 5, 3), 0.5, np.float32)
+    px[2, 3, 1] = value
+    write_exr(tmp_path / "t.exr", px, {})
+    t = Texture("image", filename=str(tmp_path / "t.exr"), srgb=False)
+    with pytest.raises(ValueError, match=r"t\.exr: 1 texel\(s\) NaN, infinite or negative "
+                                         r"\(the first at x=3, y=2\)"):
+        pack_textures(scene_of([Material("m", "diffuse", params=dict(reflectance=t))]))
+
+
 def test_no_textures_no_texture_code(device):
     """A scene with constant (or no) textures packs nothing and defines no TEX_* flag, so the
     kernels carry no texture code; constants are folded into the material record."""
