@@ -150,6 +150,15 @@ def test_camera_fov_outside_0_180_is_an_error(tmp_path, fov):
         load_scene(str(p))
 
 
+def test_nonfinite_texture_coordinate_in_a_mesh_file_names_it(tmp_path):
+    """An Inf uv made every texture lookup there NaN (its filter weights are inf - inf)."""
+    verts = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], float)
+    write_ply(tmp_path / "m.ply", verts, [[0, 1, 2]], uv=np.array([[0, 0], [1, 0], [0.5, np.inf]]))
+    with pytest.raises(SceneError, match=r"scene\.pbrt:3: .*vertex 2 has a non-finite texture "
+                                         r"coordinate \[0\.5, inf\]"):
+        pbrt(tmp_path, 'Shape "plymesh" "string filename" "m.ply"')
+
+
 def test_missing_mesh_is_an_error_unless_skipped(tmp_path):
     body = 'Material "matte"\n\nShape "plymesh" "string filename" "models/none.ply"\n' + QUAD
     with pytest.raises(SceneError) as e:
