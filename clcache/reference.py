@@ -230,13 +230,20 @@ class ReferenceResult:
     message: str
 
 
+#: A reference draws its samples with seed ^ REFERENCE_STREAM: with the seed the measured
+#: runs use (0 by default for both) its first samples were theirs, camera rays and first
+#: bounces alike, so a run's error against it was correlated with it: MSE biased low, and
+#: near zero where a run's spp met the reference's. (< 2^62: any valid seed stays valid.)
+REFERENCE_STREAM = 0x2F3A_95C7_1E6B_D04D
+
+
 def reference_components(spec, spp: int, max_depth: int, resolution, seed: int,
                          loader_options: dict | None = None) -> dict:
     return {"kind": "path-traced reference (no cache)",
             "scene": scene_fingerprint(spec, loader_options),
             "settings": {"spp": int(spp), "max_depth": int(max_depth),
                          "resolution": [int(resolution[0]), int(resolution[1])],
-                         "seed": int(seed)},
+                         "seed": int(seed), "sample_seed": int(seed) ^ REFERENCE_STREAM},
             "code": code_fingerprint()}
 
 
@@ -294,7 +301,7 @@ def ensure_reference(spec, out, spp: int | None = None, max_depth: int | None = 
     for w in scene.warnings:
         log(f"warning: {w}")
     renderer = Renderer(scene, device or get_device())
-    settings = RenderSettings(spp, max_depth, tuple(resolution), seed)
+    settings = RenderSettings(spp, max_depth, tuple(resolution), seed ^ REFERENCE_STREAM)
     t_compile = renderer.compile_kernels(settings)
     w, h = resolution
     bar = Progress("reference", w * h * spp, enabled=progress)
@@ -309,7 +316,8 @@ def ensure_reference(spec, out, spp: int | None = None, max_depth: int | None = 
             "scene": scene.source or scene.name, "resolution": [w, h], "spp": spp,
             "max_depth": max_depth,
             "depth_convention": "scattering events (pbrt); Mitsuba max_depth = this + 1",
-            "seed": seed, "device": renderer.device.name,
+            "seed": seed, "sample_seed": seed ^ REFERENCE_STREAM,
+            "device": renderer.device.name,
             "time_s": {"compile": t_compile, "render": t_render}}
     write_exr(out, img, meta)
     write_png(out.with_suffix(".png"), img)

@@ -167,6 +167,25 @@ def test_reference_reused_until_a_setting_changes(tmp_path):
     assert not r5.reused
 
 
+def test_reference_samples_are_not_the_runs_samples(tmp_path):
+    """A reference of the same seed, spp and depth as a run is not that run: its samples come
+    from seed ^ REFERENCE_STREAM, so errors measured against it are not correlated with it
+    (with the runs' own stream, a run at the reference's spp had an MSE of exactly zero)."""
+    from clcache import Renderer, RenderSettings
+    from clcache.reference import REFERENCE_STREAM
+    from clcache.scene import load_scene
+    out = tmp_path / "r.exr"
+    ensure_reference(None, out, spp=4, max_depth=3, resolution=RES, progress=False,
+                     log=lambda m: None)
+    ref, meta = read_image(out)
+    assert meta["seed"] == 0 and meta["sample_seed"] == REFERENCE_STREAM
+    r = Renderer(load_scene(None))
+    run = r.render(RenderSettings(4, 3, RES, 0)).image()
+    assert not np.allclose(run, ref)
+    same = r.render(RenderSettings(4, 3, RES, REFERENCE_STREAM)).image()
+    np.testing.assert_array_equal(same.astype(np.float32), ref)  # the EXR holds float32
+
+
 def test_reference_command_reuses(tmp_path, capsys):
     args = ["reference", "--spp", "2", "--max-depth", "4", "--resolution", "8x8", "--quiet",
             "-o", str(tmp_path / "r.exr")]
