@@ -103,6 +103,11 @@ class CacheSettings:
             check_int("hash_buckets", self.buckets, 1, MAX_BUCKETS)
         return self
 
+    def read_by(self, max_depth: int) -> bool:
+        """Whether a render of ``max_depth`` reads a cache of these settings: only paths of
+        depth >= cutoff reach it, and a render has none past its max depth."""
+        return self.cutoff < max_depth
+
     def voxel_width(self, extent: float) -> float:
         if self.voxel is not None:
             return float(self.voxel)

@@ -188,7 +188,7 @@ def cmd_render(args) -> int:
                            photon_depth=args.photon_depth, voxel=args.voxel,
                            gather=args.cache_gather, mode=args.cache_mode,
                            buckets=args.hash_buckets).validate()
-        if cs.cutoff >= settings.max_depth:
+        if not cs.read_by(settings.max_depth):
             if cache_outputs:
                 print(f"clcache: cut-off {cs.cutoff} >= max depth {settings.max_depth}: the "
                       f"render does not read the cache; it is built for "
@@ -236,7 +236,7 @@ def cmd_render(args) -> int:
         "interrupted": interrupted,
         "nan_report": renderer.nan_report,
         "cache": cache_stats or None,
-        "cache_read": cache is not None and cache.settings.cutoff < settings.max_depth,
+        "cache_read": cache is not None and cache.settings.read_by(settings.max_depth),
         "photons_traced": cache_stats.get("photons_traced", 0),
         "photons_stored": cache_stats.get("photons_stored", 0),
         "cache_buckets": cache_stats.get("cache_buckets", 0),

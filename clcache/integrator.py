@@ -266,7 +266,7 @@ class Renderer:
             self._extend(min(ray_pairs(n), g), q, 0)
             self._extend(min(ray_packets(n), g), q, 0, coherent=True)
             self._shade(g, q, 0, 0, s.max_depth, self.queues[1])
-            if cache is not None and cache.settings.cutoff < s.max_depth:
+            if cache is not None and cache.settings.read_by(s.max_depth):
                 self._shade(g, q, 0, 0, s.max_depth, self.queues[1], cache)
             self._shadow(min(ray_pairs(n), g), 0)
             self._accumulate(min(w * h, g), 0, 1)
@@ -304,7 +304,7 @@ class Renderer:
         if cache is not None and cache.accel is not self.accel:  # its photons lie elsewhere
             raise ValueError(f"the cache was built for another renderer's scene, not "
                              f"{self.scene.name!r}: build it with this renderer's build_cache")
-        if cache is not None and cache.settings.cutoff >= s.max_depth:
+        if cache is not None and not cache.settings.read_by(s.max_depth):
             cache = None
         for p0, nw, s0, ns in self.waves(s.spp, npix):
             n = nw * ns
