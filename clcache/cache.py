@@ -331,9 +331,9 @@ class PhotonCache:
         d = self.device = renderer.device
         q = d.queue
         # voxel and h in scene units (the settings', the stats'); the device's are times
-        # the renderer's unit (a power of two: the same cells, exactly)
-        u = self.unit = renderer.unit
+        # the Accel's unit (a power of two: the same cells, exactly)
         self.accel = renderer.accel  # its origin and unit convert positions
+        u = self.accel.unit
         self.voxel = s.voxel_width(renderer.extent / u)
         self.h = math.sqrt(2) * self.voxel if s.gather == "voxel" else 0.5 * self.voxel
         w_dev, h_dev = self.voxel * u, self.h * u
@@ -447,7 +447,7 @@ class PhotonCache:
         if m:
             cl.enqueue_copy(self.device.queue, buf, self.rows)
         flux, rows = unpack(buf, self.stride)
-        u = self.unit  # flux is power, an area times radiance: u^2 on the device
+        u = self.accel.unit  # flux is power, an area times radiance: u^2 on the device
         return (self.accel.to_scene_units(rows[0:3, :m].T), rows[3:6, :m].T,
                 flux[:m, :3].astype(np.float64) / (max(self.photons_traced, 1) * u * u))
 

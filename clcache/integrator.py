@@ -115,7 +115,6 @@ class Renderer:
         self.nan_report: str | None = None  # debug_nan: first non-finite path found
         # the device's coordinates are the scene's less accel.origin times accel.unit (a
         # power of two, see clcache/accel.py): bounds, extent and scene_eps are in them
-        self.unit = self.accel.unit
         self.bounds = tuple(self.accel.to_device_units(b) for b in scene.bounds())
         self.extent = float(np.max(self.bounds[1] - self.bounds[0]))
         self.scene_eps = np.float32(max(self.extent, 1e-30) * 2.0 ** -16)
