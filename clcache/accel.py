@@ -45,12 +45,17 @@ def plane_stride(n: int) -> int:
     return (n + 3 + 3) // 4 * 4
 
 
+def planes_size(n: int) -> int:
+    """Floats of triangle_planes' buffer for ``n`` triangles: a 4-float header, 9 planes."""
+    return 4 + 9 * plane_stride(n)
+
+
 def check_fits(device: Device, n_tri: int, wide_bytes: int | None = None) -> None:
     """ValueError where a mesh's device buffers pass the device's largest allocation: the
     triangle planes (known from the count, so checked before the build) or, once collapsed,
     the nodes; an OpenCL INVALID_BUFFER_SIZE otherwise."""
     cap = device.max_alloc
-    need = 4 * (4 + 9 * plane_stride(n_tri))
+    need = 4 * planes_size(n_tri)
     if need > cap:
         fit = max(0, (cap // 4 - 4) // 9 - 6)
         raise ValueError(f"{n_tri} triangles need {need} bytes of triangle planes, beyond "
@@ -70,7 +75,7 @@ def triangle_planes(tri: np.ndarray) -> np.ndarray:
     zero padding, so a 4-wide load at the last slot stays in the buffer."""
     n = len(tri)
     stride = plane_stride(n)
-    buf = np.zeros(4 + 9 * stride, np.float32)
+    buf = np.zeros(planes_size(n), np.float32)
     buf[:1].view(np.int32)[0] = stride
     buf[4:].reshape(9, stride)[:, :n] = tri.reshape(n, 9).T
     return buf

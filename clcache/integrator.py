@@ -69,11 +69,14 @@ def screen_scale(fov_deg: float, width: int, height: int) -> tuple[float, float]
     return (t * aspect, t) if aspect >= 1 else (t, t / aspect)
 
 
-#: Device bytes of one path in flight (Renderer._alloc): ray origin and direction,
+#: The path state Renderer._alloc makes, bytes a path in flight: ray origin and direction,
 #: throughput, radiance and hit (a float4 each), the RNG state (ulong), two queues and the
 #: shadow queue (int each), the shadow ray's origin, direction and contribution (float4s),
 #: and the wave's compensated pixel sums (two float4s; at most one pixel a path).
-PATH_BYTES = 5 * 16 + 8 + 3 * 4 + 3 * 16 + 32
+PATH_BUFFERS = {"ray_o": 16, "ray_d": 16, "beta": 16, "L": 16, "hit": 16, "rng": 8,
+                "queue_a": 4, "queue_b": 4, "shadow_queue": 4, "shadow_o": 16,
+                "shadow_d": 16, "shadow_c": 16, "wave_out": 32}
+PATH_BYTES = sum(PATH_BUFFERS.values())
 
 
 class Renderer:
@@ -172,21 +175,18 @@ class Renderer:
         if self._buffers_for >= n:
             return
         d = self.device
-        if PATH_BYTES * n > d.global_mem or 32 * n > d.max_alloc:
-            fit = max(1, min(d.global_mem // PATH_BYTES, d.max_alloc // 32))
+        widest = max(PATH_BUFFERS.values())
+        if PATH_BYTES * n > d.global_mem or widest * n > d.max_alloc:
+            fit = max(1, min(d.global_mem // PATH_BYTES, d.max_alloc // widest))
             raise ValueError(f"max_paths {self.max_paths}: a wave of {n} paths needs "
                              f"{PATH_BYTES * n} bytes of path state ({PATH_BYTES} a path, "
-                             f"32 of them in one buffer), beyond this device (global memory "
-                             f"{d.global_mem} bytes, largest allocation {d.max_alloc} "
+                             f"{widest} of them in one buffer), beyond this device (global "
+                             f"memory {d.global_mem} bytes, largest allocation {d.max_alloc} "
                              f"bytes): use max_paths <= {fit}")
-        e = d.empty
-        self.ray_o, self.ray_d, self.beta, self.L, self.hit = (e(16 * n) for _ in range(5))
-        self.rng = e(8 * n)
-        self.queues = [e(4 * n), e(4 * n)]
-        self.shadow_queue = e(4 * n)
-        self.shadow_o, self.shadow_d, self.shadow_c = (e(16 * n) for _ in range(3))
-        self.wave_out = e(32 * n)
-        self.counters = e(12)
+        for name, size in PATH_BUFFERS.items():
+            setattr(self, name, d.empty(size * n))
+        self.queues = [self.queue_a, self.queue_b]
+        self.counters = d.empty(12)
         self._buffers_for = n
 
     def waves(self, spp: int, npix: int):
