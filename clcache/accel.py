@@ -11,6 +11,7 @@ import pyopencl as cl
 from .bvh import build_bvh_triangles
 from .bvh8 import collapse
 from .device import Device, get_device
+from .scene.model import box, used_vertices
 
 
 def check_finite_vertices(vertices: np.ndarray, what: str = "mesh") -> None:
@@ -90,9 +91,8 @@ RECENTER_AT = 16.0
 def scene_origin(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """The device's origin in scene coordinates (float64): the centre of the box of the
     vertices the faces use where it is far off (:data:`RECENTER_AT`), else zeros."""
-    def far(v):  # per column: min(axis=0) over (N, 3) rows is ten times slower
-        lo = np.array([v[:, k].min() for k in range(3)])
-        hi = np.array([v[:, k].max() for k in range(3)])
+    def far(v):
+        lo, hi = box(v)
         centre = 0.5 * (lo + hi)
         return centre if np.max(np.abs(centre)) > RECENTER_AT * np.max(hi - lo) else None
 
@@ -101,9 +101,7 @@ def scene_origin(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     # pull the origin away from the geometry
     if not faces.size or far(vertices) is None:
         return np.zeros(3)
-    used = np.zeros(len(vertices), bool)
-    used[faces.reshape(-1)] = True
-    centre = far(vertices[used])
+    centre = far(used_vertices(vertices, faces))
     return np.zeros(3) if centre is None else centre
 
 

@@ -68,6 +68,19 @@ class Camera:
         return self.to_world[:3, 3]
 
 
+def used_vertices(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """The vertices some face uses (by a mask: np.unique took 0.11 s on the bedroom's)."""
+    mask = np.zeros(len(vertices), bool)
+    mask[np.asarray(faces).reshape(-1)] = True
+    return vertices[mask]
+
+
+def box(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(lo, hi) of (N, 3) points, per column: min(axis=0) over rows is ten times slower."""
+    return (np.array([points[:, k].min() for k in range(3)]),
+            np.array([points[:, k].max() for k in range(3)]))
+
+
 def emission_problem(radiance) -> str | None:
     """Why ``radiance`` cannot be an emitter's (None if it can): every channel >= 0 and
     finite in float32 (the device's type), or the image would carry NaN, Inf or negative
@@ -143,15 +156,8 @@ class Scene:
         """(lo, hi) of the vertices the faces use (of all vertices where there is no face)."""
         if len(self.vertices) == 0:
             return np.zeros(3), np.zeros(3)
-        if len(self.faces):  # a mask, not np.unique: 0.11 -> 0.01 s on the bedroom's faces
-            mask = np.zeros(len(self.vertices), bool)
-            mask[self.faces.reshape(-1)] = True
-            used = self.vertices[mask]
-        else:
-            used = self.vertices
-        # per column: min(axis=0) over (N, 3) rows is ten times slower
-        return (np.array([used[:, k].min() for k in range(3)]),
-                np.array([used[:, k].max() for k in range(3)]))
+        return box(used_vertices(self.vertices, self.faces) if len(self.faces)
+                   else self.vertices)
 
     def extent(self) -> float:
         """Largest side of the geometry's bounding box (0 for an empty scene)."""
