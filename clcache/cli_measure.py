@@ -193,19 +193,12 @@ def cmd_reference(args) -> int:
 
 
 def cmd_compare(args) -> int:
-    from .images import read_image
-    from .metrics import REL_MSE_EPS, compare_files, nonfinite
+    from .metrics import REL_MSE_EPS, compare_files
     from .sweep import write_flip_map
     for p in (args.image, args.ref):
         if not Path(p).exists():
             raise ValueError(f"{p}: no such image")
     m, fmap = compare_files(args.image, args.ref)
-    for p in (args.image, args.ref):  # MSE would read NaN (FLIP counts them as 0) unexplained
-        n, first = nonfinite(read_image(p)[0])
-        if n:
-            print(f"clcache: warning: {p} has {n} pixel(s) with NaN or Inf (the first at "
-                  f"x={first[0]}, y={first[1]}): MSE and relMSE are then NaN or Inf, and "
-                  f"FLIP counts those values as 0", file=sys.stderr)
     fm = Path(args.flip_map) if args.flip_map else \
         Path(args.image).with_name(Path(args.image).stem + ".flip.png")
     write_flip_map(fm, fmap)

@@ -11,6 +11,14 @@ import OpenImageIO as oiio
 META_KEY = "clcache:settings"
 
 
+def first_set(mask: np.ndarray) -> tuple[int, tuple[int, int] | None]:
+    """(how many pixels an (H, W) mask sets, (x, y) of the first in row order or None)."""
+    if not mask.any():
+        return 0, None
+    y, x = np.unravel_index(int(np.argmax(mask)), mask.shape)
+    return int(mask.sum()), (int(x), int(y))
+
+
 def write_exr(path, image: np.ndarray, metadata: dict | None = None) -> None:
     img = np.ascontiguousarray(image, dtype=np.float32)
     h, w, c = img.shape

@@ -133,11 +133,8 @@ def srgb_decode(encoded) -> np.ndarray:
 
 def nonfinite(image) -> tuple[int, tuple[int, int] | None]:
     """(pixels with a NaN or infinite channel, (x, y) of the first in row order or None)."""
-    bad = ~np.isfinite(rgb(image)).all(axis=2)
-    if not bad.any():
-        return 0, None
-    y, x = np.unravel_index(int(np.argmax(bad)), bad.shape)
-    return int(bad.sum()), (int(x), int(y))
+    from .images import first_set
+    return first_set(~np.isfinite(rgb(image)).all(axis=2))
 
 
 def compare(test, ref, ldr: bool = False) -> tuple[dict, np.ndarray]:
@@ -165,6 +162,12 @@ def compare_files(image_path, ref_path) -> tuple[dict, np.ndarray]:
     img, _ = read_image(image_path)
     ref, _ = read_image(ref_path)
     img, ref = rgb(img), rgb(ref)
+    for path, px in ((image_path, img), (ref_path, ref)):  # else MSE reads NaN, unexplained
+        n, first = nonfinite(px)
+        if n:
+            warnings.warn(f"{path} has {n} pixel(s) with NaN or Inf (the first at x={first[0]}, "
+                          f"y={first[1]}): MSE and relMSE are then NaN or Inf, and FLIP counts "
+                          f"those values as 0", stacklevel=2)
     ldr = is_ldr_path(image_path) or is_ldr_path(ref_path)
     if ldr:
         if not is_ldr_path(image_path):

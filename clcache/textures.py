@@ -32,6 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .images import first_set
 from .scene.model import Scene, Texture
 
 TEX_STRIDE = 4
@@ -122,12 +123,11 @@ def read_image(path: Path) -> tuple[np.ndarray, bool]:
     if px.shape[0] == 0 or px.shape[1] == 0:
         raise ValueError(f"texture image {path}: empty image")
     if not eight_bit:  # a reflectance: one NaN or Inf texel spread by filtering over pixels
-        bad = ~((px >= 0) & (px < np.inf)).all(axis=2)
-        if bad.any():
-            y, x = np.unravel_index(int(np.argmax(bad)), bad.shape)
-            raise ValueError(f"texture image {path}: {int(bad.sum())} texel(s) NaN, infinite "
-                             f"or negative (the first at x={x}, y={y}): a reflectance must be "
-                             f"finite and >= 0")
+        n, first = first_set(~((px >= 0) & (px < np.inf)).all(axis=2))
+        if n:
+            raise ValueError(f"texture image {path}: {n} texel(s) NaN, infinite or negative "
+                             f"(the first at x={first[0]}, y={first[1]}): a reflectance must "
+                             f"be finite and >= 0")
     return np.ascontiguousarray(px), not eight_bit
 
 
