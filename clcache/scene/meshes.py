@@ -420,21 +420,19 @@ class SceneBuilder:
         f = np.asarray(faces, np.int64).reshape(-1, 3)
         if len(f) == 0:
             return
-        from . import SceneError
-        bad = ~np.isfinite(v).all(axis=1)
-        if bad.any():
-            i = int(np.argmax(bad))
-            raise SceneError(f"{where or 'mesh'}: vertex {i} has a non-finite coordinate "
-                             f"{v[i].tolist()}")
-        if uv is not None:  # (normals: a non-finite one is dropped for the geometric normal)
-            bad = ~np.isfinite(np.asarray(uv, np.float64).reshape(-1, 2)).all(axis=1)
-            if bad.any():  # a texture lookup there would be NaN (inf - inf weights)
+        uv = None if uv is None else np.asarray(uv, np.float64).reshape(-1, 2)
+        # positions, and texture coordinates (a lookup there would be NaN: inf - inf filter
+        # weights); a non-finite normal is dropped for the geometric normal instead
+        for rows, what in ((v, "coordinate"), (uv, "texture coordinate")):
+            bad = None if rows is None else ~np.isfinite(rows).all(axis=1)
+            if bad is not None and bad.any():
+                from . import SceneError
                 i = int(np.argmax(bad))
-                raise SceneError(f"{where or 'mesh'}: vertex {i} has a non-finite texture "
-                                 f"coordinate {np.reshape(uv, (-1, 2))[i].tolist()}")
+                raise SceneError(f"{where or 'mesh'}: vertex {i} has a non-finite {what} "
+                                 f"{rows[i].tolist()}")
         self._v.append(v)
         self._f.append(f + self._nv)
-        self._uv.append(None if uv is None else np.asarray(uv, np.float64).reshape(-1, 2))
+        self._uv.append(uv)
         self._n.append(None if normals is None else np.asarray(normals, np.float64).reshape(-1, 3))
         self._any_uv |= uv is not None
         self._any_n |= normals is not None
