@@ -182,13 +182,17 @@ class Accel:
         less ``origin``, they and tmax (in .w) times ``unit``, directions as given (scaled,
         tiny ones would meet make_ray's 1e-30 clamp), so a device t is the caller's times
         ``unit``."""
-        o = np.asarray(origins, dtype=np.float64).reshape(-1, 3)  # float32 after the move
         dr = np.asarray(directions, dtype=np.float32).reshape(-1, 3)
+        moved = self.origin.any()  # (then float64 until after the move)
+        o = np.asarray(origins, dtype=np.float64 if moved else np.float32).reshape(-1, 3)
         if o.shape != dr.shape:
             raise ValueError("origins and directions must have the same shape")
         n = len(o)
         o4 = np.empty((n, 4), np.float32)
-        o4[:, :3] = self.to_device_units(o)
+        if moved or not 2.0 ** -126 <= self.unit <= 2.0 ** 127:
+            o4[:, :3] = self.to_device_units(o)
+        else:  # one float32 product by a power of two: the float64 route's bits, 1/4 the work
+            np.multiply(o, np.float32(self.unit), out=o4[:, :3])
         o4[:, 3] = np.broadcast_to(np.asarray(tmax, np.float64) * self.unit, (n,))
         d4 = np.zeros((n, 4), np.float32)
         d4[:, :3] = dr
