@@ -1,19 +1,48 @@
 /* accel.cl - ray queries for clcache/accel.py (tests, benchmarks, Python API).
  * The renderer calls the same trace_pair from wavefront.cl (two rays per work-item), and
- * trace8 for its camera rays (intersect_coherent here). */
+ * trace8 for its camera rays (intersect_coherent here); in a small scene (BVH_FLAT) closest
+ * hits take eight rays a work-item (Accel.work_items). */
 #include "traverse.h"
+
+/* Closest hits of rays 8i .. 8i + 7 (a short last group repeats its last ray) by trace8:
+ * one packet where they are coherent, or every triangle in a small scene. */
+ALWAYS_INLINE void intersect8(__global const float4 *orig, __global const float4 *dir,
+                              __global const float8 *nodes, __global const float *tris,
+                              __global float *out_t, __global int *out_slot, int n)
+{
+    int b = 8 * get_global_id(0);
+    if (b >= n)
+        return;
+    int count = min(8, n - b);
+    Ray r[8];
+    Hit h[8];
+    for (int l = 0; l < 8; ++l) {
+        int i = b + min(l, count - 1);
+        r[l] = make_ray(orig[i].xyz, dir[i].xyz);
+        h[l].t = orig[i].w; /* tmax travels in origin.w */
+        h[l].slot = -1;
+    }
+    trace8(nodes, tris, r, h, count);
+    for (int l = 0; l < count; ++l) {
+        out_t[b + l] = h[l].slot >= 0 ? h[l].t : INFINITY;
+        out_slot[b + l] = h[l].slot;
+    }
+}
 
 __kernel void intersect_rays(__global const float4 *orig, __global const float4 *dir,
                              __global const float8 *nodes, __global const float *tris,
                              __global float *out_t, __global int *out_slot, int n)
 {
+#if BVH_FLAT
+    intersect8(orig, dir, nodes, tris, out_t, out_slot, n);
+#else
     int i, j;
     bool two;
     if (!ray_pair(n, &i, &j, &two))
         return;
     Ray r0 = make_ray(orig[i].xyz, dir[i].xyz), r1 = make_ray(orig[j].xyz, dir[j].xyz);
     Hit h0, h1;
-    h0.t = orig[i].w; /* tmax travels in origin.w */
+    h0.t = orig[i].w;
     h1.t = orig[j].w;
     h0.slot = h1.slot = -1;
     trace_pair(nodes, tris, &r0, &h0, &r1, &h1, two, false);
@@ -23,6 +52,7 @@ __kernel void intersect_rays(__global const float4 *orig, __global const float4 
         out_t[j] = h1.slot >= 0 ? h1.t : INFINITY;
         out_slot[j] = h1.slot;
     }
+#endif
 }
 
 __kernel void occluded_rays(__global const float4 *orig, __global const float4 *dir,
@@ -44,27 +74,11 @@ __kernel void occluded_rays(__global const float4 *orig, __global const float4 *
 }
 
 /* Closest hits of coherent rays (e.g. a camera's, neighbouring pixels in neighbouring
- * entries): eight per work-item, rays 8i .. 8i + 7 (a short last group repeats its last ray),
- * traced as one packet where trace8 finds them coherent. Host: ceil(n / 8) work-items. */
+ * entries): eight per work-item, traced as one packet where trace8 finds them coherent.
+ * Host: ceil(n / 8) work-items. */
 __kernel void intersect_coherent(__global const float4 *orig, __global const float4 *dir,
                                  __global const float8 *nodes, __global const float *tris,
                                  __global float *out_t, __global int *out_slot, int n)
 {
-    int b = 8 * get_global_id(0);
-    if (b >= n)
-        return;
-    int count = min(8, n - b);
-    Ray r[8];
-    Hit h[8];
-    for (int l = 0; l < 8; ++l) {
-        int i = b + min(l, count - 1);
-        r[l] = make_ray(orig[i].xyz, dir[i].xyz);
-        h[l].t = orig[i].w;
-        h[l].slot = -1;
-    }
-    trace8(nodes, tris, r, h, count);
-    for (int l = 0; l < count; ++l) {
-        out_t[b + l] = h[l].slot >= 0 ? h[l].t : INFINITY;
-        out_slot[b + l] = h[l].slot;
-    }
+    intersect8(orig, dir, nodes, tris, out_t, out_slot, n);
 }

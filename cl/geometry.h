@@ -231,6 +231,62 @@ ALWAYS_INLINE void tri_hit8(RayPacket *P, const TriPlanes *tp, int s)
     P->b2 = ok ? e2 * inv : P->b2;
 }
 
+/* Eight rays of any directions in float8 lanes, each permuted by its own dominant axis, for
+ * small scenes traced without the BVH (BVH_FLAT, traverse.h): k0, k1 mark the lanes whose kz
+ * is 0, 1. Per lane the arithmetic is make_ray's and WATERTIGHT's, so a ray's hit t is the
+ * one tri_hit4 gives. */
+typedef struct {
+    float8 px, py, pz; /* origins permuted by each lane's kz */
+    float8 sx, sy, sz; /* shear coefficients (Ray.ds) */
+    float8 t, b1, b2;  /* nearest hit so far (tmax on entry), its barycentrics */
+    int8 slot;         /* -1: none */
+    int8 k0, k1;
+} RayLanes;
+
+/* v = (x, y, z) with each lane's kz last, cyclically (permute_kz per lane). */
+#define PERMUTE_LANES(L, x, y, z, px, py, pz)                                             \
+    float8 px = (L)->k0 ? (y) : ((L)->k1 ? (z) : (x));                                     \
+    float8 py = (L)->k0 ? (z) : ((L)->k1 ? (x) : (y));                                     \
+    float8 pz = (L)->k0 ? (x) : ((L)->k1 ? (y) : (z));
+
+ALWAYS_INLINE void lanes_make(RayLanes *L, const Ray *r, const float *t)
+{
+    int8 kz = (int8)(r[0].kz, r[1].kz, r[2].kz, r[3].kz, r[4].kz, r[5].kz, r[6].kz, r[7].kz);
+    L->k0 = kz == 0;
+    L->k1 = kz == 1;
+    PERMUTE_LANES(L, LANES8(r, o.x), LANES8(r, o.y), LANES8(r, o.z), px, py, pz)
+    L->px = px;
+    L->py = py;
+    L->pz = pz;
+    L->sx = LANES8(r, ds.x);
+    L->sy = LANES8(r, ds.y);
+    L->sz = LANES8(r, ds.z);
+    L->t = (float8)(t[0], t[1], t[2], t[3], t[4], t[5], t[6], t[7]);
+    L->b1 = L->b2 = (float8)(0.0f);
+    L->slot = (int8)(-1);
+}
+
+/* Watertight test of slot s (planes from base, np floats apart) against the eight lanes:
+ * lanes hit in (0, t) take it as their nearest (a tie keeps the earlier slot, as in
+ * tri_hit4). */
+ALWAYS_INLINE void lanes_hit(RayLanes *L, __global const float *base, int np, int s)
+{
+    __global const float *v = base + s;
+    PERMUTE_LANES(L, (float8)(v[0]), (float8)(v[np]), (float8)(v[2 * np]), p0x, p0y, p0z)
+    PERMUTE_LANES(L, (float8)(v[3 * np]), (float8)(v[4 * np]), (float8)(v[5 * np]), p1x, p1y,
+                  p1z)
+    PERMUTE_LANES(L, (float8)(v[6 * np]), (float8)(v[7 * np]), (float8)(v[8 * np]), p2x, p2y,
+                  p2z)
+    p0x -= L->px; p0y -= L->py; p0z -= L->pz;
+    p1x -= L->px; p1y -= L->py; p1z -= L->pz;
+    p2x -= L->px; p2y -= L->py; p2z -= L->pz;
+    WATERTIGHT(float8, int8, diff_of_products8, L->sx, L->sy, L->sz, L->t)
+    L->t = ok ? t : L->t;
+    L->slot = ok ? (int8)(s) : L->slot;
+    L->b1 = ok ? e1 * inv : L->b1;
+    L->b2 = ok ? e2 * inv : L->b2;
+}
+
 /* Origin for a ray leaving point p on the side of unit normal n (n already faces the new
  * direction). scene_eps is the absolute offset used near the origin (a fraction of the
  * scene size, set by the host). All three axes in one float4 pass with vector selects:

@@ -17,7 +17,8 @@
  * eight from the top at once, so BVH_STACK (a -D option, clcache/accel.py stack_size) is
  * set at least seven entries above that (a packet's stack is the closest hit's). Kernels
  * give each work-item two rays (ray_pair, trace_pair below), or eight coherent ones
- * (trace8). */
+ * (trace8). Small meshes (BVH_FLAT) take closest hits eight rays at a time against every
+ * triangle instead (flat_closest8). */
 #ifndef CLCACHE_TRAVERSE_H
 #define CLCACHE_TRAVERSE_H
 #include "geometry.h"
@@ -349,9 +350,40 @@ ALWAYS_INLINE void trace_packet(__global const float8 *nodes, const TriPlanes *t
     }
 }
 
+#if BVH_FLAT
+/* Small meshes (BVH_FLAT: clcache/accel.py sets it up to FLAT_MAX triangles): eight rays of
+ * any directions, one a float8 lane, test every triangle, and no BVH. There the traversal's
+ * cost is the latency of its dependent steps, not its tests: the Cornell box's bounce rays
+ * take ~0.6x its time this way (scripts/bench_flat.py). Closest hits of r[0..7] with tmax
+ * h[l].t, left in h as trace_pair leaves them; tris[1] holds the triangle count. */
+ALWAYS_INLINE void flat_closest8(__global const float *tris, const Ray *r, Hit *h)
+{
+    RayLanes L;
+    float tmax[8];
+    for (int l = 0; l < 8; ++l)
+        tmax[l] = h[l].t;
+    lanes_make(&L, r, tmax);
+    int np = as_int(tris[0]), n = as_int(tris[1]);
+    for (int s = 0; s < n; ++s)
+        lanes_hit(&L, tris + 4, np, s);
+    float t[8], b1[8], b2[8];
+    int slot[8];
+    __builtin_memcpy(t, &L.t, sizeof(t));
+    __builtin_memcpy(b1, &L.b1, sizeof(b1));
+    __builtin_memcpy(b2, &L.b2, sizeof(b2));
+    __builtin_memcpy(slot, &L.slot, sizeof(slot));
+    for (int l = 0; l < 8; ++l) {
+        h[l].t = t[l];
+        h[l].bary = (float2)(b1[l], b2[l]);
+        h[l].slot = slot[l];
+    }
+}
+#endif
+
 /* Closest hits of eight rays r[0..7] (h[l].t: tmax in; the hit out, as trace_pair leaves
  * it), of which the first `count` are real: one packet where packet_make accepts them
- * (coherent rays), else trace_pair on lanes (0, 1), (2, 3), ... */
+ * (coherent rays), else all eight against every triangle in a small scene (BVH_FLAT) or
+ * trace_pair on lanes (0, 1), (2, 3), ... */
 ALWAYS_INLINE void trace8(__global const float8 *nodes, __global const float *tris,
                           const Ray *r, Hit *h, int count)
 {
@@ -374,8 +406,12 @@ ALWAYS_INLINE void trace8(__global const float8 *nodes, __global const float *tr
             h[l].slot = slot[l];
         }
     } else {
+#if BVH_FLAT
+        flat_closest8(tris, r, h);
+#else
         for (int l = 0; l < count; l += 2)
             trace_pair(nodes, tris, r + l, h + l, r + l + 1, h + l + 1, l + 1 < count, false);
+#endif
     }
 }
 

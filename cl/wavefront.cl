@@ -76,34 +76,11 @@ ALWAYS_INLINE void prefetch_pair(__global const int *queue, int n, int i, int j,
     }
 }
 
-/* Closest hits of queued paths, two per work-item (entries i and i + (n + 1) / 2). */
-__kernel void extend(__global const int *queue, int n, __global const float4 *ray_o,
-                     __global const float4 *ray_d, __global const float8 *nodes,
-                     __global const float *tris, __global float4 *hit)
-{
-    int i, j;
-    bool two;
-    if (!ray_pair(n, &i, &j, &two))
-        return;
-    int p0 = queue[i], p1 = queue[j];
-    prefetch_pair(queue, n, i, j, ray_o, ray_d);
-    Ray r0 = make_ray(ray_o[p0].xyz, ray_d[p0].xyz), r1 = make_ray(ray_o[p1].xyz, ray_d[p1].xyz);
-    Hit h0, h1;
-    h0.t = h1.t = INFINITY;
-    h0.slot = h1.slot = -1;
-    trace_pair(nodes, tris, &r0, &h0, &r1, &h1, two, false);
-    hit[p0] = (float4)(h0.t, h0.bary.x, h0.bary.y, as_float(h0.slot));
-    if (two)
-        hit[p1] = (float4)(h1.t, h1.bary.x, h1.bary.y, as_float(h1.slot));
-}
-
-/* extend for the camera's rays (depth 0): neighbouring queue entries are neighbouring
- * pixels, so entries 8i .. 8i + 7 are traced as one packet (trace8 in traverse.h; the
- * Cornell box's camera rays 2x faster than in pairs); a short last group repeats its last
- * ray. Host: ceil(n / 8) work-items. */
-__kernel void extend_coherent(__global const int *queue, int n, __global const float4 *ray_o,
-                              __global const float4 *ray_d, __global const float8 *nodes,
-                              __global const float *tris, __global float4 *hit)
+/* Closest hits of queue entries 8i .. 8i + 7 (a short last group repeats its last entry)
+ * by trace8: one packet where they are coherent, or every triangle in a small scene. */
+ALWAYS_INLINE void extend8(__global const int *queue, int n, __global const float4 *ray_o,
+                           __global const float4 *ray_d, __global const float8 *nodes,
+                           __global const float *tris, __global float4 *hit)
 {
     int b = 8 * get_global_id(0);
     if (b >= n)
@@ -120,6 +97,42 @@ __kernel void extend_coherent(__global const int *queue, int n, __global const f
     trace8(nodes, tris, r, h, count);
     for (int l = 0; l < count; ++l)
         hit[pid[l]] = (float4)(h[l].t, h[l].bary.x, h[l].bary.y, as_float(h[l].slot));
+}
+
+/* Closest hits of queued paths, two per work-item (entries i and i + (n + 1) / 2); in a
+ * small scene (BVH_FLAT) eight, as extend8. Host: Accel.work_items. */
+__kernel void extend(__global const int *queue, int n, __global const float4 *ray_o,
+                     __global const float4 *ray_d, __global const float8 *nodes,
+                     __global const float *tris, __global float4 *hit)
+{
+#if BVH_FLAT
+    extend8(queue, n, ray_o, ray_d, nodes, tris, hit);
+#else
+    int i, j;
+    bool two;
+    if (!ray_pair(n, &i, &j, &two))
+        return;
+    int p0 = queue[i], p1 = queue[j];
+    prefetch_pair(queue, n, i, j, ray_o, ray_d);
+    Ray r0 = make_ray(ray_o[p0].xyz, ray_d[p0].xyz), r1 = make_ray(ray_o[p1].xyz, ray_d[p1].xyz);
+    Hit h0, h1;
+    h0.t = h1.t = INFINITY;
+    h0.slot = h1.slot = -1;
+    trace_pair(nodes, tris, &r0, &h0, &r1, &h1, two, false);
+    hit[p0] = (float4)(h0.t, h0.bary.x, h0.bary.y, as_float(h0.slot));
+    if (two)
+        hit[p1] = (float4)(h1.t, h1.bary.x, h1.bary.y, as_float(h1.slot));
+#endif
+}
+
+/* extend for the camera's rays (depth 0): neighbouring queue entries are neighbouring
+ * pixels, so entries 8i .. 8i + 7 are traced as one packet (trace8 in traverse.h; the
+ * Cornell box's camera rays 2x faster than in pairs). Host: ceil(n / 8) work-items. */
+__kernel void extend_coherent(__global const int *queue, int n, __global const float4 *ray_o,
+                              __global const float4 *ray_d, __global const float8 *nodes,
+                              __global const float *tris, __global float4 *hit)
+{
+    extend8(queue, n, ray_o, ray_d, nodes, tris, hit);
 }
 
 #if CACHE

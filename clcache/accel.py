@@ -71,16 +71,23 @@ def triangle_planes(tri: np.ndarray) -> np.ndarray:
     """The device's triangle layout (TriPlanes in cl/geometry.h): structure-of-arrays planes,
     so the traversal tests a leaf's triangles with one float4 per coordinate.
 
-    Element 0 holds the plane stride ``np`` (as int32 bits), planes start at element 4 and
+    Element 0 holds the plane stride ``np`` and element 1 the triangle count (int32 bits),
+    planes start at element 4 and
     plane ``3 * vertex + axis`` holds that coordinate of every slot; ``np >= slots + 3`` with
     zero padding, so a 4-wide load at the last slot stays in the buffer."""
     n = len(tri)
     stride = plane_stride(n)
     buf = np.zeros(planes_size(n), np.float32)
-    buf[:1].view(np.int32)[0] = stride
+    buf[:2].view(np.int32)[:] = stride, n
     buf[4:].reshape(9, stride)[:, :n] = tri.reshape(n, 9).T
     return buf
 
+
+#: Closest hits in meshes of at most this many triangles skip the BVH: eight rays in lanes
+#: test every triangle (BVH_FLAT in cl/traverse.h). scripts/bench_flat.py measures the two on
+#: bounce rays in rooms of boxes: flat 0.55x the BVH's time at 12 triangles, 0.8x at 48,
+#: even at ~60 and slower beyond (the Cornell box, 32: ~0.7x).
+FLAT_MAX = 48
 
 #: A mesh whose centre lies more than this many of its extents from the origin is moved
 #: to it on the device (float32 keeps ~7 digits of a coordinate, so a 1 m object 1e7 m
@@ -125,8 +132,11 @@ class Accel:
     units of the direction's length) and run the renderer's traversal kernels: rays in pairs,
     or in ``intersect(..., coherent=True)`` eight neighbours in the arrays at a time as one
     packet where they are coherent (nearly parallel, like a camera's through neighbouring
-    pixels), as the renderer traces its camera rays. Both give the same t for every ray; only
-    an exact tie of two triangles (a ray through a shared edge) may name either one.
+    pixels), as the renderer traces its camera rays. A mesh of at most :data:`FLAT_MAX`
+    triangles (or any, with ``flat=True``; ``flat=False`` never) answers closest hits without
+    its BVH, eight rays at a time against every triangle, where that is faster. Every way
+    gives the same t for every ray; only an exact tie of two triangles (a ray through a shared
+    edge) may name either one.
 
     On the device the mesh is in *device units*: scene coordinates minus ``origin``
     (:func:`scene_origin`, zero unless the mesh is far from the origin) times ``unit``
@@ -135,7 +145,7 @@ class Accel:
     """
 
     def __init__(self, vertices, faces, device: Device | None = None, max_leaf: int = 4,
-                 bins: int = 16):
+                 bins: int = 16, flat: bool | None = None):
         self.device = device or get_device()
         v = np.asarray(vertices, dtype=np.float64)
         f = np.asarray(faces)
@@ -174,8 +184,14 @@ class Accel:
         self.nodes = d.to_device(wide)
         self.tris = d.to_device(planes)
         self.num_triangles = len(f)
-        self.defines = {"BVH_STACK": stack_size(self.levels)}
+        self.flat = len(f) <= FLAT_MAX if flat is None else bool(flat)
+        self.defines = {"BVH_STACK": stack_size(self.levels), "BVH_FLAT": int(self.flat)}
         self.nbytes = wide.nbytes + planes.nbytes
+
+    def work_items(self, n: int, coherent: bool = False) -> int:
+        """Work-items of a closest-hit kernel for ``n`` rays: eight each for coherent rays (as
+        packets) and in a flat mesh, else two (any-hit kernels: always two)."""
+        return ray_packets(n) if coherent or self.flat else ray_pairs(n)
 
     def pack_rays(self, origins, directions, tmax=np.inf):
         """The kernels' (N, 4) float32 origin and direction rows, in device units: origins
@@ -222,10 +238,9 @@ class Accel:
         slot = np.empty(n, np.int32)
         if n:
             tb, sb = d.empty(4 * n), d.empty(4 * n)
-            name, items = (("intersect_coherent", ray_packets(n)) if coherent else
-                           ("intersect_rays", ray_pairs(n)))
+            name = "intersect_coherent" if coherent else "intersect_rays"
             k = d.kernel("accel.cl", name, self.defines)
-            d.run(k, items, ob, db, self.nodes, self.tris, tb, sb, np.int32(n))
+            d.run(k, self.work_items(n, coherent), ob, db, self.nodes, self.tris, tb, sb, np.int32(n))
             cl.enqueue_copy(d.queue, t, tb)
             cl.enqueue_copy(d.queue, slot, sb)
         lookup = np.append(self.prim_order, -1)  # slot -1 (miss) reads the appended -1

@@ -16,7 +16,7 @@ import numpy as np
 import pyopencl as cl
 import pyopencl.cltypes as clt
 
-from .accel import Accel, ray_packets, ray_pairs
+from .accel import Accel, ray_pairs
 from .device import Device, get_device
 from .film import Film
 from .lights import build_light_table
@@ -262,8 +262,8 @@ class Renderer:
         q, cols = self.queues[0], [clt.make_float4(0, 0, 0, 0)] * 4
         for g in sorted({1, min(n, SMALL_GRID)}):
             self._generate(g, 0, w, h, 0, 1, 0, 0, cols, clt.make_float2(1, 1))
-            self._extend(min(ray_pairs(n), g), q, 0)
-            self._extend(min(ray_packets(n), g), q, 0, coherent=True)
+            self._extend(min(self.accel.work_items(n), g), q, 0)
+            self._extend(min(self.accel.work_items(n, True), g), q, 0, coherent=True)
             self._shade(g, q, 0, 0, s.max_depth, self.queues[1])
             if cache is not None and cache.settings.read_by(s.max_depth):
                 self._shade(g, q, 0, 0, s.max_depth, self.queues[1], cache)
@@ -314,8 +314,7 @@ class Renderer:
                     break
                 qin, qout = self.queues[cur], self.queues[1 - cur]
                 camera = depth == 0  # coherent rays: packets of eight (cl/traverse.h)
-                self._extend((ray_packets if camera else ray_pairs)(active), qin, active,
-                             camera)
+                self._extend(self.accel.work_items(active, camera), qin, active, camera)
                 at_cache = cache is not None and depth >= cache.settings.cutoff
                 self._shade(active, qin, active, depth, s.max_depth, qout,
                             cache if at_cache else None)

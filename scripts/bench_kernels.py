@@ -243,11 +243,12 @@ class ClRays:
         return (self.ob, self.db, a.nodes, a.tris, *outs, np.int32(self.n))
 
     def _launch(self, kname, local):
-        from clcache.accel import ray_packets, ray_pairs
+        from clcache.accel import ray_pairs
         dev = self.acc.device
         k = dev.kernel("accel.cl", kname, self.acc.defines)
         args = self.args(kname)
-        items = (ray_packets if kname.endswith("_coherent") else ray_pairs)(self.n)
+        items = (self.acc.work_items(self.n, kname.endswith("_coherent"))
+                 if kname.startswith("intersect") else ray_pairs(self.n))
 
         def go():
             dev.queue.finish()
@@ -606,8 +607,7 @@ def e2e_breakdown(acc, o, d):
     q.finish()
     t2 = time.perf_counter()
     k = dev.kernel("accel.cl", "intersect_rays", acc.defines)
-    from clcache.accel import ray_pairs
-    dev.run(k, ray_pairs(n), ob, db, acc.nodes, acc.tris, tb, sb, np.int32(n))
+    dev.run(k, acc.work_items(n), ob, db, acc.nodes, acc.tris, tb, sb, np.int32(n))
     q.finish()
     t3 = time.perf_counter()
     t = np.empty(n, np.float32)
@@ -722,15 +722,18 @@ def section_render(res, spp, max_depth):
                                              "mean B", "other CPU %"], rows,
           notes + [OTHERS_NOTE.replace("the row was", "the timed render was")])
     total, rows2 = prof
+    extend_rays = (f"eight (a mesh of {r.accel.num_triangles} triangles: every triangle "
+                   "against eight rays in lanes, no BVH; scripts/bench_flat.py)"
+                   if r.accel.flat else "two")
     table("3b. clcache render time by kernel (one more render, queue.finish() after every "
           "launch)", ["kernel", "launches", "work-items", "s", "% of render",
                       "M items/s"], rows2,
           [f"render wall {total:.2f} s; 'host + sync' is the rest: Python, enqueue and the "
            "per-bounce counter read-backs",
-           "extend = closest hit per path, shadow = any hit per NEE ray, each work-item "
-           "taking two rays (so rays = 2 x work-items); extend_coherent = the camera's rays "
-           "(depth 0), eight a work-item as one packet; shade includes BSDF/light sampling "
-           "and queue compaction, one path per work-item"])
+           f"extend = closest hit per path, {extend_rays} a work-item; shadow = any hit per "
+           "NEE ray, two a work-item; extend_coherent = the camera's rays (depth 0), eight a "
+           "work-item as one packet; shade includes BSDF/light sampling and queue "
+           "compaction, one path per work-item"])
     return out
 
 

@@ -63,7 +63,9 @@ def packets(orig, dirs, tmax=None, coherent=True):
     return orig, d, tmax
 
 
-def compare(acc, orig, dirs, tris, tmax=np.inf, coherent=False, atol=0.0):
+def compare(acc, orig, dirs, tris, tmax=np.inf, coherent=False, atol=1e-6):
+    """Hits against the float64 oracle's. atol: float32 coordinates put an absolute error of
+    ~1e-7 of the mesh's extent (here 2-4) on t, whatever t is (seen on hits at t ~ 2e-4)."""
     t, prim = acc.intersect(orig, dirs, tmax, coherent=coherent)
     bt, bp, second = brute_force_intersect(orig, dirs, tris, tmax)
     ambiguous = near_edge(orig, dirs, tris, bt) | (np.isfinite(bt) & (second <= bt * (1 + 1e-4)))
@@ -76,11 +78,23 @@ def compare(acc, orig, dirs, tris, tmax=np.inf, coherent=False, atol=0.0):
     return t, prim, bt, bp, ok
 
 
-@pytest.fixture(scope="module")
-def scene(device):
+def make_small_mesh(rng):
+    """48 triangles (FLAT_MAX): traced without the BVH, every triangle against eight rays."""
+    s = trimesh.creation.icosphere(subdivisions=0, radius=0.8)           # 20 closed tris
+    soup = rng.uniform(-1.2, 1.2, (28, 1, 3)) + rng.normal(0, 0.9, (28, 3, 3))
+    v = np.concatenate([s.vertices, soup.reshape(-1, 3)])
+    f = np.concatenate([s.faces, len(s.vertices) + np.arange(84).reshape(-1, 3)])
+    return v, f
+
+
+@pytest.fixture(scope="module", params=["bvh", "flat"])
+def scene(device, request):
+    """A 1680-triangle mesh through its BVH, or a 48-triangle one without (Accel.flat)."""
     rng = np.random.default_rng(1)
-    v, f = make_mesh(rng)
-    return v, f, v[f], Accel(v, f, device)
+    v, f = (make_mesh if request.param == "bvh" else make_small_mesh)(rng)
+    acc = Accel(v, f, device)
+    assert acc.flat == (request.param == "flat") and len(f) == (48 if acc.flat else 1680)
+    return v, f, v[f], acc
 
 
 @pytest.mark.parametrize("coherent", [False, True])
@@ -162,9 +176,7 @@ def test_mesh_far_from_the_origin(scene, device):
     o = rng.uniform(-2, 2, (4000, 3))
     d = rng.normal(size=(4000, 3))
     d /= np.linalg.norm(d, axis=1, keepdims=True)
-    # (atol: the device's float32 coordinates near the centre, ~1e-7 of its extent, against
-    # the oracle's float64 ones, on the few rays that start within ~1e-4 of a surface)
-    compare(far, o + off, d, tris + off, atol=1e-6)
+    compare(far, o + off, d, tris + off)  # its float32 coordinates are near the centre
     assert not acc.origin.any()  # near the origin: coordinates (and bits) kept
 
 
@@ -244,9 +256,10 @@ def test_occluded_matches_intersect(scene):
     np.testing.assert_array_equal(occ[clear], (t < tmax)[clear])
 
 
+@pytest.mark.parametrize("flat", [False, True])
 @pytest.mark.parametrize("coherent", [False, True])
-def test_empty_and_degenerate_meshes(device, coherent):
-    acc = Accel(np.zeros((0, 3)), np.zeros((0, 3), int), device)
+def test_empty_and_degenerate_meshes(device, coherent, flat):
+    acc = Accel(np.zeros((0, 3)), np.zeros((0, 3), int), device, flat=flat)
     t, prim = acc.intersect([[0, 0, 0]] * 9, [[0, 0, 1]] * 9, coherent=coherent)
     assert np.isinf(t).all() and (prim == -1).all()
     assert not acc.occluded([[0, 0, 0]] * 9, [[0, 0, 1]] * 9, 10).any()
@@ -254,7 +267,7 @@ def test_empty_and_degenerate_meshes(device, coherent):
     v = np.array([[0, 0, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0], [1, 0, 0], [2, 0, 0],
                   [-1, -1, 1], [1, -1, 1], [0, 1, 1]], float)
     f = np.array([[0, 1, 2], [3, 4, 5], [6, 7, 8]])
-    acc = Accel(v, f, device)
+    acc = Accel(v, f, device, flat=flat)
     o = [[0, 0, 0], [0.5, 0, -1]] * 4
     t, prim = acc.intersect(o, [[0, 0, 1]] * 8, coherent=coherent)
     assert prim.tolist() == [2, 2] * 4 and np.allclose(t, [1, 2] * 4)
@@ -320,9 +333,10 @@ def run_extend(device, acc, o, d, coherent):
     o4, d4 = np.zeros((n, 4), np.float32), np.zeros((n, 4), np.float32)
     o4[:, :3], d4[:, :3] = np.asarray(o) * acc.unit, d
     hit = device.empty(16 * n)
-    name, items = ("extend_coherent", (n + 7) // 8) if coherent else ("extend", (n + 1) // 2)
+    name = "extend_coherent" if coherent else "extend"
     k = device.kernel("wavefront.cl", name, acc.defines)
-    device.run(k, items, device.to_device(np.arange(n, dtype=np.int32)), np.int32(n),
+    device.run(k, acc.work_items(n, coherent), device.to_device(np.arange(n, dtype=np.int32)),
+               np.int32(n),
                device.to_device(o4), device.to_device(d4), acc.nodes, acc.tris, hit)
     out = np.empty((n, 4), np.float32)
     cl.enqueue_copy(device.queue, out, hit)
@@ -351,7 +365,7 @@ def test_extend_writes_the_hits_barycentrics(scene, device, coherent):
     np.testing.assert_array_equal(prim[ok], bp[ok])
     hit_ok = ok & (bp >= 0)
     assert hit_ok.sum() > 6000
-    np.testing.assert_allclose(out[hit_ok, 0], bt[hit_ok], rtol=1e-4)
+    np.testing.assert_allclose(out[hit_ok, 0], bt[hit_ok], rtol=1e-4, atol=1e-6)  # as compare
     t3 = tris[bp[hit_ok]].astype(np.float64)
     b1, b2 = out[hit_ok, 1:2].astype(np.float64), out[hit_ok, 2:3].astype(np.float64)
     at = t3[:, 0] + b1 * (t3[:, 1] - t3[:, 0]) + b2 * (t3[:, 2] - t3[:, 0])
@@ -361,8 +375,9 @@ def test_extend_writes_the_hits_barycentrics(scene, device, coherent):
     assert (b1 > 0.05).mean() > 0.5 and (b2 > 0.05).mean() > 0.5  # not all at vertex 0
 
 
+@pytest.mark.parametrize("flat", [False, True])
 @pytest.mark.parametrize("coherent", [False, True])
-def test_exact_ties_take_the_lowest_slot(device, coherent):
+def test_exact_ties_take_the_lowest_slot(device, coherent, flat):
     """Four overlapping triangles in one plane, in one leaf, all hit at exactly t = 1 (their
     edge functions and determinants are exact in float32): the hit is the leaf's first slot,
     with that triangle's own barycentrics, as a loop over the slots would report it."""
@@ -370,7 +385,7 @@ def test_exact_ties_take_the_lowest_slot(device, coherent):
     v = np.array([[0, 0, z], [4, 0, z], [0, 4, z], [-2, -2, z], [2, 2, z], [-2, 6, z],
                   [0, -4, z], [4, 4, z], [-4, 4, z], [1, 1, z], [1, -3, z], [-3, 1, z]], float)
     f = np.arange(12).reshape(4, 3)
-    acc = Accel(v, f, device)
+    acc = Accel(v, f, device, flat=flat)
     n = 64
     rng = np.random.default_rng(10)
     xy = rng.integers(1, 8, (n, 2)) / 16.0  # dyadic points inside all four triangles
@@ -382,3 +397,20 @@ def test_exact_ties_take_the_lowest_slot(device, coherent):
     t3 = v[f[acc.prim_order[0]]]
     at = t3[0] + out[:, 1:2] * (t3[1] - t3[0]) + out[:, 2:3] * (t3[2] - t3[0])
     np.testing.assert_allclose(at[:, :2], xy, atol=1e-6)
+
+
+def test_flat_and_bvh_give_the_same_hits(device):
+    """The same small mesh with and without its BVH: the same t, to the bit, and the same
+    triangle for every ray (the flat lanes run the watertight test's own arithmetic), so a
+    scene renders the same image either way (test_render)."""
+    rng = np.random.default_rng(12)
+    v, f = make_small_mesh(rng)
+    flat, bvh = Accel(v, f, device, flat=True), Accel(v, f, device, flat=False)
+    o = rng.uniform(-2, 2, (20000, 3))
+    d = rng.normal(size=(20000, 3))
+    d[:2000, rng.integers(0, 3)] = 0.0  # axis-parallel in one plane, the others' signs random
+    tf, pf = flat.intersect(o, d)
+    tb, pb = bvh.intersect(o, d)
+    assert np.isfinite(tf).mean() > 0.2
+    np.testing.assert_array_equal(tf, tb)
+    np.testing.assert_array_equal(pf, pb)
