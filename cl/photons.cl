@@ -117,12 +117,55 @@ ALWAYS_INLINE void photon_bounce(PhotonPath *p, int k, int depth, const Hit *h,
     p->d = wi;
 }
 
-/* Two photon paths per work-item (paths i and i + (n + 1) / 2: ray_pair in traverse.h),
- * their bounces traced together while both live, as the renderer's extend does (5% less
- * time for 1M photons on the Cornell box than one path per work-item); work-item 0 sums its
- * group's stored counts and adds them with one global atomic (a contended atomic per photon
- * cost ~70 ns on PoCL, and a local atomic per work-item is an out-of-line call there: ~2% of
- * this kernel). Host: launch Accel.ray_pairs(n) work-items. */
+#if BVH_FLAT
+#define PHOTON_LANES 8 /* eight paths' rays against every triangle (flat_closest8) */
+#else
+#define PHOTON_LANES 2 /* two paths' traversals interleaved (trace_pair) */
+#endif
+
+/* This work-item's paths: eight in a row in a small mesh (BVH_FLAT), else i and
+ * i + (n + 1) / 2 (ray_pair); -1 for none. False if it has none. */
+ALWAYS_INLINE bool photon_paths(int n, int *idx)
+{
+#if BVH_FLAT
+    int b = PHOTON_LANES * get_global_id(0);
+    for (int l = 0; l < PHOTON_LANES; ++l)
+        idx[l] = b + l < n ? b + l : -1;
+    return b < n;
+#else
+    bool two;
+    bool any = ray_pair(n, &idx[0], &idx[1], &two);
+    idx[1] = two ? idx[1] : -1;
+    return any;
+#endif
+}
+
+/* The next hits of the live paths (a dead path's ray, with tmax 0, hits nothing). */
+ALWAYS_INLINE void photon_trace(__global const float8 *nodes, __global const float *tris,
+                                const PhotonPath *p, Hit *h)
+{
+    Ray r[PHOTON_LANES];
+    for (int l = 0; l < PHOTON_LANES; ++l) {
+        r[l] = make_ray(p[l].o, p[l].d);
+        h[l].t = p[l].live ? INFINITY : 0.0f;
+        h[l].slot = -1;
+    }
+#if BVH_FLAT
+    flat_closest8(tris, r, h);
+#else
+    if (p[0].live && p[1].live)
+        trace_pair(nodes, tris, &r[0], &h[0], &r[1], &h[1], true, false);
+    else
+        trace_closest(nodes, tris, p[0].live ? &r[0] : &r[1], p[0].live ? &h[0] : &h[1]);
+#endif
+}
+
+/* PHOTON_LANES photon paths per work-item (photon_paths), their bounces traced together
+ * while any lives, as the renderer's extend does (two paths: 5% less time for 1M photons on
+ * the Cornell box than one path per work-item); work-item 0 sums its group's stored counts
+ * and adds them with one global atomic (a contended atomic per photon cost ~70 ns on PoCL,
+ * and a local atomic per work-item is an out-of-line call there: ~2% of this kernel).
+ * Host: launch Accel.work_items(n) work-items. */
 __kernel __attribute__((reqd_work_group_size(WG_SIZE, 1, 1)))
 void trace_photons(int n, int depth, ulong seed, float scene_eps,
                             __global const float8 *nodes,
@@ -138,31 +181,32 @@ void trace_photons(int n, int depth, ulong seed, float scene_eps,
     __local uint wg_stored[WG_SIZE];
     SceneData sd = {tris, tri_info, tri_uv, tri_n, materials, tex_records, texels};
     uint mine = 0;
-    int i, j;
-    bool two;
-    if (ray_pair(n, &i, &j, &two)) { /* no early return: the barrier below needs everyone */
-        PhotonPath p0, p1;
-        photon_emit(&p0, i, depth, seed, scene_eps, light_rec, light_cdf, num_lights, ph_key);
-        p1.live = false;
-        p1.stored = 0;
-        if (two)
-            photon_emit(&p1, j, depth, seed, scene_eps, light_rec, light_cdf, num_lights,
-                        ph_key);
-        for (int k = 0; k < depth && (p0.live || p1.live); ++k) {
-            Ray r0 = make_ray(p0.o, p0.d), r1 = make_ray(p1.o, p1.d);
-            Hit h0, h1;
-            h0.t = h1.t = INFINITY;
-            h0.slot = h1.slot = -1;
-            if (p0.live && p1.live)
-                trace_pair(nodes, tris, &r0, &h0, &r1, &h1, true, false);
-            else
-                trace_closest(nodes, tris, p0.live ? &r0 : &r1, p0.live ? &h0 : &h1);
-            if (p0.live)
-                photon_bounce(&p0, k, depth, &h0, scene_eps, &sd, ph_pos, ph_flux, ph_key);
-            if (p1.live)
-                photon_bounce(&p1, k, depth, &h1, scene_eps, &sd, ph_pos, ph_flux, ph_key);
+    int idx[PHOTON_LANES];
+    if (photon_paths(n, idx)) { /* no early return: the barrier below needs everyone */
+        PhotonPath p[PHOTON_LANES];
+        bool live = false;
+        for (int l = 0; l < PHOTON_LANES; ++l) {
+            p[l].live = false;
+            p[l].stored = 0;
+            p[l].o = p[l].d = (float3)(0.0f);
+            if (idx[l] >= 0)
+                photon_emit(&p[l], idx[l], depth, seed, scene_eps, light_rec, light_cdf,
+                            num_lights, ph_key);
+            live |= p[l].live;
         }
-        mine = p0.stored + p1.stored;
+        for (int k = 0; k < depth && live; ++k) {
+            Hit h[PHOTON_LANES];
+            photon_trace(nodes, tris, p, h);
+            live = false;
+            for (int l = 0; l < PHOTON_LANES; ++l) {
+                if (p[l].live)
+                    photon_bounce(&p[l], k, depth, &h[l], scene_eps, &sd, ph_pos, ph_flux,
+                                  ph_key);
+                live |= p[l].live;
+            }
+        }
+        for (int l = 0; l < PHOTON_LANES; ++l)
+            mine += p[l].stored;
     }
     wg_stored[get_local_id(0)] = mine;
     barrier(CLK_LOCAL_MEM_FENCE);

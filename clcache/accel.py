@@ -30,8 +30,8 @@ def stack_size(levels: int) -> int:
 
 
 def ray_pairs(n: int) -> int:
-    """Work-items for ``n`` rays (or photon paths): the traversal kernels take two each,
-    interleaved visit by visit (cl/traverse.h)."""
+    """Work-items for ``n`` rays: the traversal kernels take two each, interleaved visit by
+    visit (cl/traverse.h)."""
     return (n + 1) // 2
 
 
@@ -189,8 +189,9 @@ class Accel:
         self.nbytes = wide.nbytes + planes.nbytes
 
     def work_items(self, n: int, coherent: bool = False) -> int:
-        """Work-items of a closest-hit kernel for ``n`` rays: eight each for coherent rays (as
-        packets) and in a flat mesh, else two (any-hit kernels: always two)."""
+        """Work-items of a closest-hit kernel for ``n`` rays (or photon paths): eight each for
+        coherent rays (as packets) and in a flat mesh, else two (any-hit kernels: always
+        two)."""
         return ray_packets(n) if coherent or self.flat else ray_pairs(n)
 
     def pack_rays(self, origins, directions, tmax=np.inf):

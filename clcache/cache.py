@@ -65,7 +65,6 @@ import pyopencl as cl
 import pyopencl.array as cla
 import pyopencl.cltypes as clt
 
-from .accel import ray_pairs
 from .device import Device
 
 PLANE_FRACTION = 0.1
@@ -353,7 +352,7 @@ class PhotonCache:
         stored = cla.zeros(q, 1, np.uint32)
         if n:
             lt = renderer.lights
-            d.run(k_trace, ray_pairs(n), np.int32(n),
+            d.run(k_trace, renderer.accel.work_items(n), np.int32(n),
                   np.int32(depth), np.uint64(seed), renderer.scene_eps, renderer.accel.nodes,
                   renderer.accel.tris, renderer.tri_info, *renderer.scene_args(),
                   renderer.light_rec, renderer.light_cdf, np.int32(lt.count), pos, flux,

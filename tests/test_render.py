@@ -52,8 +52,9 @@ def test_default_render_finite_and_deterministic(cornell):
 
 def test_small_scene_renders_the_same_bits_through_its_bvh(device, monkeypatch):
     """The Cornell box (32 triangles) takes its closest hits without the BVH (Accel.flat, as
-    the furnace box above does); through the BVH it renders the same image to the bit, with
-    and without the cache: both give every ray the same t and triangle (test_accel)."""
+    the furnace box above does), photons' too; through the BVH it stores the same photons and
+    renders the same image to the bit, with and without the cache: both give every ray the
+    same t and triangle (test_accel)."""
     import clcache.accel
     from clcache.cache import CacheSettings
     s = RenderSettings(spp=4, max_depth=5, resolution=(64, 48), seed=7)
@@ -61,8 +62,10 @@ def test_small_scene_renders_the_same_bits_through_its_bvh(device, monkeypatch):
     monkeypatch.setattr(clcache.accel, "FLAT_MAX", -1)
     bvh = Renderer(load_scene(None), device)
     assert flat.accel.flat and not bvh.accel.flat
-    c = CacheSettings(photons=2000, cutoff=2)
-    a, b = (r.render(s, cache=r.build_cache(c, seed=3)).image() for r in (flat, bvh))
+    caches = [r.build_cache(CacheSettings(photons=2000, cutoff=2), seed=3) for r in (flat, bvh)]
+    for x, y in zip(caches[0].photons(), caches[1].photons()):  # the photon pass's too
+        np.testing.assert_array_equal(x, y)
+    a, b = (r.render(s, cache=c).image() for r, c in zip((flat, bvh), caches))
     assert a.mean() > 0.05
     np.testing.assert_array_equal(a, b)
     np.testing.assert_array_equal(flat.render(s).image(), bvh.render(s).image())
