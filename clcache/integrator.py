@@ -152,9 +152,10 @@ class Renderer:
 
     @property
     def features(self) -> list[str]:
-        """Scene features compiled into the kernels (material kinds)."""
+        """Scene features compiled into the kernels (material kinds, textures, vertex
+        attributes, BVH_FLAT for a mesh traced without its BVH)."""
         return sorted(k for k, v in self.defines.items()
-                      if k.startswith(("MAT_", "TEX_", "HAS_")) and v)
+                      if k.startswith(("MAT_", "TEX_", "HAS_", "BVH_FLAT")) and v)
 
     def _k(self, name: str, cache=None) -> cl.Kernel:
         """The wavefront kernel ``name``, the build that reads ``cache`` if one is given

@@ -62,6 +62,7 @@ def test_small_scene_renders_the_same_bits_through_its_bvh(device, monkeypatch):
     monkeypatch.setattr(clcache.accel, "FLAT_MAX", -1)
     bvh = Renderer(load_scene(None), device)
     assert flat.accel.flat and not bvh.accel.flat
+    assert "BVH_FLAT" in flat.features and "BVH_FLAT" not in bvh.features  # (EXR, stats)
     caches = [r.build_cache(CacheSettings(photons=2000, cutoff=2), seed=3) for r in (flat, bvh)]
     for x, y in zip(caches[0].photons(), caches[1].photons()):  # the photon pass's too
         np.testing.assert_array_equal(x, y)
