@@ -1,40 +1,34 @@
 /* accel.cl - ray queries for clcache/accel.py (tests, benchmarks, Python API).
  * The renderer calls the same trace_pair from wavefront.cl (two rays per work-item), and
- * trace8 for its camera rays (intersect_coherent here); in a small scene (BVH_FLAT) closest
- * hits take eight rays a work-item (Accel.work_items). */
+ * trace8 for its camera rays (intersect_coherent here); in a small mesh (BVH_FLAT) closest
+ * hits take eight rays a work-item (Accel.work_items), as extend does. */
 #include "traverse.h"
 
-/* Closest hits of rays 8i .. 8i + 7 (a short last group repeats its last ray) by trace8:
- * one packet where they are coherent, or every triangle in a small scene. */
-ALWAYS_INLINE void intersect8(__global const float4 *orig, __global const float4 *dir,
-                              __global const float8 *nodes, __global const float *tris,
-                              __global float *out_t, __global int *out_slot, int n)
+/* Closest hits: two rays a work-item, or in a small mesh (BVH_FLAT) eight, in the
+ * work-group's order of their dominant axes, as the renderer's extend takes them. */
+__kernel FLAT_WG void intersect_rays(__global const float4 *orig, __global const float4 *dir,
+                                     __global const float8 *nodes, __global const float *tris,
+                                     __global float *out_t, __global int *out_slot, int n)
 {
-    int b = 8 * get_global_id(0);
-    if (b >= n)
+#if BVH_FLAT
+    __local int ids[8 * WG_SIZE], sorted[8 * WG_SIZE];
+    __local uchar kzs[8 * WG_SIZE];
+    int ray[8];
+    int count = kz_sorted8(0, n, dir, ids, kzs, sorted, ray);
+    if (count == 0)
         return;
-    int count = min(8, n - b);
     Ray r[8];
     Hit h[8];
     for (int l = 0; l < 8; ++l) {
-        int i = b + min(l, count - 1);
-        r[l] = make_ray(orig[i].xyz, dir[i].xyz);
-        h[l].t = orig[i].w; /* tmax travels in origin.w */
+        r[l] = make_ray(orig[ray[l]].xyz, dir[ray[l]].xyz);
+        h[l].t = orig[ray[l]].w;
         h[l].slot = -1;
     }
     trace8(nodes, tris, r, h, count);
     for (int l = 0; l < count; ++l) {
-        out_t[b + l] = h[l].slot >= 0 ? h[l].t : INFINITY;
-        out_slot[b + l] = h[l].slot;
+        out_t[ray[l]] = h[l].slot >= 0 ? h[l].t : INFINITY;
+        out_slot[ray[l]] = h[l].slot;
     }
-}
-
-__kernel void intersect_rays(__global const float4 *orig, __global const float4 *dir,
-                             __global const float8 *nodes, __global const float *tris,
-                             __global float *out_t, __global int *out_slot, int n)
-{
-#if BVH_FLAT
-    intersect8(orig, dir, nodes, tris, out_t, out_slot, n);
 #else
     int i, j;
     bool two;
@@ -74,11 +68,28 @@ __kernel void occluded_rays(__global const float4 *orig, __global const float4 *
 }
 
 /* Closest hits of coherent rays (e.g. a camera's, neighbouring pixels in neighbouring
- * entries): eight per work-item, traced as one packet where trace8 finds them coherent.
- * Host: ceil(n / 8) work-items. */
+ * entries): rays 8i .. 8i + 7 per work-item (a short last group repeats its last ray), traced
+ * by trace8 as one packet where they are coherent (else as in intersect_rays, but in entry
+ * order). Host: ceil(n / 8) work-items. */
 __kernel void intersect_coherent(__global const float4 *orig, __global const float4 *dir,
                                  __global const float8 *nodes, __global const float *tris,
                                  __global float *out_t, __global int *out_slot, int n)
 {
-    intersect8(orig, dir, nodes, tris, out_t, out_slot, n);
+    int b = 8 * get_global_id(0);
+    if (b >= n)
+        return;
+    int count = min(8, n - b);
+    Ray r[8];
+    Hit h[8];
+    for (int l = 0; l < 8; ++l) {
+        int i = b + min(l, count - 1);
+        r[l] = make_ray(orig[i].xyz, dir[i].xyz);
+        h[l].t = orig[i].w; /* tmax travels in origin.w */
+        h[l].slot = -1;
+    }
+    trace8(nodes, tris, r, h, count);
+    for (int l = 0; l < count; ++l) {
+        out_t[b + l] = h[l].slot >= 0 ? h[l].t : INFINITY;
+        out_slot[b + l] = h[l].slot;
+    }
 }

@@ -175,26 +175,19 @@ typedef struct {
  * lie well inside it). */
 #define PACKET_COS 0.95f
 
-/* The packet of rays r[0..7] with tmax t[0..7]; false unless they share kz and every
- * direction lies within acos(PACKET_COS) of ray 0's. */
-ALWAYS_INLINE bool packet_make(RayPacket *P, const Ray *r, const float *t)
+/* True if the rays r[0..7] share their dominant axis kz. */
+ALWAYS_INLINE bool same_kz8(const Ray *r)
 {
-    int kz = r[0].kz;
     bool same = true;
     for (int l = 1; l < 8; ++l)
-        same &= r[l].kz == kz;
-    if (!same)
-        return false;
-    /* directions scaled by 1 / |d_kz| (Ray.ds.z): largest component 1, no overflow */
-    float8 a = fabs(LANES8(r, ds.z));
-    float8 ux = LANES8(r, d.x) * a, uy = LANES8(r, d.y) * a, uz = LANES8(r, d.z) * a;
-    float8 dot = ux * ux.s0 + uy * uy.s0 + uz * uz.s0;
-    float8 n2 = ux * ux + uy * uy + uz * uz;
-    int8 in = (dot > 0.0f) & (dot * dot >= (PACKET_COS * PACKET_COS) * n2 * n2.s0);
-    int4 i4 = in.lo & in.hi;
-    int2 i2 = i4.lo & i4.hi;
-    if (!(i2.x & i2.y))
-        return false;
+        same &= r[l].kz == r[0].kz;
+    return same;
+}
+
+/* The rays r[0..7], sharing kz, with tmax t[0..7] as a packet (no hits yet). */
+ALWAYS_INLINE void packet_fill(RayPacket *P, const Ray *r, const float *t)
+{
+    int kz = r[0].kz;
     P->ox = LANES8(r, o.x);
     P->oy = LANES8(r, o.y);
     P->oz = LANES8(r, o.z);
@@ -211,6 +204,25 @@ ALWAYS_INLINE bool packet_make(RayPacket *P, const Ray *r, const float *t)
     P->t = (float8)(t[0], t[1], t[2], t[3], t[4], t[5], t[6], t[7]);
     P->b1 = P->b2 = (float8)(0.0f);
     P->slot = (int8)(-1);
+}
+
+/* The packet of rays r[0..7] with tmax t[0..7]; false unless they share kz and every
+ * direction lies within acos(PACKET_COS) of ray 0's. */
+ALWAYS_INLINE bool packet_make(RayPacket *P, const Ray *r, const float *t)
+{
+    if (!same_kz8(r))
+        return false;
+    /* directions scaled by 1 / |d_kz| (Ray.ds.z): largest component 1, no overflow */
+    float8 a = fabs(LANES8(r, ds.z));
+    float8 ux = LANES8(r, d.x) * a, uy = LANES8(r, d.y) * a, uz = LANES8(r, d.z) * a;
+    float8 dot = ux * ux.s0 + uy * uy.s0 + uz * uz.s0;
+    float8 n2 = ux * ux + uy * uy + uz * uz;
+    int8 in = (dot > 0.0f) & (dot * dot >= (PACKET_COS * PACKET_COS) * n2 * n2.s0);
+    int4 i4 = in.lo & in.hi;
+    int2 i2 = i4.lo & i4.hi;
+    if (!(i2.x & i2.y))
+        return false;
+    packet_fill(P, r, t);
     return true;
 }
 

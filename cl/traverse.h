@@ -27,6 +27,14 @@
 #define BVH_STACK 64
 #endif
 
+/* Kernels of a small mesh (BVH_FLAT) sort their rays in local memory (kz_sorted8), sized
+ * by the work-group (WG_SIZE, clcache/device.py). */
+#if BVH_FLAT
+#define FLAT_WG __attribute__((reqd_work_group_size(WG_SIZE, 1, 1)))
+#else
+#define FLAT_WG
+#endif
+
 /* Counting hooks: empty here; scripts/bench_kernels.py defines COUNT_TESTS to count node
  * tests and triangle lanes per ray in Trav.count with this same code. */
 #ifdef COUNT_TESTS
@@ -350,33 +358,89 @@ ALWAYS_INLINE void trace_packet(__global const float8 *nodes, const TriPlanes *t
     }
 }
 
-#if BVH_FLAT
-/* Small meshes (BVH_FLAT: clcache/accel.py sets it up to FLAT_MAX triangles): eight rays of
- * any directions, one a float8 lane, test every triangle, and no BVH. There the traversal's
- * cost is the latency of its dependent steps, not its tests: the Cornell box's bounce rays
- * take ~0.6x its time this way (scripts/bench_flat.py). Closest hits of r[0..7] with tmax
- * h[l].t, left in h as trace_pair leaves them; tris[1] holds the triangle count. */
-ALWAYS_INLINE void flat_closest8(__global const float *tris, const Ray *r, Hit *h)
+/* Hits left in lanes (t, barycentrics b1, b2, slot) copied out to h[0..7]. */
+ALWAYS_INLINE void lanes_out(float8 tv, float8 b1v, float8 b2v, int8 slotv, Hit *h)
 {
-    RayLanes L;
-    float tmax[8];
-    for (int l = 0; l < 8; ++l)
-        tmax[l] = h[l].t;
-    lanes_make(&L, r, tmax);
-    int np = as_int(tris[0]), n = as_int(tris[1]);
-    for (int s = 0; s < n; ++s)
-        lanes_hit(&L, tris + 4, np, s);
     float t[8], b1[8], b2[8];
     int slot[8];
-    __builtin_memcpy(t, &L.t, sizeof(t));
-    __builtin_memcpy(b1, &L.b1, sizeof(b1));
-    __builtin_memcpy(b2, &L.b2, sizeof(b2));
-    __builtin_memcpy(slot, &L.slot, sizeof(slot));
+    __builtin_memcpy(t, &tv, sizeof(t));
+    __builtin_memcpy(b1, &b1v, sizeof(b1));
+    __builtin_memcpy(b2, &b2v, sizeof(b2));
+    __builtin_memcpy(slot, &slotv, sizeof(slot));
     for (int l = 0; l < 8; ++l) {
         h[l].t = t[l];
         h[l].bary = (float2)(b1[l], b2[l]);
         h[l].slot = slot[l];
     }
+}
+
+#if BVH_FLAT
+/* Small meshes (BVH_FLAT: clcache/accel.py sets it up to FLAT_MAX triangles): eight rays of
+ * any directions, one a float8 lane, test every triangle, and no BVH. There the traversal's
+ * cost is the latency of its dependent steps, not its tests: the Cornell box's bounce rays
+ * take ~0.5x its time this way (scripts/bench_flat.py). Eight rays that share their
+ * dominant axis take the packets' triangle test (tri_hit8: one permutation, broadcast
+ * loads); others permute each lane (lanes_hit, ~1.4x the time; kz_sorted8 below makes most
+ * groups share it). Closest hits of r[0..7] with tmax h[l].t, left in h as trace_pair leaves
+ * them; tris[1] holds the triangle count. */
+ALWAYS_INLINE void flat_closest8(__global const float *tris, const Ray *r, Hit *h)
+{
+    float tmax[8];
+    for (int l = 0; l < 8; ++l)
+        tmax[l] = h[l].t;
+    int np = as_int(tris[0]), n = as_int(tris[1]);
+    if (same_kz8(r)) {
+        RayPacket P;
+        packet_fill(&P, r, tmax);
+        TriPlanes tp = tri_planes(tris, r);
+        for (int s = 0; s < n; ++s)
+            tri_hit8(&P, &tp, s);
+        lanes_out(P.t, P.b1, P.b2, P.slot, h);
+    } else {
+        RayLanes L;
+        lanes_make(&L, r, tmax);
+        for (int s = 0; s < n; ++s)
+            lanes_hit(&L, tris + 4, np, s);
+        lanes_out(L.t, L.b1, L.b2, L.slot, h);
+    }
+}
+
+/* Entries 8 WG_SIZE g .. of a work-group g's eight-ray groups, ordered by their rays'
+ * dominant axis (a counting sort in local memory by work-item 0; the rest of the order
+ * kept), so that all but at most two of its work-items' groups share kz. Entry e is ray
+ * queue[e] (queue 0: ray e), directions in dirs. Leaves this work-item's eight in ray[] (a
+ * short last group repeats its last) and returns how many are real (0: none). Every
+ * work-item of the group must call it (barriers). */
+ALWAYS_INLINE int kz_sorted8(__global const int *queue, int n, __global const float4 *dirs,
+                             __local int *ids, __local uchar *kzs, __local int *sorted,
+                             int *ray)
+{
+    const int per = 8 * WG_SIZE;
+    int lid = get_local_id(0), base = per * get_group_id(0);
+    int m = clamp(n - base, 0, per);
+    for (int l = 0; l < 8; ++l) {
+        int e = 8 * lid + l;
+        if (e < m) {
+            int id = queue ? queue[base + e] : base + e;
+            float3 a = abs3(dirs[id].xyz);
+            ids[e] = id;
+            kzs[e] = (a.x > a.y) ? (a.x > a.z ? 0 : 2) : (a.y > a.z ? 1 : 2); /* make_ray's */
+        }
+    }
+    barrier(CLK_LOCAL_MEM_FENCE);
+    if (lid == 0) {
+        int c[3] = {0, 0, 0};
+        for (int e = 0; e < m; ++e)
+            ++c[kzs[e]];
+        int o[3] = {0, c[0], c[0] + c[1]};
+        for (int e = 0; e < m; ++e)
+            sorted[o[kzs[e]]++] = ids[e];
+    }
+    barrier(CLK_LOCAL_MEM_FENCE);
+    int count = clamp(m - 8 * lid, 0, 8);
+    for (int l = 0; l < 8; ++l)
+        ray[l] = count > 0 ? sorted[8 * lid + min(l, count - 1)] : 0;
+    return count;
 }
 #endif
 
@@ -394,17 +458,7 @@ ALWAYS_INLINE void trace8(__global const float8 *nodes, __global const float *tr
     if (packet_make(&P, r, tmax)) {
         TriPlanes tp = tri_planes(tris, r);
         trace_packet(nodes, &tp, &P);
-        float t[8], b1[8], b2[8];
-        int slot[8];
-        __builtin_memcpy(t, &P.t, sizeof(t));
-        __builtin_memcpy(b1, &P.b1, sizeof(b1));
-        __builtin_memcpy(b2, &P.b2, sizeof(b2));
-        __builtin_memcpy(slot, &P.slot, sizeof(slot));
-        for (int l = 0; l < 8; ++l) {
-            h[l].t = t[l];
-            h[l].bary = (float2)(b1[l], b2[l]);
-            h[l].slot = slot[l];
-        }
+        lanes_out(P.t, P.b1, P.b2, P.slot, h);
     } else {
 #if BVH_FLAT
         flat_closest8(tris, r, h);

@@ -76,20 +76,15 @@ ALWAYS_INLINE void prefetch_pair(__global const int *queue, int n, int i, int j,
     }
 }
 
-/* Closest hits of queue entries 8i .. 8i + 7 (a short last group repeats its last entry)
- * by trace8: one packet where they are coherent, or every triangle in a small scene. */
-ALWAYS_INLINE void extend8(__global const int *queue, int n, __global const float4 *ray_o,
+/* Closest hits of paths pid[0..7] (the first `count` real, the rest repeating them) by
+ * trace8: one packet where their rays are coherent, else (BVH_FLAT) every triangle. */
+ALWAYS_INLINE void extend8(const int *pid, int count, __global const float4 *ray_o,
                            __global const float4 *ray_d, __global const float8 *nodes,
                            __global const float *tris, __global float4 *hit)
 {
-    int b = 8 * get_global_id(0);
-    if (b >= n)
-        return;
-    int count = min(8, n - b), pid[8];
     Ray r[8];
     Hit h[8];
     for (int l = 0; l < 8; ++l) {
-        pid[l] = queue[b + min(l, count - 1)];
         r[l] = make_ray(ray_o[pid[l]].xyz, ray_d[pid[l]].xyz);
         h[l].t = INFINITY;
         h[l].slot = -1;
@@ -100,13 +95,19 @@ ALWAYS_INLINE void extend8(__global const int *queue, int n, __global const floa
 }
 
 /* Closest hits of queued paths, two per work-item (entries i and i + (n + 1) / 2); in a
- * small scene (BVH_FLAT) eight, as extend8. Host: Accel.work_items. */
-__kernel void extend(__global const int *queue, int n, __global const float4 *ray_o,
-                     __global const float4 *ray_d, __global const float8 *nodes,
-                     __global const float *tris, __global float4 *hit)
+ * small scene (BVH_FLAT) eight, by flat_closest8, in the work-group's order of their
+ * dominant axes (kz_sorted8). Host: Accel.work_items. */
+__kernel FLAT_WG void extend(__global const int *queue, int n, __global const float4 *ray_o,
+                             __global const float4 *ray_d, __global const float8 *nodes,
+                             __global const float *tris, __global float4 *hit)
 {
 #if BVH_FLAT
-    extend8(queue, n, ray_o, ray_d, nodes, tris, hit);
+    __local int ids[8 * WG_SIZE], sorted[8 * WG_SIZE];
+    __local uchar kzs[8 * WG_SIZE];
+    int pid[8];
+    int count = kz_sorted8(queue, n, ray_d, ids, kzs, sorted, pid);
+    if (count > 0)
+        extend8(pid, count, ray_o, ray_d, nodes, tris, hit);
 #else
     int i, j;
     bool two;
@@ -127,12 +128,19 @@ __kernel void extend(__global const int *queue, int n, __global const float4 *ra
 
 /* extend for the camera's rays (depth 0): neighbouring queue entries are neighbouring
  * pixels, so entries 8i .. 8i + 7 are traced as one packet (trace8 in traverse.h; the
- * Cornell box's camera rays 2x faster than in pairs). Host: ceil(n / 8) work-items. */
+ * Cornell box's camera rays 2x faster than in pairs); a short last group repeats its last
+ * entry. Host: ceil(n / 8) work-items. */
 __kernel void extend_coherent(__global const int *queue, int n, __global const float4 *ray_o,
                               __global const float4 *ray_d, __global const float8 *nodes,
                               __global const float *tris, __global float4 *hit)
 {
-    extend8(queue, n, ray_o, ray_d, nodes, tris, hit);
+    int b = 8 * get_global_id(0);
+    if (b >= n)
+        return;
+    int count = min(8, n - b), pid[8];
+    for (int l = 0; l < 8; ++l)
+        pid[l] = queue[b + min(l, count - 1)];
+    extend8(pid, count, ray_o, ray_d, nodes, tris, hit);
 }
 
 #if CACHE

@@ -85,9 +85,10 @@ def triangle_planes(tri: np.ndarray) -> np.ndarray:
 
 #: Closest hits in meshes of at most this many triangles skip the BVH: eight rays in lanes
 #: test every triangle (BVH_FLAT in cl/traverse.h). scripts/bench_flat.py measures the two on
-#: bounce rays in rooms of boxes: flat 0.55x the BVH's time at 12 triangles, 0.8x at 48,
-#: even at ~60 and slower beyond (the Cornell box, 32: ~0.7x).
-FLAT_MAX = 48
+#: bounce rays: flat takes 0.5x the BVH's time in the Cornell box (32 triangles) and in a
+#: room of 12, 0.75-0.9x in rooms of boxes up to 72, about the same near 100, and more
+#: beyond (its cost grows with the triangles, the BVH's with their log).
+FLAT_MAX = 64
 
 #: A mesh whose centre lies more than this many of its extents from the origin is moved
 #: to it on the device (float32 keeps ~7 digits of a coordinate, so a 1 m object 1e7 m

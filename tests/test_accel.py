@@ -4,6 +4,7 @@ import pytest
 import trimesh
 
 from clcache import Accel
+from clcache.accel import FLAT_MAX
 from oracles import brute_force_intersect
 
 
@@ -78,22 +79,23 @@ def compare(acc, orig, dirs, tris, tmax=np.inf, coherent=False, atol=1e-6):
     return t, prim, bt, bp, ok
 
 
-def make_small_mesh(rng):
-    """48 triangles (FLAT_MAX): traced without the BVH, every triangle against eight rays."""
+def make_small_mesh(rng, n=FLAT_MAX):
+    """n triangles (up to FLAT_MAX: traced without the BVH, every triangle against eight
+    rays): a closed icosahedron and a soup."""
     s = trimesh.creation.icosphere(subdivisions=0, radius=0.8)           # 20 closed tris
-    soup = rng.uniform(-1.2, 1.2, (28, 1, 3)) + rng.normal(0, 0.9, (28, 3, 3))
+    soup = rng.uniform(-1.2, 1.2, (n - 20, 1, 3)) + rng.normal(0, 0.6, (n - 20, 3, 3))
     v = np.concatenate([s.vertices, soup.reshape(-1, 3)])
-    f = np.concatenate([s.faces, len(s.vertices) + np.arange(84).reshape(-1, 3)])
+    f = np.concatenate([s.faces, len(s.vertices) + np.arange(3 * (n - 20)).reshape(-1, 3)])
     return v, f
 
 
 @pytest.fixture(scope="module", params=["bvh", "flat"])
 def scene(device, request):
-    """A 1680-triangle mesh through its BVH, or a 48-triangle one without (Accel.flat)."""
+    """A 1680-triangle mesh through its BVH, or one of FLAT_MAX triangles without."""
     rng = np.random.default_rng(1)
     v, f = (make_mesh if request.param == "bvh" else make_small_mesh)(rng)
     acc = Accel(v, f, device)
-    assert acc.flat == (request.param == "flat") and len(f) == (48 if acc.flat else 1680)
+    assert acc.flat == (request.param == "flat") and len(f) == (FLAT_MAX if acc.flat else 1680)
     return v, f, v[f], acc
 
 
@@ -406,11 +408,16 @@ def test_flat_and_bvh_give_the_same_hits(device):
     rng = np.random.default_rng(12)
     v, f = make_small_mesh(rng)
     flat, bvh = Accel(v, f, device, flat=True), Accel(v, f, device, flat=False)
+    assert not Accel(*make_small_mesh(rng, FLAT_MAX + 1), device).flat  # the BVH's from here
     o = rng.uniform(-2, 2, (20000, 3))
     d = rng.normal(size=(20000, 3))
     d[:2000, rng.integers(0, 3)] = 0.0  # axis-parallel in one plane, the others' signs random
-    tf, pf = flat.intersect(o, d)
     tb, pb = bvh.intersect(o, d)
-    assert np.isfinite(tf).mean() > 0.2
-    np.testing.assert_array_equal(tf, tb)
-    np.testing.assert_array_equal(pf, pb)
+    assert np.isfinite(tb).mean() > 0.2
+    # intersect_rays sorts a work-group's rays by dominant axis, so that most groups of eight
+    # share one (the packets' triangle test); intersect_coherent keeps their order, so that
+    # random rays mix axes in a group (each lane permuted on its own)
+    for coherent in (False, True):
+        tf, pf = flat.intersect(o, d, coherent=coherent)
+        np.testing.assert_array_equal(tf, tb)
+        np.testing.assert_array_equal(pf, pb)
