@@ -1,7 +1,7 @@
 /* accel.cl - ray queries for clcache/accel.py (tests, benchmarks, Python API).
  * The renderer calls the same trace_pair from wavefront.cl (two rays per work-item), and
- * trace8 for its camera rays (intersect_coherent here); in a small mesh (BVH_FLAT) closest
- * hits take eight rays a work-item (Accel.work_items), as extend does. */
+ * trace8 for its camera rays (intersect_coherent here); in a small mesh (BVH_FLAT) every
+ * kernel takes eight rays a work-item (Accel.work_items), as extend and shadow do. */
 #include "traverse.h"
 
 /* Closest hits: two rays a work-item, or in a small mesh (BVH_FLAT) eight, in the
@@ -49,10 +49,29 @@ __kernel FLAT_WG void intersect_rays(__global const float4 *orig, __global const
 #endif
 }
 
-__kernel void occluded_rays(__global const float4 *orig, __global const float4 *dir,
-                            __global const float8 *nodes, __global const float *tris,
-                            __global uchar *out, int n)
+/* Any hits: two rays a work-item, or in a small mesh (BVH_FLAT) eight, in the work-group's
+ * order of their dominant axes, as the renderer's shadow takes them. */
+__kernel FLAT_WG void occluded_rays(__global const float4 *orig, __global const float4 *dir,
+                                    __global const float8 *nodes, __global const float *tris,
+                                    __global uchar *out, int n)
 {
+#if BVH_FLAT
+    __local int ids[8 * WG_SIZE], sorted[8 * WG_SIZE];
+    __local uchar kzs[8 * WG_SIZE];
+    int ray[8];
+    int count = kz_sorted8(0, n, dir, ids, kzs, sorted, ray);
+    if (count == 0)
+        return;
+    Ray r[8];
+    Hit h[8];
+    for (int l = 0; l < 8; ++l) {
+        r[l] = make_ray(orig[ray[l]].xyz, dir[ray[l]].xyz);
+        h[l].t = orig[ray[l]].w;
+    }
+    int occ = occluded8(nodes, tris, r, h, count);
+    for (int l = 0; l < count; ++l)
+        out[ray[l]] = (occ >> l) & 1;
+#else
     int i, j;
     bool two;
     if (!ray_pair(n, &i, &j, &two))
@@ -65,6 +84,7 @@ __kernel void occluded_rays(__global const float4 *orig, __global const float4 *
     out[i] = occ & 1;
     if (two)
         out[j] = occ >> 1;
+#endif
 }
 
 /* Closest hits of coherent rays (e.g. a camera's, neighbouring pixels in neighbouring

@@ -227,8 +227,9 @@ ALWAYS_INLINE bool packet_make(RayPacket *P, const Ray *r, const float *t)
 }
 
 /* Watertight test of slot s against the packet's eight rays (tp: the packet's kz): lanes
- * hit in (0, t) take it as their nearest (a tie keeps the earlier slot, as in tri_hit4). */
-ALWAYS_INLINE void tri_hit8(RayPacket *P, const TriPlanes *tp, int s)
+ * hit in (0, t) take it as their nearest (a tie keeps the earlier slot, as in tri_hit4);
+ * returns the mask of those lanes. */
+ALWAYS_INLINE int8 tri_hit8(RayPacket *P, const TriPlanes *tp, int s)
 {
     const int vs = tp->vstride;
     float8 p0x = tp->x[s] - P->px, p0y = tp->y[s] - P->py, p0z = tp->z[s] - P->pz;
@@ -241,6 +242,7 @@ ALWAYS_INLINE void tri_hit8(RayPacket *P, const TriPlanes *tp, int s)
     P->slot = ok ? (int8)(s) : P->slot;
     P->b1 = ok ? e1 * inv : P->b1;
     P->b2 = ok ? e2 * inv : P->b2;
+    return ok;
 }
 
 /* Eight rays of any directions in float8 lanes, each permuted by its own dominant axis, for

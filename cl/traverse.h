@@ -119,13 +119,17 @@ ALWAYS_INLINE int8 sort8(int8 k)
 ALWAYS_INLINE float8 mn8(float8 a, float8 b) { return a < b ? a : b; }
 ALWAYS_INLINE float8 mx8(float8 a, float8 b) { return a > b ? a : b; }
 
-/* Push lane l's child, any hit (branch-free: the slot is always written). */
-#define PUSH_ANY(l)                                                                    \
+/* Push lane l's child (refs, cnts: the node's rows 6 and 7) onto an any-hit stack if `in`
+ * marks it entered (branch-free: the slot is always written). */
+#define PUSH_ANY(rs, cs, l)                                                            \
     {                                                                                  \
-        st->lstack[sp] = refs.s##l;                                                    \
-        st->cstack[sp] = cnts.s##l;                                                    \
+        (rs)[sp] = refs.s##l;                                                          \
+        (cs)[sp] = cnts.s##l;                                                          \
         sp += in.s##l & 1;                                                             \
     }
+#define PUSH_ANY7(rs, cs)                                                              \
+    PUSH_ANY(rs, cs, 7) PUSH_ANY(rs, cs, 6) PUSH_ANY(rs, cs, 5) PUSH_ANY(rs, cs, 4)    \
+    PUSH_ANY(rs, cs, 3) PUSH_ANY(rs, cs, 2) PUSH_ANY(rs, cs, 1)
 
 /* The child in lane e & 7 of node e / 8 (a closest-hit stack entry): its reference and
  * count, from the node's rows 6 and 7. */
@@ -193,7 +197,7 @@ ALWAYS_INLINE bool trav_step(Trav *st, __global const float8 *nodes, const Ray *
         int8 in = tn <= tf * g;
         if (any) {
             int8 refs = as_int8(nd[6]), cnts = as_int8(nd[7]);
-            PUSH_ANY(7) PUSH_ANY(6) PUSH_ANY(5) PUSH_ANY(4) PUSH_ANY(3) PUSH_ANY(2) PUSH_ANY(1)
+            PUSH_ANY7(st->lstack, st->cstack)
             if (in.s0) {
                 st->ref = refs.s0;
                 st->cnt = cnts.s0;
@@ -358,6 +362,52 @@ ALWAYS_INLINE void trace_packet(__global const float8 *nodes, const TriPlanes *t
     }
 }
 
+/* Any hits of a packet (P->t: each lane's tmax): the mask of lanes occluded in (0, tmax).
+ * An occluded lane leaves the packet (its t set to -1, which no box or triangle test then
+ * passes) and the traversal ends once all have; the children any lane enters are taken in
+ * lane order, as trace_step's any hit takes them. Shadow rays of a small mesh, grouped by
+ * their dominant axis (kz_sorted8): 0.8x the time of pairs in the Cornell box. */
+ALWAYS_INLINE int8 trace_packet_any(__global const float8 *nodes, const TriPlanes *tp,
+                                    RayPacket *P)
+{
+    int rstack[BVH_STACK], cstack[BVH_STACK];
+    int sp = 0, ref = 0, cnt = -1;
+    int8 occ = (int8)(0);
+    int8 negx = P->ix < 0.0f, negy = P->iy < 0.0f, negz = P->iz < 0.0f;
+    for (;;) {
+        if (cnt >= 0) {
+            for (int s = ref; s < ref + cnt; ++s) {
+                int8 ok = tri_hit8(P, tp, s);
+                occ |= ok;
+                P->t = ok ? (float8)(-1.0f) : P->t;
+            }
+            int4 a = occ.lo & occ.hi;
+            int2 b = a.lo & a.hi;
+            if (b.x & b.y)
+                return occ;
+        } else {
+            __global const float8 *node = nodes + 8 * ref;
+            __global const float *nd = (__global const float *)node;
+            int8 refs = as_int8(node[6]), cnts = as_int8(node[7]);
+            float d[8];
+            for (int c = 0; c < 8; ++c)
+                d[c] = packet_enter(P, nd, c, negx, negy, negz);
+            int8 in = (float8)(d[0], d[1], d[2], d[3], d[4], d[5], d[6], d[7]) < INFINITY;
+            PUSH_ANY7(rstack, cstack)
+            if (in.s0) {
+                ref = refs.s0;
+                cnt = cnts.s0;
+                continue;
+            }
+        }
+        if (sp == 0)
+            return occ;
+        --sp;
+        ref = rstack[sp];
+        cnt = cstack[sp];
+    }
+}
+
 /* Hits left in lanes (t, barycentrics b1, b2, slot) copied out to h[0..7]. */
 ALWAYS_INLINE void lanes_out(float8 tv, float8 b1v, float8 b2v, int8 slotv, Hit *h)
 {
@@ -403,6 +453,33 @@ ALWAYS_INLINE void flat_closest8(__global const float *tris, const Ray *r, Hit *
             lanes_hit(&L, tris + 4, np, s);
         lanes_out(L.t, L.b1, L.b2, L.slot, h);
     }
+}
+
+/* Any hits of r[0..7] in (0, h[l].t), of which the first `count` are real: bit l set where
+ * ray l is occluded. Eight that share kz go as one packet (trace_packet_any), others in
+ * pairs. Testing every triangle instead measured no faster: 92% of the Cornell box's shadow
+ * rays are unoccluded and would test all. */
+ALWAYS_INLINE int occluded8(__global const float8 *nodes, __global const float *tris,
+                            const Ray *r, const Hit *h, int count)
+{
+    int occ = 0;
+    if (same_kz8(r)) {
+        RayPacket P;
+        float tmax[8];
+        for (int l = 0; l < 8; ++l)
+            tmax[l] = h[l].t;
+        packet_fill(&P, r, tmax);
+        TriPlanes tp = tri_planes(tris, r);
+        int8 bit = trace_packet_any(nodes, &tp, &P) & (int8)(1, 2, 4, 8, 16, 32, 64, 128);
+        int4 a = bit.lo | bit.hi;
+        int2 b = a.lo | a.hi;
+        return b.x | b.y;
+    }
+    for (int l = 0; l < count; l += 2) {
+        Hit h0 = h[l], h1 = h[l + 1];
+        occ |= trace_pair(nodes, tris, r + l, &h0, r + l + 1, &h1, l + 1 < count, true) << l;
+    }
+    return occ;
 }
 
 /* Entries 8 WG_SIZE g .. of a work-group g's eight-ray groups, ordered by their rays'

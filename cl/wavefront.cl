@@ -369,12 +369,32 @@ void shade(__global const int *queue, int n, int depth, int max_depth, float sce
         shadow_queue[wg_base[1] + (ofs >> 16)] = pid;
 }
 
-/* Shadow rays of queued paths, two per work-item as in extend. */
-__kernel void shadow(__global const int *shadow_queue, int n,
-                     __global const float4 *shadow_o, __global const float4 *shadow_d,
-                     __global const float4 *shadow_c, __global const float8 *nodes,
-                     __global const float *tris, __global float4 *L)
+/* Shadow rays of queued paths, two per work-item as in extend; in a small scene (BVH_FLAT)
+ * eight, by occluded8, in the work-group's order of their dominant axes. */
+__kernel FLAT_WG void shadow(__global const int *shadow_queue, int n,
+                             __global const float4 *shadow_o, __global const float4 *shadow_d,
+                             __global const float4 *shadow_c, __global const float8 *nodes,
+                             __global const float *tris, __global float4 *L)
 {
+#if BVH_FLAT
+    __local int ids[8 * WG_SIZE], sorted[8 * WG_SIZE];
+    __local uchar kzs[8 * WG_SIZE];
+    int pid[8];
+    int count = kz_sorted8(shadow_queue, n, shadow_d, ids, kzs, sorted, pid);
+    if (count == 0)
+        return;
+    Ray r[8];
+    Hit h[8];
+    for (int l = 0; l < 8; ++l) {
+        float4 o = shadow_o[pid[l]];
+        r[l] = make_ray(o.xyz, shadow_d[pid[l]].xyz);
+        h[l].t = o.w;
+    }
+    int occ = occluded8(nodes, tris, r, h, count);
+    for (int l = 0; l < count; ++l)
+        if (!((occ >> l) & 1))
+            L[pid[l]] += shadow_c[pid[l]];
+#else
     int i, j;
     bool two;
     if (!ray_pair(n, &i, &j, &two))
@@ -391,6 +411,7 @@ __kernel void shadow(__global const int *shadow_queue, int n,
         L[p0] += shadow_c[p0];
     if (two && !(occ & 2))
         L[p1] += shadow_c[p1];
+#endif
 }
 
 /* Per pixel of the wave: Kahan-compensated sum of its ns samples, in sample order. The

@@ -190,9 +190,8 @@ class Accel:
         self.nbytes = wide.nbytes + planes.nbytes
 
     def work_items(self, n: int, coherent: bool = False) -> int:
-        """Work-items of a closest-hit kernel for ``n`` rays (or photon paths): eight each for
-        coherent rays (as packets) and in a flat mesh, else two (any-hit kernels: always
-        two)."""
+        """Work-items of a traversal kernel for ``n`` rays (or photon paths): eight each for
+        coherent rays (as packets) and in a flat mesh, else two."""
         return ray_packets(n) if coherent or self.flat else ray_pairs(n)
 
     def pack_rays(self, origins, directions, tmax=np.inf):
@@ -256,6 +255,6 @@ class Accel:
         if n:
             buf = d.empty(n)
             k = d.kernel("accel.cl", "occluded_rays", self.defines)
-            d.run(k, ray_pairs(n), ob, db, self.nodes, self.tris, buf, np.int32(n))
+            d.run(k, self.work_items(n), ob, db, self.nodes, self.tris, buf, np.int32(n))
             cl.enqueue_copy(d.queue, out, buf)
         return out.astype(bool)

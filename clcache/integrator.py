@@ -16,7 +16,7 @@ import numpy as np
 import pyopencl as cl
 import pyopencl.cltypes as clt
 
-from .accel import Accel, ray_pairs
+from .accel import Accel
 from .device import Device, get_device
 from .film import Film
 from .lights import build_light_table
@@ -268,7 +268,7 @@ class Renderer:
             self._shade(g, q, 0, 0, s.max_depth, self.queues[1])
             if cache is not None and cache.settings.read_by(s.max_depth):
                 self._shade(g, q, 0, 0, s.max_depth, self.queues[1], cache)
-            self._shadow(min(ray_pairs(n), g), 0)
+            self._shadow(min(self.accel.work_items(n), g), 0)
             self._accumulate(min(w * h, g), 0, 1)
         self.device.queue.finish()
         return time.perf_counter() - t0
@@ -325,7 +325,7 @@ class Renderer:
                     pix, smp = p0 + int(counts[2]) % nw, s0 + int(counts[2]) // nw
                     self.nan_report = (f"non-finite path throughput or radiance at pixel "
                                        f"({pix % w}, {pix // w}), sample {smp}, bounce {depth}")
-                self._shadow(ray_pairs(nshadow), nshadow)
+                self._shadow(self.accel.work_items(nshadow), nshadow)
                 cur = 1 - cur
             self._accumulate(nw, nw, ns)
             out = np.empty((nw, 2, 4), np.float32)

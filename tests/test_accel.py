@@ -403,8 +403,8 @@ def test_exact_ties_take_the_lowest_slot(device, coherent, flat):
 
 def test_flat_and_bvh_give_the_same_hits(device):
     """The same small mesh with and without its BVH: the same t, to the bit, and the same
-    triangle for every ray (the flat lanes run the watertight test's own arithmetic), so a
-    scene renders the same image either way (test_render)."""
+    triangle for every ray (the flat lanes run the watertight test's own arithmetic), and
+    the same occlusion, so a scene renders the same image either way (test_render)."""
     rng = np.random.default_rng(12)
     v, f = make_small_mesh(rng)
     flat, bvh = Accel(v, f, device, flat=True), Accel(v, f, device, flat=False)
@@ -421,3 +421,8 @@ def test_flat_and_bvh_give_the_same_hits(device):
         tf, pf = flat.intersect(o, d, coherent=coherent)
         np.testing.assert_array_equal(tf, tb)
         np.testing.assert_array_equal(pf, pb)
+    # any hits: sorted groups of eight as one packet through the BVH, mixed ones in pairs
+    tmax = rng.uniform(0, 3, len(o))
+    occ = flat.occluded(o, d, tmax)
+    assert 0.2 < occ.mean() < 0.8
+    np.testing.assert_array_equal(occ, bvh.occluded(o, d, tmax))
