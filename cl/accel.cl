@@ -98,11 +98,11 @@ __kernel void intersect_coherent(__global const float4 *orig, __global const flo
     int b = 8 * get_global_id(0);
     if (b >= n)
         return;
-    int count = min(8, n - b);
+    int count = mni(8, n - b);
     Ray r[8];
     Hit h[8];
     for (int l = 0; l < 8; ++l) {
-        int i = b + min(l, count - 1);
+        int i = b + mni(l, count - 1);
         r[l] = make_ray(orig[i].xyz, dir[i].xyz);
         h[l].t = orig[i].w; /* tmax travels in origin.w */
         h[l].slot = -1;

@@ -61,6 +61,8 @@ typedef struct __attribute__((packed)) { float4 v; } float4_unaligned;
 #define PREFETCH(p)
 #endif
 
+ALWAYS_INLINE int mni(int a, int b) { return a < b ? a : b; } /* min() is a call on PoCL */
+ALWAYS_INLINE int mxi(int a, int b) { return a > b ? a : b; }
 ALWAYS_INLINE float mn(float a, float b) { return a < b ? a : b; }
 ALWAYS_INLINE float mx(float a, float b) { return a > b ? a : b; }
 ALWAYS_INLINE float4 mn4(float4 a, float4 b) { return a < b ? a : b; }

@@ -494,7 +494,7 @@ ALWAYS_INLINE int kz_sorted8(__global const int *queue, int n, __global const fl
 {
     const int per = 8 * WG_SIZE;
     int lid = get_local_id(0), base = per * get_group_id(0);
-    int m = clamp(n - base, 0, per);
+    int m = mxi(0, mni(n - base, per));
     for (int l = 0; l < 8; ++l) {
         int e = 8 * lid + l;
         if (e < m) {
@@ -514,9 +514,9 @@ ALWAYS_INLINE int kz_sorted8(__global const int *queue, int n, __global const fl
             sorted[o[kzs[e]]++] = ids[e];
     }
     barrier(CLK_LOCAL_MEM_FENCE);
-    int count = clamp(m - 8 * lid, 0, 8);
+    int count = mxi(0, mni(m - 8 * lid, 8));
     for (int l = 0; l < 8; ++l)
-        ray[l] = count > 0 ? sorted[8 * lid + min(l, count - 1)] : 0;
+        ray[l] = count > 0 ? sorted[8 * lid + mni(l, count - 1)] : 0;
     return count;
 }
 #endif

@@ -137,9 +137,9 @@ __kernel void extend_coherent(__global const int *queue, int n, __global const f
     int b = 8 * get_global_id(0);
     if (b >= n)
         return;
-    int count = min(8, n - b), pid[8];
+    int count = mni(8, n - b), pid[8];
     for (int l = 0; l < 8; ++l)
-        pid[l] = queue[b + min(l, count - 1)];
+        pid[l] = queue[b + mni(l, count - 1)];
     extend8(pid, count, ray_o, ray_d, nodes, tris, hit);
 }
 
