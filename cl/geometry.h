@@ -40,6 +40,12 @@ ALWAYS_INLINE float3 permute_kz(float3 v, int kz)
     return c0 ? v.yzx : (c1 ? v.zxy : v);
 }
 
+ALWAYS_INLINE int dominant_axis(float3 a)
+{
+    int xy = a.x > a.y, xz = a.x > a.z, yz = a.y > a.z;
+    return 2 - 2 * (xy & xz) - ((xy ^ 1) & yz);
+}
+
 ALWAYS_INLINE Ray make_ray(float3 o, float3 d)
 {
     Ray r;
@@ -51,11 +57,11 @@ ALWAYS_INLINE Ray make_ray(float3 o, float3 d)
     float4 a = as_float4(bits & 0x7fffffff);
     float4 tiny = as_float4((bits & (int)0x80000000) | as_int(1e-30f));
     r.inv_d = (1.0f / (a < 1e-30f ? tiny : as_float4(bits))).xyz;
-    r.kz = (a.x > a.y) ? (a.x > a.z ? 0 : 2) : (a.y > a.z ? 1 : 2);
+    r.kz = dominant_axis(a.xyz);
     float3 dp = permute_kz(d, r.kz);
     /* ds = (Sx, Sy, Sz): shear coefficients; 1 / dp.z is inv_d's lane kz (|d_kz| is the
      * largest component, never clamped unless all three are below 1e-30) */
-    float rz = r.kz == 0 ? r.inv_d.x : (r.kz == 1 ? r.inv_d.y : r.inv_d.z);
+    float rz = permute_kz(r.inv_d, r.kz).z;
     r.ds = (float3)(-dp.x * rz, -dp.y * rz, rz);
     return r;
 }

@@ -501,7 +501,7 @@ ALWAYS_INLINE int kz_sorted8(__global const int *queue, int n, __global const fl
             int id = queue ? queue[base + e] : base + e;
             float3 a = abs3(dirs[id].xyz);
             ids[e] = id;
-            kzs[e] = (a.x > a.y) ? (a.x > a.z ? 0 : 2) : (a.y > a.z ? 1 : 2); /* make_ray's */
+            kzs[e] = dominant_axis(a); /* make_ray's */
         }
     }
     barrier(CLK_LOCAL_MEM_FENCE);
