@@ -124,22 +124,68 @@ ALWAYS_INLINE void photon_bounce(PhotonPath *p, int k, int depth, const Hit *h,
 #endif
 
 /* This work-item's paths: eight in a row in a small mesh (BVH_FLAT), else i and
- * i + (n + 1) / 2 (ray_pair); -1 for none. False if it has none. */
-ALWAYS_INLINE bool photon_paths(int n, int *idx)
+ * i + (n + 1) / 2 (ray_pair); -1 for none. */
+ALWAYS_INLINE void photon_paths(int n, int *idx)
 {
 #if BVH_FLAT
     int b = PHOTON_LANES * get_global_id(0);
     for (int l = 0; l < PHOTON_LANES; ++l)
         idx[l] = b + l < n ? b + l : -1;
-    return b < n;
 #else
     bool two;
     bool any = ray_pair(n, &idx[0], &idx[1], &two);
-    idx[1] = two ? idx[1] : -1;
-    return any;
+    idx[0] = any ? idx[0] : -1;
+    idx[1] = any && two ? idx[1] : -1;
 #endif
 }
 
+#if BVH_FLAT
+/* The next hits of the work-group's live paths, eight rays at a time in the order of their
+ * dominant axes (kz_sort), as the renderer's extend takes them, so that most eight share
+ * one packet's permutation: the rays and hits pass through local memory (ro, rd, rh, one
+ * entry per path of the group). False, for every work-item, once no path of the group
+ * lives. Every work-item of the group must call it (barriers). */
+ALWAYS_INLINE bool photon_trace(__global const float *tris, const PhotonPath *p, Hit *h,
+                                __local float4 *ro, __local float4 *rd, __local float4 *rh,
+                                __local int *ids, __local uchar *kzs, __local int *sorted,
+                                __local int *kept)
+{
+    int lid = get_local_id(0);
+    for (int l = 0; l < PHOTON_LANES; ++l) {
+        int e = PHOTON_LANES * lid + l;
+        ids[e] = e;
+        kzs[e] = p[l].live ? dominant_axis(abs3(p[l].d)) : 3;
+        ro[e] = (float4)(p[l].o, 0.0f);
+        rd[e] = (float4)(p[l].d, 0.0f);
+    }
+    kz_sort(PHOTON_LANES * WG_SIZE, ids, kzs, sorted, kept);
+    int m = *kept;
+    if (m == 0)
+        return false;
+    int ray[8];
+    int count = sorted_group8(m, sorted, ray);
+    if (count > 0) {
+        Ray r[8];
+        Hit g[8];
+        for (int l = 0; l < 8; ++l) {
+            r[l] = make_ray(ro[ray[l]].xyz, rd[ray[l]].xyz);
+            g[l].t = INFINITY;
+            g[l].slot = -1;
+        }
+        flat_closest8(tris, r, g);
+        for (int l = 0; l < count; ++l)
+            rh[ray[l]] = (float4)(g[l].t, g[l].bary, as_float(g[l].slot));
+    }
+    barrier(CLK_LOCAL_MEM_FENCE);
+    for (int l = 0; l < PHOTON_LANES; ++l) {
+        float4 v = rh[PHOTON_LANES * lid + l];
+        h[l].t = v.x;
+        h[l].bary = v.yz;
+        h[l].slot = as_int(v.w);
+    }
+    return true;
+}
+#else
 /* The next hits of the live paths (a dead path's ray, with tmax 0, hits nothing). */
 ALWAYS_INLINE void photon_trace(__global const float8 *nodes, __global const float *tris,
                                 const PhotonPath *p, Hit *h)
@@ -150,22 +196,21 @@ ALWAYS_INLINE void photon_trace(__global const float8 *nodes, __global const flo
         h[l].t = p[l].live ? INFINITY : 0.0f;
         h[l].slot = -1;
     }
-#if BVH_FLAT
-    flat_closest8(tris, r, h);
-#else
     if (p[0].live && p[1].live)
         trace_pair(nodes, tris, &r[0], &h[0], &r[1], &h[1], true, false);
     else
         trace_closest(nodes, tris, p[0].live ? &r[0] : &r[1], p[0].live ? &h[0] : &h[1]);
-#endif
 }
+#endif
 
 /* PHOTON_LANES photon paths per work-item (photon_paths), their bounces traced together
  * while any lives, as the renderer's extend does (two paths: 5% less time for 1M photons on
- * the Cornell box than one path per work-item); work-item 0 sums its group's stored counts
- * and adds them with one global atomic (a contended atomic per photon cost ~70 ns on PoCL,
- * and a local atomic per work-item is an out-of-line call there: ~2% of this kernel).
- * Host: launch Accel.work_items(n) work-items. */
+ * the Cornell box than one path per work-item; a small mesh's, by photon_trace, in the
+ * work-group's order of dominant axes); work-item 0 sums its group's stored counts and adds
+ * them with one global atomic (a contended atomic per photon cost ~70 ns on PoCL, and a
+ * local atomic per work-item is an out-of-line call there: ~2% of this kernel). Every
+ * work-item runs to the end: the barriers need everyone. Host: launch
+ * Accel.work_items(n) work-items. */
 __kernel __attribute__((reqd_work_group_size(WG_SIZE, 1, 1)))
 void trace_photons(int n, int depth, ulong seed, float scene_eps,
                             __global const float8 *nodes,
@@ -179,35 +224,47 @@ void trace_photons(int n, int depth, ulong seed, float scene_eps,
                             __global uint *ph_key, __global uint *stored)
 {
     __local uint wg_stored[WG_SIZE];
+#if BVH_FLAT
+    __local float4 ro[PHOTON_LANES * WG_SIZE], rd[PHOTON_LANES * WG_SIZE],
+        rh[PHOTON_LANES * WG_SIZE];
+    __local int ids[PHOTON_LANES * WG_SIZE], sorted[PHOTON_LANES * WG_SIZE], kept;
+    __local uchar kzs[PHOTON_LANES * WG_SIZE];
+#endif
     SceneData sd = {tris, tri_info, tri_uv, tri_n, materials, tex_records, texels};
-    uint mine = 0;
     int idx[PHOTON_LANES];
-    if (photon_paths(n, idx)) { /* no early return: the barrier below needs everyone */
-        PhotonPath p[PHOTON_LANES];
-        bool live = false;
+    photon_paths(n, idx);
+    PhotonPath p[PHOTON_LANES];
+    bool live = false;
+    for (int l = 0; l < PHOTON_LANES; ++l) {
+        p[l].live = false;
+        p[l].stored = 0;
+        p[l].o = p[l].d = (float3)(0.0f);
+        if (idx[l] >= 0)
+            photon_emit(&p[l], idx[l], depth, seed, scene_eps, light_rec, light_cdf,
+                        num_lights, ph_key);
+        live |= p[l].live;
+    }
+    for (int k = 0; k < depth; ++k) {
+        Hit h[PHOTON_LANES];
+#if BVH_FLAT
+        if (!photon_trace(tris, p, h, ro, rd, rh, ids, kzs, sorted, &kept))
+            break;
+#else
+        if (!live)
+            break;
+        photon_trace(nodes, tris, p, h);
+#endif
+        live = false;
         for (int l = 0; l < PHOTON_LANES; ++l) {
-            p[l].live = false;
-            p[l].stored = 0;
-            p[l].o = p[l].d = (float3)(0.0f);
-            if (idx[l] >= 0)
-                photon_emit(&p[l], idx[l], depth, seed, scene_eps, light_rec, light_cdf,
-                            num_lights, ph_key);
+            if (p[l].live)
+                photon_bounce(&p[l], k, depth, &h[l], scene_eps, &sd, ph_pos, ph_flux,
+                              ph_key);
             live |= p[l].live;
         }
-        for (int k = 0; k < depth && live; ++k) {
-            Hit h[PHOTON_LANES];
-            photon_trace(nodes, tris, p, h);
-            live = false;
-            for (int l = 0; l < PHOTON_LANES; ++l) {
-                if (p[l].live)
-                    photon_bounce(&p[l], k, depth, &h[l], scene_eps, &sd, ph_pos, ph_flux,
-                                  ph_key);
-                live |= p[l].live;
-            }
-        }
-        for (int l = 0; l < PHOTON_LANES; ++l)
-            mine += p[l].stored;
     }
+    uint mine = 0;
+    for (int l = 0; l < PHOTON_LANES; ++l)
+        mine += p[l].stored;
     wg_stored[get_local_id(0)] = mine;
     barrier(CLK_LOCAL_MEM_FENCE);
     if (get_local_id(0) == 0) {

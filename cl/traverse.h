@@ -27,7 +27,7 @@
 #define BVH_STACK 64
 #endif
 
-/* Kernels of a small mesh (BVH_FLAT) sort their rays in local memory (kz_sorted8), sized
+/* Kernels of a small mesh (BVH_FLAT) sort their rays in local memory (kz_sort), sized
  * by the work-group (WG_SIZE, clcache/device.py). */
 #if BVH_FLAT
 #define FLAT_WG __attribute__((reqd_work_group_size(WG_SIZE, 1, 1)))
@@ -482,12 +482,43 @@ ALWAYS_INLINE int occluded8(__global const float8 *nodes, __global const float *
     return occ;
 }
 
-/* Entries 8 WG_SIZE g .. of a work-group g's eight-ray groups, ordered by their rays'
- * dominant axis (a counting sort in local memory by work-item 0; the rest of the order
- * kept), so that all but at most two of its work-items' groups share kz. Entry e is ray
- * queue[e] (queue 0: ray e), directions in dirs. Leaves this work-item's eight in ray[] (a
- * short last group repeats its last) and returns how many are real (0: none). Every
- * work-item of the group must call it (barriers). */
+/* Entries 0 .. m-1 of a work-group's rays, ids[e] with dominant axis kzs[e] (3: left out),
+ * ordered by axis into sorted[] (a counting sort by work-item 0; the rest of the order
+ * kept), so that all but at most two of its work-items' eight-ray groups share kz; how many
+ * were kept goes to *kept (unless it is 0). Every work-item of the group must call it
+ * (barriers). */
+ALWAYS_INLINE void kz_sort(int m, __local const int *ids, __local const uchar *kzs,
+                           __local int *sorted, __local int *kept)
+{
+    barrier(CLK_LOCAL_MEM_FENCE);
+    if (get_local_id(0) == 0) {
+        int c[4] = {0, 0, 0, 0};
+        for (int e = 0; e < m; ++e)
+            ++c[kzs[e]];
+        int o[4] = {0, c[0], c[0] + c[1], c[0] + c[1] + c[2]};
+        for (int e = 0; e < m; ++e)
+            sorted[o[kzs[e]]++] = ids[e];
+        if (kept)
+            *kept = o[2];
+    }
+    barrier(CLK_LOCAL_MEM_FENCE);
+}
+
+/* This work-item's eight of the first `kept` sorted entries in ray[] (a short last group
+ * repeats its last); returns how many are real (0: none). */
+ALWAYS_INLINE int sorted_group8(int kept, __local const int *sorted, int *ray)
+{
+    int lid = get_local_id(0);
+    int count = mxi(0, mni(kept - 8 * lid, 8));
+    for (int l = 0; l < 8; ++l)
+        ray[l] = count > 0 ? sorted[8 * lid + mni(l, count - 1)] : 0;
+    return count;
+}
+
+/* Entries 8 WG_SIZE g .. of a work-group g's eight-ray groups in kz_sort's order: entry e
+ * is ray queue[e] (queue 0: ray e), directions in dirs. Leaves this work-item's eight in
+ * ray[] and returns how many are real, as sorted_group8. Every work-item of the group must
+ * call it (barriers). */
 ALWAYS_INLINE int kz_sorted8(__global const int *queue, int n, __global const float4 *dirs,
                              __local int *ids, __local uchar *kzs, __local int *sorted,
                              int *ray)
@@ -499,25 +530,12 @@ ALWAYS_INLINE int kz_sorted8(__global const int *queue, int n, __global const fl
         int e = 8 * lid + l;
         if (e < m) {
             int id = queue ? queue[base + e] : base + e;
-            float3 a = abs3(dirs[id].xyz);
             ids[e] = id;
-            kzs[e] = dominant_axis(a); /* make_ray's */
+            kzs[e] = dominant_axis(abs3(dirs[id].xyz)); /* make_ray's */
         }
     }
-    barrier(CLK_LOCAL_MEM_FENCE);
-    if (lid == 0) {
-        int c[3] = {0, 0, 0};
-        for (int e = 0; e < m; ++e)
-            ++c[kzs[e]];
-        int o[3] = {0, c[0], c[0] + c[1]};
-        for (int e = 0; e < m; ++e)
-            sorted[o[kzs[e]]++] = ids[e];
-    }
-    barrier(CLK_LOCAL_MEM_FENCE);
-    int count = mxi(0, mni(m - 8 * lid, 8));
-    for (int l = 0; l < 8; ++l)
-        ray[l] = count > 0 ? sorted[8 * lid + mni(l, count - 1)] : 0;
-    return count;
+    kz_sort(m, ids, kzs, sorted, 0);
+    return sorted_group8(m, sorted, ray);
 }
 #endif
 
