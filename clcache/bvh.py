@@ -27,8 +27,10 @@ Why it is built this way:
   curve.  Nodes with more than ``_CLUSTER_NODE`` triangles are binned over
   cluster centroids and boxes, weighted by triangle counts; smaller nodes are
   expanded back into triangles, so the lower levels and every leaf are
-  triangle-level binned SAH.  On 1M-triangle meshes this nearly halves the
-  build time for 1.5-3% more SAH cost than binning triangles throughout.
+  triangle-level binned SAH.  Against binning triangles throughout it took
+  the 1.31M-triangle icosphere from 2.12 to 1.22 s for 1.9% more SAH cost,
+  the bedroom's 449k triangles from 1.23 to 0.72 s for 0.2% more (clusters of
+  8 had cost 2.2% and 3.6% more and built 5-9% slower).
 * **Conservative float32 boxes.**  Triangle boxes are rounded outwards to
   float32 once, up front; every node box is an exact float32 min/max of
   those, so each triangle lies inside the box of its leaf and of every
@@ -98,7 +100,7 @@ SAH_LEAF_CAP = 16
 MAX_COORD = 1e38
 
 _CHUNK = 1 << 15  # triangles per chunk of the per-triangle set-up
-_CLUSTER_SIZE = 8  # at most this many triangles per cluster
+_CLUSTER_SIZE = 16  # at most this many triangles per cluster
 _CLUSTER_NODE = 128  # nodes with more triangles than this are binned over clusters
 assert _CLUSTER_NODE > max(SAH_LEAF_CAP, 64)  # so leaves are never made of clusters
 #: Smaller meshes build in the calling process alone (see the module docstring).
