@@ -99,7 +99,7 @@ SAH_LEAF_CAP = 16
 #: Largest accepted coordinate magnitude (keeps centroid differences finite in float32).
 MAX_COORD = 1e38
 
-_CHUNK = 1 << 15  # triangles per chunk of the per-triangle set-up
+_CHUNK = 1 << 12  # triangles per chunk of the per-triangle set-up (_build_rows says why)
 _CLUSTER_SIZE = 16  # at most this many triangles per cluster
 _CLUSTER_NODE = 128  # nodes with more triangles than this are binned over clusters
 assert _CLUSTER_NODE > max(SAH_LEAF_CAP, 64)  # so leaves are never made of clusters
@@ -185,7 +185,9 @@ def _build_rows(n_tri, boxes, max_leaf, bins, workers, procs) -> BVH:
     """Build from ``boxes(s, e)``: float64 (lo, hi, centroid) of triangles s..e-1,
     valid, taken in chunks (so that their temporaries stay in cache and malloc
     reuses them: whole-mesh float64 temporaries cost ~0.1 s of page faults and
-    memory traffic on a 1.3M-triangle mesh)."""
+    memory traffic on a 1.3M-triangle mesh; chunks of 2^12 triangles, below
+    malloc's first mmap threshold, filled its rows in 0.113-0.119 s in a fresh
+    process with 13.6k page faults, chunks of 2^15 in 0.130-0.134 s with 23.6k)."""
     if n_tri == 0:
         nodes = np.zeros(1, NODE_DTYPE)
         nodes["lo"] = np.inf
