@@ -143,8 +143,9 @@ ALWAYS_INLINE void photon_paths(int n, int *idx)
 /* The next hits of the work-group's live paths, eight rays at a time in the order of their
  * dominant axes (kz_sort), as the renderer's extend takes them, so that most eight share
  * one packet's permutation: the rays and hits pass through local memory (ro, rd, rh, one
- * entry per path of the group). False, for every work-item, once no path of the group
- * lives. Every work-item of the group must call it (barriers). */
+ * entry per path of the group; with the sort's arrays 29 KB at WG_SIZE 64, within the 32 KB
+ * every OpenCL device has). False, for every work-item, once no path of the group lives.
+ * Every work-item of the group must call it (barriers). */
 ALWAYS_INLINE bool photon_trace(__global const float *tris, const PhotonPath *p, Hit *h,
                                 __local float4 *ro, __local float4 *rd, __local float4 *rh,
                                 __local int *ids, __local uchar *kzs, __local int *sorted,
