@@ -86,8 +86,11 @@ def triangle_planes(tri: np.ndarray) -> np.ndarray:
 #: Closest hits in meshes of at most this many triangles skip the BVH: eight rays in lanes
 #: test every triangle (BVH_FLAT in cl/traverse.h). scripts/bench_flat.py measures the two on
 #: bounce rays: flat takes 0.5x the BVH's time in the Cornell box (32 triangles) and in a
-#: room of 12, 0.75-0.9x in rooms of boxes up to 72, about the same near 100, and more
-#: beyond (its cost grows with the triangles, the BVH's with their log).
+#: room of 12, 0.75-0.9x in rooms of boxes up to 36 and 1.07-1.16x at 48-72 (its cost grows
+#: with the triangles, the BVH's with their log). A whole render gains more (shadow rays as
+#: packets, photons sorted by axis: BVH_FLAT kernels): the Cornell box with 1-3 more blocks
+#: (42-62 triangles) took 0.90-0.93x the BVH's CPU time at 16 spp, and its 1M photons
+#: 0.87-0.95x.
 FLAT_MAX = 64
 
 #: A mesh whose centre lies more than this many of its extents from the origin is moved
