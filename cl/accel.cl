@@ -11,19 +11,13 @@ __kernel FLAT_WG void intersect_rays(__global const float4 *orig, __global const
                                      __global float *out_t, __global int *out_slot, int n)
 {
 #if BVH_FLAT
-    __local int ids[8 * WG_SIZE], sorted[8 * WG_SIZE];
-    __local uchar kzs[8 * WG_SIZE];
+    KZ_SORT_LOCALS
     int ray[8];
-    int count = kz_sorted8(0, n, dir, ids, kzs, sorted, ray);
-    if (count == 0)
-        return;
     Ray r[8];
     Hit h[8];
-    for (int l = 0; l < 8; ++l) {
-        r[l] = make_ray(orig[ray[l]].xyz, dir[ray[l]].xyz);
-        h[l].t = orig[ray[l]].w;
-        h[l].slot = -1;
-    }
+    int count = sorted_rays8(0, n, orig, dir, ids, kzs, sorted, ray, r, h);
+    if (count == 0)
+        return;
     trace8(nodes, tris, r, h, count);
     for (int l = 0; l < count; ++l) {
         out_t[ray[l]] = h[l].slot >= 0 ? h[l].t : INFINITY;
@@ -56,18 +50,13 @@ __kernel FLAT_WG void occluded_rays(__global const float4 *orig, __global const 
                                     __global uchar *out, int n)
 {
 #if BVH_FLAT
-    __local int ids[8 * WG_SIZE], sorted[8 * WG_SIZE];
-    __local uchar kzs[8 * WG_SIZE];
+    KZ_SORT_LOCALS
     int ray[8];
-    int count = kz_sorted8(0, n, dir, ids, kzs, sorted, ray);
-    if (count == 0)
-        return;
     Ray r[8];
     Hit h[8];
-    for (int l = 0; l < 8; ++l) {
-        r[l] = make_ray(orig[ray[l]].xyz, dir[ray[l]].xyz);
-        h[l].t = orig[ray[l]].w;
-    }
+    int count = sorted_rays8(0, n, orig, dir, ids, kzs, sorted, ray, r, h);
+    if (count == 0)
+        return;
     int occ = occluded8(nodes, tris, r, h, count);
     for (int l = 0; l < count; ++l)
         out[ray[l]] = (occ >> l) & 1;

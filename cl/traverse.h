@@ -537,6 +537,28 @@ ALWAYS_INLINE int kz_sorted8(__global const int *queue, int n, __global const fl
     kz_sort(m, ids, kzs, sorted, 0);
     return sorted_group8(m, sorted, ray);
 }
+
+/* The local arrays of kz_sorted8, declared at a kernel's scope (OpenCL allows no other). */
+#define KZ_SORT_LOCALS                                                                    \
+    __local int ids[8 * WG_SIZE], sorted[8 * WG_SIZE];                                    \
+    __local uchar kzs[8 * WG_SIZE];
+
+/* kz_sorted8's eight rays (in ray[]) as r[0..7], tmax from their origins' w, no hit yet;
+ * returns how many are real. Every work-item of the group must call it (barriers). */
+ALWAYS_INLINE int sorted_rays8(__global const int *queue, int n, __global const float4 *orig,
+                               __global const float4 *dirs, __local int *ids,
+                               __local uchar *kzs, __local int *sorted, int *ray, Ray *r,
+                               Hit *h)
+{
+    int count = kz_sorted8(queue, n, dirs, ids, kzs, sorted, ray);
+    for (int l = 0; count > 0 && l < 8; ++l) {
+        float4 o = orig[ray[l]];
+        r[l] = make_ray(o.xyz, dirs[ray[l]].xyz);
+        h[l].t = o.w;
+        h[l].slot = -1;
+    }
+    return count;
+}
 #endif
 
 /* Closest hits of eight rays r[0..7] (h[l].t: tmax in; the hit out, as trace_pair leaves

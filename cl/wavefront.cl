@@ -102,8 +102,7 @@ __kernel FLAT_WG void extend(__global const int *queue, int n, __global const fl
                              __global const float *tris, __global float4 *hit)
 {
 #if BVH_FLAT
-    __local int ids[8 * WG_SIZE], sorted[8 * WG_SIZE];
-    __local uchar kzs[8 * WG_SIZE];
+    KZ_SORT_LOCALS
     int pid[8];
     int count = kz_sorted8(queue, n, ray_d, ids, kzs, sorted, pid);
     if (count > 0)
@@ -377,19 +376,13 @@ __kernel FLAT_WG void shadow(__global const int *shadow_queue, int n,
                              __global const float *tris, __global float4 *L)
 {
 #if BVH_FLAT
-    __local int ids[8 * WG_SIZE], sorted[8 * WG_SIZE];
-    __local uchar kzs[8 * WG_SIZE];
+    KZ_SORT_LOCALS
     int pid[8];
-    int count = kz_sorted8(shadow_queue, n, shadow_d, ids, kzs, sorted, pid);
-    if (count == 0)
-        return;
     Ray r[8];
     Hit h[8];
-    for (int l = 0; l < 8; ++l) {
-        float4 o = shadow_o[pid[l]];
-        r[l] = make_ray(o.xyz, shadow_d[pid[l]].xyz);
-        h[l].t = o.w;
-    }
+    int count = sorted_rays8(shadow_queue, n, shadow_o, shadow_d, ids, kzs, sorted, pid, r, h);
+    if (count == 0)
+        return;
     int occ = occluded8(nodes, tris, r, h, count);
     for (int l = 0; l < count; ++l)
         if (!((occ >> l) & 1))
