@@ -6,8 +6,10 @@ Why it is built this way:
   bins laid over its *centroid* bounds, on each of the three axes, by the
   surface area heuristic (traversal cost 1, intersection cost 1 per triangle,
   relative to the node's area).  Binning needs no per-node sort.  A node of
-  n triangles gets ``min(bins, max(8, 2**ceil(log2 n) / 2))`` bins: more bins
-  than about half its triangles buy nothing measurable.  A node is a leaf
+  n triangles gets ``node_bins``: ``min(bins, max(4, 2**ceil(log2 n) / 4))``;
+  more bins than about a quarter of its triangles buy nothing measurable
+  (half, with at least 8, built the bedroom and the 1.31M icosphere 9% slower
+  for 0.2% less SAH cost and the same traversal speed).  A node is a leaf
   when it holds at most ``max_leaf`` triangles, or at most ``SAH_LEAF_CAP``
   and no plane beats the leaf cost; a larger node that no plane can separate
   (all centroids in one bin) is split at its median position, so every split
@@ -381,6 +383,12 @@ def _clusters(tris, workers):
         np.copyto(row, tris[r])
         data[r] = np.bincount(cid, weights=row) / weight
     return order, data, weight, starts
+
+
+def node_bins(ntri, bins):
+    """Bins of nodes of ``ntri`` (an integer array) triangles: ``min(bins, max(4,
+    2**ceil(log2 n) / 4))`` (the module docstring says why)."""
+    return np.minimum(bins, 1 << np.maximum(2, np.frexp(ntri - 1)[1] - 2))
 
 
 def _half_area(d):
@@ -1055,7 +1063,7 @@ class _LevelBuilder:
         bins, max_leaf, area_type = self.bins, self.max_leaf, self.area_type
         k, m = count.size, data.shape[1]
         big = ntri > max_leaf
-        n_bins = np.minimum(bins, 1 << np.maximum(3, np.frexp(ntri - 1)[1] - 1))
+        n_bins = node_bins(ntri, bins)
         n_bins[~big] = 0
         groups = []  # (bin count, node indices, offset of its table)
         size = 0

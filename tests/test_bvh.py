@@ -11,6 +11,7 @@ from clcache.bvh import (
     SAH_LEAF_CAP,
     build_bvh,
     build_bvh_triangles,
+    node_bins,
 )
 
 
@@ -139,7 +140,7 @@ def sah_prefers_leaf(tri_lo, tri_hi, cen, box_lo, box_hi, bins):
     no bin plane beats the leaf cost."""
     n = len(cen)
     c = cen.astype(np.float32)
-    nb = min(bins, 1 << max(3, int(np.frexp(n - 1)[1]) - 1))
+    nb = int(node_bins(np.array([n]), bins)[0])
     lo32 = tri_lo.astype(np.float32)
     lo32 = np.where(lo32 > tri_lo, np.nextafter(lo32, np.float32(-np.inf)), lo32)
     hi32 = tri_hi.astype(np.float32)
