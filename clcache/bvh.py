@@ -358,8 +358,14 @@ def _clusters(tris, workers):
                 code[c:d] |= np.take(_MORTON_LUT, q) << a
 
     _in_parts(morton, n_tri, workers)
-    order = np.argsort(code).astype(np.int32)
-    code = code[order]
+    # one sort of (code, index) pairs as uint64 values: numpy sorts values with SIMD, 23 ms
+    # for 1.31M where argsort took 56, and ties keep index order
+    pair = code.astype(np.uint64)
+    pair <<= np.uint64(32)
+    pair |= np.arange(n_tri, dtype=np.uint64)
+    pair.sort()
+    order = (pair & np.uint64(0xFFFFFFFF)).astype(np.int32)
+    code = (pair >> np.uint64(32)).astype(np.uint32)
 
     # Neighbours lie in different cells of level l (3 l bits) iff their XOR
     # is >= 2**(30 - 3 l); count the cells of each level to pick one.
