@@ -722,16 +722,18 @@ def section_render(res, spp, max_depth):
                                              "mean B", "other CPU %"], rows,
           notes + [OTHERS_NOTE.replace("the row was", "the timed render was")])
     total, rows2 = prof
-    extend_rays = (f"eight (a mesh of {r.accel.num_triangles} triangles: every triangle "
-                   "against eight rays in lanes, no BVH; scripts/bench_flat.py)"
-                   if r.accel.flat else "two")
+    extend_rays, shadow_rays = (
+        (f"eight (a mesh of {r.accel.num_triangles} triangles: every triangle against eight "
+         "rays in lanes, no BVH; scripts/bench_flat.py)",
+         "eight (sorted by dominant axis; eight sharing it as one packet through the BVH)")
+        if r.accel.flat else ("two", "two"))
     table("3b. clcache render time by kernel (one more render, queue.finish() after every "
           "launch)", ["kernel", "launches", "work-items", "s", "% of render",
                       "M items/s"], rows2,
           [f"render wall {total:.2f} s; 'host + sync' is the rest: Python, enqueue and the "
            "per-bounce counter read-backs",
            f"extend = closest hit per path, {extend_rays} a work-item; shadow = any hit per "
-           "NEE ray, two a work-item; extend_coherent = the camera's rays (depth 0), eight a "
+           f"NEE ray, {shadow_rays} a work-item; extend_coherent = the camera's rays (depth 0), eight a "
            "work-item as one packet; shade includes BSDF/light sampling and queue "
            "compaction, one path per work-item"])
     return out
