@@ -143,23 +143,21 @@ ALWAYS_INLINE void photon_paths(int n, int *idx)
 /* The next hits of the work-group's live paths, eight rays at a time in the order of their
  * dominant axes (kz_sort), as the renderer's extend takes them, so that most eight share
  * one packet's permutation: the rays and hits pass through local memory (ro, rd, rh, one
- * entry per path of the group; with the sort's arrays 29 KB at WG_SIZE 64, within the 32 KB
+ * entry per path of the group; with the sort's arrays 27 KB at WG_SIZE 64, within the 32 KB
  * every OpenCL device has). False, for every work-item, once no path of the group lives.
  * Every work-item of the group must call it (barriers). */
 ALWAYS_INLINE bool photon_trace(__global const float *tris, const PhotonPath *p, Hit *h,
                                 __local float4 *ro, __local float4 *rd, __local float4 *rh,
-                                __local int *ids, __local uchar *kzs, __local int *sorted,
-                                __local int *kept)
+                                __local uchar *kzs, __local int *sorted, __local int *kept)
 {
     int lid = get_local_id(0);
     for (int l = 0; l < PHOTON_LANES; ++l) {
         int e = PHOTON_LANES * lid + l;
-        ids[e] = e;
         kzs[e] = p[l].live ? dominant_axis(abs3(p[l].d)) : 3;
         ro[e] = (float4)(p[l].o, 0.0f);
         rd[e] = (float4)(p[l].d, 0.0f);
     }
-    kz_sort(PHOTON_LANES * WG_SIZE, ids, kzs, sorted, kept);
+    kz_sort(PHOTON_LANES * WG_SIZE, 0, kzs, sorted, kept);
     int m = *kept;
     if (m == 0)
         return false;
@@ -228,14 +226,13 @@ void trace_photons(int n, int depth, ulong seed, float scene_eps,
 #if BVH_FLAT
     __local float4 ro[PHOTON_LANES * WG_SIZE], rd[PHOTON_LANES * WG_SIZE],
         rh[PHOTON_LANES * WG_SIZE];
-    __local int ids[PHOTON_LANES * WG_SIZE], sorted[PHOTON_LANES * WG_SIZE], kept;
+    __local int sorted[PHOTON_LANES * WG_SIZE], kept;
     __local uchar kzs[PHOTON_LANES * WG_SIZE];
 #endif
     SceneData sd = {tris, tri_info, tri_uv, tri_n, materials, tex_records, texels};
     int idx[PHOTON_LANES];
     photon_paths(n, idx);
     PhotonPath p[PHOTON_LANES];
-    bool live = false;
     for (int l = 0; l < PHOTON_LANES; ++l) {
         p[l].live = false;
         p[l].stored = 0;
@@ -243,25 +240,21 @@ void trace_photons(int n, int depth, ulong seed, float scene_eps,
         if (idx[l] >= 0)
             photon_emit(&p[l], idx[l], depth, seed, scene_eps, light_rec, light_cdf,
                         num_lights, ph_key);
-        live |= p[l].live;
     }
     for (int k = 0; k < depth; ++k) {
         Hit h[PHOTON_LANES];
 #if BVH_FLAT
-        if (!photon_trace(tris, p, h, ro, rd, rh, ids, kzs, sorted, &kept))
+        if (!photon_trace(tris, p, h, ro, rd, rh, kzs, sorted, &kept))
             break;
 #else
-        if (!live)
+        if (!p[0].live && !p[1].live)
             break;
         photon_trace(nodes, tris, p, h);
 #endif
-        live = false;
-        for (int l = 0; l < PHOTON_LANES; ++l) {
+        for (int l = 0; l < PHOTON_LANES; ++l)
             if (p[l].live)
                 photon_bounce(&p[l], k, depth, &h[l], scene_eps, &sd, ph_pos, ph_flux,
                               ph_key);
-            live |= p[l].live;
-        }
     }
     uint mine = 0;
     for (int l = 0; l < PHOTON_LANES; ++l)

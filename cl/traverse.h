@@ -482,11 +482,11 @@ ALWAYS_INLINE int occluded8(__global const float8 *nodes, __global const float *
     return occ;
 }
 
-/* Entries 0 .. m-1 of a work-group's rays, ids[e] with dominant axis kzs[e] (3: left out),
- * ordered by axis into sorted[] (a counting sort by work-item 0; the rest of the order
- * kept), so that all but at most two of its work-items' eight-ray groups share kz; how many
- * were kept goes to *kept (unless it is 0). Every work-item of the group must call it
- * (barriers). */
+/* Entries 0 .. m-1 of a work-group's rays, ids[e] (ids 0: e itself) with dominant axis
+ * kzs[e] (3: left out), ordered by axis into sorted[] (a counting sort by work-item 0; the
+ * rest of the order kept), so that all but at most two of its work-items' eight-ray groups
+ * share kz; how many were kept goes to *kept (unless it is 0). Every work-item of the group
+ * must call it (barriers). */
 ALWAYS_INLINE void kz_sort(int m, __local const int *ids, __local const uchar *kzs,
                            __local int *sorted, __local int *kept)
 {
@@ -497,7 +497,7 @@ ALWAYS_INLINE void kz_sort(int m, __local const int *ids, __local const uchar *k
             ++c[kzs[e]];
         int o[4] = {0, c[0], c[0] + c[1], c[0] + c[1] + c[2]};
         for (int e = 0; e < m; ++e)
-            sorted[o[kzs[e]]++] = ids[e];
+            sorted[o[kzs[e]]++] = ids ? ids[e] : e;
         if (kept)
             *kept = o[2];
     }

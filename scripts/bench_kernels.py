@@ -733,8 +733,8 @@ def section_render(res, spp, max_depth):
           [f"render wall {total:.2f} s; 'host + sync' is the rest: Python, enqueue and the "
            "per-bounce counter read-backs",
            f"extend = closest hit per path, {extend_rays} a work-item; shadow = any hit per "
-           f"NEE ray, {shadow_rays} a work-item; extend_coherent = the camera's rays (depth 0), eight a "
-           "work-item as one packet; shade includes BSDF/light sampling and queue "
+           f"NEE ray, {shadow_rays} a work-item; extend_coherent = the camera's rays "
+           "(depth 0), eight a work-item as one packet; shade includes BSDF/light sampling and queue "
            "compaction, one path per work-item"])
     return out
 
