@@ -38,15 +38,28 @@ typedef struct {
     uint4 grid_dims;
 } Cache;
 
+/* A cell's bucket: hash64 of its id where the host numbered the cells, else of its packed
+ * coordinates (hashgrid.h). */
+ALWAYS_INLINE uint cache_bucket(const Cache *c, long3 cell)
+{
+#if CACHE_CELL_IDS
+    return grid_bucket(grid_cell_id(cell.x, cell.y, cell.z, c->grid_lo, c->grid_dims),
+                       c->num_buckets);
+#else
+    return grid_bucket(grid_pack(cell.x, cell.y, cell.z), c->num_buckets);
+#endif
+}
+
 /* Sum over the photons of one cell's bucket, four photons per step: one float4 load per
  * geometry row gives four photons' x (y, z, normal x, ...), so no transposes and no decode.
- * Kernel support, distance from the plane, the normal (unit, stored) and the photon's own cell
- * (another cell may share the bucket) are tested branch-free, and uncounted weights are
- * selected to zero, never multiplied. Lanes past the bucket's end need no mask of their
- * own: they hold the next buckets' photons, whose cells hash elsewhere and so fail the cell
- * test, or the padding, whose NaN positions fail the support test (the rows are padded for
- * the load; 1-3% of an isolated lookup). Each photon's flux is one float4 added with its
- * weight (four FMAs a step, no horizontal sums: 15% of an isolated lookup). The cell test
+ * Distance from the plane (|dn| by clearing the sign bit), the normal (unit, stored) and the
+ * photon's own cell (another cell may share the bucket) are tested branch-free and
+ * uncounted weights selected to zero, never multiplied; the kernel's support is its
+ * max(1 - r^2, 0), which is 0 for a NaN r^2 too. Lanes past the bucket's end need no mask of
+ * their own: they hold the next buckets' photons, whose cells hash elsewhere and so fail the
+ * cell test, or the padding, whose NaN positions get no weight (the rows are padded for the
+ * load; 1-3% of an isolated lookup). Each photon's flux is one float4 added with its weight
+ * (four chained FMAs a step, no horizontal sums: 15% of an isolated lookup). The cell test
  * compares stored cell ids where the host numbered the cells (CACHE_CELL_IDS: the render's
  * cache shade 7% faster at c=1 than with the floors); elsewhere it compares float floors,
  * exactly grid_cell's 64-bit test, since a stored position's cell is a float's floor, which
@@ -56,7 +69,6 @@ ALWAYS_INLINE float3 cache_gather_cell(const Cache *c, long3 cell, float3 x, flo
 {
 #if CACHE_CELL_IDS
     uint id = grid_cell_id(cell.x, cell.y, cell.z, c->grid_lo, c->grid_dims);
-    uint b = grid_bucket(id, c->num_buckets);
 #else
     float3 cf = (float3)((float)cell.x, (float)cell.y, (float)cell.z);
 #if CACHE_GATHER_NEIGHBOURS
@@ -65,8 +77,8 @@ ALWAYS_INLINE float3 cache_gather_cell(const Cache *c, long3 cell, float3 x, flo
     if ((long)cf.x != cell.x || (long)cf.y != cell.y || (long)cf.z != cell.z)
         return (float3)(0.0f);
 #endif
-    uint b = grid_bucket(grid_pack(cell.x, cell.y, cell.z), c->num_buckets);
 #endif
+    uint b = cache_bucket(c, cell);
     uint s = c->start[b], e = s + c->count[b];
     const float iw = c->params.x, ih2 = c->params.y, dmax = c->params.w;
     const uint st = c->stride;
@@ -83,12 +95,13 @@ ALWAYS_INLINE float3 cache_gather_cell(const Cache *c, long3 cell, float3 x, flo
         float4 dn = dx * n.x + dy * n.y + dz * n.z;
         float4 mdn = LOAD4(r + 3 * st + j) * n.x + LOAD4(r + 4 * st + j) * n.y +
                      LOAD4(r + 5 * st + j) * n.z;
-        int4 ok = (r2 < 1.0f) & ((dn < 0.0f ? -dn : dn) <= dmax) & (mdn >= CACHE_NORMAL_COS) &
-                  CELL_MATCH4(j);
-        float4 k = 1.0f - r2;
+        int4 ok = (as_float4(as_uint4(dn) & 0x7FFFFFFFu) <= dmax) &
+                  (mdn >= CACHE_NORMAL_COS) & CELL_MATCH4(j);
+        float4 k = mx4(1.0f - r2, (float4)(0.0f));
         float4 wk = ok ? k * k : (float4)(0.0f);
         __global const float4 *fj = flux + j;
-        sum += wk.x * fj[0] + wk.y * fj[1] + wk.z * fj[2] + wk.w * fj[3];
+        sum = FMA4((float4)(wk.w), fj[3], FMA4((float4)(wk.z), fj[2],
+                   FMA4((float4)(wk.y), fj[1], FMA4((float4)(wk.x), fj[0], sum))));
         j += 4;
     } while (j < e);
     return sum.xyz;
@@ -106,25 +119,51 @@ ALWAYS_INLINE long3 query_cell(float3 g)
 #endif
 }
 
-/* Cached outgoing radiance at x (unit normal n on the viewer's side, reflectance rho). */
-ALWAYS_INLINE float3 cache_radiance(const Cache *c, float3 x, float3 n, float3 rho)
+/* The first of the cells a query at g = x / w gathers from: its own, or with
+ * CACHE_GATHER_NEIGHBOURS the low corner of the 2x2x2 block nearest it, which covers every
+ * point within w/2 of it, so with h = w/2 no photon of positive weight is missed: no seams
+ * at voxel faces. The others are lo + (k & 1, (k >> 1) & 1, k >> 2) for k < 8. */
+ALWAYS_INLINE long3 query_cells(float3 g)
 {
-    float3 g = x * c->params.x;
-    float3 sum;
-#if CACHE_GATHER_NEIGHBOURS
-    /* the 2x2x2 block nearest x covers every point within w/2 of it, so with h = w/2 no
-     * photon of positive weight is missed: no seams at voxel faces */
     long3 lo = query_cell(g);
+#if CACHE_GATHER_NEIGHBOURS
     lo.x -= g.x - FLOOR(g.x) < 0.5f;
     lo.y -= g.y - FLOOR(g.y) < 0.5f;
     lo.z -= g.z - FLOOR(g.z) < 0.5f;
-    sum = (float3)(0.0f);
-    for (int k = 0; k < 8; ++k)
-        sum += cache_gather_cell(c, lo + (long3)(k & 1, (k >> 1) & 1, k >> 2), x, n);
-#else
-    sum = cache_gather_cell(c, query_cell(g), x, n);
 #endif
+    return lo;
+}
+
+#if CACHE_GATHER_NEIGHBOURS
+#define QUERY_CELLS 8
+#else
+#define QUERY_CELLS 1
+#endif
+#define QUERY_CELL(lo, k) ((lo) + (long3)((k) & 1, ((k) >> 1) & 1, (k) >> 2))
+
+/* Cached outgoing radiance at x (unit normal n on the viewer's side, reflectance rho). */
+ALWAYS_INLINE float3 cache_radiance(const Cache *c, float3 x, float3 n, float3 rho)
+{
+    long3 lo = query_cells(x * c->params.x);
+    float3 sum = (float3)(0.0f);
+    for (int k = 0; k < QUERY_CELLS; ++k)
+        sum += cache_gather_cell(c, QUERY_CELL(lo, k), x, n);
     return rho * (sum * c->params.z);
+}
+
+/* Starts a lookup at x early: its bucket's entry prefetched as soon as a vertex knows its
+ * point, so that it arrives while the vertex loads its material, which decides whether it
+ * reads the cache (the Cornell box's cache render at c=1 ~1% less CPU). The bucket is the
+ * one cache_radiance computes again; the compiler merges the two (one hash in the build).
+ * Not for CACHE_GATHER_NEIGHBOURS: its eight buckets' prefetches cost more than they saved
+ * (c=1 render 1.35-1.40x the path tracer's CPU without, 1.42-1.51x with). */
+ALWAYS_INLINE void cache_prefetch(const Cache *c, float3 x)
+{
+#if !CACHE_GATHER_NEIGHBOURS
+    uint b = cache_bucket(c, query_cell(x * c->params.x));
+    PREFETCH(c->start + b);
+    PREFETCH(c->count + b);
+#endif
 }
 
 #endif

@@ -184,6 +184,9 @@ ALWAYS_INLINE int shade_path(int pid, int depth, int max_depth, float scene_eps,
     float4 b4 = beta[pid];
     float3 b = b4.xyz;
     float3 p = sf.p, ng = sf.ng;
+#if CACHE
+    cache_prefetch(cache, p);
+#endif
     int emitter = tri_info[slot].y;
     float4 acc = L[pid];
 
