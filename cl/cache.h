@@ -38,13 +38,19 @@ typedef struct {
     uint4 grid_dims;
 } Cache;
 
-/* A cell's bucket: hash64 of its id where the host numbered the cells, else of its packed
- * coordinates (hashgrid.h). */
-ALWAYS_INLINE uint cache_bucket(const Cache *c, long3 cell)
+/* A cell as the lookup names it: its id where the host numbered the cells (CACHE_CELL_IDS),
+ * else its coordinates. */
+#if CACHE_CELL_IDS
+typedef uint CellKey;
+#else
+typedef long3 CellKey;
+#endif
+
+/* A cell's bucket: hash64 of its id, or of its packed coordinates (hashgrid.h). */
+ALWAYS_INLINE uint cache_bucket(const Cache *c, CellKey cell)
 {
 #if CACHE_CELL_IDS
-    return grid_bucket(grid_cell_id(cell.x, cell.y, cell.z, c->grid_lo, c->grid_dims),
-                       c->num_buckets);
+    return grid_bucket(cell, c->num_buckets);
 #else
     return grid_bucket(grid_pack(cell.x, cell.y, cell.z), c->num_buckets);
 #endif
@@ -65,10 +71,10 @@ ALWAYS_INLINE uint cache_bucket(const Cache *c, long3 cell)
  * exactly grid_cell's 64-bit test, since a stored position's cell is a float's floor, which
  * cell's float must equal, clamped as floor_sat clamps only where the host found that the
  * scene's cells may saturate (CACHE_CELLS_SATURATE, clcache/cache.py). */
-ALWAYS_INLINE float3 cache_gather_cell(const Cache *c, long3 cell, float3 x, float3 n)
+ALWAYS_INLINE float3 cache_gather_cell(const Cache *c, CellKey cell, float3 x, float3 n)
 {
 #if CACHE_CELL_IDS
-    uint id = grid_cell_id(cell.x, cell.y, cell.z, c->grid_lo, c->grid_dims);
+    uint id = cell;
 #else
     float3 cf = (float3)((float)cell.x, (float)cell.y, (float)cell.z);
 #if CACHE_GATHER_NEIGHBOURS
@@ -107,25 +113,43 @@ ALWAYS_INLINE float3 cache_gather_cell(const Cache *c, long3 cell, float3 x, flo
     return sum.xyz;
 }
 
-/* The cell of a query at g = x / w: grid_cell's, with its saturation only where the host
- * found that the scene's cells may need it (elsewhere |g| < 2^60: the conversion cannot
- * overflow; 7% of an isolated lookup). */
-ALWAYS_INLINE long3 query_cell(float3 g)
+#if CACHE_CELL_IDS
+/* The first of the cells a query at g = x / w gathers from (below), as grid_cell_id names
+ * it. Where the cells are numbered, every scene coordinate lies under 2^22 voxels from the
+ * origin (grid_box in clcache/cache.py), so a query on the scene converts its floors as one
+ * int4 (two vector operations for six; and its neighbours' ids are sums). A point past
+ * 2^31 voxels gets whatever id its device's conversion gives, which is harmless: any photon
+ * that id names lies far from it, outside the kernel's support. */
+ALWAYS_INLINE CellKey query_cells(const Cache *c, float3 g)
 {
-#if CACHE_CELLS_SATURATE
-    return grid_cell(g);
-#else
-    return (long3)((long)FLOOR(g.x), (long)FLOOR(g.y), (long)FLOOR(g.z));
+    float4 g4 = (float4)(g, 0.0f), f = FLOOR4(g4);
+    int4 lo = convert_int4(f);
+#if CACHE_GATHER_NEIGHBOURS
+    lo += g4 - f < 0.5f; /* a true vector compare is -1 */
 #endif
+    int4 d = lo - c->grid_lo;
+    return (uint)d.x + c->grid_dims.x * (uint)d.y + c->grid_dims.w * (uint)d.z;
 }
 
-/* The first of the cells a query at g = x / w gathers from: its own, or with
- * CACHE_GATHER_NEIGHBOURS the low corner of the 2x2x2 block nearest it, which covers every
- * point within w/2 of it, so with h = w/2 no photon of positive weight is missed: no seams
- * at voxel faces. The others are lo + (k & 1, (k >> 1) & 1, k >> 2) for k < 8. */
-ALWAYS_INLINE long3 query_cells(float3 g)
+/* The cell k steps (x, y, z = bits 0, 1, 2 of k) above lo: ids wrap as grid_cell_id's. */
+ALWAYS_INLINE CellKey query_cell_k(const Cache *c, CellKey lo, int k)
 {
-    long3 lo = query_cell(g);
+    return lo + (uint)(k & 1) + c->grid_dims.x * (uint)((k >> 1) & 1) +
+           c->grid_dims.w * (uint)(k >> 2);
+}
+#else
+/* The first of the cells a query at g = x / w gathers from: its own, or with
+ * CACHE_GATHER_NEIGHBOURS the low corner of the 2x2x2 block nearest it (below). Its cell is
+ * grid_cell's, with the saturation only where the host found that the scene's cells may
+ * need it (elsewhere |g| < 2^60: the conversion cannot overflow; 7% of an isolated
+ * lookup). */
+ALWAYS_INLINE CellKey query_cells(const Cache *c, float3 g)
+{
+#if CACHE_CELLS_SATURATE
+    long3 lo = grid_cell(g);
+#else
+    long3 lo = (long3)((long)FLOOR(g.x), (long)FLOOR(g.y), (long)FLOOR(g.z));
+#endif
 #if CACHE_GATHER_NEIGHBOURS
     lo.x -= g.x - FLOOR(g.x) < 0.5f;
     lo.y -= g.y - FLOOR(g.y) < 0.5f;
@@ -134,20 +158,28 @@ ALWAYS_INLINE long3 query_cells(float3 g)
     return lo;
 }
 
+ALWAYS_INLINE CellKey query_cell_k(const Cache *c, CellKey lo, int k)
+{
+    return lo + (long3)(k & 1, (k >> 1) & 1, k >> 2);
+}
+#endif
+
+/* A query gathers from its own voxel, or with CACHE_GATHER_NEIGHBOURS from the 2x2x2 block
+ * nearest it, which covers every point within w/2 of it, so with h = w/2 no photon of
+ * positive weight is missed: no seams at voxel faces. */
 #if CACHE_GATHER_NEIGHBOURS
 #define QUERY_CELLS 8
 #else
 #define QUERY_CELLS 1
 #endif
-#define QUERY_CELL(lo, k) ((lo) + (long3)((k) & 1, ((k) >> 1) & 1, (k) >> 2))
 
 /* Cached outgoing radiance at x (unit normal n on the viewer's side, reflectance rho). */
 ALWAYS_INLINE float3 cache_radiance(const Cache *c, float3 x, float3 n, float3 rho)
 {
-    long3 lo = query_cells(x * c->params.x);
+    CellKey lo = query_cells(c, x * c->params.x);
     float3 sum = (float3)(0.0f);
     for (int k = 0; k < QUERY_CELLS; ++k)
-        sum += cache_gather_cell(c, QUERY_CELL(lo, k), x, n);
+        sum += cache_gather_cell(c, query_cell_k(c, lo, k), x, n);
     return rho * (sum * c->params.z);
 }
 
@@ -160,7 +192,7 @@ ALWAYS_INLINE float3 cache_radiance(const Cache *c, float3 x, float3 n, float3 r
 ALWAYS_INLINE void cache_prefetch(const Cache *c, float3 x)
 {
 #if !CACHE_GATHER_NEIGHBOURS
-    uint b = cache_bucket(c, query_cell(x * c->params.x));
+    uint b = cache_bucket(c, query_cells(c, x * c->params.x));
     PREFETCH(c->start + b);
     PREFETCH(c->count + b);
 #endif
