@@ -27,7 +27,7 @@ def brute_force_intersect(orig, dirs, tris, tmax=np.inf, chunk=256, tmin=0.0):
             q = np.cross(s, e1[None])
             v = np.einsum("rfk,rfk->rf", dd, q) * inv
             t = np.einsum("rfk,fk->rf", q, e2) * inv
-        ok = (det != 0) & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > tmin) & (t < tmax)
+            ok = (det != 0) & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > tmin) & (t < tmax)
         t = np.where(ok, t, np.inf)
         idx = np.argsort(t, axis=1)[:, :2]
         rows = np.arange(len(t))

@@ -33,8 +33,8 @@ def near_edge(orig, dirs, tris, best_t, eps=1e-5):
             q = np.cross(s, e1[None])
             v = np.einsum("rfk,rfk->rf", dd, q) * inv
             t = np.einsum("rfk,fk->rf", q, e2) * inv
+            margin = np.minimum(np.minimum(u, v), 1 - u - v)
         bt = np.where(np.isfinite(best_t[a:a + 256]), best_t[a:a + 256], np.inf)[:, None]
-        margin = np.minimum(np.minimum(u, v), 1 - u - v)
         cand = (det != 0) & (t > 0) & (t <= bt * (1 + 1e-4) + 1e-6)
         out[a:a + 256] = (cand & (np.abs(margin) < eps)).any(axis=1)
     return out

@@ -150,6 +150,7 @@ def test_camera_fov_outside_0_180_is_an_error(tmp_path, fov):
         load_scene(str(p))
 
 
+@pytest.mark.filterwarnings("ignore:invalid value encountered in cast:RuntimeWarning")  # trimesh
 def test_nonfinite_texture_coordinate_in_a_mesh_file_names_it(tmp_path):
     """An Inf uv made every texture lookup there NaN (its filter weights are inf - inf)."""
     verts = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], float)
