@@ -188,7 +188,7 @@ ALWAYS_INLINE float3 cache_radiance(const Cache *c, float3 x, float3 n, float3 r
  * reads the cache (the Cornell box's cache render at c=1 ~1% less CPU). The bucket is the
  * one cache_radiance computes again; the compiler merges the two (one hash in the build).
  * Not for CACHE_GATHER_NEIGHBOURS: its eight buckets' prefetches cost more than they saved
- * (c=1 render 1.35-1.40x the path tracer's CPU without, 1.42-1.51x with). */
+ * (c=1 render 1.27-1.28x the path tracer's CPU without, 1.33-1.35x with). */
 ALWAYS_INLINE void cache_prefetch(const Cache *c, float3 x)
 {
 #if !CACHE_GATHER_NEIGHBOURS
