@@ -734,8 +734,8 @@ def section_render(res, spp, max_depth):
            "per-bounce counter read-backs",
            f"extend = closest hit per path, {extend_rays} a work-item; shadow = any hit per "
            f"NEE ray, {shadow_rays} a work-item; extend_coherent = the camera's rays "
-           "(depth 0), eight a work-item as one packet; shade includes BSDF/light sampling and queue "
-           "compaction, one path per work-item"])
+           "(depth 0), eight a work-item as one packet; shade includes BSDF/light sampling "
+           "and queue compaction, one path per work-item"])
     return out
 
 
