@@ -176,6 +176,9 @@ ALWAYS_INLINE int shade_path(int pid, int depth, int max_depth, float scene_eps,
     if (slot < 0)
         return 0; /* escaped: the scenes have no environment light */
     __global const int2 *tri_info = sd->tri_info;
+    int emitter = tri_info[slot].y;
+    if (depth >= max_depth && emitter < 0)
+        return 0; /* a last vertex only collects emission: no surface to compute */
     Surface sf;
     float3 e1, e2;
     if (!surface_geometry(sd, slot, h.yz, &sf, &e1, &e2))
@@ -187,7 +190,6 @@ ALWAYS_INLINE int shade_path(int pid, int depth, int max_depth, float scene_eps,
 #if CACHE
     cache_prefetch(cache, p);
 #endif
-    int emitter = tri_info[slot].y;
     float4 acc = L[pid];
 
     if (emitter >= 0) {
