@@ -917,7 +917,7 @@ def bench_cache(quick: bool) -> list[tuple[str, float, str, float]]:
           "(256x256, 16 spp; best of 9 alternating pairs; pair ratios: median [quartiles]; "
           "depth = scattering events, pbrt convention)")
     ratios = {}
-    for c in (1, 3):
+    for c in (1, 2, 3):
         pt_s = RenderSettings(spp=16, max_depth=c, resolution=(256, 256), seed=0)
         cs = RenderSettings(spp=16, max_depth=7, resolution=(256, 256), seed=0)
         cache = r.build_cache(CacheSettings(cutoff=c, photons=1000))
