@@ -20,7 +20,7 @@ import time
 
 import numpy as np
 
-from clcache.accel import FLAT_MAX, Accel
+from clcache.accel.accel import FLAT_MAX, Accel
 
 BOX = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0],
                 [0, 0, 1], [1, 0, 1], [1, 1, 1], [0, 1, 1]], np.float64)
@@ -58,7 +58,7 @@ def bounce_rays(v, f, n, rng):
 def cpu_ns(acc, ob, db, n, reps):
     """Best CPU-ns a ray of one intersect_rays launch (PoCL's threads count)."""
     dev = acc.device
-    k = dev.kernel("accel.cl", "intersect_rays", acc.defines)
+    k = dev.kernel("accel/accel.cl", "intersect_rays", acc.defines)
     tb, sb = dev.empty(4 * n), dev.empty(4 * n)
     best = np.inf
     for _ in range(reps + 1):  # the first launch compiles

@@ -26,7 +26,7 @@ import numpy as np
 
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parent
-BEDROOM = REPO.parent / "shared" / "scenes" / "bedroom"
+BEDROOM = REPO / "scenes" / "bedroom"
 sys.path.insert(0, str(HERE))
 
 FAILURES: list[str] = []
@@ -201,7 +201,7 @@ def bedroom_camera():
 
 
 def camera_rays(to_world, fov, w, h):
-    from clcache.integrator import screen_scale
+    from clcache.render.settings import screen_scale
     sx, sy = screen_scale(fov, w, h)
     px, py = np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5)
     x = (2 * px / w - 1) * sx
@@ -243,9 +243,9 @@ class ClRays:
         return (self.ob, self.db, a.nodes, a.tris, *outs, np.int32(self.n))
 
     def _launch(self, kname, local):
-        from clcache.accel import ray_pairs
+        from clcache.accel.accel import ray_pairs
         dev = self.acc.device
-        k = dev.kernel("accel.cl", kname, self.acc.defines)
+        k = dev.kernel("accel/accel.cl", kname, self.acc.defines)
         args = self.args(kname)
         items = (self.acc.work_items(self.n, kname.endswith("_coherent"))
                  if kname.startswith("intersect") else ray_pairs(self.n))
@@ -328,7 +328,7 @@ _count_prg = {}
 def count_tests(rays: ClRays, any_hit: bool, limit: int):
     """Mean (8-wide node tests, triangle lanes tested) per ray over the first ``limit`` rays."""
     import pyopencl as cl
-    from clcache.device import assemble_source, define_options
+    from clcache.core.device import assemble_source, define_options
     acc, dev = rays.acc, rays.acc.device
     opts = tuple(define_options({**acc.defines, "COUNT_TESTS": True}))
     if opts not in _count_prg:
@@ -606,7 +606,7 @@ def e2e_breakdown(acc, o, d):
     tb, sb = dev.empty(4 * n), dev.empty(4 * n)
     q.finish()
     t2 = time.perf_counter()
-    k = dev.kernel("accel.cl", "intersect_rays", acc.defines)
+    k = dev.kernel("accel/accel.cl", "intersect_rays", acc.defines)
     dev.run(k, acc.work_items(n), ob, db, acc.nodes, acc.tris, tb, sb, np.int32(n))
     q.finish()
     t3 = time.perf_counter()
@@ -626,7 +626,7 @@ def e2e_breakdown(acc, o, d):
 
 
 def section_render(res, spp, max_depth):
-    from clcache import Renderer, RenderSettings
+    from clcache import Pipeline, RenderSettings
     from clcache.scene import load_scene
     scene = load_scene(None)
     settings = dict(spp=spp, max_depth=max_depth, resolution=res)
@@ -634,7 +634,7 @@ def section_render(res, spp, max_depth):
     nsamp = w * h * spp
     rows = []
     t0 = time.perf_counter()
-    r = Renderer(scene)
+    r = Pipeline(scene)
     setup = time.perf_counter() - t0
     t0 = time.perf_counter()
     r.render(RenderSettings(seed=1, **settings))
@@ -648,7 +648,7 @@ def section_render(res, spp, max_depth):
              f"{max_depth + 1}); timed = second render (the first compiles/JIT-s kernels), "
              f"repeated up to 2 more times while other processes used >= {QUIET_PCT:.0f}% "
              "of the CPUs",
-             "setup = Renderer(scene) (BVH + kernel build) / mi.load_dict; "
+             "setup = Pipeline(scene) (BVH + kernel build) / mi.load_dict; "
              "first = warm-up render incl. JIT"]
     out = {"clcache": nsamp / cl_s / 1e6, "mitsuba": None}
 
@@ -789,18 +789,18 @@ def mem_child(what, quick):
         from clcache import get_device
         get_device().queue.finish()
     elif what == "render":
-        from clcache import Renderer, RenderSettings
+        from clcache import Pipeline, RenderSettings
         from clcache.scene import load_scene
         spp = 1 if quick else 4
-        r = Renderer(load_scene(None))
+        r = Pipeline(load_scene(None))
         r.render(RenderSettings(spp=spp, max_depth=7, resolution=(1280, 720), seed=0))
         info["spp"] = spp
     elif what == "bedroom":
-        from clcache import Renderer, RenderSettings
+        from clcache import Pipeline, RenderSettings
         from clcache.scene import load_scene
         spp = 1 if quick else 4
         scene = load_scene(str(BEDROOM / "scene.pbrt"), skip_missing=True)
-        r = Renderer(scene)
+        r = Pipeline(scene)
         r.render(RenderSettings(spp=spp, max_depth=scene.max_depth, resolution=(1280, 720),
                                 seed=0))
         info["device MiB"] = r.accel.nbytes / 2**20
@@ -854,11 +854,12 @@ def _timeit(fn) -> float:
 def bench_cache(quick: bool) -> list[tuple[str, float, str, float]]:
     """Photon cache timings on the default scene; validates the sort against numpy."""
     import pyopencl.array as cla
-    from clcache import Renderer
-    from clcache.cache import CacheSettings, count_sort
+    from clcache import Pipeline
+    from clcache.cache.settings import CacheSettings
+    from clcache.cache.sort import count_sort
     from clcache.scene import load_scene
 
-    r = Renderer(load_scene(None))
+    r = Pipeline(load_scene(None))
     d = r.device
     print("\n== Ambient light cache (default Cornell box scene, PoCL, 2 cores) ==")
     print(f"{'photons':>10} {'stored':>10} {'trace ms':>10} {'sort ms':>10} {'total ms':>10} "
@@ -997,7 +998,7 @@ def main():
     import hashlib
     import clcache
     pkg = Path(clcache.__file__).resolve().parent
-    from clcache.device import cl_dir
+    from clcache.core.device import cl_dir
     srcs = [pkg / "bvh.py", pkg / "accel.py", cl_dir() / "traverse.h", cl_dir() / "geometry.h"]
     try:
         print("load average at start (1/5/15 min): " + " ".join(open("/proc/loadavg").read().split()[:3]))

@@ -4,7 +4,7 @@ Writes docs/REFERENCES.md (generated figures, never typed) and side-by-side PNGs
 
     python scripts/compare_references.py [--spp 256] [--downsample 8]
 
-Scenes come from ../shared/scenes beside the repository; a missing one is reported and skipped.
+Scenes come from the repository's scenes/; a missing one is reported and skipped.
 Depth: max depth counts scattering events as pbrt does (Mitsuba's max_depth is one more).
 """
 from __future__ import annotations
@@ -16,13 +16,13 @@ from pathlib import Path
 
 import numpy as np
 
-from clcache import Renderer, RenderSettings
-from clcache.images import read_image, write_png
-from clcache.metrics import compare, match_resolution
+from clcache import Pipeline, RenderSettings
+from clcache.core.images import read_image, write_png
+from clcache.measure.metrics import compare, match_resolution
 from clcache.scene import load_scene
 
 ROOT = Path(__file__).resolve().parents[1]
-SCENES = ROOT.parent / "shared" / "scenes"
+SCENES = ROOT / "scenes"
 FILES = ["cornell-box/scene.pbrt", "cornell-box/scene.xml", "veach-bidir/scene.xml",
          "veach-ajar/scene.pbrt", "veach-ajar/scene.xml", "bedroom/scene.pbrt"]
 
@@ -44,7 +44,7 @@ def main() -> int:
         scene = load_scene(str(path), skip_missing=True)
         ref = read_image(path.parent / "TungstenRender.exr")[0][..., :3]
         w, h = scene.resolution[0] // args.downsample, scene.resolution[1] // args.downsample
-        r = Renderer(scene)
+        r = Pipeline(scene)
         t = time.perf_counter()
         img = r.render(RenderSettings(args.spp, scene.max_depth, (w, h), seed=1)).image()
         dt = time.perf_counter() - t
@@ -75,7 +75,7 @@ def main() -> int:
               "mean ratio is the bias check.",
               "- **veach-ajar, pbrt file: floor.** Its floor is a plain rough conductor; Tungsten's "
               "(and the Mitsuba file's) has a 0.2/0.8 checkerboard specular reflectance "
-              "(../shared/scenes/SOURCES.md). Nearly all light reaches the room off that floor, so the "
+              "(scenes/SOURCES.md). Nearly all light reaches the room off that floor, so the "
               "pbrt version is brighter (mean ratio above); the Mitsuba file, with the checkerboard, "
               "matches.",
               "- **bedroom: missing carpet.** `models/Mesh019.ply` is absent from the shared scene "

@@ -16,8 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from clcache import Accel, Renderer, RenderSettings
-from clcache.cache import CacheSettings
+from clcache import Accel, Pipeline, RenderSettings
+from clcache.cache.settings import CacheSettings
 from clcache.scene import load_scene
 from clcache.scene.builtin import furnace_box
 from clcache.scene.model import Emitter
@@ -41,7 +41,7 @@ def scale_invariance(cache: bool):
     means = {}
     imgs = {}
     for s in (1e-30, 1e-12, 1e-4, 1.0, 1e6, 1e12, 1e30):
-        r = Renderer(base.transformed(s), debug_nan=True)
+        r = Pipeline(base.transformed(s), debug_nan=True)
         c = r.build_cache(CacheSettings(cutoff=2, photons=4000), seed=1) if cache else None
         imgs[s] = _finite(r.render(SMALL, cache=c).image())
         assert r.nan_report is None, r.nan_report
@@ -63,7 +63,7 @@ def power_of_two_scales():
     ref = None
     for k in (-120, -60, -20, 0, 20, 60, 120):
         s = 2.0 ** k
-        r = Renderer(base.transformed(s))
+        r = Pipeline(base.transformed(s))
         c = r.build_cache(CacheSettings(cutoff=2, photons=2000, voxel=0.125 * s), seed=1)
         pos, _, flux = c.photons()
         got = (_finite(r.render(SMALL).image()), _finite(r.render(SMALL, cache=c).image()),
@@ -88,7 +88,7 @@ def far_from_origin():
                   camera=type(base.camera)(cam, base.camera.fov), warnings=[])
     out = {}
     for name, sc in (("origin", base), ("far", far)):
-        r = Renderer(sc, debug_nan=True)
+        r = Pipeline(sc, debug_nan=True)
         c = r.build_cache(CacheSettings(cutoff=2, photons=4000), seed=1)
         out[name] = (_finite(r.render(SMALL).image()), _finite(r.render(SMALL, cache=c).image()),
                      c.photons()[0])
@@ -115,7 +115,7 @@ def linearity():
     for k in (1e-20, 1e-6, 1.0, 1e6, 1e20):
         sc = load_scene(None)
         sc.emitters = [Emitter(tuple(k * np.array(e.radiance)), e.twosided) for e in sc.emitters]
-        r = Renderer(sc)
+        r = Pipeline(sc)
         c = r.build_cache(CacheSettings(cutoff=2, photons=2000), seed=1)
         img = np.concatenate([_finite(r.render(SMALL).image()),
                               _finite(r.render(SMALL, cache=c).image())])
@@ -132,7 +132,7 @@ def overflow_edge():
     for k in (1e30, 1e34, 1e36):
         sc = load_scene(None)
         sc.emitters = [Emitter(tuple(k * np.array(e.radiance)), e.twosided) for e in sc.emitters]
-        r = Renderer(sc, debug_nan=True)
+        r = Pipeline(sc, debug_nan=True)
         img = r.render(SMALL).image()
         assert not np.isnan(img).any() and r.nan_report is None, r.nan_report
         assert np.isfinite(img).all(), f"Inf at emission x {k:g} although the image fits"
@@ -142,14 +142,14 @@ def overflow_edge():
     sc = load_scene(None)
     top = float(np.finfo(np.float32).max) / max(max(e.radiance) for e in sc.emitters)
     sc.emitters = [Emitter(tuple(top * np.array(e.radiance)), e.twosided) for e in sc.emitters]
-    r = Renderer(sc, debug_nan=True)
+    r = Pipeline(sc, debug_nan=True)
     img = r.render(SMALL).image()
     assert not np.isnan(img).any() and r.nan_report is None, (np.isnan(img).sum(), r.nan_report)
     return "finite: " + ", ".join(out) + f"; at FLT_MAX no NaN ({int(np.isinf(img).sum())} Inf)"
 
 
 def furnace_white_deep():
-    r = Renderer(furnace_box(le=1.0, rho=1.0))
+    r = Pipeline(furnace_box(le=1.0, rho=1.0))
     t = time.perf_counter()
     img = _finite(r.render(RenderSettings(spp=2, max_depth=10000, resolution=(8, 8))).image())
     expect = 10001.0
@@ -159,7 +159,7 @@ def furnace_white_deep():
 
 
 def furnace_black():
-    img = Renderer(furnace_box(le=2.5, rho=0.0)).render(SMALL).image()
+    img = Pipeline(furnace_box(le=2.5, rho=0.0)).render(SMALL).image()
     assert np.all(img == 2.5)
     return "albedo 0: every pixel exactly Le"
 
@@ -184,7 +184,7 @@ def watertight():
 def voxel_extremes():
     """Bias (image mean against a deep path-traced reference) and variance (half the mean
     squared difference of two seeds) of the cache at both ends of the voxel width."""
-    r = Renderer(load_scene(None), debug_nan=True)
+    r = Pipeline(load_scene(None), debug_nan=True)
     ext = r.scene.extent()
     s = RenderSettings(spp=8, max_depth=6, resolution=(32, 32), seed=1)
     ref = r.render(RenderSettings(spp=256, max_depth=30, resolution=(32, 32), seed=9)).image()
@@ -210,7 +210,7 @@ def voxel_extremes():
 
 
 def photon_counts(big: bool = False):
-    r = Renderer(load_scene(None))
+    r = Pipeline(load_scene(None))
     out = []
     for n in ((0, 1, 10_000_000) if big else (0, 1, 100)):
         c = r.build_cache(CacheSettings(cutoff=1, photons=n))
@@ -223,14 +223,14 @@ def photon_counts(big: bool = False):
 
 
 def hash_buckets(big: bool = False):
-    r = Renderer(load_scene(None))
+    r = Pipeline(load_scene(None))
     imgs = []
     for t in ((1, 1 << 28) if big else (1, 1 << 16)):
         imgs.append(_finite(r.render(SMALL, cache=r.build_cache(
             CacheSettings(cutoff=1, photons=2000, buckets=t), seed=3)).image()))
     np.testing.assert_allclose(imgs[0], imgs[1], rtol=1e-5, atol=1e-6)  # buckets never mix
     from unittest import mock
-    from clcache.device import Device
+    from clcache.core.device import Device
     try:  # a device whose largest allocation is 1 MiB
         with mock.patch.object(Device, "max_alloc", new_callable=mock.PropertyMock,
                                return_value=1 << 20):
@@ -243,7 +243,7 @@ def hash_buckets(big: bool = False):
 
 
 def cutoffs():
-    r = Renderer(load_scene(None))
+    r = Pipeline(load_scene(None))
     s = RenderSettings(spp=4, max_depth=4, resolution=(24, 24), seed=2)
     pt = r.render(s).image()
     for c in (0, 1):
@@ -254,9 +254,9 @@ def cutoffs():
 
 
 def spp_ends():
-    one = _finite(Renderer(load_scene(None)).render(
+    one = _finite(Pipeline(load_scene(None)).render(
         RenderSettings(spp=1, max_depth=3, resolution=(16, 16))).image())
-    img = Renderer(furnace_box(le=0.7, rho=0.0)).render(
+    img = Pipeline(furnace_box(le=0.7, rho=0.0)).render(
         RenderSettings(spp=100_000, max_depth=3, resolution=(1, 1))).image()
     exact = np.float64(np.float32(0.7))  # each sample is Le in float32
     np.testing.assert_allclose(img, exact, rtol=1e-12, atol=0)
@@ -265,7 +265,7 @@ def spp_ends():
 
 
 def resolutions():
-    r = Renderer(load_scene(None))
+    r = Pipeline(load_scene(None))
     out = []
     for res in ((1, 1), (1, 4096), (4096, 1)):
         img = _finite(r.render(RenderSettings(2, 3, res, 0)).image())
@@ -277,7 +277,7 @@ def resolutions():
 def no_lights():
     sc = load_scene(None)
     sc.face_emitter[:] = -1
-    r = Renderer(sc)
+    r = Pipeline(sc)
     img = r.render(SMALL).image()
     assert np.all(img == 0) and any("no emitter" in w for w in sc.warnings)
     return "black image and a warning"
@@ -288,7 +288,7 @@ def unseen_light():
     light = sc.face_emitter >= 0
     sc.faces[light] = sc.faces[light][:, ::-1]          # the light now faces the ceiling
     sc.vertices = sc.vertices.copy()
-    r = Renderer(sc)
+    r = Pipeline(sc)
     img = _finite(r.render(SMALL, cache=r.build_cache(CacheSettings(cutoff=1))).image())
     return f"finite (mean {img.mean():.4f}: only light bounced off the ceiling)"
 
@@ -298,7 +298,7 @@ def camera_inside_object():
     cam = sc.camera.to_world.copy()
     cam[:3, 3] = (-0.35, 0.6, -0.38)                    # inside the tall block
     sc.camera = type(sc.camera)(cam, sc.camera.fov)
-    r = Renderer(sc)
+    r = Pipeline(sc)
     img = _finite(r.render(SMALL, cache=r.build_cache(CacheSettings(cutoff=1))).image())
     return f"finite (mean {img.mean():.2e}: the block's inside is unlit)"
 
@@ -316,7 +316,7 @@ def bad_triangles():
     sc.faces = np.concatenate([f, extra_f, f[:4]])                  # + duplicates
     sc.face_material = np.concatenate([sc.face_material, np.zeros(7, np.int32)])
     sc.face_emitter = np.concatenate([sc.face_emitter, -np.ones(7, np.int32)])
-    r = Renderer(sc, debug_nan=True)
+    r = Pipeline(sc, debug_nan=True)
     img = _finite(r.render(SMALL).image())
     assert r.nan_report is None, r.nan_report
     return f"degenerate, zero-area, needle and duplicate triangles: finite (mean {img.mean():.3f})"
@@ -341,7 +341,7 @@ def non_finite_vertex():
         sc.vertices = sc.vertices.copy()
         sc.vertices[5, 1] = bad
         try:
-            Renderer(sc)
+            Pipeline(sc)
         except ValueError as e:
             assert "vertex 5" in str(e), e
         else:
@@ -378,9 +378,9 @@ def zero_shading_normals():
     ng = np.cross(v[1::3] - v[0::3], v[2::3] - v[0::3])
     n = np.repeat(ng / np.linalg.norm(ng, axis=1, keepdims=True), 3, axis=0)
     n[::2] = 0.0
-    flat = Renderer(sc).render(SMALL).image()
+    flat = Pipeline(sc).render(SMALL).image()
     sc.vertices, sc.faces, sc.normals = v, f, n
-    r = Renderer(sc, debug_nan=True)
+    r = Pipeline(sc, debug_nan=True)
     img = _finite(r.render(SMALL).image())
     assert "HAS_NORMALS" in r.features and r.nan_report is None
     assert abs(img.mean() - flat.mean()) <= 4 * _se(img, flat) + 1e-6

@@ -4,7 +4,7 @@ import pytest
 import trimesh
 
 from clcache import Accel
-from clcache.accel import FLAT_MAX
+from clcache.accel.accel import FLAT_MAX
 from oracles import brute_force_intersect
 
 
@@ -152,14 +152,14 @@ def test_bad_mesh_arrays_are_refused(device):
 def test_mesh_beyond_the_device_is_refused(scene, device, limit_device):
     """Triangle planes (36 bytes a triangle) or nodes past the largest allocation: a
     ValueError naming the triangles, before the build where the count tells."""
-    from clcache.accel import plane_stride
+    from clcache.accel.accel import plane_stride
     v, f, tris, acc = scene
     planes = 4 * (4 + 9 * plane_stride(len(f)))
     limit_device(planes - 1, 1 << 40)
     with pytest.raises(ValueError, match=rf"{len(f)} triangles need {planes} bytes of triangle "
                                          r"planes.*at most about \d+ triangles fit"):
         Accel(v, f, device)
-    from clcache.accel import check_fits
+    from clcache.accel.accel import check_fits
     limit_device(planes, 1 << 40)  # the planes fit; nodes one byte past the limit do not
     check_fits(device, len(f), planes)
     with pytest.raises(ValueError, match=rf"{planes + 1} bytes of nodes, beyond"):
@@ -336,7 +336,7 @@ def run_extend(device, acc, o, d, coherent):
     o4[:, :3], d4[:, :3] = np.asarray(o) * acc.unit, d
     hit = device.empty(16 * n)
     name = "extend_coherent" if coherent else "extend"
-    k = device.kernel("wavefront.cl", name, acc.defines)
+    k = device.kernel("render/wavefront.cl", name, acc.defines)
     device.run(k, acc.work_items(n, coherent), device.to_device(np.arange(n, dtype=np.int32)),
                np.int32(n),
                device.to_device(o4), device.to_device(d4), acc.nodes, acc.tris, hit)

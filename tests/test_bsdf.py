@@ -1,4 +1,4 @@
-"""cl/bsdf.h on the device (kernels in cl/bsdf_test.cl) against numpy: sampling matches the pdf
+"""cl/render/bsdf.h on the device (kernels in cl/render/bsdf_test.cl) against numpy: sampling matches the pdf
 (chi-square, as Mitsuba 3's test suite does), the pdf's normalisation, sample weights against
 bsdf_eval, energy, reciprocity, Fresnel, delta-lobe directions, and the material layout."""
 import re
@@ -9,9 +9,10 @@ import pyopencl as cl
 import pytest
 from scipy import stats
 
-from clcache.materials import (FLAG_BECKMANN, FLAG_SMOOTH, FLAG_TWOSIDED, KIND_IDS, MAT_STRIDE,
-                               SLOT_A, SLOT_B, SLOT_C, SLOT_HEADER, material_defines,
-                               material_record, pack_materials)
+from clcache.core.layouts import (MAT_FLAG_BECKMANN as FLAG_BECKMANN,
+                                  MAT_FLAG_SMOOTH as FLAG_SMOOTH,
+                                  MAT_FLAG_TWOSIDED as FLAG_TWOSIDED, MAT_STRIDE)
+from clcache.render.materials import KIND_IDS, material_defines, material_record, pack_materials
 from clcache.scene.model import Camera, Material, Scene, Texture
 
 CL = Path(__file__).resolve().parents[1] / "cl"
@@ -45,7 +46,7 @@ class Bsdf:
                                        else texels[1])
 
     def _k(self, name):
-        return self.d.kernel("bsdf_test.cl", name, self.defines)
+        return self.d.kernel("render/bsdf_test.cl", name, self.defines)
 
     def _run(self, name, n, *args, outs=1):
         bufs = [self.d.empty(16 * n) for _ in range(outs)]
@@ -516,22 +517,6 @@ def test_one_sided_is_black_from_behind(device):
 
 # ---- layout, loading, defines -------------------------------------------------------------
 
-def header_defines(name):
-    return {m.group(1): int(m.group(2)) for m in
-            re.finditer(r"^#define\s+(\w+)\s+(-?\d+)\b", (CL / name).read_text(), re.M)}
-
-
-def test_layout_agrees_with_header():
-    h = header_defines("bsdf.h")
-    assert h["MAT_STRIDE"] == MAT_STRIDE
-    assert (h["MAT_SLOT_HEADER"], h["MAT_SLOT_A"], h["MAT_SLOT_B"], h["MAT_SLOT_C"]) == \
-        (SLOT_HEADER, SLOT_A, SLOT_B, SLOT_C)
-    assert (h["MAT_FLAG_TWOSIDED"], h["MAT_FLAG_BECKMANN"], h["MAT_FLAG_SMOOTH"]) == \
-        (FLAG_TWOSIDED, FLAG_BECKMANN, FLAG_SMOOTH)
-    for k, v in KIND_IDS.items():
-        assert h[f"MAT_KIND_{k.upper()}"] == v
-
-
 def test_material_load_and_records(device):
     mats = [Material("d", "diffuse", params=dict(reflectance=(0.1, 0.2, 0.3))),
             Material("g", "dielectric", params=dict(eta=1.33)),
@@ -595,7 +580,7 @@ def test_defines_compile_only_used_kinds(device):
     assert material_defines(aniso)["MAT_ANISOTROPIC"] == 1  # tangent frames along dp/du
     aniso.face_material = np.array([0, 0], np.int32)  # the anisotropic conductor unused
     assert "MAT_ANISOTROPIC" not in material_defines(aniso)
-    k = device.kernel("bsdf_test.cl", "compiled_code", d)
+    k = device.kernel("render/bsdf_test.cl", "compiled_code", d)
     buf = device.empty(4)
     device.run(k, 1, buf, local=1)
     bits = np.empty(1, np.int32)
@@ -603,7 +588,7 @@ def test_defines_compile_only_used_kinds(device):
     assert bits[0] == (1 << 0) | (1 << 3)
     # every kind alone compiles (each block guarded by its own define)
     for kind in KIND_IDS:
-        device.program("bsdf_test.cl", {f"MAT_{kind.upper()}": 1}).sample_bsdf  # noqa: B018
+        device.program("render/bsdf_test.cl", {f"MAT_{kind.upper()}": 1}).sample_bsdf  # noqa: B018
     with pytest.raises(ValueError, match="unsupported material kind"):
         material_defines(scene_of([Material("x", "plastic")]))
 
@@ -611,7 +596,7 @@ def test_defines_compile_only_used_kinds(device):
 def test_cos_sin_2pi(device):
     u = np.concatenate([np.linspace(0, 1, 4097), [0.125, 0.375, 0.625, 0.875]]).astype(np.float32)
     out = device.empty(8 * len(u))
-    device.run(device.kernel("bsdf_test.cl", "cos_sin", ALL), len(u), np.int32(len(u)),
+    device.run(device.kernel("render/bsdf_test.cl", "cos_sin", ALL), len(u), np.int32(len(u)),
                device.to_device(u), out)
     cs = np.empty((len(u), 2), np.float32)
     cl.enqueue_copy(device.queue, cs, out)
@@ -632,7 +617,7 @@ def test_frames(device):
     tan[-1, :3] = nrm[-1] * 2           # degenerate: falls back to frame_make
     v = rng.normal(size=(n, 3))
     fr, fv = device.empty(48 * n), device.empty(32 * n)
-    device.run(device.kernel("bsdf_test.cl", "frames", ALL), n, np.int32(n),
+    device.run(device.kernel("render/bsdf_test.cl", "frames", ALL), n, np.int32(n),
                device.to_device(Bsdf._v4(nrm)), device.to_device(tan),
                device.to_device(Bsdf._v4(v)), fr, fv)
     f = np.empty((n, 3, 4), np.float32)
@@ -658,7 +643,7 @@ def test_anisotropic_highlight_turns_with_dpdu(device):
     swapped: the highlight's long axis follows dp/du, so the images differ far beyond the
     noise. (Isotropic scenes build their frames without dp/du: this shows the anisotropic
     ones still use it.)"""
-    from clcache import Renderer, RenderSettings
+    from clcache import Pipeline, RenderSettings
     from clcache.scene.model import Emitter, look_at
     v = np.array([[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0],              # floor, +z
                   [-0.1, -0.1, 1], [-0.1, 0.1, 1], [0.1, 0.1, 1], [0.1, -0.1, 1]], float)
@@ -671,7 +656,7 @@ def test_anisotropic_highlight_turns_with_dpdu(device):
                    np.int32), [conductor(0.05, 0.5), Material("l", "diffuse", (0, 0, 0))],
                    [Emitter((20.0, 20.0, 20.0))],
                    Camera(look_at((0, -1.2, 1.2), (0, 0, 0), (0, 0, 1)), 60.0), uv=uvs)
-        r = Renderer(sc, device)
+        r = Pipeline(sc, device)
         assert "MAT_ANISOTROPIC" in r.features
         return r.render(RenderSettings(spp=64, max_depth=1, resolution=(32, 32),
                                        seed=seed)).image()

@@ -1,11 +1,11 @@
-"""Tests for clcache.bvh: structure, bounds, leaf rule, SAH quality, degenerate input."""
+"""Tests for clcache.accel.bvh: structure, bounds, leaf rule, SAH quality, degenerate input."""
 
 import os
 
 import numpy as np
 import pytest
 
-from clcache.bvh import (
+from clcache.accel.bvh import (
     BVH,
     NODE_DTYPE,
     SAH_LEAF_CAP,
@@ -383,7 +383,7 @@ def test_process_build_is_the_single_process_tree(monkeypatch):
     """Subtrees built in worker processes and here (lone and grouped tasks) stitch into
     exactly the tree of the one-process build: same prim_order, same nodes up to
     numbering, same 8-wide layout; the workers are gone afterwards."""
-    from clcache import bvh as bvh_module
+    from clcache.accel import bvh as bvh_module
     from clcache.bvh8 import collapse
 
     monkeypatch.setattr(bvh_module, "_PARALLEL_MIN", 1000)  # workers on a test-sized mesh
@@ -411,7 +411,7 @@ def test_process_build_is_the_single_process_tree(monkeypatch):
 def test_process_build_without_shared_rows(monkeypatch):
     """Where no memfd can be made, tasks carry their triangles' rows: the same tree, and
     the workers are gone afterwards."""
-    from clcache import bvh as bvh_module
+    from clcache.accel import bvh as bvh_module
 
     monkeypatch.setattr(bvh_module, "_PARALLEL_MIN", 1000)
     v, f = far_clumps_soup()
@@ -439,7 +439,7 @@ def test_worker_failure_raises_and_leaves_no_process(monkeypatch, code, message)
     traceback), and every worker is reaped."""
     import sys
 
-    from clcache import bvh as bvh_module
+    from clcache.accel import bvh as bvh_module
 
     monkeypatch.setattr(bvh_module, "_PARALLEL_MIN", 1000)
     args = bvh_module._WORKER_ARGS
@@ -539,7 +539,7 @@ def test_invalid_input():
 def test_interrupt_in_the_main_process_kills_the_workers(monkeypatch):
     """Ctrl-C (or any exception) while this process builds its share: the workers are
     killed and reaped, the exception goes on."""
-    from clcache import bvh as bvh_module
+    from clcache.accel import bvh as bvh_module
 
     monkeypatch.setattr(bvh_module, "_PARALLEL_MIN", 1000)
     started = []
@@ -559,7 +559,7 @@ def test_interrupt_in_the_main_process_kills_the_workers(monkeypatch):
 def test_failure_making_a_task_raises(monkeypatch):
     """An exception while a task is made on the sending thread fails the build (no wait
     for a reply that never comes) and the worker is reaped."""
-    from clcache import bvh as bvh_module
+    from clcache.accel import bvh as bvh_module
 
     monkeypatch.setattr(bvh_module, "_PARALLEL_MIN", 1000)
     started = []
@@ -583,7 +583,7 @@ def test_round_out_matches_nextafter():
     """_round_out's masked integer steps equal a cast plus np.nextafter outwards wherever
     the cast rounded inwards: signed zeros, float32 denormals and their float64 neighbours,
     exact float32 values, both signs, the largest accepted magnitudes."""
-    from clcache.bvh import _round_out
+    from clcache.accel.bvh import _round_out
 
     tiny = float(np.finfo(np.float32).smallest_subnormal)
     base = np.array([0.0, -0.0, tiny, -tiny, tiny * 0.3, -tiny * 0.3, tiny * 1.7, 1.0, -1.0,

@@ -3,8 +3,9 @@ import numpy as np
 import pytest
 
 from clcache import Accel
-from clcache.bvh import build_bvh_triangles
-from clcache.bvh8 import ROWS, WIDTH, collapse
+from clcache.accel.bvh import build_bvh_triangles
+from clcache.accel.bvh8 import collapse
+from clcache.core.layouts import NODE_ROWS as ROWS, NODE_WIDTH as WIDTH
 from oracles import brute_force_intersect
 from test_accel import compare, make_mesh
 

@@ -3,11 +3,14 @@ import numpy as np
 import pyopencl.array as cla
 import pytest
 
-from clcache import Renderer, RenderSettings
-from clcache import cache as cache_mod
-from clcache.cache import (BLOCK_KEYS, CACHE_FLOATS, PART_MAX, SCAN_CHUNK, SLOT_BYTES,
-                           CacheSettings, count_sort, exclusive_scan, partition_keys,
-                           partition_shift, sort_photons)
+from clcache import Pipeline, RenderSettings
+from clcache.cache import grid
+from clcache.cache import sort as sort_mod
+from clcache.cache.grid import CACHE_FLOATS
+from clcache.cache.photon_cache import SLOT_BYTES
+from clcache.cache.settings import CacheSettings
+from clcache.cache.sort import (BLOCK_KEYS, LOCAL_BITS, PART_MAX, SCAN_CHUNK, count_sort,
+                                exclusive_scan, partition_keys, partition_shift, sort_photons)
 from clcache.scene import load_scene
 from clcache.scene.builtin import furnace_box
 from oracles import (cache_radiance_reference, cell_id_reference, count_sort_reference,
@@ -45,7 +48,7 @@ def test_count_sort_equals_stable_argsort(device, n, nb, kind):
 def test_count_sort_many_partitions_and_partial_last(device, monkeypatch):
     """PART_MAX partitions of 16 buckets (the most the pre-pass supports), and a bucket count
     that leaves the last partition partial."""
-    monkeypatch.setattr(cache_mod, "LOCAL_BITS", 4)
+    monkeypatch.setattr(sort_mod, "LOCAL_BITS", 4)
     for nb in (PART_MAX * 16, PART_MAX * 16 - 5, 3 * 16 + 1):
         rng = np.random.default_rng(nb)
         keys = rng.integers(0, nb, 300_000, dtype=np.uint32)
@@ -71,7 +74,7 @@ def test_sort_photons_equals_buckets_and_stable_gather(device, monkeypatch, n, n
     flux is stored as FLT_MAX (a lookup multiplies uncounted photons' flux by 0). Numbered:
     cell ids (the bucket keys) in a box of cells smaller than the photons' spread, so ids
     wrap; else packed keys."""
-    monkeypatch.setattr(cache_mod, "LOCAL_BITS", local_bits)
+    monkeypatch.setattr(sort_mod, "LOCAL_BITS", local_bits)
     rng = np.random.default_rng(n + nb)
     slots = max(n, 1)
     pos = rng.uniform(-6, 6, (slots, 4)).astype(np.float32)
@@ -81,14 +84,14 @@ def test_sort_photons_equals_buckets_and_stable_gather(device, monkeypatch, n, n
     if n == 0:
         marks[:] = EMPTY
     inv_w = 3.7
-    box = cache_mod.grid_box([[-3, -4, -2], [2, 3, 4]], inv_w) if numbered else None
+    box = grid.grid_box([[-3, -4, -2], [2, 3, 4]], inv_w) if numbered else None
     keys = np.where(marks == EMPTY, marks, grid_bucket_reference(pos, inv_w, nb, box))
     rp, rs, rc = count_sort_reference(keys, nb)
     q = device.queue
     dk = cla.to_device(q, marks)
     m = len(rp)
-    stride = m + cache_mod.ROW_PAD
-    fill = np.full(cache_mod.CACHE_FLOATS * stride, 7.0, np.float32)
+    stride = m + grid.CACHE_ROW_PAD
+    fill = np.full(CACHE_FLOATS * stride, 7.0, np.float32)
     fill[:4 * stride] = np.nan
     out = cla.to_device(q, fill)
     start, count = sort_photons(device, dk, device.to_device(pos), device.to_device(flux), inv_w,
@@ -96,7 +99,7 @@ def test_sort_photons_equals_buckets_and_stable_gather(device, monkeypatch, n, n
     np.testing.assert_array_equal(dk.get(), keys)
     np.testing.assert_array_equal(start.get(), rs)
     np.testing.assert_array_equal(count.get(), rc)
-    fl, rows = cache_mod.unpack(out.get(), stride)
+    fl, rows = grid.unpack(out.get(), stride)
     np.testing.assert_array_equal(rows[0:3, :m].T, pos[rp, :3])
     np.testing.assert_allclose(rows[3:6, :m].T, oct_decode_reference(pos[rp, 3].view(np.uint32)),
                                atol=1e-6)  # a few float32 ulps
@@ -111,17 +114,17 @@ def test_sort_photons_equals_buckets_and_stable_gather(device, monkeypatch, n, n
 def test_grid_box_numbers_the_scene_cells_or_declines():
     """The box spans the bounds' cells plus the margin, as int4 lo and uint4 dims (w = x * y);
     no box where positions get coarser than w/32 or the cells pass 32-bit ids."""
-    lo, dims = cache_mod.grid_box([[-1, 0, -1], [1, 2, 1]], 8.0)
-    m = cache_mod.CELL_MARGIN
+    lo, dims = grid.grid_box([[-1, 0, -1], [1, 2, 1]], 8.0)
+    m = grid.CELL_MARGIN
     np.testing.assert_array_equal(lo, [-8 - m, -m, -8 - m, 0])
     np.testing.assert_array_equal(dims, [16 + 2 * m + 1] * 3 + [(16 + 2 * m + 1) ** 2])
     thin = [[0, 0, 0], [1, 1e-6, 1e-6]]  # few cells, far reach
-    assert cache_mod.grid_box(thin, 2.0 ** 22) is None    # float cells coarser than 1/2
-    assert cache_mod.grid_box(thin, 2.0 ** 21) is not None
-    assert cache_mod.grid_box([[0, 0, 0], [1, 1, 1]], 2.0 ** 11) is None    # cells >= 2^32
-    assert cache_mod.grid_box([[0, 0, 0], [1, 1, 1]], 1500.0) is not None
-    assert cache_mod.grid_box([[1e5, 0, 0], [1e5 + 1, 1, 1]], 64.0) is None  # far off
-    assert cache_mod.grid_box([[1e5, 0, 0], [1e5 + 1, 1, 1]], 32.0) is not None
+    assert grid.grid_box(thin, 2.0 ** 22) is None    # float cells coarser than 1/2
+    assert grid.grid_box(thin, 2.0 ** 21) is not None
+    assert grid.grid_box([[0, 0, 0], [1, 1, 1]], 2.0 ** 11) is None    # cells >= 2^32
+    assert grid.grid_box([[0, 0, 0], [1, 1, 1]], 1500.0) is not None
+    assert grid.grid_box([[1e5, 0, 0], [1e5 + 1, 1, 1]], 64.0) is None  # far off
+    assert grid.grid_box([[1e5, 0, 0], [1e5 + 1, 1, 1]], 32.0) is not None
 
 
 def test_partition_shift_bounds():
@@ -129,7 +132,7 @@ def test_partition_shift_bounds():
         s = partition_shift(nb)
         parts = ((nb - 1) >> s) + 1
         assert parts <= PART_MAX and (parts >= 16 or nb < 32 or s == 0)
-        assert s <= cache_mod.LOCAL_BITS or parts > PART_MAX // 2
+        assert s <= LOCAL_BITS or parts > PART_MAX // 2
 
 
 def partition_reference(keys, shift):
@@ -180,7 +183,7 @@ def test_exclusive_scan_equals_cumsum(device, n, values):
 
 @pytest.fixture(scope="module")
 def cornell(device):
-    return Renderer(load_scene(None), device)
+    return Pipeline(load_scene(None), device)
 
 
 def surface_points(scene, n, rng):
@@ -330,11 +333,11 @@ def test_lookup_needs_a_normal_per_point(cornell):
 
 def test_a_cache_renders_only_with_its_own_renderer(cornell, device):
     """Another renderer's cache (its photons in another scene) is refused, not read."""
-    other = Renderer(furnace_box(), device)
+    other = Pipeline(furnace_box(), device)
     c = other.build_cache(CacheSettings(cutoff=1, photons=100))
-    with pytest.raises(ValueError, match=r"another renderer's scene, not 'cornell'"):
+    with pytest.raises(ValueError, match=r"another scene on the device, not this renderer's \('cornell'\)"):
         cornell.render(RenderSettings(spp=1, max_depth=3, resolution=(8, 8)), cache=c)
-    with pytest.raises(ValueError, match=r"another renderer's scene"):
+    with pytest.raises(ValueError, match=r"another scene on the device"):
         cornell.render(RenderSettings(spp=1, max_depth=3, resolution=(8, 8)),
                        cache=c.at_cutoff(0))
     other.render(RenderSettings(spp=1, max_depth=3, resolution=(8, 8)), cache=c)
@@ -342,7 +345,7 @@ def test_a_cache_renders_only_with_its_own_renderer(cornell, device):
 
 def test_zero_photons_or_no_light_adds_nothing(device, tmp_path):
     scene = load_scene(None)
-    r = Renderer(scene, device)
+    r = Pipeline(scene, device)
     s = RenderSettings(spp=2, max_depth=5, resolution=(24, 24), seed=1)
     c = r.build_cache(CacheSettings(photons=0, cutoff=1))
     assert c.photons_stored == 0
@@ -356,7 +359,7 @@ def test_zero_photons_or_no_light_adds_nothing(device, tmp_path):
     assert np.isfinite(img).all()
     np.testing.assert_allclose(img, pt1, rtol=1e-5, atol=1e-6)  # cache at c=1 adds zero
     scene.emitters[0] = type(scene.emitters[0])((0.0, 0.0, 0.0))  # a light emitting nothing
-    r0 = Renderer(scene, device)
+    r0 = Pipeline(scene, device)
     c0 = r0.build_cache(CacheSettings(photons=1000, cutoff=1))
     img0 = r0.render(s, cache=c0).image()
     assert c0.photons_stored == 0 and np.isfinite(img0).all() and img0.max() == 0
@@ -370,7 +373,7 @@ def test_lookup_reads_nothing_past_the_padding(cornell, photons):
     import pyopencl as cl
     c = cornell.build_cache(CacheSettings(photons=photons, cutoff=1), seed=2)
     q = cornell.device.queue
-    rows = np.empty(cache_mod.CACHE_FLOATS * c.stride, np.float32)
+    rows = np.empty(CACHE_FLOATS * c.stride, np.float32)
     cl.enqueue_copy(q, rows, c.rows)
     rows.reshape(-1)[4 * c.stride:].reshape(-1, c.stride)[:, c.photons_stored:] = np.nan
     cl.enqueue_copy(q, c.rows, rows)
@@ -398,7 +401,7 @@ def test_cutoff_at_or_beyond_max_depth_equals_no_cache(cornell):
 
 def furnace_cache_mean(device, photons, voxel, gather, seed=0, mode="full"):
     le, rho = 1.0, 0.5
-    r = Renderer(furnace_box(le=le, rho=rho, size=1.0), device)
+    r = Pipeline(furnace_box(le=le, rho=rho, size=1.0), device)
     c = r.build_cache(CacheSettings(cutoff=1, photons=photons, photon_depth=40, voxel=voxel,
                                     gather=gather, mode=mode), seed=seed)
     img = r.render(RenderSettings(spp=4, max_depth=50, resolution=(32, 32), seed=seed),

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from clcache import cli
-from clcache.device import KernelBuildError, assemble_source
-from clcache.images import read_image
+from clcache.core.device import KernelBuildError, assemble_source
+from clcache.core.images import read_image
 
 STATS_KEYS = {"scene", "resolution", "spp", "max_depth", "seed", "device", "triangles",
               "samples_per_s", "time_s"}
@@ -51,7 +51,7 @@ def test_invalid_arguments_exit_2(args, word, capsys, tmp_path):
 
 
 def test_no_opencl_platform_is_one_clear_line(monkeypatch, capsys):
-    import clcache.device as dev
+    import clcache.core.device as dev
     monkeypatch.setattr(dev, "_all_devices", lambda: [])
     assert cli.main(["devices"]) == 2
     err = capsys.readouterr().err.strip()
@@ -109,8 +109,8 @@ def test_ctrl_c_writes_what_was_accumulated(tmp_path):
 def test_second_run_uses_pocl_kernel_cache(tmp_path):
     """A fresh process building the same kernels adds nothing to PoCL's kernel cache."""
     env = dict(os.environ, POCL_CACHE_DIR=str(tmp_path / "kc"), PYOPENCL_NO_CACHE="1")
-    code = ("from clcache import Renderer; from clcache.scene import load_scene; "
-            "Renderer(load_scene(None))")
+    code = ("from clcache import Pipeline; from clcache.scene import load_scene; "
+            "Pipeline(load_scene(None))")
 
     def files():  # compiled programs (PoCL also leaves unrelated tempfile_* entries)
         return sorted(str(p) for p in (tmp_path / "kc").rglob("program.bc"))

@@ -15,18 +15,19 @@ def test_extreme(name, case):
 
 def test_debug_nan_mode_reports_first_bad_pixel_and_is_silent_otherwise(device):
     import numpy as np
-    from clcache import Renderer, RenderSettings
+    from clcache import Pipeline, RenderSettings
     from clcache.scene import load_scene
     s = RenderSettings(spp=2, max_depth=4, resolution=(24, 24), seed=0)
     sc = load_scene(None)
-    r = Renderer(sc, device, debug_nan=True)
+    r = Pipeline(sc, device, debug_nan=True)
     r.render(s)
     assert r.nan_report is None
     # poison the red wall on the device (a scene with a NaN reflectance is refused before)
     import pyopencl as cl
-    from clcache.materials import MAT_STRIDE, SLOT_A, pack_materials
+    from clcache.core.layouts import MAT_SLOT_A as SLOT_A, MAT_STRIDE
+    from clcache.render.materials import pack_materials
     recs = pack_materials(sc)
     recs[MAT_STRIDE * 1 + SLOT_A, 0] = np.nan
-    cl.enqueue_copy(device.queue, r.materials, recs)
+    cl.enqueue_copy(device.queue, r.dscene.materials, recs)
     r.render(s)
     assert r.nan_report and "pixel" in r.nan_report and "bounce" in r.nan_report

@@ -18,13 +18,17 @@ def test_wheel_ships_and_finds_the_kernels(tmp_path):
                     f"{r.stderr.strip()[-300:]}")
     wheel = next(tmp_path.glob("clcache-*.whl"))
     names = zipfile.ZipFile(wheel).namelist()
-    shipped = {Path(n).name for n in names if n.startswith("clcache/cl/")}
-    assert {p.name for p in (REPO / "cl").iterdir() if p.suffix in (".cl", ".h")} <= shipped
+    shipped = {n[len("clcache/cl/"):] for n in names if n.startswith("clcache/cl/")}
+    sources = {p.relative_to(REPO / "cl").as_posix() for p in (REPO / "cl").rglob("*")
+               if p.suffix in (".cl", ".h")}
+    assert sources and sources <= shipped
+    packages = {p.parent.relative_to(REPO).as_posix() for p in (REPO / "clcache").rglob("*.py")}
+    assert packages <= {str(Path(n).parent) for n in names}, "a subpackage is not shipped"
     site = tmp_path / "site"
     subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "-q", "--target",
                     str(site), str(wheel)], check=True)
-    code = ("import clcache.device as d; print(d.cl_dir()); "
-            "assert len(d.assemble_source('wavefront.cl')) > 1000")
+    code = ("import clcache.core.device as d; print(d.cl_dir()); "
+            "assert len(d.assemble_source('render/wavefront.cl')) > 1000")
     out = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, check=True, text=True,
                          capture_output=True, env=dict(os.environ, PYTHONPATH=str(site)))
     assert str(site) in out.stdout

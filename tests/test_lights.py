@@ -1,9 +1,9 @@
 """The light table the kernels sample (clcache/lights.py, cl/lights.h) against its geometry."""
 import numpy as np
 
-from clcache.lights import LIGHT_ROWS, light_records, triangle_areas
+from clcache.render.lights import LIGHT_ROWS, light_records, triangle_areas
 from clcache.scene.builtin import cornell_box, furnace_box
-from clcache.integrator import Renderer
+from clcache import Pipeline
 
 
 def _check_records(r):
@@ -28,11 +28,11 @@ def _check_records(r):
 
 
 def test_cornell_light_records_match_the_triangles():
-    _check_records(Renderer(cornell_box()))
+    _check_records(Pipeline(cornell_box()))
 
 
 def test_furnace_every_wall_is_a_light_record():
-    r = Renderer(furnace_box())
+    r = Pipeline(furnace_box())
     _check_records(r)
     assert r.lights.count == len(r.scene.faces)
 

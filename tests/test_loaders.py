@@ -484,16 +484,16 @@ def test_mitsuba_nonfinite_negative_or_impossible_values_name_the_line(tmp_path,
 
 def test_scene_built_in_code_is_checked_too(device):
     """A Scene made without a loader: the Renderer names the emitter or camera setting."""
-    from clcache import Renderer
+    from clcache import Pipeline
     from clcache.scene.model import Camera, Emitter
     sc = load_scene(None)
     sc.emitters[0] = Emitter((np.nan, 1.0, 1.0))
     with pytest.raises(ValueError, match=r"emitter 0: radiance must be three finite"):
-        Renderer(sc, device)
+        Pipeline(sc, device)
     sc = load_scene(None)
     sc.camera = Camera(sc.camera.to_world, 0.0)
     with pytest.raises(ValueError, match=r"camera: fov must be in \(0, 180\)"):
-        Renderer(sc, device)
+        Pipeline(sc, device)
 
 
 def test_mitsuba_max_depth_below_minus_one_is_an_error(tmp_path):
@@ -763,17 +763,17 @@ def test_veach_bidir(bidir):
 def test_shared_scene_renders_finite(request, device, fixture):
     """Every shared scene renders at low resolution, with and without the cache, no NaN/Inf,
     and only the material kinds it uses compiled in."""
-    from clcache import Renderer, RenderSettings
-    from clcache.cache import CacheSettings
+    from clcache import Pipeline, RenderSettings
+    from clcache.cache.settings import CacheSettings
     scene = request.getfixturevalue(fixture)
     w, h = scene.resolution
-    r = Renderer(scene, device, debug_nan=True)
+    r = Pipeline(scene, device, debug_nan=True)
     s = RenderSettings(spp=2, max_depth=min(scene.max_depth, 6), resolution=(w // 40, h // 40))
     pt = r.render(s).image()
     cached = r.render(s, cache=r.build_cache(CacheSettings(cutoff=2, photons=2000))).image()
     assert np.isfinite(pt).all() and np.isfinite(cached).all() and pt.mean() > 0
     assert r.nan_report is None, r.nan_report
-    from clcache.materials import anisotropic
+    from clcache.render.materials import anisotropic
     kinds = {f"MAT_{k.upper()}" for k in scene.features()}
     kinds |= {"MAT_ANISOTROPIC"} if anisotropic(scene) else set()
     assert {f for f in r.features if f.startswith("MAT_")} == kinds

@@ -5,8 +5,9 @@ import json
 import numpy as np
 import pytest
 
-from clcache import cli, metrics
-from clcache.images import read_image, write_exr, write_png
+from clcache import cli
+from clcache.measure import metrics
+from clcache.core.images import read_image, write_exr, write_png
 
 
 def pair(shape=(24, 32, 3), seed=0):

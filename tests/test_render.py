@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from clcache import Renderer, RenderSettings
+from clcache import Pipeline, RenderSettings
 from clcache.scene import load_scene
 from clcache.scene.builtin import furnace_box
 from oracles import furnace_radiance
@@ -18,7 +18,7 @@ def mean_and_se(img):
                                        (0.9, 9), (0.95, 3)])
 def test_furnace_matches_analytic(device, rho, depth):
     scene = furnace_box(le=1.5, rho=rho)
-    img = Renderer(scene, device).render(
+    img = Pipeline(scene, device).render(
         RenderSettings(spp=16, max_depth=depth, resolution=(32, 32), seed=1)).image()
     expect = furnace_radiance(1.5, rho, depth)
     m, se = mean_and_se(img)
@@ -29,7 +29,7 @@ def test_furnace_matches_analytic(device, rho, depth):
 def test_furnace_depth_changes_the_answer(device):
     """Guards the oracle test itself: depth 2 and depth 3 differ by far more than the noise."""
     scene = furnace_box(le=1.0, rho=0.5)
-    r = Renderer(scene, device)
+    r = Pipeline(scene, device)
     a = r.render(RenderSettings(spp=8, max_depth=2, resolution=(16, 16), seed=1)).image().mean()
     b = r.render(RenderSettings(spp=8, max_depth=3, resolution=(16, 16), seed=1)).image().mean()
     assert b - a == pytest.approx(0.5 ** 3, rel=0.2)
@@ -37,7 +37,7 @@ def test_furnace_depth_changes_the_answer(device):
 
 @pytest.fixture(scope="module")
 def cornell(device):
-    return Renderer(load_scene(None), device)
+    return Pipeline(load_scene(None), device)
 
 
 def test_default_render_finite_and_deterministic(cornell):
@@ -55,12 +55,12 @@ def test_small_scene_renders_the_same_bits_through_its_bvh(device, monkeypatch):
     the furnace box above does), photons' too; through the BVH it stores the same photons and
     renders the same image to the bit, with and without the cache: both give every ray the
     same t and triangle (test_accel)."""
-    import clcache.accel
-    from clcache.cache import CacheSettings
+    import clcache.accel.accel
+    from clcache.cache.settings import CacheSettings
     s = RenderSettings(spp=4, max_depth=5, resolution=(64, 48), seed=7)
-    flat = Renderer(load_scene(None), device)
-    monkeypatch.setattr(clcache.accel, "FLAT_MAX", -1)
-    bvh = Renderer(load_scene(None), device)
+    flat = Pipeline(load_scene(None), device)
+    monkeypatch.setattr(clcache.accel.accel, "FLAT_MAX", -1)
+    bvh = Pipeline(load_scene(None), device)
     assert flat.accel.flat and not bvh.accel.flat
     assert "BVH_FLAT" in flat.features and "BVH_FLAT" not in bvh.features  # (EXR, stats)
     caches = [r.build_cache(CacheSettings(photons=2000, cutoff=2), seed=3) for r in (flat, bvh)]
@@ -76,9 +76,9 @@ def test_wave_split_does_not_change_the_image(device):
     """Paths in flight bounded by max_paths: same seed gives the same image however split."""
     scene = load_scene(None)
     s = RenderSettings(spp=3, max_depth=3, resolution=(20, 10), seed=3)
-    a = Renderer(scene, device).render(s).image()
-    b = Renderer(scene, device, max_paths=77).render(s).image()  # pixel-range waves
-    c = Renderer(scene, device, max_paths=450).render(s).image()  # 2 spp, then 1 spp
+    a = Pipeline(scene, device).render(s).image()
+    b = Pipeline(scene, device, max_paths=77).render(s).image()  # pixel-range waves
+    c = Pipeline(scene, device, max_paths=450).render(s).image()  # 2 spp, then 1 spp
     np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7)
     np.testing.assert_allclose(a, c, rtol=1e-6, atol=1e-7)
 
@@ -86,18 +86,18 @@ def test_wave_split_does_not_change_the_image(device):
 def test_path_state_beyond_the_device_is_refused(device, limit_device):
     """A wave whose path state would not fit the device is a ValueError naming max_paths and
     the largest that fits; with it, the render gives the image of the default waves."""
-    from clcache.integrator import PATH_BYTES
+    from clcache.render.integrator import PATH_BYTES
     scene = load_scene(None)
     s = RenderSettings(spp=2, max_depth=3, resolution=(20, 10), seed=3)
-    ref = Renderer(scene, device).render(s).image()
+    ref = Pipeline(scene, device).render(s).image()
     limit_device(1 << 30, PATH_BYTES * 150)
     with pytest.raises(ValueError, match=r"max_paths 1048576: a wave of 400 paths.*"
                                          r"use max_paths <= 150$"):
-        Renderer(scene, device).render(s)
+        Pipeline(scene, device).render(s)
     limit_device(32 * 99, 1 << 30)  # the wave's pixel sums: one buffer of 32 bytes a path
     with pytest.raises(ValueError, match=r"use max_paths <= 99$"):
-        Renderer(scene, device, max_paths=100).render(s)
-    np.testing.assert_allclose(Renderer(scene, device, max_paths=99).render(s).image(), ref,
+        Pipeline(scene, device, max_paths=100).render(s)
+    np.testing.assert_allclose(Pipeline(scene, device, max_paths=99).render(s).image(), ref,
                                rtol=1e-6, atol=1e-7)
 
 
@@ -120,13 +120,13 @@ def test_invalid_settings_name_the_parameter(cornell, bad):
 COMPILE_THEN_RENDER = """
 import sys
 from pathlib import Path
-from clcache import Renderer, RenderSettings
-from clcache.cache import CacheSettings
+from clcache import Pipeline, RenderSettings
+from clcache.cache.settings import CacheSettings
 from clcache.scene import load_scene
 kc = Path(sys.argv[1])
 def binaries():  # PoCL's compiled work-group functions, one per kernel and launch shape
     return sorted(str(p) for p in kc.rglob("*.so"))
-r = Renderer(load_scene(None))
+r = Pipeline(load_scene(None))
 s = RenderSettings(spp=2, max_depth=4, resolution=(256, 256))  # waves of 2^17 paths
 cs = CacheSettings(cutoff=1, photons=200_000)  # more than compile_kernels' own cache traces
 r.compile_kernels(s, cs)
@@ -153,7 +153,7 @@ def test_compile_kernels_leaves_nothing_to_compile(device, tmp_path):
 
 def test_compile_kernels_changes_no_image(cornell):
     """compile_kernels' launches over no paths touch nothing a render reads."""
-    from clcache.cache import CacheSettings
+    from clcache.cache.settings import CacheSettings
     s = RenderSettings(spp=3, max_depth=4, resolution=(20, 12), seed=3)
     cs = CacheSettings(cutoff=2, photons=500)
     r = cornell
@@ -166,8 +166,8 @@ def test_compile_kernels_changes_no_image(cornell):
 def test_film_of_another_size_or_bad_sample_offset_is_refused(cornell):
     """A film of another resolution was filled as if it were the settings' (a bigger one
     silently, row-shifted); sample indices are 32-bit on the device."""
-    from clcache.film import Film
-    from clcache.integrator import MAX_SAMPLE
+    from clcache.render.film import Film
+    from clcache.render.settings import MAX_SAMPLE
     s = RenderSettings(spp=1, max_depth=2, resolution=(16, 16))
     for film in (Film(8, 8), Film(32, 32), Film(16, 8)):
         with pytest.raises(ValueError, match=r"the film is \d+x\d+, the settings' resolution"):
@@ -183,7 +183,8 @@ def test_film_of_another_size_or_bad_sample_offset_is_refused(cornell):
 def test_film_beyond_host_memory_is_refused(monkeypatch, capsys, tmp_path):
     """A resolution whose film cannot fit the host's memory: a ValueError (exit 2 from the
     CLI, before the BVH is built) instead of the OS killing the render later."""
-    from clcache import cli, film
+    from clcache import cli
+    from clcache.render import film
     monkeypatch.setattr(film, "host_memory", lambda: film.PIXEL_BYTES * 1000)
     with pytest.raises(ValueError, match=r"resolution 40x30: the film needs .* GiB of host"):
         film.Film(40, 30)

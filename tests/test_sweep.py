@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 from clcache import cli
-from clcache.images import read_image, write_exr
-from clcache.reference import ensure_reference, reference_from_image, scene_fingerprint
-from clcache.sweep import COLUMNS, Run, SweepConfig, plan, run_sweep
+from clcache.core.images import read_image, write_exr
+from clcache.measure.reference import ensure_reference, reference_from_image, scene_fingerprint
+from clcache.measure.sweep import COLUMNS, Run, SweepConfig, plan, run_sweep
 
 RES = (16, 16)
 PLOT_FILES = ["error_vs_depth.png", "error_vs_time.png", "parameters.png", "images.png",
@@ -171,15 +171,15 @@ def test_reference_samples_are_not_the_runs_samples(tmp_path):
     """A reference of the same seed, spp and depth as a run is not that run: its samples come
     from seed ^ REFERENCE_STREAM, so errors measured against it are not correlated with it
     (with the runs' own stream, a run at the reference's spp had an MSE of exactly zero)."""
-    from clcache import Renderer, RenderSettings
-    from clcache.reference import REFERENCE_STREAM
+    from clcache import Pipeline, RenderSettings
+    from clcache.measure.reference import REFERENCE_STREAM
     from clcache.scene import load_scene
     out = tmp_path / "r.exr"
     ensure_reference(None, out, spp=4, max_depth=3, resolution=RES, progress=False,
                      log=lambda m: None)
     ref, meta = read_image(out)
     assert meta["seed"] == 0 and meta["sample_seed"] == REFERENCE_STREAM
-    r = Renderer(load_scene(None))
+    r = Pipeline(load_scene(None))
     run = r.render(RenderSettings(4, 3, RES, 0)).image()
     assert not np.allclose(run, ref)
     same = r.render(RenderSettings(4, 3, RES, REFERENCE_STREAM)).image()
@@ -252,13 +252,13 @@ def test_changed_context_is_reported_and_not_reused(tmp_path, reference):
 WARM_UP_THEN_RUNS = """
 import sys
 from pathlib import Path
-from clcache import Renderer, RenderSettings
+from clcache import Pipeline, RenderSettings
 from clcache.scene import load_scene
-from clcache.sweep import Run, _cache_settings, _warm_up
+from clcache.measure.sweep import Run, _cache_settings, _warm_up
 kc = Path(sys.argv[1])
 def binaries():  # PoCL's compiled work-group functions, one per kernel and launch shape
     return sorted(str(p) for p in kc.rglob("*.so"))
-r = Renderer(load_scene(None))
+r = Pipeline(load_scene(None))
 res = (32, 32)
 # cache builds whose -D options differ from the default's: a bucket count that is no power
 # of two, the other gather and mode, a voxel width of its own

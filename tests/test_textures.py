@@ -9,9 +9,9 @@ import OpenImageIO as oiio
 import pyopencl as cl
 import pytest
 
-from clcache.materials import material_defines, pack_materials
+from clcache.render.materials import material_defines, pack_materials
 from clcache.scene.model import Camera, Material, Scene, Texture
-from clcache.textures import (TEX_FLAG_SRGB, TEX_KIND_CHECKER, TEX_KIND_IMAGE, TEX_STRIDE,
+from clcache.render.textures import (TEX_FLAG_SRGB, TEX_KIND_CHECKER, TEX_KIND_IMAGE, TEX_STRIDE,
                               pack_textures, srgb_to_linear, texture_defines)
 from conftest import shared_scene
 
@@ -42,7 +42,7 @@ def write_image(path, px):
 def run_textures(device, records, texels, defines, tex_ids, uv):
     n = len(uv)
     out = device.empty(16 * n)
-    k = device.kernel("bsdf_test.cl", "eval_texture", {**ALL_MAT, **defines})
+    k = device.kernel("render/bsdf_test.cl", "eval_texture", {**ALL_MAT, **defines})
     device.run(k, n, np.int32(n), device.to_device(records), device.to_device(texels),
                device.to_device(np.asarray(tex_ids, np.int32)),
                device.to_device(np.asarray(uv, np.float32)), out)
@@ -165,7 +165,7 @@ def test_srgb_table(device, tmp_path):
     expect = srgb_to_linear(np.arange(256) / 255.0)
     np.testing.assert_allclose(got[:, 0], expect, rtol=1e-6, atol=1e-9)
     # and the table in the header is the float32 rounding of the formula
-    body = re.search(r"SRGB_TO_LINEAR\[256\] = \{(.*?)\};", (CL / "textures.h").read_text(),
+    body = re.search(r"SRGB_TO_LINEAR\[256\] = \{(.*?)\};", (CL / "render" / "textures.h").read_text(),
                      re.S).group(1)
     table = np.array([float(x.strip().rstrip("f")) for x in body.split(",") if x.strip()],
                      np.float32)
@@ -188,7 +188,7 @@ def test_material_slots_are_textured(device, images):
     mrec = pack_materials(scene)
     uv = tex_uv(500, seed=3)
     n = len(uv)
-    k = device.kernel("bsdf_test.cl", "load_material",
+    k = device.kernel("render/bsdf_test.cl", "load_material",
                       {**material_defines(scene), **defines})
     out = device.empty(64 * n)
     for mid in (0, 1):
@@ -220,7 +220,7 @@ def test_missing_image_names_the_file(tmp_path):
 @pytest.mark.parametrize("value", [np.nan, np.inf, -0.25])
 def test_float_texture_with_nan_inf_or_negative_texels_names_the_file(tmp_path, value):
     """One such texel, filtered, spread Inf over a quarter of an image: an error instead."""
-    from clcache.images import write_exr
+    from clcache.core.images import write_exr
     px = np.full((4, 5, 3), 0.5, np.float32)
     px[2, 3, 1] = value
     write_exr(tmp_path / "t.exr", px, {})
@@ -243,7 +243,7 @@ def test_no_textures_no_texture_code(device):
     assert pack_materials(scene)[4 + 1, 3] == -1.0
     d = {**material_defines(scene), **defines}
     assert d == {"MAT_DIFFUSE": 1}
-    k = device.kernel("bsdf_test.cl", "compiled_code", d)
+    k = device.kernel("render/bsdf_test.cl", "compiled_code", d)
     buf = device.empty(4)
     device.run(k, 1, buf, local=1)
     bits = np.empty(1, np.int32)
@@ -252,14 +252,6 @@ def test_no_textures_no_texture_code(device):
     # a checker-only scene compiles the checker but not the image code
     scene = scene_of([Material("c", "diffuse", params=dict(reflectance=checker()))])
     assert texture_defines(scene) == {"TEX_CHECKER": 1}
-
-
-def test_header_offsets_agree():
-    text = (CL / "textures.h").read_text()
-    h = {m.group(1): int(m.group(2)) for m in
-         re.finditer(r"^#define\s+(\w+)\s+(\d+)\b", text, re.M)}
-    assert (h["TEX_STRIDE"], h["TEX_KIND_IMAGE"], h["TEX_KIND_CHECKER"], h["TEX_FLAG_SRGB"]) == \
-        (TEX_STRIDE, TEX_KIND_IMAGE, TEX_KIND_CHECKER, TEX_FLAG_SRGB)
 
 
 def test_real_jpeg(device):

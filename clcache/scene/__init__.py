@@ -4,13 +4,10 @@ from __future__ import annotations
 from pathlib import Path
 
 from .builtin import cornell_box
+from .errors import SceneError
 from .model import Camera, Emitter, Material, Scene, Texture, look_at
 
 BUILTIN = {"cornell": cornell_box}
-
-
-class SceneError(ValueError):
-    """A scene cannot be loaded; the message names the file (and line, where known)."""
 
 
 def load_scene(spec: str | None = None, skip_missing: bool = False,

@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .errors import SceneError
 from .model import Camera, Emitter, Material, Scene, Texture
 
 IMAGE_EXTS = (".tga", ".png", ".jpg", ".jpeg", ".exr", ".hdr", ".pfm", ".tif", ".tiff", ".bmp",
@@ -398,7 +399,6 @@ class SceneBuilder:
         naming both places, or diffuse 0.5 with a warning when ``substitute``."""
         if d.kind is None:
             if not substitute:
-                from . import SceneError
                 raise SceneError(f"{where}: this shape uses {what} {d.name!r} (declared at "
                                  f"{d.where}): {d.reason}; pass substitute_unsupported=True "
                                  f"to render it as diffuse 0.5")
@@ -426,7 +426,6 @@ class SceneBuilder:
         for rows, what in ((v, "coordinate"), (uv, "texture coordinate")):
             bad = None if rows is None else ~np.isfinite(rows).all(axis=1)
             if bad is not None and bad.any():
-                from . import SceneError
                 i = int(np.argmax(bad))
                 raise SceneError(f"{where or 'mesh'}: vertex {i} has a non-finite {what} "
                                  f"{rows[i].tolist()}")
@@ -499,7 +498,6 @@ class LoaderBase:
         """The mesh file ``fname`` (relative to the scene), through the sibling-extension rule;
         a missing one is None when skipping missing files (and listed), else an error naming
         ``where`` (file:line) and ``what`` (the shape)."""
-        from . import SceneError
         path = self._resolve(fname)
         real = resolve_file(path, MESH_EXTS, where, self.diag, "mesh")
         if real is None:

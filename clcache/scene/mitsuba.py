@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import SceneError
+from .errors import SceneError
 from .meshes import (IMAGE_EXTS, LINEAR_IMAGE_EXTS, angle_weighted_normals, LoaderBase,
                      resolve_file, reverse_faces, rotate, scale, scene_name, swaps_handedness,
                      texture_mean, transform_normals, transform_points, translate)

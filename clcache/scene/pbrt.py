@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import SceneError
+from .errors import SceneError
 from .meshes import (IMAGE_EXTS, LINEAR_IMAGE_EXTS, LoaderBase, MeshData,
                      orient_to_normals, resolve_file, reverse_faces, rotate, scale, scene_name,
                      swaps_handedness, transform_normals, transform_points, translate)

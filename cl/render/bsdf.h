@@ -1,0 +1,485 @@
+/* bsdf.h - the BSDFs a scene may use, each compiled in only when the scene needs it
+ * (-DMAT_<KIND>=1 from clcache/materials.py; shared helpers under the union of their users).
+ *
+ * Frame: every direction here is a unit vector in the LOCAL shading frame, pointing away from
+ * the surface, z = the shading normal as the geometry gives it (NOT turned towards wo; see
+ * Frame below). wo may lie below (z < 0):
+ *   - dielectric: wo.z > 0 enters the medium (relative eta = eta), wo.z < 0 leaves it (1/eta);
+ *   - every other kind is two-sided in the pbrt sense: its reflection lobes act on the side of
+ *     wo (the frame is mirrored through z = 0), unless the material is one-sided (Mitsuba's
+ *     BSDFs without a "twosided" wrapper): then wo.z <= 0 is black (Mitsuba 3 decides on the
+ *     shading frame's cos theta too). The dielectric is two-sided always, as in Mitsuba.
+ *   Light leaks through shading normals (wo, wi on one side of ns but not of ng) are the
+ *   integrator's business.
+ *
+ * bsdf_eval returns f (without the cosine) and the solid-angle pdf with which bsdf_sample
+ * would pick wi (0 for delta lobes, which eval never sees). bsdf_sample returns the weight
+ * f |cos wi| / pdf directly (delta lobes: the weight, pdf = 0 meaning "no MIS"), so a caller
+ * never divides by a pdf; flags say which lobe was sampled; a failed sample returns weight 0,
+ * pdf 0, flags 0. u.xy place the direction, u.z picks the lobe (dielectric reflect/refract,
+ * substrate diffuse/glossy, uber diffuse/pass-through).
+ *
+ * Material record (MAT_STRIDE float4 per material; the layout is documented once, in
+ * clcache/materials.py; tests/test_bsdf.py checks that these offsets agree with it). */
+#ifndef CLCACHE_BSDF_H
+#define CLCACHE_BSDF_H
+#include "core/sampling.h"
+#include "render/textures.h"
+#include "core/layouts.h" /* MAT_*: the material records' layout (clcache/core/layouts.py) */
+
+/* bsdf_sample's *flags */
+#define BSDF_REFLECTION 1
+#define BSDF_TRANSMISSION 2
+#define BSDF_DIFFUSE 4
+#define BSDF_GLOSSY 8
+#define BSDF_SPECULAR 16 /* a delta lobe: pdf = 0, no MIS, no NEE */
+
+/* bsdf_sample's mode: what the path carries (pbrt's TransportMode). Only refraction differs:
+ * radiance is scaled by (eta_i / eta_t)^2, importance (photons from lights) is not. */
+#define BSDF_RADIANCE 0
+#define BSDF_IMPORTANCE 1
+
+/* A material with its textures resolved at one hit (material_load).
+ *   diffuse:    a = reflectance
+ *   dielectric: b.x = eta (interior / exterior)
+ *   mirror:     a = reflectance
+ *   conductor:  a = reflectance multiplier, b = eta, c = k, ax, ay = alpha_u, alpha_v
+ *   substrate:  a = Kd, b = Ks, ax, ay = alpha_u, alpha_v
+ *   uber:       a = Kd, b = opacity */
+typedef struct {
+    int kind, flags;
+    float ax, ay;
+    float3 a, b, c;
+} Material;
+
+/* ---- shading frame --------------------------------------------------------------------- */
+
+typedef struct {
+    float3 s, t, n;
+} Frame;
+
+/* Frame about unit n with an arbitrary (but deterministic) tangent. */
+ALWAYS_INLINE Frame frame_make(float3 n)
+{
+    Frame f;
+    f.n = n;
+    onb(n, &f.s, &f.t);
+    return f;
+}
+
+/* Frame about unit n with s along dpdu projected onto the tangent plane (pbrt's convention
+ * for anisotropic roughness: alpha_u along dp/du); frame_make(n) if dpdu is degenerate. */
+ALWAYS_INLINE Frame frame_from_tangent(float3 n, float3 dpdu)
+{
+    float3 s = unit3(dpdu - n * dot3(n, dpdu));
+    if (!(dot3(s, s) > 0.5f))
+        return frame_make(n);
+    Frame f;
+    f.n = n;
+    f.s = s;
+    f.t = cross3(n, s);
+    return f;
+}
+
+ALWAYS_INLINE float3 frame_to_local(Frame f, float3 v)
+{
+    return (float3)(dot3(v, f.s), dot3(v, f.t), dot3(v, f.n));
+}
+
+ALWAYS_INLINE float3 frame_to_world(Frame f, float3 v)
+{
+    return v.x * f.s + v.y * f.t + v.z * f.n;
+}
+
+/* ---- loading --------------------------------------------------------------------------- */
+
+ALWAYS_INLINE float3 material_slot(float4 slot, float2 uv, __global const float4 *tex_records,
+                                   __global const tex_texel_t *texels)
+{
+#if TEX_ANY
+    int t = (int)slot.w;
+    if (t >= 0)
+        return slot.xyz * tex_eval(tex_records, texels, t, uv);
+#endif
+    return slot.xyz;
+}
+
+/* A material's kind and flags, which no texture changes. */
+ALWAYS_INLINE void material_kind(__global const float4 *materials, int id, int *kind,
+                                 int *flags)
+{
+    float4 h = materials[MAT_STRIDE * id + MAT_SLOT_HEADER];
+    *kind = (int)h.x;
+    *flags = (int)h.y;
+}
+
+/* Material id with its textures evaluated at uv. The two texture buffers are those of
+ * clcache/textures.py's pack_textures (a dummy buffer each when the scene has no texture). */
+ALWAYS_INLINE Material material_load(__global const float4 *materials, int id, float2 uv,
+                                     __global const float4 *tex_records,
+                                     __global const tex_texel_t *texels)
+{
+    __global const float4 *p = materials + MAT_STRIDE * id;
+    float4 h = p[MAT_SLOT_HEADER];
+    Material m;
+    material_kind(materials, id, &m.kind, &m.flags);
+    m.ax = h.z;
+    m.ay = h.w;
+    m.a = material_slot(p[MAT_SLOT_A], uv, tex_records, texels);
+    m.b = material_slot(p[MAT_SLOT_B], uv, tex_records, texels);
+    m.c = p[MAT_SLOT_C].xyz;
+    return m;
+}
+
+/* Is this a surface at which the photon cache stores and is read? Only the Lambertian kind:
+ * the cache answers with (albedo / pi) x irradiance, which is what a diffuse surface
+ * reflects whatever wo. Substrate (FresnelBlend) is not: at the scenes' alpha = 0.15 its
+ * Ks lobe is a view-dependent highlight that an irradiance estimate cannot reproduce, and
+ * pbrt-v3 classes it BSDF_GLOSSY; the diffuse part alone would lose the highlight. Uber is
+ * not either: its pass-through is a delta lobe that must be traced. */
+ALWAYS_INLINE bool bsdf_is_diffuse(int kind)
+{
+    return kind == MAT_KIND_DIFFUSE;
+}
+
+/* Albedo for the cache's (albedo / pi) x irradiance at a bsdf_is_diffuse surface. */
+ALWAYS_INLINE float3 bsdf_diffuse_reflectance(Material m)
+{
+    return m.a;
+}
+
+/* Only delta lobes (no next-event estimation possible): mirror, dielectric, smooth conductor.
+ * Uber has a diffuse lobe beside its pass-through, so it is not. */
+ALWAYS_INLINE bool bsdf_is_delta(Material m)
+{
+    return m.kind == MAT_KIND_MIRROR || m.kind == MAT_KIND_DIELECTRIC ||
+           (m.kind == MAT_KIND_CONDUCTOR && (m.flags & MAT_FLAG_SMOOTH) != 0);
+}
+
+/* ---- shared helpers -------------------------------------------------------------------- */
+
+ALWAYS_INLINE float3 sqrt3(float3 a)
+{
+    return (float3)(SQRT(a.x), SQRT(a.y), SQRT(a.z));
+}
+
+ALWAYS_INLINE float3 mx3(float3 a, float b)
+{
+    return (float3)(mx(a.x, b), mx(a.y, b), mx(a.z, b));
+}
+
+ALWAYS_INLINE float3 clamp01_3(float3 a)
+{
+    return (float3)(mn(mx(a.x, 0.0f), 1.0f), mn(mx(a.y, 0.0f), 1.0f), mn(mx(a.z, 0.0f), 1.0f));
+}
+
+ALWAYS_INLINE float pow5(float x)
+{
+    float x2 = x * x;
+    return x2 * x2 * x;
+}
+
+/* Mirror of w about the local normal (0, 0, 1). */
+ALWAYS_INLINE float3 reflect_z(float3 w)
+{
+    return (float3)(-w.x, -w.y, w.z);
+}
+
+#if MAT_DIELECTRIC
+/* Unpolarised Fresnel reflectance of a dielectric interface (pbrt-v3 FrDielectric):
+ * cos_i >= 0 on the incident side, eta = eta_t / eta_i. Sets *cos_t >= 0 of the refracted
+ * direction; total internal reflection: returns 1, *cos_t = 0. */
+ALWAYS_INLINE float fresnel_dielectric(float cos_i, float eta, float *cos_t)
+{
+    cos_i = mn(cos_i, 1.0f);
+    float sin2_t = (1.0f - cos_i * cos_i) / (eta * eta);
+    if (sin2_t >= 1.0f) {
+        *cos_t = 0.0f;
+        return 1.0f;
+    }
+    float ct = SQRT(1.0f - sin2_t);
+    *cos_t = ct;
+    float r_par = (eta * cos_i - ct) / (eta * cos_i + ct);
+    float r_perp = (cos_i - eta * ct) / (cos_i + eta * ct);
+    return 0.5f * (r_par * r_par + r_perp * r_perp);
+}
+#endif
+
+#if MAT_CONDUCTOR
+/* Exact Fresnel reflectance of a conductor with complex index eta + i k relative to the
+ * outside, per channel (pbrt-v3 FrConductor; equal to Mitsuba 3's fresnel_conductor). */
+ALWAYS_INLINE float3 fresnel_conductor(float cos_i, float3 eta, float3 k)
+{
+    float c = mn(mx(cos_i, 0.0f), 1.0f);
+    float c2 = c * c, s2 = 1.0f - c2;
+    float3 e2 = eta * eta, k2 = k * k;
+    float3 t0 = e2 - k2 - s2;
+    float3 a2b2 = sqrt3(t0 * t0 + 4.0f * e2 * k2);
+    float3 t1 = a2b2 + c2;
+    float3 a = sqrt3(mx3(0.5f * (a2b2 + t0), 0.0f));
+    float3 t2 = (2.0f * c) * a;
+    float3 rs = (t1 - t2) / (t1 + t2);
+    float3 t3 = c2 * a2b2 + s2 * s2;
+    float3 t4 = t2 * s2;
+    float3 rp = rs * (t3 - t4) / (t3 + t4);
+    return 0.5f * (rp + rs);
+}
+#endif
+
+#if MAT_CONDUCTOR || MAT_SUBSTRATE
+/* Solid-angle pdf of the microfacet normal m chosen for wo (wo.z > 0, wo.m > 0): GGX samples
+ * visible normals, Beckmann normals by D cos (sampling.h). */
+ALWAYS_INLINE float mf_pdf_m(float3 wo, float3 m, float ax, float ay, bool beckmann)
+{
+    return beckmann ? pdf_beckmann_normal(m, ax, ay) : pdf_ggx_visible(wo, m, ax, ay);
+}
+
+ALWAYS_INLINE float3 mf_sample_m(float3 wo, float ax, float ay, bool beckmann, float2 u)
+{
+    return beckmann ? sample_beckmann_normal(ax, ay, u) : sample_ggx_visible(wo, ax, ay, u);
+}
+#endif
+
+/* ---- per-kind lobes, on the upper side (wo.z > 0) -------------------------------------- */
+
+#if MAT_CONDUCTOR
+/* Rough conductor (pbrt-v3 MicrofacetReflection, Mitsuba 3 roughconductor):
+ * f = R F(wi.h) D(h) G(wo, wi) / (4 cos_o cos_i), G height-correlated Smith
+ * 1 / (1 + Lambda(wo) + Lambda(wi)) as pbrt (Mitsuba's separable G1 G1 differs by a few
+ * per cent at grazing angles). */
+ALWAYS_INLINE float3 conductor_eval(Material m, float3 wo, float3 wi, float *pdf)
+{
+    float3 h = unit3(wo + wi);
+    float c = dot3(wo, h);
+    if (!(c > 0.0f))
+        return (float3)(0.0f);
+    bool bk = (m.flags & MAT_FLAG_BECKMANN) != 0;
+    float d = mf_d(h, m.ax, m.ay, bk);
+    *pdf = mf_pdf_m(wo, h, m.ax, m.ay, bk) / (4.0f * c);
+    float g = 1.0f / (1.0f + mf_lambda(wo, m.ax, m.ay, bk) + mf_lambda(wi, m.ax, m.ay, bk));
+    float3 fr = m.a * fresnel_conductor(c, m.b, m.c);
+    return fr * (d * g / (4.0f * wo.z * wi.z));
+}
+
+ALWAYS_INLINE float3 conductor_sample(Material m, float3 wo, float2 u, float3 *wi, float *pdf)
+{
+    bool bk = (m.flags & MAT_FLAG_BECKMANN) != 0;
+    float3 h = mf_sample_m(wo, m.ax, m.ay, bk, u);
+    float c = dot3(wo, h);
+    float3 w = (2.0f * c) * h - wo;
+    *wi = w;
+    if (!(c > 0.0f) || !(w.z > 0.0f))
+        return (float3)(0.0f);
+    float lo = mf_lambda(wo, m.ax, m.ay, bk), li = mf_lambda(w, m.ax, m.ay, bk);
+    float3 fr = m.a * fresnel_conductor(c, m.b, m.c);
+    float d = mf_d(h, m.ax, m.ay, bk);
+    if (bk) {
+        /* pdf = D cos_m / (4 wo.h); weight = f cos_i / pdf = F G (wo.h) / (cos_o cos_m) */
+        *pdf = d * h.z / (4.0f * c);
+        return fr * (c / ((1.0f + lo + li) * wo.z * h.z));
+    }
+    /* pdf = G1(wo) D / (4 cos_o); weight = F G / G1(wo) */
+    *pdf = d / ((1.0f + lo) * 4.0f * wo.z);
+    return fr * ((1.0f + lo) / (1.0f + lo + li));
+}
+#endif
+
+#if MAT_SUBSTRATE
+/* pbrt-v3 FresnelBlend (Ashikhmin & Shirley 2000): Kd = a, Ks = b. */
+ALWAYS_INLINE float3 substrate_eval(Material m, float3 wo, float3 wi, float *pdf)
+{
+    bool bk = (m.flags & MAT_FLAG_BECKMANN) != 0;
+    float3 diffuse = (28.0f / (23.0f * PI_F)) * m.a * (1.0f - m.b) *
+                     ((1.0f - pow5(1.0f - 0.5f * wi.z)) * (1.0f - pow5(1.0f - 0.5f * wo.z)));
+    float3 h = unit3(wo + wi);
+    float c = dot3(wi, h);
+    float pdf_d = wi.z * INV_PI_F;
+    if (!(c > 0.0f)) {
+        *pdf = 0.5f * pdf_d;
+        return diffuse;
+    }
+    float d = mf_d(h, m.ax, m.ay, bk);
+    float3 schlick = m.b + pow5(1.0f - c) * (1.0f - m.b);
+    float3 spec = schlick * (d / (4.0f * c * mx(wi.z, wo.z)));
+    *pdf = 0.5f * (pdf_d + mf_pdf_m(wo, h, m.ax, m.ay, bk) / (4.0f * c));
+    return diffuse + spec;
+}
+
+/* pbrt-v3's sampling: half the time the cosine lobe, half the microfacet normal. */
+ALWAYS_INLINE float3 substrate_sample(Material m, float3 wo, float3 u, float3 *wi, float *pdf,
+                                      int *flags)
+{
+    float3 w;
+    if (u.z < 0.5f) {
+        float p;
+        w = sample_cosine_local(u.xy, &p);
+    } else {
+        bool bk = (m.flags & MAT_FLAG_BECKMANN) != 0;
+        float3 h = mf_sample_m(wo, m.ax, m.ay, bk, u.xy);
+        float c = dot3(wo, h);
+        w = (2.0f * c) * h - wo;
+        if (!(c > 0.0f))
+            w.z = 0.0f;
+    }
+    *wi = w;
+    if (!(w.z > 0.0f))
+        return (float3)(0.0f);
+    float p;
+    float3 f = substrate_eval(m, wo, w, &p);
+    if (!(p > 0.0f))
+        return (float3)(0.0f);
+    *pdf = p;
+    *flags = BSDF_GLOSSY | BSDF_REFLECTION;
+    return f * (w.z / p);
+}
+#endif
+
+#if MAT_UBER
+/* Probability of the diffuse lobe: the mean opacity (the pass-through takes the rest). */
+ALWAYS_INLINE float uber_p_diffuse(Material m)
+{
+    float3 op = clamp01_3(m.b);
+    return (op.x + op.y + op.z) * (1.0f / 3.0f);
+}
+#endif
+
+/* ---- the interface --------------------------------------------------------------------- */
+
+/* f(wo, wi) (no cosine) and the solid-angle pdf of bsdf_sample choosing wi; 0 and pdf 0 for
+ * delta-only kinds, opposite sides of a reflecting kind, and a one-sided material's back. */
+ALWAYS_INLINE float3 bsdf_eval(Material m, float3 wo, float3 wi, float *pdf)
+{
+    *pdf = 0.0f;
+    float3 zero = (float3)(0.0f);
+    if (m.kind == MAT_KIND_DIELECTRIC || m.kind == MAT_KIND_MIRROR)
+        return zero;
+    if (!(wo.z * wi.z > 0.0f))
+        return zero;
+    if ((m.flags & MAT_FLAG_TWOSIDED) == 0 && !(wo.z > 0.0f))
+        return zero;
+    if (wo.z < 0.0f) {
+        wo.z = -wo.z;
+        wi.z = -wi.z;
+    }
+#if MAT_DIFFUSE
+    if (m.kind == MAT_KIND_DIFFUSE) {
+        *pdf = wi.z * INV_PI_F;
+        return m.a * INV_PI_F;
+    }
+#endif
+#if MAT_CONDUCTOR
+    if (m.kind == MAT_KIND_CONDUCTOR) {
+        if (m.flags & MAT_FLAG_SMOOTH)
+            return zero;
+        return conductor_eval(m, wo, wi, pdf);
+    }
+#endif
+#if MAT_SUBSTRATE
+    if (m.kind == MAT_KIND_SUBSTRATE)
+        return substrate_eval(m, wo, wi, pdf);
+#endif
+#if MAT_UBER
+    if (m.kind == MAT_KIND_UBER) {
+        *pdf = uber_p_diffuse(m) * wi.z * INV_PI_F;
+        return clamp01_3(m.b) * m.a * INV_PI_F;
+    }
+#endif
+    return zero;
+}
+
+/* Samples wi for wo with uniforms u; returns f |cos wi| / pdf, sets *pdf (solid angle, or 0
+ * for a delta lobe) and *flags (BSDF_*; 0 when the sample failed: weight 0). mode:
+ * BSDF_RADIANCE for camera paths, BSDF_IMPORTANCE for photons. */
+ALWAYS_INLINE float3 bsdf_sample(Material m, float3 wo, float3 u, float3 *wi, float *pdf,
+                                 int *flags, int mode)
+{
+    float3 zero = (float3)(0.0f);
+    *pdf = 0.0f;
+    *flags = 0;
+    *wi = (float3)(0.0f, 0.0f, 1.0f);
+#if MAT_DIELECTRIC
+    if (m.kind == MAT_KIND_DIELECTRIC) {
+        /* smooth dielectric (pbrt-v3 FresnelSpecular, Mitsuba 3 dielectric) */
+        bool entering = wo.z > 0.0f;
+        float eta = entering ? m.b.x : 1.0f / m.b.x;
+        float cos_t;
+        float fr = fresnel_dielectric(absf(wo.z), eta, &cos_t);
+        if (u.z < fr) {
+            *wi = reflect_z(wo);
+            *flags = BSDF_SPECULAR | BSDF_REFLECTION;
+            return (float3)(1.0f);
+        }
+        float inv = 1.0f / eta;
+        float nz = entering ? -cos_t : cos_t; /* the refracted direction's z */
+        *wi = (float3)(-wo.x * inv, -wo.y * inv, nz);
+        *flags = BSDF_SPECULAR | BSDF_TRANSMISSION;
+        return (float3)(mode == BSDF_RADIANCE ? inv * inv : 1.0f);
+    }
+#endif
+    if ((m.flags & MAT_FLAG_TWOSIDED) == 0 && !(wo.z > 0.0f))
+        return zero;
+    if (wo.z == 0.0f)
+        return zero;
+    float sgn = wo.z < 0.0f ? -1.0f : 1.0f;
+    float3 w = (float3)(wo.x, wo.y, absf(wo.z)); /* wo on the upper side */
+    float3 r = zero;
+    float3 v = (float3)(0.0f, 0.0f, 1.0f);
+#if MAT_DIFFUSE
+    if (m.kind == MAT_KIND_DIFFUSE) {
+        v = sample_cosine_local(u.xy, pdf);
+        if (*pdf > 0.0f) {
+            r = m.a;
+            *flags = BSDF_DIFFUSE | BSDF_REFLECTION;
+        }
+    }
+#endif
+#if MAT_MIRROR
+    if (m.kind == MAT_KIND_MIRROR) {
+        v = reflect_z(w);
+        r = m.a;
+        *flags = BSDF_SPECULAR | BSDF_REFLECTION;
+    }
+#endif
+#if MAT_CONDUCTOR
+    if (m.kind == MAT_KIND_CONDUCTOR) {
+        if (m.flags & MAT_FLAG_SMOOTH) {
+            v = reflect_z(w);
+            r = m.a * fresnel_conductor(w.z, m.b, m.c);
+            *flags = BSDF_SPECULAR | BSDF_REFLECTION;
+        } else {
+            r = conductor_sample(m, w, u.xy, &v, pdf);
+            *flags = max3(r) > 0.0f ? BSDF_GLOSSY | BSDF_REFLECTION : 0;
+            if (*flags == 0)
+                *pdf = 0.0f;
+        }
+    }
+#endif
+#if MAT_SUBSTRATE
+    if (m.kind == MAT_KIND_SUBSTRATE)
+        r = substrate_sample(m, w, u, &v, pdf, flags);
+#endif
+#if MAT_UBER
+    if (m.kind == MAT_KIND_UBER) {
+        float p = uber_p_diffuse(m);
+        float3 op = clamp01_3(m.b);
+        if (u.z < p) {
+            float pc;
+            v = sample_cosine_local(u.xy, &pc);
+            if (pc > 0.0f) {
+                *pdf = p * pc;
+                r = op * m.a * (1.0f / p);
+                *flags = BSDF_DIFFUSE | BSDF_REFLECTION;
+            }
+        } else {
+            *wi = -wo; /* straight through: not mirrored below */
+            *flags = BSDF_SPECULAR | BSDF_TRANSMISSION;
+            return (1.0f - op) * (1.0f / (1.0f - p));
+        }
+    }
+#endif
+    v.z *= sgn;
+    *wi = v;
+    return r;
+}
+
+#endif

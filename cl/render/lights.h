@@ -1,0 +1,49 @@
+/* lights.h - diffuse area lights: emitted radiance at a hit and light sampling for NEE.
+ *
+ * Emissive triangles are chosen by power (luminance x area x sides) through a cdf; the point
+ * is uniform on the triangle. The host stores in each emitter the resulting area density
+ * pdf_area = lum(L) * sides / total_power, which is the same for every triangle of the
+ * emitter, so a BSDF-sampled hit can compute the light pdf for MIS without a lookup table.
+ * Emitters: 2 float4 each, (L.rgb, twosided), (pdf_area, 0, 0, 0); sampling reads the
+ * per-light records below instead. */
+#ifndef CLCACHE_LIGHTS_H
+#define CLCACHE_LIGHTS_H
+#include "core/sampling.h"
+#include "core/layouts.h" /* EMITTER_ROWS, LIGHT_ROWS (clcache/core/layouts.py) */
+
+/* Radiance leaving the emitter towards wo from a surface with unit geometric normal ng. */
+ALWAYS_INLINE float3 emitted(__global const float4 *emitters, int e, float3 ng, float3 wo)
+{
+    float4 le = emitters[EMITTER_ROWS * e];
+    bool front = dot3(ng, wo) > 0.0f;
+    return (front || le.w != 0.0f) ? le.xyz : (float3)(0.0f);
+}
+
+
+typedef struct {
+    float3 p, n, le;
+    float pdf_area;
+    bool twosided;
+} LightSample;
+
+/* Samples a point on an emissive triangle chosen by power; false when the scene has no
+ * usable light. light_rec: per light LIGHT_ROWS float4, (v0, pdf_area), (v1 - v0, twosided),
+ * (v2 - v0, 0), (unit normal, 0), (L, 0) (clcache/lights.py: one record instead of nine
+ * scattered vertex loads and the emitter's). */
+ALWAYS_INLINE bool sample_light(__global const float4 *light_rec, __global const float *light_cdf,
+                                int num_lights, float u, float2 ut, LightSample *ls)
+{
+    if (num_lights <= 0)
+        return false;
+    __global const float4 *r = light_rec + LIGHT_ROWS * sample_cdf(light_cdf, num_lights, u);
+    float4 v0 = r[0], e1 = r[1], e2 = r[2];
+    float2 bc = sample_triangle(ut);
+    ls->p = v0.xyz + bc.x * e1.xyz + bc.y * e2.xyz;
+    ls->n = r[3].xyz;
+    ls->le = r[4].xyz;
+    ls->pdf_area = v0.w;
+    ls->twosided = e1.w != 0.0f;
+    return true;
+}
+
+#endif

@@ -1,0 +1,429 @@
+/* wavefront.cl - the wavefront path tracer launched by clcache/integrator.py.
+ *
+ * Stages per bounce: generate (once) -> extend (closest hit) -> shade (emission with MIS,
+ * NEE with MIS, BSDF sampling, Russian roulette; pushes the next bounce and shadow rays onto
+ * queues with atomic counters) -> shadow (any hit, adds the NEE contribution) -> ... ->
+ * accumulate (per-pixel compensated sum of the wave's samples).
+ *
+ * Path state is structure-of-arrays, indexed by path id; queues hold path ids. Every path
+ * owns its radiance slot L[pid] and at most one shadow ray per bounce, so no two work-items
+ * ever write the same slot: no float atomics, and the image does not depend on queue order.
+ * All paths in a bounce share its depth, passed as an argument. Depth counts scattering
+ * events (pbrt's convention): at depth == max_depth a path only collects emission.
+ *
+ * A CACHE build of shade is the one the host launches at depths >= the cut-off (the plain
+ * build runs below it, so those bounces cost exactly the path tracer's): a diffuse hit ends
+ * the path with the cache's outgoing radiance (plus NEE in CACHE_INDIRECT mode); non-diffuse
+ * hits scatter on. */
+#include "accel/traverse.h"
+#include "core/rng.h"
+#include "render/surface.h"
+#include "render/lights.h"
+#if CACHE
+#include "cache/cache.h"
+#endif
+
+/* Russian roulette as pbrt does it: from depth RR_START_DEPTH a path survives with
+ * probability min(1, max throughput component). A white furnace (beta stays 1) therefore runs
+ * to max_depth and is exact; any absorbing path is cut short. */
+#define RR_START_DEPTH 3
+
+#if DEBUG_NAN
+/* Debug builds (-DDEBUG_NAN=1): counters[2] keeps the smallest path id whose throughput,
+ * radiance or NEE contribution is NaN or Inf in this bounce (x - x is 0 only when finite). */
+#define CHECK_FINITE(v)                                                                  \
+    if ((v).x - (v).x != 0.0f || (v).y - (v).y != 0.0f || (v).z - (v).z != 0.0f)        \
+        atomic_min(&counters[2], pid);
+#else
+#define CHECK_FINITE(v)
+#endif
+#define SHADOW_EPSILON 1e-4f
+
+__kernel void generate(int width, int height, int p0, int npix, int s0, int n, ulong seed,
+                       float4 cam_x, float4 cam_y, float4 cam_z, float4 cam_p, float2 screen,
+                       __global float4 *ray_o, __global float4 *ray_d, __global float4 *beta,
+                       __global float4 *L, __global ulong *rng, __global int *queue)
+{
+    int i = get_global_id(0);
+    if (i >= n)
+        return;
+    int pix = p0 + i % npix;
+    int s = s0 + i / npix;
+    ulong st = rng_seed(seed, (ulong)pix, (ulong)s);
+    float2 j = rng_float2(&st);
+    float px = (float)(pix % width) + j.x, py = (float)(pix / width) + j.y;
+    float x = (2.0f * px / (float)width - 1.0f) * screen.x;
+    float y = (1.0f - 2.0f * py / (float)height) * screen.y;
+    float3 d = unit3(x * cam_x.xyz + y * cam_y.xyz + cam_z.xyz);
+    ray_o[i] = (float4)(cam_p.xyz, 0.0f);
+    ray_d[i] = (float4)(d, 0.0f);
+    beta[i] = (float4)(1.0f, 1.0f, 1.0f, 0.0f); /* w: pdf of the last BSDF sample, 0 = no MIS */
+    L[i] = (float4)(0.0f);
+    rng[i] = st;
+    queue[i] = i;
+}
+
+/* PREFETCH of two arrays' entries for the pair PREFETCH_AHEAD places after (i, j). */
+ALWAYS_INLINE void prefetch_pair(__global const int *queue, int n, int i, int j,
+                                 __global const float4 *a, __global const float4 *b)
+{
+    if (j + PREFETCH_AHEAD < n) {
+        int q0 = queue[i + PREFETCH_AHEAD], q1 = queue[j + PREFETCH_AHEAD];
+        PREFETCH(a + q0);
+        PREFETCH(b + q0);
+        PREFETCH(a + q1);
+        PREFETCH(b + q1);
+    }
+}
+
+/* Closest hits of paths pid[0..7] (the first `count` real, the rest repeating them) by
+ * trace8: one packet where their rays are coherent, else (BVH_FLAT) every triangle. */
+ALWAYS_INLINE void extend8(const int *pid, int count, __global const float4 *ray_o,
+                           __global const float4 *ray_d, __global const float8 *nodes,
+                           __global const float *tris, __global float4 *hit)
+{
+    Ray r[8];
+    Hit h[8];
+    for (int l = 0; l < 8; ++l) {
+        r[l] = make_ray(ray_o[pid[l]].xyz, ray_d[pid[l]].xyz);
+        h[l].t = INFINITY;
+        h[l].slot = -1;
+    }
+    trace8(nodes, tris, r, h, count);
+    for (int l = 0; l < count; ++l)
+        hit[pid[l]] = (float4)(h[l].t, h[l].bary.x, h[l].bary.y, as_float(h[l].slot));
+}
+
+/* Closest hits of queued paths, two per work-item (entries i and i + (n + 1) / 2); in a
+ * small scene (BVH_FLAT) eight, by flat_closest8, in the work-group's order of their
+ * dominant axes (kz_sorted8). Host: Accel.work_items. */
+__kernel FLAT_WG void extend(__global const int *queue, int n, __global const float4 *ray_o,
+                             __global const float4 *ray_d, __global const float8 *nodes,
+                             __global const float *tris, __global float4 *hit)
+{
+#if BVH_FLAT
+    KZ_SORT_LOCALS
+    int pid[8];
+    int count = kz_sorted8(queue, n, ray_d, ids, kzs, sorted, pid);
+    if (count > 0)
+        extend8(pid, count, ray_o, ray_d, nodes, tris, hit);
+#else
+    int i, j;
+    bool two;
+    if (!ray_pair(n, &i, &j, &two))
+        return;
+    int p0 = queue[i], p1 = queue[j];
+    prefetch_pair(queue, n, i, j, ray_o, ray_d);
+    Ray r0 = make_ray(ray_o[p0].xyz, ray_d[p0].xyz), r1 = make_ray(ray_o[p1].xyz, ray_d[p1].xyz);
+    Hit h0, h1;
+    h0.t = h1.t = INFINITY;
+    h0.slot = h1.slot = -1;
+    trace_pair(nodes, tris, &r0, &h0, &r1, &h1, two, false);
+    hit[p0] = (float4)(h0.t, h0.bary.x, h0.bary.y, as_float(h0.slot));
+    if (two)
+        hit[p1] = (float4)(h1.t, h1.bary.x, h1.bary.y, as_float(h1.slot));
+#endif
+}
+
+/* extend for the camera's rays (depth 0): neighbouring queue entries are neighbouring
+ * pixels, so entries 8i .. 8i + 7 are traced as one packet (trace8 in traverse.h; the
+ * Cornell box's camera rays 2x faster than in pairs); a short last group repeats its last
+ * entry. Host: ceil(n / 8) work-items. */
+__kernel void extend_coherent(__global const int *queue, int n, __global const float4 *ray_o,
+                              __global const float4 *ray_d, __global const float8 *nodes,
+                              __global const float *tris, __global float4 *hit)
+{
+    int b = 8 * get_global_id(0);
+    if (b >= n)
+        return;
+    int count = mni(8, n - b), pid[8];
+    for (int l = 0; l < 8; ++l)
+        pid[l] = queue[b + mni(l, count - 1)];
+    extend8(pid, count, ray_o, ray_d, nodes, tris, hit);
+}
+
+#if CACHE
+/* The cache's radiance leaving a diffuse hit toward wo. Its plane test works on geometric
+ * normals turned to the viewer; a one-sided material seen from behind reflects nothing. */
+ALWAYS_INLINE float3 cache_vertex(const Cache *c, const Surface *sf, float3 wo)
+{
+    if ((sf->m.flags & MAT_FLAG_TWOSIDED) == 0 && dot3(wo, sf->ns) <= 0.0f)
+        return (float3)(0.0f);
+    float3 nv = dot3(sf->ng, wo) < 0.0f ? -sf->ng : sf->ng;
+    return cache_radiance(c, sf->p, nv, bsdf_diffuse_reflectance(sf->m));
+}
+#endif
+
+/* One path's vertex: emission, NEE, cache, BSDF sample, roulette. Writes the path's own
+ * slots (L, rng, ray, beta, and its shadow ray at index pid); returns bit 1 if the path
+ * continues and bit 2 if it cast a shadow ray (the kernel below queues it). */
+ALWAYS_INLINE int shade_path(int pid, int depth, int max_depth, float scene_eps,
+                    const SceneData *sd, __global const float4 *emitters,
+                    __global const float4 *light_rec, __global const float *light_cdf,
+                    int num_lights, __global const float4 *hit, __global float4 *ray_o,
+                    __global float4 *ray_d, __global float4 *beta, __global float4 *L,
+                    __global ulong *rng, __global int *counters,
+                    __global float4 *shadow_o, __global float4 *shadow_d,
+                    __global float4 *shadow_c
+#if CACHE
+                    , const Cache *cache
+#endif
+                    )
+{
+    float4 h = hit[pid];
+    int slot = as_int(h.w);
+    int out = 0;
+    if (slot < 0)
+        return 0; /* escaped: the scenes have no environment light */
+    __global const int2 *tri_info = sd->tri_info;
+    int emitter = tri_info[slot].y;
+    if (depth >= max_depth && emitter < 0)
+        return 0; /* a last vertex only collects emission: no surface to compute */
+    Surface sf;
+    float3 e1, e2;
+    if (!surface_geometry(sd, slot, h.yz, &sf, &e1, &e2))
+        return 0; /* degenerate triangle: the watertight test cannot hit it, but be safe */
+    float3 wo = -ray_d[pid].xyz;
+    float4 b4 = beta[pid];
+    float3 b = b4.xyz;
+    float3 p = sf.p, ng = sf.ng;
+#if CACHE
+    cache_prefetch(cache, p);
+#endif
+    float4 acc = L[pid];
+
+    if (emitter >= 0) {
+        float3 le = emitted(emitters, emitter, ng, wo);
+        float w = 1.0f;
+        if (b4.w > 0.0f) {
+            float cos_l = absf(dot3(ng, wo));
+            /* the light's solid-angle pdf pdf_area t^2 / cos over the BSDF's (b4.w); edge-on
+             * (cos 0) the light could not have sampled this point: weight 1 */
+            float r = cos_l > 0.0f ? emitters[EMITTER_ROWS * emitter + 1].x * h.x * h.x / (cos_l * b4.w)
+                                   : 0.0f;
+            w = power_heuristic_ratio(r);
+        }
+        acc.xyz += b * le * w;
+    }
+    if (depth >= max_depth) {
+        L[pid] = acc;
+        return 0;
+    }
+    float3 dpdu = surface_material(sd, slot, h.yz, &sf, e1, e2);
+#if CACHE
+    bool at_cache = bsdf_is_diffuse(sf.m.kind);
+#if !CACHE_INDIRECT
+    if (at_cache) { /* the path ends here, with no NEE: no frame, no random numbers */
+        acc.xyz += b * cache_vertex(cache, &sf, wo);
+        L[pid] = acc;
+        return 0;
+    }
+#endif
+#else
+    bool at_cache = false;
+#endif
+    sf.frame = surface_frame(sf.ns, dpdu);
+    ulong st = rng[pid];
+    Material m = sf.m;
+    float3 wo_l = frame_to_local(sf.frame, wo);
+    bool nee = !bsdf_is_delta(m);
+
+    /* next-event estimation */
+    float ul = rng_float(&st);
+    float2 ut = rng_float2(&st);
+    LightSample ls;
+    if (nee &&
+        sample_light(light_rec, light_cdf, num_lights, ul, ut, &ls)) {
+        float3 to = ls.p - p;
+        float d2 = dot3(to, to);
+        float3 wi = to * (1.0f / SQRT(d2 > 0.0f ? d2 : 1.0f));
+        float cos_l = -dot3(ls.n, wi);
+        bool lit = d2 > 0.0f && (cos_l > 0.0f || ls.twosided);
+        cos_l = absf(cos_l);
+        float pdf_b;
+        float3 wi_l = frame_to_local(sf.frame, wi);
+        float3 f = bsdf_eval(m, wo_l, wi_l, &pdf_b);
+        float a = ls.pdf_area * d2; /* the light's solid-angle pdf is a / cos_l */
+        if (lit && cos_l > 0.0f && pdf_b > 0.0f && a > 0.0f) {
+            /* weight / pdf = 1 / (pdf (1 + r^2)) with r = pdf_b / pdf, the power heuristic
+             * folded into one division (two in all here, from four); no BSDF-sampled
+             * continuation at a cache vertex: NEE takes all the weight (r = 0) */
+            float r = at_cache ? 0.0f : pdf_b * cos_l / a;
+            float3 c = b * f * ls.le * (absf(wi_l.z) * cos_l / (a * (1.0f + r * r)));
+            CHECK_FINITE(c)
+            if (max3(c) > 0.0f) {
+                float3 o = offset_ray_origin(p, dot3(ng, wi) < 0.0f ? -ng : ng, scene_eps);
+                float3 tgt = offset_ray_origin(ls.p, dot3(ls.n, wi) > 0.0f ? -ls.n : ls.n,
+                                               scene_eps);
+                shadow_o[pid] = (float4)(o, 1.0f - SHADOW_EPSILON);
+                shadow_d[pid] = (float4)(tgt - o, 0.0f);
+                shadow_c[pid] = (float4)(c, 0.0f);
+                out |= 2;
+            }
+        }
+    }
+
+#if CACHE_INDIRECT
+    if (at_cache) { /* after NEE at the cache vertex */
+        acc.xyz += b * cache_vertex(cache, &sf, wo);
+        L[pid] = acc;
+        return out;
+    }
+#endif
+
+    /* BSDF sampling and Russian roulette */
+    float3 ub = (float3)(rng_float2(&st), rng_float(&st));
+    float ur = rng_float(&st);
+    float3 wi_l;
+    float pdf;
+    int flags;
+    float3 wgt = bsdf_sample(m, wo_l, ub, &wi_l, &pdf, &flags, BSDF_RADIANCE);
+    float3 wi = frame_to_world(sf.frame, wi_l);
+    b *= wgt;
+    float bmax = flags ? max3(b) : 0.0f;
+    if (depth + 1 >= RR_START_DEPTH) {
+        float q = mn(1.0f, bmax);
+        if (ur >= q)
+            bmax = 0.0f;
+        else
+            b /= q;
+    }
+    CHECK_FINITE(acc)
+    CHECK_FINITE(b)
+    L[pid] = acc;
+    rng[pid] = st;
+    if (!(bmax > 0.0f))
+        return out;
+    float3 side = dot3(ng, wi) < 0.0f ? -ng : ng;
+    ray_o[pid] = (float4)(offset_ray_origin(p, side, scene_eps), 0.0f);
+    ray_d[pid] = (float4)(wi, 0.0f);
+    beta[pid] = (float4)(b, pdf);
+    return out | 1;
+}
+
+/* The shade stage: shade_path for every queued path, then both queues filled with one
+ * global atomic per work-group (a contended global atomic per path cost ~70 ns on PoCL,
+ * most of the stage), at offsets from one work-item's scan of the group's flags (two local
+ * atomics per path cost ~12% of the stage). Paths keep work-item order within a group. The
+ * barriers need every work-item, so none returns early here. */
+__kernel __attribute__((reqd_work_group_size(WG_SIZE, 1, 1)))
+void shade(__global const int *queue, int n, int depth, int max_depth, float scene_eps,
+                    SCENE_PARAMS, __global const float4 *emitters, LIGHTS_PARAMS,
+                    __global const float4 *hit, __global float4 *ray_o,
+                    __global float4 *ray_d, __global float4 *beta, __global float4 *L,
+                    __global ulong *rng, __global int *next_queue, __global int *counters,
+                    __global float4 *shadow_o, __global float4 *shadow_d,
+                    __global float4 *shadow_c, __global int *shadow_queue
+#if CACHE
+                    , CACHE_PARAMS
+#endif
+                    )
+{
+    __local int wg_out[WG_SIZE], wg_base[2];
+    int i = get_global_id(0);
+    int pid = i < n ? queue[i] : -1;
+    if (i + PREFETCH_AHEAD < n) { /* the state shade_path reads */
+        int q = queue[i + PREFETCH_AHEAD];
+        PREFETCH(hit + q);
+        PREFETCH(ray_d + q);
+        PREFETCH(beta + q);
+        PREFETCH(L + q);
+#if !CACHE || CACHE_INDIRECT
+        PREFETCH(rng + q); /* a path ending at the cache draws no random number */
+#endif
+    }
+    SceneData sd = {SCENE_NAMES};
+#if CACHE
+    Cache cache = {CACHE_NAMES};
+#endif
+    int out = pid < 0 ? 0 : shade_path(pid, depth, max_depth, scene_eps, &sd, emitters,
+                                       light_rec, light_cdf, num_lights, hit, ray_o, ray_d,
+                                       beta, L, rng, counters, shadow_o, shadow_d, shadow_c
+#if CACHE
+                                       , &cache
+#endif
+                                       );
+    int lid = get_local_id(0);
+    wg_out[lid] = out;
+    barrier(CLK_LOCAL_MEM_FENCE);
+    if (lid == 0) { /* exclusive scans of both flags, in work-item order */
+        int c0 = 0, c1 = 0;
+        for (int k = 0; k < WG_SIZE; ++k) {
+            int o = wg_out[k];
+            wg_out[k] = c0 | (c1 << 16);
+            c0 += o & 1;
+            c1 += (o >> 1) & 1;
+        }
+        wg_base[0] = atomic_add(&counters[0], c0);
+        wg_base[1] = atomic_add(&counters[1], c1);
+    }
+    barrier(CLK_LOCAL_MEM_FENCE);
+    int ofs = wg_out[lid];
+    if (out & 1)
+        next_queue[wg_base[0] + (ofs & 0xFFFF)] = pid;
+    if (out & 2)
+        shadow_queue[wg_base[1] + (ofs >> 16)] = pid;
+}
+
+/* Shadow rays of queued paths, two per work-item as in extend; in a small scene (BVH_FLAT)
+ * eight, by occluded8, in the work-group's order of their dominant axes. */
+__kernel FLAT_WG void shadow(__global const int *shadow_queue, int n,
+                             __global const float4 *shadow_o, __global const float4 *shadow_d,
+                             __global const float4 *shadow_c, __global const float8 *nodes,
+                             __global const float *tris, __global float4 *L)
+{
+#if BVH_FLAT
+    KZ_SORT_LOCALS
+    int pid[8];
+    Ray r[8];
+    Hit h[8];
+    int count = sorted_rays8(shadow_queue, n, shadow_o, shadow_d, ids, kzs, sorted, pid, r, h);
+    if (count == 0)
+        return;
+    int occ = occluded8(nodes, tris, r, h, count);
+    for (int l = 0; l < count; ++l)
+        if (!((occ >> l) & 1))
+            L[pid[l]] += shadow_c[pid[l]];
+#else
+    int i, j;
+    bool two;
+    if (!ray_pair(n, &i, &j, &two))
+        return;
+    int p0 = shadow_queue[i], p1 = shadow_queue[j];
+    prefetch_pair(shadow_queue, n, i, j, shadow_o, shadow_d);
+    float4 o0 = shadow_o[p0], o1 = shadow_o[p1];
+    Ray r0 = make_ray(o0.xyz, shadow_d[p0].xyz), r1 = make_ray(o1.xyz, shadow_d[p1].xyz);
+    Hit h0, h1;
+    h0.t = o0.w;
+    h1.t = o1.w;
+    int occ = trace_pair(nodes, tris, &r0, &h0, &r1, &h1, two, true);
+    if (!(occ & 1))
+        L[p0] += shadow_c[p0];
+    if (two && !(occ & 2))
+        L[p1] += shadow_c[p1];
+#endif
+}
+
+/* Per pixel of the wave: Kahan-compensated sum of its ns samples, in sample order. The
+ * correction is fed back into every addition, so it stays below an ulp of the sum (kept
+ * apart, as in Neumaier's variant, it grew on long constant runs and lost digits); both words
+ * go to the host (out[2i] = sum, out[2i+1] = low part), which adds them in float64: 1e5
+ * samples of one pixel in one wave sum exactly. A sum past float32's range stays Inf with no
+ * correction (inf - inf would make the next addition, and the pixel, NaN: emission near
+ * FLT_MAX did). */
+__kernel void accumulate(int npix, int ns, __global const float4 *L, __global float4 *out)
+{
+    int i = get_global_id(0);
+    if (i >= npix)
+        return;
+    float4 sum = (float4)(0.0f), c = (float4)(0.0f);
+    for (int s = 0; s < ns; ++s) {
+        float4 y = L[s * npix + i] - c;
+        float4 t = sum + y;
+        c = (t - sum) - y;
+        c = t - t == (float4)(0.0f) ? c : (float4)(0.0f); /* x - x is 0 only when finite */
+        sum = t;
+    }
+    out[2 * i] = sum;
+    out[2 * i + 1] = -c;
+}

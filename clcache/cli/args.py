@@ -1,0 +1,44 @@
+"""Argument types shared by the subcommands: each rejects a bad value in one line."""
+from __future__ import annotations
+
+import argparse
+import math
+import re
+
+EXIT_USAGE = 2
+
+
+def parse_resolution(text: str) -> tuple[int, int]:
+    m = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*", text)
+    if not m or int(m.group(1)) < 1 or int(m.group(2)) < 1:
+        raise argparse.ArgumentTypeError(
+            f"invalid resolution {text!r}: expected WxH with W, H >= 1 (e.g. 256x256)")
+    return int(m.group(1)), int(m.group(2))
+
+
+def _number(name: str, cast, ok, what: str):
+    """An argparse type: ``cast(text)`` that must satisfy ``ok``, else one line saying so."""
+    def parse(text: str):
+        try:
+            v = cast(text)
+        except ValueError:
+            v = None
+        if v is None or not ok(v):
+            raise argparse.ArgumentTypeError(f"must be {what}, got {text!r}")
+        return v
+    parse.__name__ = name
+    return parse
+
+
+positive_int = _number("positive_int", int, lambda v: v >= 1, "an integer >= 1")
+nonneg_int = _number("nonneg_int", int, lambda v: v >= 0, "an integer >= 0")
+positive_float = _number("positive_float", float, lambda v: math.isfinite(v) and v > 0,
+                         "a finite number > 0")
+nonneg_float = _number("nonneg_float", float, lambda v: v >= 0, "a number >= 0")
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse that reports a bad argument in one line (plus where to find help)."""
+
+    def error(self, message):
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see `{self.prog} --help`)\n")

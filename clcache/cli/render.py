@@ -1,0 +1,226 @@
+"""The ``render`` and ``devices`` subcommands of ``clcache``.
+
+Depth convention: ``--max-depth`` counts scattering events as pbrt does (1 = direct light
+only); Mitsuba's ``max_depth`` is one more.
+"""
+from __future__ import annotations
+
+import json
+import sys
+import time
+from contextlib import contextmanager
+from pathlib import Path
+
+from ..cache.settings import DEFAULT_VOXELS_PER_EXTENT, GATHERS, MODES
+from .args import nonneg_int, parse_resolution, positive_float, positive_int
+
+
+def register(sub) -> None:
+    """Add ``render`` and ``devices`` to the subcommands ``sub``."""
+    r = sub.add_parser("render", help="render a scene to EXR + PNG preview")
+    r.add_argument("scene", nargs="?", default=None,
+                   help="scene file, or a builtin name (default: the embedded Cornell box)")
+    r.add_argument("--spp", type=positive_int, help="samples per pixel (default: the scene's)")
+    r.add_argument("--max-depth", type=nonneg_int,
+                   help="maximum scattering events, pbrt's convention: 1 = direct light only "
+                        "(Mitsuba's max_depth is one more)")
+    r.add_argument("--resolution", type=parse_resolution, help="WxH (default: the scene's)")
+    r.add_argument("--seed", type=nonneg_int, default=0, help="random seed (default 0)")
+    r.add_argument("-o", "--output", default="render.exr",
+                   help="output EXR; a PNG preview is written beside it (default render.exr)")
+    r.add_argument("--stats", help="write render statistics as JSON to this file")
+    r.add_argument("--device", help="OpenCL device: P:D index or name substring "
+                                    "(default: $CLCACHE_DEVICE, else PoCL's CPU device)")
+    r.add_argument("--max-paths", type=positive_int, default=None,
+                   help="paths in flight per wave (default 2^20)")
+    r.add_argument("--skip-missing", action="store_true",
+                   help="skip mesh files the scene names but that do not exist (warns)")
+    r.add_argument("--substitute-unsupported", action="store_true",
+                   help="render unsupported materials as diffuse 0.5 (warns) instead of failing")
+    r.add_argument("--quiet", action="store_true", help="no progress bar")
+    r.add_argument("--debug-nan", action="store_true",
+                   help="kernels check path throughput for NaN/Inf and report the first "
+                        "pixel and bounce where one appears (slower)")
+    c = r.add_argument_group("ambient light cache (on unless --no-cache)")
+    c.add_argument("--no-cache", action="store_true",
+                   help="plain path tracing, the baseline")
+    c.add_argument("--cutoff", type=nonneg_int, default=3,
+                   help="depth (scattering events) at whose first diffuse hit the cache is "
+                        "read (default 3); >= --max-depth means never")
+    c.add_argument("--photons", type=nonneg_int, default=1000,
+                   help="photon paths traced from the lights (default 1000)")
+    c.add_argument("--photon-depth", type=positive_int, default=3,
+                   help="surface hits per photon path (default 3)")
+    c.add_argument("--voxel", type=positive_float, default=None,
+                   help="voxel width in scene units (default: scene extent / "
+                        f"{DEFAULT_VOXELS_PER_EXTENT})")
+    c.add_argument("--cache-gather", choices=GATHERS, default="voxel",
+                   help="voxel: the query's voxel, h = sqrt(2) w (the seed paper); "
+                        "neighbours: the 2x2x2 nearest voxels, h = w/2 (no seams)")
+    c.add_argument("--cache-mode", choices=MODES, default="full",
+                   help="full: the cache replaces all light at the cut-off (the seed); "
+                        "indirect: NEE at the cut-off plus a cache of bounced photons")
+    c.add_argument("--hash-buckets", type=positive_int, default=None,
+                   help="hash-grid buckets (default: a power of two >= 2 x stored photons)")
+    c.add_argument("--aov", choices=["cache"], action="append", default=[],
+                   help="cache: also write OUT.cache.exr, the cache's value at each pixel's "
+                        "first diffuse hit (directly seen emitters included)")
+    c.add_argument("--export-photons", metavar="PLY",
+                   help="write the stored photons as a point cloud coloured by flux")
+    sub.add_parser("devices", help="list OpenCL devices")
+
+
+def cmd_devices(args) -> int:
+    from ..core.device import INSTALL_HINT, DeviceError, list_devices, select_device
+    lines = list_devices()
+    if not lines:
+        raise DeviceError(INSTALL_HINT)
+    default = select_device(None)
+    for line in lines:
+        print(line)
+    print(f"default: {default.platform.name} / {default.name}")
+    return 0
+
+
+@contextmanager
+def _step(text: str):
+    """Print ``text ...`` to stderr without ending the line, for a step that can take
+    seconds; the caller ends it with the result. A step that fails ends the line first, so
+    its error (or main's interrupt message) starts a line of its own."""
+    print(f"clcache: {text} ...", end="", file=sys.stderr, flush=True)
+    try:
+        yield
+    except BaseException:
+        print(file=sys.stderr)
+        raise
+
+
+def cmd_render(args) -> int:
+    from ..cache.settings import CacheSettings
+    from ..core.device import get_device
+    from ..core.images import write_exr, write_png
+    from ..core.progress import Progress
+    from ..pipeline import Pipeline
+    from ..render.film import Film
+    from ..render.integrator import DEFAULT_MAX_PATHS
+    from ..render.settings import RenderSettings
+    from ..scene import load_scene
+
+    t_start = time.perf_counter()
+    # outputs made from the cache itself: asked for, they are written, or the run fails here
+    cache_outputs = [name for name, on in (("--aov cache", "cache" in args.aov),
+                                           ("--export-photons", bool(args.export_photons)))
+                     if on]
+    if args.no_cache and cache_outputs:
+        verb = "read" if len(cache_outputs) > 1 else "reads"
+        raise ValueError(f"{' and '.join(cache_outputs)} {verb} the photon cache, which "
+                         f"--no-cache turns off: drop one or the other")
+    device = get_device(args.device)
+    t0 = time.perf_counter()
+    with _step(f"loading {args.scene or 'the default scene'}"):
+        scene = load_scene(args.scene, skip_missing=args.skip_missing,
+                           substitute_unsupported=args.substitute_unsupported)
+    t_load = time.perf_counter() - t0
+    print(f" {t_load:.2f} s", file=sys.stderr)
+    settings = RenderSettings(spp=args.spp or scene.spp,
+                              max_depth=scene.max_depth if args.max_depth is None
+                              else args.max_depth,
+                              resolution=args.resolution or scene.resolution,
+                              seed=args.seed).validate()
+    w, h = settings.resolution
+    film = Film(w, h)  # before the long steps: a film too large for the host fails here
+    with _step(f"building the BVH of {scene.num_triangles:,} triangles and uploading the "
+               f"scene"):
+        pipe = Pipeline(scene, device, max_paths=args.max_paths or DEFAULT_MAX_PATHS,
+                            debug_nan=args.debug_nan)
+    print(f" {pipe.timings['bvh']:.2f} s", file=sys.stderr)
+    for warning in scene.warnings:
+        print(f"clcache: warning: {warning}", file=sys.stderr)
+    print(f"clcache: {scene.name}: {scene.num_triangles} triangles, {w}x{h}, "
+          f"{settings.spp} spp, max depth {settings.max_depth} (scattering events, pbrt "
+          f"convention), device {device.name}, features {' '.join(pipe.features)}",
+          file=sys.stderr)
+    cache, cache_stats, cs = None, {}, None
+    if not args.no_cache:
+        cs = CacheSettings(cutoff=args.cutoff, photons=args.photons,
+                           photon_depth=args.photon_depth, voxel=args.voxel,
+                           gather=args.cache_gather, mode=args.cache_mode,
+                           buckets=args.hash_buckets).validate()
+        if not Pipeline.cache_read(cs, settings.max_depth):
+            if cache_outputs:
+                print(f"clcache: cut-off {cs.cutoff} >= max depth {settings.max_depth}: the "
+                      f"render does not read the cache; it is built for "
+                      f"{' and '.join(cache_outputs)}", file=sys.stderr)
+            else:
+                print(f"clcache: cut-off {cs.cutoff} >= max depth {settings.max_depth}: the "
+                      f"cache would never be read; rendering without it", file=sys.stderr)
+                cs = None
+    with _step("compiling kernels (seconds on a feature set's first use, then cached by "
+               "PoCL)"):
+        t_compile = pipe.compile_kernels(settings, cs, seed=settings.seed)
+    print(f" ready in {t_compile:.2f} s (not in the times below)", file=sys.stderr)
+    if cs is not None:
+        with _step(f"tracing {cs.photons:,} photons into the cache"):
+            cache = pipe.build_cache(cs, seed=settings.seed)
+        print(f" preprocessing {1e3 * sum(cache.timings.values()):.2f} ms", file=sys.stderr)
+        cache_stats = cache.stats()
+        print("clcache: cache: " + ", ".join(
+            f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {'auto' if v is None else v}"
+            for k, v in cache_stats.items()), file=sys.stderr)
+    bar = Progress("rendering", w * h * settings.spp, enabled=not args.quiet)
+    interrupted = False
+    t0 = time.perf_counter()
+    try:
+        pipe.render(settings, film, progress=bar, cache=cache)
+    except KeyboardInterrupt:
+        interrupted = True
+    t_render = time.perf_counter() - t0
+    bar.close()
+    pre = cache.timings if cache else {"photon_trace": 0.0, "photon_sort": 0.0}
+    total = time.perf_counter() - t_start
+    stats = {
+        "scene": scene.source or scene.name,
+        "resolution": [w, h],
+        "spp": settings.spp,
+        "spp_completed": film.complete_spp,
+        "max_depth": settings.max_depth,
+        "depth_convention": "scattering events (pbrt); Mitsuba max_depth = this + 1",
+        "seed": settings.seed,
+        "device": device.name,
+        "features": pipe.features,
+        "triangles": scene.num_triangles,
+        "samples": film.samples,
+        "samples_per_s": film.samples / t_render if t_render > 0 else 0.0,
+        "interrupted": interrupted,
+        "nan_report": pipe.nan_report,
+        "cache": cache_stats or None,
+        "cache_read": Pipeline.cache_read(cs, settings.max_depth),
+        "photons_traced": cache_stats.get("photons_traced", 0),
+        "photons_stored": cache_stats.get("photons_stored", 0),
+        "cache_buckets": cache_stats.get("cache_buckets", 0),
+        "cache_bytes": cache_stats.get("cache_bytes", 0),
+        "time_s": {"load": t_load, "bvh": pipe.timings["bvh"],
+                   "build_kernels": pipe.timings["build_kernels"], "compile": t_compile,
+                   "preprocess": sum(pre.values()), **pre,
+                   "render": t_render, "total": total},
+    }
+    out = Path(args.output)
+    write_exr(out, film.image(), stats)
+    write_png(out.with_suffix(".png"), film.image())
+    if args.stats:
+        Path(args.stats).write_text(json.dumps(stats, indent=2) + "\n")
+    if cache is not None and "cache" in args.aov and not interrupted:
+        aov = pipe.render(RenderSettings(settings.spp, max(settings.max_depth, 1),
+                                             settings.resolution, settings.seed),
+                              cache=cache.at_cutoff(0)).image()
+        write_exr(out.with_suffix(".cache.exr"), aov, {**stats, "aov": "cache"})
+        write_png(out.with_suffix(".cache.png"), aov)
+    if cache is not None and args.export_photons:
+        cache.export_ply(args.export_photons)
+    if pipe.nan_report:
+        print(f"clcache: debug-nan: {pipe.nan_report}", file=sys.stderr)
+    msg = "interrupted: wrote the samples accumulated so far to" if interrupted else "wrote"
+    print(f"clcache: {msg} {out} and {out.with_suffix('.png')} "
+          f"({stats['samples_per_s'] / 1e6:.2f} M samples/s, render {t_render:.2f} s)",
+          file=sys.stderr)
+    return 130 if interrupted else 0

@@ -1,0 +1,81 @@
+"""The one assembly point: scene -> device scene (its BVH inside) -> photon cache -> renderer.
+
+The CLI, ``reference``, ``sweep`` and the Python API all render through a Pipeline, so the
+rule for whether a render reads the cache (clcache/render/settings.py: ``reads_cache``) and
+the warm-up before anything is timed are written once.
+"""
+from __future__ import annotations
+
+from dataclasses import replace
+
+from .cache.photon_cache import PhotonCache
+from .cache.settings import CacheSettings
+from .core.device import Device
+from .render.device_scene import DeviceScene
+from .render.film import Film
+from .render.integrator import DEFAULT_MAX_PATHS, Renderer
+from .render.settings import RenderSettings
+from .scene.model import Scene
+
+# compile_kernels builds its cache with at most this many photons: by then the build's launches
+# that grow with the photon count (ray pairs, slots, stored photons) have reached SMALL_GRID
+WARM_PHOTONS = 1 << 17
+
+
+class Pipeline:
+    """A scene on a device with its renderer; builds photon caches and renders with them."""
+
+    def __init__(self, scene: Scene, device: Device | None = None,
+                 max_paths: int = DEFAULT_MAX_PATHS, debug_nan: bool = False):
+        self.dscene = DeviceScene(scene, device, debug_nan)
+        self.renderer = Renderer(self.dscene, max_paths)
+        self.scene, self.device, self.accel = scene, self.dscene.device, self.dscene.accel
+        self.timings = {**self.dscene.timings, "build_kernels": self.renderer.build_kernels_s}
+
+    @property
+    def lights(self):
+        return self.dscene.lights
+
+    @property
+    def features(self) -> list[str]:
+        return self.dscene.features
+
+    @property
+    def max_paths(self) -> int:
+        return self.renderer.max_paths
+
+    @property
+    def nan_report(self) -> str | None:
+        return self.renderer.nan_report
+
+    @staticmethod
+    def cache_read(cache_settings: CacheSettings | None, max_depth: int) -> bool:
+        """Whether a render of ``max_depth`` with these cache settings reads the cache."""
+        return cache_settings is not None and cache_settings.read_by(max_depth)
+
+    def build_cache(self, settings: CacheSettings, seed: int = 0) -> PhotonCache:
+        """Trace and sort the photon cache for this scene."""
+        return PhotonCache(self.dscene, settings, seed)
+
+    def compile_kernels(self, settings: RenderSettings, cache_settings=None,
+                        seed: int = 0) -> float:
+        """Compile every kernel that building a cache with ``cache_settings`` (None: no
+        cache) and rendering ``settings`` will launch; returns the seconds it took. The cache
+        is built once with at most WARM_PHOTONS photons whenever ``cache_settings`` are given,
+        read by the render or not (the CLI builds one for --aov cache and --export-photons
+        alone), with the same launch shapes as the real build up to there and the same -D
+        options, so the render's cache-reading shade compiles too where it reads the cache."""
+        import time
+        t0 = time.perf_counter()
+        settings.validate()
+        cache = None
+        if cache_settings is not None:
+            cache = self.build_cache(replace(cache_settings, photons=min(
+                cache_settings.photons, WARM_PHOTONS)), seed)
+        self.renderer.compile_kernels(settings, cache)
+        return time.perf_counter() - t0
+
+    def render(self, settings: RenderSettings, film: Film | None = None, progress=None,
+               sample_offset: int = 0, cache: PhotonCache | None = None) -> Film:
+        """:meth:`Renderer.render`, reading ``cache`` where ``settings`` reach its cut-off."""
+        return self.renderer.render(settings, film, progress, sample_offset, cache)

@@ -1,0 +1,216 @@
+"""The wavefront path tracer's host side: sequences the kernels of ``cl/render/wavefront.cl``
+wave by wave over a DeviceScene. Built by clcache/pipeline.py (or directly, for plain path
+tracing).
+
+A wave is a block of (pixel, sample) pairs small enough to bound the paths in flight
+(``max_paths``, 2^20 by default): either all pixels for several samples, or a range of pixels
+for one sample. Per bounce the host reads back two queue counters (8 bytes), so launches are
+sized to the live paths and dead paths cost nothing.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pyopencl as cl
+import pyopencl.cltypes as clt
+
+from ..core.checks import check_int
+from .device_scene import DeviceScene
+from .film import Film
+from .settings import MAX_SAMPLE, RenderSettings, reads_cache, screen_scale
+
+DEFAULT_MAX_PATHS = 1 << 20
+SMALL_GRID = 1 << 16  # PoCL compiles a second work-group function from this launch size on
+_COUNTERS_ZERO = np.array([0, 0, np.iinfo(np.int32).max], np.int32)  # shade's queue counters
+
+#: The path state Renderer._alloc makes, bytes a path in flight: ray origin and direction,
+#: throughput, radiance and hit (a float4 each), the RNG state (ulong), two queues and the
+#: shadow queue (int each), the shadow ray's origin, direction and contribution (float4s),
+#: and the wave's compensated pixel sums (two float4s; at most one pixel a path).
+PATH_BUFFERS = {"ray_o": 16, "ray_d": 16, "beta": 16, "L": 16, "hit": 16, "rng": 8,
+                "queue_a": 4, "queue_b": 4, "shadow_queue": 4, "shadow_o": 16,
+                "shadow_d": 16, "shadow_c": 16, "wave_out": 32}
+PATH_BYTES = sum(PATH_BUFFERS.values())
+
+
+class Renderer:
+    """The wavefront path tracer over one scene on a device, ready to render any number of
+    times; it reads a photon cache (clcache/cache) at the cut-off where it is given one."""
+
+    def __init__(self, dscene: DeviceScene, max_paths: int = DEFAULT_MAX_PATHS):
+        self.dscene = ds = dscene
+        self.scene, self.device, self.accel = ds.scene, ds.device, ds.accel
+        self.max_paths = check_int("max_paths", max_paths, 1, 1 << 26)
+        self.nan_report: str | None = None  # DEBUG_NAN kernels: first non-finite path found
+        self._buffers_for = 0
+        self._kernels: dict = {}
+        t0 = time.perf_counter()
+        for k in ("generate", "extend", "shade", "shadow", "accumulate"):
+            self._k(k)
+        self.build_kernels_s = time.perf_counter() - t0
+
+    def _k(self, name: str, cache=None) -> cl.Kernel:
+        """The wavefront kernel ``name``, the build that reads ``cache`` if one is given
+        (memoised here: the stage launchers ask for it at every launch)."""
+        extra = cache.define_key if cache else ()
+        k = self._kernels.get((name, extra))
+        if k is None:
+            k = self._kernels[(name, extra)] = self.device.kernel(
+                "render/wavefront.cl", name, {**self.dscene.defines, **dict(extra)})
+        return k
+
+    def _alloc(self, n: int) -> None:
+        if self._buffers_for >= n:
+            return
+        d = self.device
+        widest = max(PATH_BUFFERS.values())
+        if PATH_BYTES * n > d.global_mem or widest * n > d.max_alloc:
+            fit = max(1, min(d.global_mem // PATH_BYTES, d.max_alloc // widest))
+            raise ValueError(f"max_paths {self.max_paths}: a wave of {n} paths needs "
+                             f"{PATH_BYTES * n} bytes of path state ({PATH_BYTES} a path, "
+                             f"{widest} of them in one buffer), beyond this device (global "
+                             f"memory {d.global_mem} bytes, largest allocation {d.max_alloc} "
+                             f"bytes): use max_paths <= {fit}")
+        for name, size in PATH_BUFFERS.items():
+            setattr(self, name, d.empty(size * n))
+        self.queues = [self.queue_a, self.queue_b]
+        self.counters = d.empty(12)
+        self._buffers_for = n
+
+    def waves(self, spp: int, npix: int):
+        """(p0, npix_wave, s0, ns) blocks in sample-major order, each <= max_paths paths."""
+        m = self.max_paths
+        if npix <= m:
+            per = max(1, m // npix)
+            for s0 in range(0, spp, per):
+                yield 0, npix, s0, min(per, spp - s0)
+        else:
+            for s0 in range(spp):
+                for p0 in range(0, npix, m):
+                    yield p0, min(m, npix - p0), s0, 1
+
+    # One launcher per stage: render() and compile_kernels() pass the same arguments. Each
+    # takes the work-items to launch (g) apart from the count of paths or rays (n) the kernel
+    # serves, so compile_kernels can launch any shape over nothing.
+    def _generate(self, g, n, w, h, p0, nw, s0, seed, cols, screen):
+        self.device.run(self._k("generate"), g, np.int32(w), np.int32(h), np.int32(p0),
+                        np.int32(nw), np.int32(s0), np.int32(n), np.uint64(seed), *cols, screen,
+                        self.ray_o, self.ray_d, self.beta, self.L, self.rng, self.queues[0])
+
+    def _extend(self, g, qin, n, coherent=False):
+        self.device.run(self._k("extend_coherent" if coherent else "extend"), g, qin,
+                        np.int32(n), self.ray_o, self.ray_d, self.accel.nodes,
+                        self.accel.tris, self.hit)
+
+    def _shade(self, g, qin, n, depth, max_depth, qout, cache=None):
+        """The path tracer's shade, or the cache's build where ``cache`` is read; the queue
+        counters are zeroed first."""
+        ds = self.dscene
+        cl.enqueue_copy(self.device.queue, self.counters, _COUNTERS_ZERO)
+        self.device.run(self._k("shade", cache), g, qin, np.int32(n), np.int32(depth),
+                        np.int32(max_depth), ds.scene_eps, *ds.args("SCENE"), ds.emitters,
+                        *ds.args("LIGHTS"), self.hit, self.ray_o, self.ray_d,
+                        self.beta, self.L, self.rng, qout, self.counters, self.shadow_o,
+                        self.shadow_d, self.shadow_c, self.shadow_queue,
+                        *(cache.kernel_args() if cache else []))
+
+    def _shadow(self, g, n):
+        self.device.run(self._k("shadow"), g, self.shadow_queue, np.int32(n), self.shadow_o,
+                        self.shadow_d, self.shadow_c, self.accel.nodes, self.accel.tris, self.L)
+
+    def _accumulate(self, g, nw, ns):
+        self.device.run(self._k("accumulate"), g, np.int32(nw), np.int32(ns), self.L,
+                        self.wave_out)
+
+    def compile_kernels(self, settings: RenderSettings, cache=None) -> float:
+        """Have the device compile every kernel that rendering ``settings`` (reading
+        ``cache``, if given and read at that depth) will launch, so that neither its timings
+        nor the progress bar's estimate include compiling; returns the seconds it took.
+
+        Why: PoCL compiles a kernel's work-group function at its first launch with a given
+        local size, and again at its first launch of >= 2^16 work-items (SMALL_GRID), which
+        costs seconds the first time a scene's feature set is rendered (PoCL's disk cache
+        serves later processes). Each stage is launched over no paths, once below and once
+        at SMALL_GRID where the render's waves reach it (~1 ms a launch)."""
+        t0 = time.perf_counter()
+        s = settings.validate()
+        w, h = s.resolution
+        n = min(self.max_paths, w * h * s.spp)  # the largest wave
+        self._alloc(n)
+        q, cols = self.queues[0], [clt.make_float4(0, 0, 0, 0)] * 4
+        for g in sorted({1, min(n, SMALL_GRID)}):
+            self._generate(g, 0, w, h, 0, 1, 0, 0, cols, clt.make_float2(1, 1))
+            self._extend(min(self.accel.work_items(n), g), q, 0)
+            self._extend(min(self.accel.work_items(n, True), g), q, 0, coherent=True)
+            self._shade(g, q, 0, 0, s.max_depth, self.queues[1])
+            if cache is not None and reads_cache(cache.cutoff, s.max_depth):
+                self._shade(g, q, 0, 0, s.max_depth, self.queues[1], cache)
+            self._shadow(min(self.accel.work_items(n), g), 0)
+            self._accumulate(min(w * h, g), 0, 1)
+        self.device.queue.finish()
+        return time.perf_counter() - t0
+
+    def render(self, settings: RenderSettings, film: Film | None = None, progress=None,
+               sample_offset: int = 0, cache=None) -> Film:
+        """Render ``settings.spp`` samples per pixel into ``film`` (a new one by default).
+
+        ``sample_offset`` starts the sample indices later, so successive calls continue one
+        progressive render. ``progress(done_paths, total_paths)`` is called after each wave;
+        the film is complete for every wave that finished, so an interrupt loses only the
+        wave in flight. ``cache`` (a PhotonCache of this scene) is read at its cut-off depth;
+        one that a render of this depth does not read (:func:`reads_cache`) is not used.
+        """
+        s = settings.validate()
+        w, h = s.resolution
+        check_int("sample_offset", sample_offset, 0, MAX_SAMPLE - s.spp)
+        if film is not None and (film.width, film.height) != (w, h):
+            raise ValueError(f"the film is {film.width}x{film.height}, the settings' "
+                             f"resolution {w}x{h}")
+        film = film or Film(w, h)
+        npix = w * h
+        q = self.device.queue
+        self._alloc(min(self.max_paths, npix * s.spp))
+        cam = self.scene.camera.to_world.copy()
+        cam[:3, 3] = self.accel.to_device_units(cam[:3, 3])
+        cam = cam.astype(np.float32)
+        sx, sy = screen_scale(self.scene.camera.fov, w, h)
+        cols = [clt.make_float4(*cam[:3, c], 0.0) for c in range(4)]
+        screen = clt.make_float2(sx, sy)
+        counts = np.zeros(3, np.int32)
+        total, done = npix * s.spp, 0
+        if cache is not None and cache.dscene is not self.dscene:  # its photons lie elsewhere
+            raise ValueError(f"the cache was built for another scene on the device, not this "
+                             f"renderer's ({self.scene.name!r}): build it from the same "
+                             f"Pipeline (or DeviceScene)")
+        if cache is not None and not reads_cache(cache.cutoff, s.max_depth):
+            cache = None
+        for p0, nw, s0, ns in self.waves(s.spp, npix):
+            n = nw * ns
+            self._generate(n, n, w, h, p0, nw, s0 + sample_offset, s.seed, cols, screen)
+            active, cur = n, 0
+            for depth in range(s.max_depth + 1):
+                if active == 0:
+                    break
+                qin, qout = self.queues[cur], self.queues[1 - cur]
+                camera = depth == 0  # coherent rays: packets of eight (cl/traverse.h)
+                self._extend(self.accel.work_items(active, camera), qin, active, camera)
+                at_cache = cache is not None and depth >= cache.cutoff
+                self._shade(active, qin, active, depth, s.max_depth, qout,
+                            cache if at_cache else None)
+                cl.enqueue_copy(q, counts, self.counters)
+                active, nshadow = int(counts[0]), int(counts[1])
+                if counts[2] != _COUNTERS_ZERO[2] and self.nan_report is None:
+                    pix, smp = p0 + int(counts[2]) % nw, s0 + int(counts[2]) // nw
+                    self.nan_report = (f"non-finite path throughput or radiance at pixel "
+                                       f"({pix % w}, {pix // w}), sample {smp}, bounce {depth}")
+                self._shadow(self.accel.work_items(nshadow), nshadow)
+                cur = 1 - cur
+            self._accumulate(nw, nw, ns)
+            out = np.empty((nw, 2, 4), np.float32)
+            cl.enqueue_copy(q, out, self.wave_out)
+            film.add(p0, out[:, 0].astype(np.float64) + out[:, 1], ns)
+            done += n
+            if progress:
+                progress(done, total)
+        return film

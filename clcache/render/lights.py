@@ -1,0 +1,76 @@
+"""Emitter packing and the power-proportional light-selection cdf (see ``cl/lights.h``)."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..core.layouts import EMITTER_ROWS, LIGHT_ROWS
+from ..scene.model import Scene
+
+LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
+
+
+def triangle_areas(tris: np.ndarray) -> np.ndarray:
+    """Areas of (F,3,3) triangles, in float64."""
+    t = tris.astype(np.float64)
+    return 0.5 * np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1)
+
+
+@dataclass
+class LightTable:
+    emitters: np.ndarray     # (2E, 4) float32: (L, twosided), (pdf_area, 0, 0, 0)
+    slots: np.ndarray        # (N,) int32 BVH slots of emissive triangles with power > 0
+    records: np.ndarray      # (LIGHT_ROWS N, 4) float32: a light sample's data, light_records
+    cdf: np.ndarray          # (N+1,) float32, cdf[0] = 0, cdf[N] = 1
+    power: np.ndarray        # (N,) float64 power (luminance x area x sides x pi) per triangle
+    total_power: float
+
+    @property
+    def count(self) -> int:
+        return len(self.slots)
+
+
+def build_light_table(scene: Scene, slot_face: np.ndarray, slot_tris: np.ndarray) -> LightTable:
+    """Lights from the faces in BVH slot order (``slot_face[s]`` is the scene face of slot s)."""
+    ne = len(scene.emitters)
+    emit = np.zeros((max(EMITTER_ROWS * ne, EMITTER_ROWS), 4), np.float32)
+    radiance = np.array([e.radiance for e in scene.emitters], np.float64).reshape(-1, 3)
+    sides = np.array([2.0 if e.twosided else 1.0 for e in scene.emitters]).reshape(-1)
+    for i, e in enumerate(scene.emitters):
+        emit[EMITTER_ROWS * i, :3] = e.radiance
+        emit[EMITTER_ROWS * i, 3] = 1.0 if e.twosided else 0.0
+    fe = scene.face_emitter[slot_face]
+    cand = np.nonzero(fe >= 0)[0]
+    lum = (radiance @ LUMINANCE) * sides if ne else np.zeros(0)
+    power = lum[fe[cand]] * triangle_areas(slot_tris[cand]) * np.pi if len(cand) else np.zeros(0)
+    keep = power > 0
+    slots, power = cand[keep].astype(np.int32), power[keep]
+    total = float(power.sum())
+    if total > 0:
+        emit[1::EMITTER_ROWS, 0][:ne] = lum * np.pi / total
+        cdf = np.concatenate([[0.0], np.cumsum(power) / total])
+        cdf[-1] = 1.0
+    else:
+        cdf = np.zeros(1)
+    records = light_records(slot_tris[slots], emit, fe[slots])
+    return LightTable(emit, slots, records, cdf.astype(np.float32), power, total)
+
+
+def light_records(tris: np.ndarray, emit: np.ndarray, emitter: np.ndarray) -> np.ndarray:
+    """Per light triangle, LIGHT_ROWS float4 (cl/render/lights.h): (v0, pdf_area), (v1 - v0, twosided),
+    (v2 - v0, 0), (unit normal, 0), (L, 0). A light sample then reads one record instead of
+    nine scattered vertex coordinates and the emitter's rows. The edges are the float32
+    differences the device would form; the normal is taken in float64, so a sliver with
+    positive power still gets a unit normal."""
+    t = np.asarray(tris, np.float32).reshape(-1, 3, 3)
+    rec = np.zeros((len(t), LIGHT_ROWS, 4), np.float32)
+    rec[:, 0, :3] = t[:, 0]
+    rec[:, 1, :3] = t[:, 1] - t[:, 0]
+    rec[:, 2, :3] = t[:, 2] - t[:, 0]
+    cr = np.cross(rec[:, 1, :3].astype(np.float64), rec[:, 2, :3].astype(np.float64))
+    rec[:, 3, :3] = cr / np.maximum(np.linalg.norm(cr, axis=1, keepdims=True), 1e-300)
+    rec[:, 0, 3] = emit[EMITTER_ROWS * emitter + 1, 0]
+    rec[:, 1, 3] = emit[EMITTER_ROWS * emitter, 3]
+    rec[:, 4, :3] = emit[2 * emitter, :3]
+    return rec.reshape(-1, 4)

@@ -1,0 +1,169 @@
+"""Material records for the device and the -D flags that compile in only the kinds a scene uses.
+
+Layout (its constants are clcache/core/layouts.py's ``MAT_*``, which the kernels see through
+the generated ``core/layouts.h``): ``MAT_STRIDE`` = 4 float4 (64 bytes) per
+material, material ``i`` at rows ``4 i .. 4 i + 3`` of a float32 ``(4 N, 4)`` array:
+
+====  =======================================  ==============================================
+slot  lanes                                    meaning per kind
+====  =======================================  ==============================================
+0     (kind, flags, alpha_u, alpha_v)          kind: ``KIND_IDS``; flags: ``MAT_FLAG_*``; alphas:
+                                               conductor, substrate (microfacet roughness)
+1     A = (r, g, b, texture index or -1)       diffuse/mirror: reflectance; conductor:
+                                               reflectance multiplier (Mitsuba's
+                                               specular_reflectance); substrate/uber: Kd
+2     B = (r, g, b, texture index or -1)       dielectric: (eta, -, -); conductor: eta;
+                                               substrate: Ks; uber: opacity
+3     C = (r, g, b, 0)                         conductor: k
+====  =======================================  ==============================================
+
+Integers (kind, flags, texture indices) are stored as float values (exact below 2**24). A slot
+that is a texture holds rgb = 1 and the index into ``clcache.textures``' records; the device
+multiplies the rgb by the texture's value at the hit (``material_load`` in ``cl/bsdf.h``).
+Constant textures are folded into the rgb here and never reach the device.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..core.layouts import (MAT_FLAG_BECKMANN, MAT_FLAG_SMOOTH, MAT_FLAG_TWOSIDED, MAT_KINDS,
+                            MAT_SLOT_A, MAT_SLOT_B, MAT_SLOT_C, MAT_SLOT_HEADER, MAT_STRIDE)
+from ..scene.model import Material, Scene, Texture
+from .textures import texture_indices, texture_key
+
+KIND_IDS = {kind: i for i, kind in enumerate(MAT_KINDS)}
+
+#: below this max(alpha_u, alpha_v) a conductor is a delta reflection (pbrt-v4's
+#: EffectivelySmooth)
+SMOOTH_ALPHA = 1e-3
+#: substrate roughness floor: FresnelBlend has no delta limit
+MIN_SUBSTRATE_ALPHA = 1e-3
+
+# Copper, as in the loaders' tables (scene/pbrt.py METALS): pbrt's conductor default.
+CU_ETA = (0.200438, 0.924033, 1.10221)
+CU_K = (3.91295, 2.45285, 2.14219)
+
+
+def anisotropic(scene: Scene) -> bool:
+    """Does some face's material have an anisotropic lobe (its packed alpha_u != alpha_v)?
+    Only those need the shading frame's tangent along dp/du."""
+    used = np.unique(scene.face_material) if len(scene.face_material) else []
+    tex_ids = texture_indices(scene)
+    heads = (material_record(scene.materials[i], tex_ids)[MAT_SLOT_HEADER] for i in used)
+    return any(h[2] != h[3] for h in heads)
+
+
+def material_defines(scene: Scene) -> dict[str, int]:
+    """``{"MAT_DIFFUSE": 1, ...}`` for the kinds that some face of the scene uses, and
+    MAT_ANISOTROPIC where one of them has an anisotropic lobe."""
+    kinds = scene.features()
+    unknown = [k for k in kinds if k not in KIND_IDS]
+    if unknown:
+        raise ValueError(f"{scene.source or scene.name}: unsupported material kind(s) "
+                         f"{', '.join(unknown)} (supported: {', '.join(KIND_IDS)})")
+    return {**{f"MAT_{k.upper()}": 1 for k in kinds},
+            **({"MAT_ANISOTROPIC": 1} if anisotropic(scene) else {})}
+
+
+def _rgb(v) -> tuple[float, float, float]:
+    if isinstance(v, (int, float)):
+        return (float(v),) * 3
+    t = tuple(float(x) for x in v)
+    if len(t) != 3:
+        raise ValueError(f"expected an RGB triple, got {v!r}")
+    return t
+
+
+def _slot(value, tex_ids: dict, where: str, name: str,
+          most: float = math.inf) -> tuple[float, float, float, float]:
+    """(r, g, b, texture index or -1) for an RGB tuple, a float or a Texture: parameter
+    ``name``, a fraction of light, so never negative (a negative one gave negative pixels),
+    and at most ``most`` where more is meaningless."""
+    if isinstance(value, Texture):
+        if not value.scale >= 0:
+            raise ValueError(f"{where}: {name}: texture scale must be >= 0, got {value.scale}")
+        if value.kind != "constant":
+            idx = tex_ids.get(texture_key(value))
+            if idx is None:  # a material no face uses: its textures are not loaded
+                return (1.0, 1.0, 1.0, -1.0)
+            return (1.0, 1.0, 1.0, float(idx))
+        rgb = tuple(c * value.scale for c in _rgb(value.value))
+    else:
+        try:
+            rgb = _rgb(value)
+        except (TypeError, ValueError):
+            raise ValueError(f"{where}: expected an RGB value or a texture, got {value!r}") \
+                from None
+    if not all(0 <= c <= most and c < math.inf for c in rgb):
+        bound = "finite" if most == math.inf else f"<= {most:g}"
+        raise ValueError(f"{where}: {name} must be {bound} and >= 0, got {rgb}")
+    return (*rgb, -1.0)
+
+
+def _distribution_flag(p: dict, where: str) -> int:
+    dist = str(p.get("distribution", "ggx")).lower()
+    if dist in ("ggx", "trowbridgereitz", "tr"):
+        return 0
+    if dist == "beckmann":
+        return MAT_FLAG_BECKMANN
+    raise ValueError(f"{where}: unsupported microfacet distribution {dist!r} "
+                     f"(ggx or beckmann)")
+
+
+def material_record(m: Material, tex_ids: dict | None = None) -> np.ndarray:
+    """The ``(MAT_STRIDE, 4)`` float32 record of one material (layout in the module doc)."""
+    tex_ids = tex_ids or {}
+    rec = np.zeros((MAT_STRIDE, 4), np.float32)
+    rec[MAT_SLOT_A, 3] = rec[MAT_SLOT_B, 3] = -1.0
+    p = m.params
+    where = f"material {m.name!r} ({m.kind})"
+    kind = KIND_IDS.get(m.kind, -1)
+    flags = MAT_FLAG_TWOSIDED if m.twosided else 0
+    au = av = 0.0
+    if m.kind in ("diffuse", "mirror"):
+        rec[MAT_SLOT_A] = _slot(p.get("reflectance", m.reflectance), tex_ids, where, "reflectance")
+    elif m.kind == "dielectric":
+        eta = float(p.get("eta", 1.5))
+        if not eta > 0:
+            raise ValueError(f"{where}: eta must be positive, got {eta}")
+        rec[MAT_SLOT_B, :3] = (eta, eta, eta)
+        flags |= MAT_FLAG_TWOSIDED  # a dielectric has two sides by nature (Mitsuba too)
+    elif m.kind == "conductor":
+        rec[MAT_SLOT_A] = _slot(p.get("reflectance", (1.0, 1.0, 1.0)), tex_ids, where,
+                            "reflectance")
+        eta, k = _rgb(p.get("eta", CU_ETA)), _rgb(p.get("k", CU_K))
+        if not all(0 <= c < math.inf for c in eta + k):  # (eta 0, k large: a perfect mirror)
+            raise ValueError(f"{where}: eta and k must be finite and >= 0, got {eta}, {k}")
+        rec[MAT_SLOT_B, :3] = eta
+        rec[MAT_SLOT_C, :3] = k
+        au = float(p.get("uroughness", 0.0))
+        av = float(p.get("vroughness", au))
+        flags |= _distribution_flag(p, where)
+        if max(au, av) < SMOOTH_ALPHA:
+            flags |= MAT_FLAG_SMOOTH
+        else:
+            au, av = max(au, SMOOTH_ALPHA), max(av, SMOOTH_ALPHA)
+    elif m.kind == "substrate":
+        rec[MAT_SLOT_A] = _slot(p.get("Kd", (0.5, 0.5, 0.5)), tex_ids, where, "Kd")
+        rec[MAT_SLOT_B] = _slot(p.get("Ks", (0.5, 0.5, 0.5)), tex_ids, where, "Ks")
+        au = max(float(p.get("uroughness", 0.1)), MIN_SUBSTRATE_ALPHA)
+        av = max(float(p.get("vroughness", au)), MIN_SUBSTRATE_ALPHA)
+        flags |= _distribution_flag(p, where)
+    elif m.kind == "uber":
+        rec[MAT_SLOT_A] = _slot(p.get("Kd", (0.25, 0.25, 0.25)), tex_ids, where, "Kd")
+        rec[MAT_SLOT_B] = _slot(p.get("opacity", (1.0, 1.0, 1.0)), tex_ids, where, "opacity",
+                            most=1.0)
+    rec[MAT_SLOT_HEADER] = (kind, flags, au, av)
+    return rec
+
+
+def pack_materials(scene: Scene) -> np.ndarray:
+    """``(MAT_STRIDE * N, 4)`` float32: every material's record, material i at rows
+    ``MAT_STRIDE * i ...``; texture indices agree with ``clcache.textures.pack_textures``."""
+    tex_ids = texture_indices(scene)
+    recs = [material_record(m, tex_ids) for m in scene.materials]
+    if not recs:
+        recs = [material_record(Material("none"))]
+    return np.concatenate(recs).astype(np.float32)
