@@ -6,7 +6,7 @@ import pytest
 from clcache import Pipeline, RenderSettings
 from clcache.cache import grid
 from clcache.cache import sort as sort_mod
-from clcache.cache.grid import CACHE_FLOATS
+from clcache.core.layouts import CACHE_FLOATS, CACHE_ROW_PAD
 from clcache.cache.photon_cache import SLOT_BYTES
 from clcache.cache.settings import CacheSettings
 from clcache.cache.sort import (BLOCK_KEYS, LOCAL_BITS, PART_MAX, SCAN_CHUNK, count_sort,
@@ -90,7 +90,7 @@ def test_sort_photons_equals_buckets_and_stable_gather(device, monkeypatch, n, n
     q = device.queue
     dk = cla.to_device(q, marks)
     m = len(rp)
-    stride = m + grid.CACHE_ROW_PAD
+    stride = m + CACHE_ROW_PAD
     fill = np.full(CACHE_FLOATS * stride, 7.0, np.float32)
     fill[:4 * stride] = np.nan
     out = cla.to_device(q, fill)
