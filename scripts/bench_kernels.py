@@ -332,7 +332,7 @@ def count_tests(rays: ClRays, any_hit: bool, limit: int):
     acc, dev = rays.acc, rays.acc.device
     opts = tuple(define_options({**acc.defines, "COUNT_TESTS": True}))
     if opts not in _count_prg:
-        src = assemble_source("traverse.h") + COUNT_KERNEL
+        src = assemble_source("accel/traverse.h") + COUNT_KERNEL
         _count_prg[opts] = dev.build(src, opts, "the counting traversal")
     k = cl.Kernel(_count_prg[opts], "count_tests")
     n = min(rays.n, limit)
@@ -999,7 +999,8 @@ def main():
     import clcache
     pkg = Path(clcache.__file__).resolve().parent
     from clcache.core.device import cl_dir
-    srcs = [pkg / "bvh.py", pkg / "accel.py", cl_dir() / "traverse.h", cl_dir() / "geometry.h"]
+    srcs = [pkg / "accel" / "bvh.py", pkg / "accel" / "accel.py", cl_dir() / "accel" / "traverse.h",
+            cl_dir() / "accel" / "geometry.h"]
     try:
         print("load average at start (1/5/15 min): " + " ".join(open("/proc/loadavg").read().split()[:3]))
     except OSError:
