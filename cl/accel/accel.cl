@@ -1,4 +1,4 @@
-/* accel.cl - ray queries for clcache/accel.py (tests, benchmarks, Python API).
+/* accel.cl - ray queries for clcache/accel/accel.py (tests, benchmarks, Python API).
  * The renderer calls the same trace_pair from wavefront.cl (two rays per work-item), and
  * trace8 for its camera rays (intersect_coherent here); in a small mesh (BVH_FLAT) every
  * kernel takes eight rays a work-item (Accel.work_items), as extend and shadow do. */

@@ -1,6 +1,7 @@
 /* geometry.h - rays, the triangle planes, the watertight triangle test (four triangles against
  * one ray, or one triangle against a packet of eight rays) and robust ray offsets; the slab
- * test of the 8-wide nodes is in traverse.h.
+ * test of the 8-wide nodes is in traverse.h. Host: clcache/accel/accel.py lays out the
+ * planes (triangle_planes) and the ray rows.
  *
  * Precision policy (float32 on the device):
  * - Triangles are tested with the watertight algorithm of Woop, Benthin & Wald (2013), as in
@@ -15,8 +16,9 @@
  *   relative to the point's own coordinates (256 ulps, Waechter & Binder 2019), and by a
  *   fraction of the scene size near the origin, so the offset scales with the scene: a scene
  *   scaled by 1e-4 or 1e6 self-intersects no more than at scale 1.
- * - Denormals are flushed (-cl-denorms-are-zero, clcache/device.py): integer fields kept in
- *   float buffers (node references and counts, the planes' stride) read as denormals.
+ * - Denormals are flushed (-cl-denorms-are-zero, clcache/core/device.py): integer fields
+ *   kept in float buffers (node references and counts, the planes' stride) read as
+ *   denormals.
  * - Divisions: 1/d.z in the shear is safe because |d.z| is the largest component of a
  *   non-zero direction; 1/det is taken with zero determinants replaced by 1 (those lanes are
  *   rejected as misses). */
@@ -33,8 +35,8 @@ typedef struct {
     int kz;      /* axis of the largest |d| component */
 } Ray;
 
-/* v with axis kz last, cyclically. Vector-mask selects: a ray's dominant axis is random,
- * and as scalar selects this cost the Cornell box's rays 7% (closest) and 8% (any). */
+/* v with axis kz last, cyclically. Vector-mask selects: a ray's dominant axis is random, so
+ * scalar selects mispredict (docs/PERF.md: Traversal). */
 ALWAYS_INLINE float3 permute_kz(float3 v, int kz)
 {
     int3 c0 = (int3)(-(kz == 0)), c1 = (int3)(-(kz == 1));
@@ -130,9 +132,9 @@ ALWAYS_INLINE float8 diff_of_products8(float8 a, float8 b, float8 c, float8 d)
  * four lanes). Returns the lane of the closest hit with 0 < t < *tmax (the lowest lane on a
  * tie, as a loop over the slots would), setting *tmax and the barycentrics (b1, b2) of v1
  * and v2, or -1; with ``any``: 0 when some lane hits (nothing set), else -1. Whether a leaf
- * holds the new nearest hit is unpredictable, so the outputs are selected, not branched to
- * (closest-hit rays 4-7% faster); so is which lane won (Cornell box rays 3% faster than with
- * a branch per lane and the barycentrics read back from a stack array). */
+ * holds the new nearest hit is unpredictable, so the outputs are selected, not branched to;
+ * so is which lane won, rather than a branch per lane and the barycentrics read back from a
+ * stack array (docs/PERF.md: Traversal). */
 ALWAYS_INLINE int tri_hit4(const Ray *r, const TriPlanes *tp, int s, int count, float *tmax,
                            float2 *bary, bool any)
 {
@@ -311,7 +313,7 @@ ALWAYS_INLINE void lanes_hit(RayLanes *L, __global const float *base, int np, in
 /* Origin for a ray leaving point p on the side of unit normal n (n already faces the new
  * direction). scene_eps is the absolute offset used near the origin (a fraction of the
  * scene size, set by the host). All three axes in one float4 pass with vector selects:
- * per-axis scalar code cost the shade stage 10-12% more CPU for the same bits. */
+ * cheaper than per-axis scalar code, for the same bits (docs/PERF.md: Render). */
 ALWAYS_INLINE float3 offset_ray_origin(float3 p, float3 n, float scene_eps)
 {
     float4 p4 = (float4)(p, 0.0f), n4 = (float4)(n, 0.0f);

@@ -1,7 +1,9 @@
 /* traverse.h - BVH traversal: closest hit and any hit, two rays at a time, one visit step;
  * and closest hits of coherent rays as packets of eight (trace8, at the end).
  *
- * Layout (clcache/bvh8.py collapses clcache/bvh.py's binary BVH; clcache/accel.py uploads):
+ * Layout (clcache/accel/bvh8.py collapses clcache/accel/bvh.py's binary BVH;
+ * clcache/accel/accel.py uploads it and launches accel.cl; the renderer and the photon pass
+ * include this file):
  *   nodes: 8 float8 per 8-wide node: rows 0-2 the children's box minima x, y, z, rows 3-5
  *          the maxima, row 6 child references, row 7 counts (int bits): count >= 0 is a
  *          leaf of that many slots from ref, count -1 an interior node ref; unused lanes
@@ -11,14 +13,13 @@
  * lane's reference and count are read back from the node when it is popped (the lanes come
  * out of the sort in any order). Any hit: the child's reference and count themselves, in
  * lane order, and no distance: every entered child starts before tmax, which does not change
- * until the ray is done (bedroom occlusion rays: 22% less time than with lanes and
- * distances, 20% less than 4-wide nodes took). Every visited node pushes at most seven
- * children, so the stack holds at most 7 * levels + 1 entries; a closest-hit push writes
- * eight from the top at once, so BVH_STACK (a -D option, clcache/accel.py stack_size) is
- * set at least seven entries above that (a packet's stack is the closest hit's). Kernels
- * give each work-item two rays (ray_pair, trace_pair below), or eight coherent ones
- * (trace8). Small meshes (BVH_FLAT) take closest hits eight rays at a time against every
- * triangle instead (flat_closest8). */
+ * until the ray is done, so a pop needs no node read and no distance test (docs/PERF.md:
+ * Traversal). Every visited node pushes at most seven children, so the stack holds at most
+ * 7 * levels + 1 entries; a closest-hit push writes eight from the top at once, so BVH_STACK
+ * (a -D option, clcache/accel/accel.py stack_size) is set at least seven entries above that
+ * (a packet's stack is the closest hit's). Kernels give each work-item two rays (ray_pair,
+ * trace_pair below), or eight coherent ones (trace8). Small meshes (BVH_FLAT) take closest
+ * hits eight rays at a time against every triangle instead (flat_closest8). */
 #ifndef CLCACHE_TRAVERSE_H
 #define CLCACHE_TRAVERSE_H
 #include "accel/geometry.h"
@@ -28,7 +29,7 @@
 #endif
 
 /* Kernels of a small mesh (BVH_FLAT) sort their rays in local memory (kz_sort), sized
- * by the work-group (WG_SIZE, clcache/device.py). */
+ * by the work-group (WG_SIZE, clcache/core/device.py). */
 #if BVH_FLAT
 #define FLAT_WG __attribute__((reqd_work_group_size(WG_SIZE, 1, 1)))
 #else
@@ -95,8 +96,8 @@ ALWAYS_INLINE void trav_begin(Trav *st, __global const float *tris, const Ray *r
 
 /* One stage of a bitonic network over eight lanes: each lane meets the partner named by
  * the shuffle; lanes marked -1 keep the larger key. Vector ternaries, not OpenCL's
- * shuffle()/select() builtins, which PoCL does not lower to single instructions (the
- * traversal ran 1.8x slower with them). */
+ * shuffle()/select() builtins, which PoCL does not lower to single instructions
+ * (docs/PERF.md: Traversal). */
 #define BITONIC(k, a, b, c, d, e, f, g, h, m0, m1, m2, m3, m4, m5, m6, m7)                 \
     {                                                                                  \
         int8 o = SHUFFLE8(k, a, b, c, d, e, f, g, h);                                  \
@@ -163,8 +164,8 @@ ALWAYS_INLINE int push_entered(int *lstack, float *dstack, int sp, int ref, int8
  * A leaf tests its triangles; a node tests its eight boxes at once. Closest hit: the sort
  * puts the entered children far to near, all eight keys go onto the stack as two vector
  * stores (lanes, distances), the stack top moves past the entered ones but the nearest,
- * which is the next visit (bedroom closest-hit rays 8% faster than seven scalar pushes from
- * a vstore8, a library call on PoCL); a pop takes the nearest entry still closer than the
+ * which is the next visit (rather than seven scalar pushes from a vstore8, a library call on
+ * PoCL: docs/PERF.md: Traversal); a pop takes the nearest entry still closer than the
  * hit. Any hit: lane order, lane 0 next. */
 ALWAYS_INLINE bool trav_step(Trav *st, __global const float8 *nodes, const Ray *r, Hit *h,
                              bool any)
@@ -258,8 +259,8 @@ ALWAYS_INLINE bool ray_pair(int n, int *i, int *j, bool *two)
 }
 
 /* Two rays traced together, visit by visit: one ray's visit is a chain of dependent loads
- * and compares, so the core overlaps it with the other's (+10-16% over one ray at a time on
- * this project's CPUs). h->t holds each ray's tmax on entry; the second ray is skipped
+ * and compares, so the core overlaps it with the other's (docs/PERF.md: Traversal). h->t
+ * holds each ray's tmax on entry; the second ray is skipped
  * unless ``two``. Closest hit (any = false) leaves each hit in h->slot (-1: none). Returns
  * bit 0 if the first ray hit something (any: is occluded), bit 1 for the second. */
 ALWAYS_INLINE int trace_pair(__global const float8 *nodes, __global const float *tris,
@@ -284,12 +285,11 @@ ALWAYS_INLINE int trace_pair(__global const float8 *nodes, __global const float 
  * nodes, so one closest-hit traversal serves all eight, one ray per float8 lane (RayPacket,
  * geometry.h): a node tests each child's box against the eight lanes and the packet enters
  * the children any lane enters, nearest first by the lanes' smallest entry distance; a leaf
- * tests each triangle against the eight (tri_hit8). Against trace_pair, camera rays are 2x
- * faster on the Cornell box and 1.5-1.8x on the bedroom; incoherent rays sharing kz 0.6x on
- * the bedroom (each lane pays for the union of the nodes), and shadow rays from the camera's
- * hits 1.25x on the Cornell box but 0.65x on the bedroom (four lights), so only the camera's
- * rays take them (extend_coherent, Accel.intersect(coherent=True)). The per-lane box and
- * triangle arithmetic is trace_step's, so a ray's entered boxes and hit t are the same either
+ * tests each triangle against the eight (tri_hit8). Camera rays gain over trace_pair;
+ * incoherent rays, even sharing kz, and shadow rays in a large scene lose (each lane pays for
+ * the union of the nodes), so only the camera's rays take them (extend_coherent,
+ * Accel.intersect(coherent=True); docs/PERF.md: Traversal). The per-lane box and
+ * triangle arithmetic is trav_step's, so a ray's entered boxes and hit t are the same either
  * way (on an exact tie of two triangles in different leaves the packet may keep the other). */
 
 ALWAYS_INLINE float hmin8(float8 v)
@@ -306,7 +306,7 @@ ALWAYS_INLINE float hmax8(float8 v)
 
 /* The smallest entry distance of the packet's lanes into child c of the node whose rows (as
  * floats) start at nd, +inf if no lane enters. Each lane's near planes follow its
- * direction's signs, as in trace_step. */
+ * direction's signs, as in trav_step. */
 ALWAYS_INLINE float packet_enter(const RayPacket *P, __global const float *nd, int c,
                                  int8 negx, int8 negy, int8 negz)
 {
@@ -322,7 +322,7 @@ ALWAYS_INLINE float packet_enter(const RayPacket *P, __global const float *nd, i
 }
 
 /* Closest hits of a packet (P->t: each lane's tmax on entry; the hits left in P). The stack
- * holds node lanes and the packet's entry distances, sorted as trace_step's closest hit
+ * holds node lanes and the packet's entry distances, sorted as trav_step's closest hit
  * does; a pop skips entries beyond every lane's nearest hit. */
 ALWAYS_INLINE void trace_packet(__global const float8 *nodes, const TriPlanes *tp,
                                 RayPacket *P)
@@ -365,8 +365,9 @@ ALWAYS_INLINE void trace_packet(__global const float8 *nodes, const TriPlanes *t
 /* Any hits of a packet (P->t: each lane's tmax): the mask of lanes occluded in (0, tmax).
  * An occluded lane leaves the packet (its t set to -1, which no box or triangle test then
  * passes) and the traversal ends once all have; the children any lane enters are taken in
- * lane order, as trace_step's any hit takes them. Shadow rays of a small mesh, grouped by
- * their dominant axis (kz_sorted8): 0.8x the time of pairs in the Cornell box. */
+ * lane order, as trav_step's any hit takes them. Shadow rays of a small mesh take it,
+ * grouped by their dominant axis (kz_sorted8), where it beats pairs (docs/PERF.md:
+ * Traversal). */
 ALWAYS_INLINE int8 trace_packet_any(__global const float8 *nodes, const TriPlanes *tp,
                                     RayPacket *P)
 {
@@ -425,12 +426,12 @@ ALWAYS_INLINE void lanes_out(float8 tv, float8 b1v, float8 b2v, int8 slotv, Hit 
 }
 
 #if BVH_FLAT
-/* Small meshes (BVH_FLAT: clcache/accel.py sets it up to FLAT_MAX triangles): eight rays of
- * any directions, one a float8 lane, test every triangle, and no BVH. There the traversal's
- * cost is the latency of its dependent steps, not its tests: the Cornell box's bounce rays
- * take ~0.5x its time this way (scripts/bench_flat.py). Eight rays that share their
+/* Small meshes (BVH_FLAT: clcache/accel/accel.py sets it up to FLAT_MAX triangles): eight
+ * rays of any directions, one a float8 lane, test every triangle, and no BVH. There the
+ * traversal's cost is the latency of its dependent steps, not its tests, so testing them all
+ * is cheaper (scripts/bench_flat.py; docs/PERF.md: Traversal). Eight rays that share their
  * dominant axis take the packets' triangle test (tri_hit8: one permutation, broadcast
- * loads); others permute each lane (lanes_hit, ~1.4x the time; kz_sorted8 below makes most
+ * loads); others permute each lane (lanes_hit, dearer; kz_sorted8 below makes most
  * groups share it). Closest hits of r[0..7] with tmax h[l].t, left in h as trace_pair leaves
  * them; tris[1] holds the triangle count. */
 ALWAYS_INLINE void flat_closest8(__global const float *tris, const Ray *r, Hit *h)
@@ -457,8 +458,8 @@ ALWAYS_INLINE void flat_closest8(__global const float *tris, const Ray *r, Hit *
 
 /* Any hits of r[0..7] in (0, h[l].t), of which the first `count` are real: bit l set where
  * ray l is occluded. Eight that share kz go as one packet (trace_packet_any), others in
- * pairs. Testing every triangle instead measured no faster: 92% of the Cornell box's shadow
- * rays are unoccluded and would test all. */
+ * pairs. Testing every triangle instead gained nothing: most shadow rays are unoccluded and
+ * would test all (docs/PERF.md: Traversal). */
 ALWAYS_INLINE int occluded8(__global const float8 *nodes, __global const float *tris,
                             const Ray *r, const Hit *h, int count)
 {

@@ -1,8 +1,10 @@
 /* cache.h - the ambient light cache lookup, shared by the renderer (wavefront.cl) and the
- * test/benchmark kernel lookup_points (hashgrid.cl). Host: clcache/cache.py.
+ * test/benchmark kernel lookup_points (hashgrid.cl). Host: clcache/cache/photon_cache.py,
+ * which forms the CacheGrid scalars and passes the cache's kernel arguments.
  *
- * Outgoing radiance at a diffuse point x with reflectance rho (see cache.py for the
- * derivation):  L(x) = rho/pi * 1/(N h^2) * sum_i k(|x - p_i| / h) Phi_i,
+ * Outgoing radiance at a diffuse point x with reflectance rho (see
+ * clcache/cache/photon_cache.py for the derivation):
+ *   L(x) = rho/pi * 1/(N h^2) * sum_i k(|x - p_i| / h) Phi_i,
  * with the Silverman kernel k(t) = 3/pi (1 - t^2)^2 for t < 1, N photon paths emitted and
  * Phi_i the flux a photon carried onto its surface. The sum runs over photons of the query's
  * voxel (CACHE_GATHER_NEIGHBOURS: of the 2x2x2 voxels nearest x) that lie on x's plane.
@@ -60,13 +62,13 @@ ALWAYS_INLINE uint cache_bucket(const Cache *c, CellKey cell)
  * max(1 - r^2, 0), which is 0 for a NaN r^2 too. Lanes past the bucket's end need no mask of
  * their own: they hold the next buckets' photons, whose cells hash elsewhere and so fail the
  * cell test, or the padding, whose NaN positions get no weight (the rows are padded for the
- * load; 1-3% of an isolated lookup). Each photon's flux is one float4 added with its weight
- * (four chained FMAs a step, no horizontal sums: 15% of an isolated lookup). The cell test
- * compares stored cell ids where the host numbered the cells (CACHE_CELL_IDS: the render's
- * cache shade 7% faster at c=1 than with the floors); elsewhere it compares float floors,
+ * load). Each photon's flux is one float4 added with its weight (four chained FMAs a step,
+ * no horizontal sums). The cell test compares stored cell ids where the host numbered the
+ * cells (CACHE_CELL_IDS: one integer compare, not three floors; docs/PERF.md: Photon cache:
+ * lookup); elsewhere it compares float floors,
  * exactly grid_cell's 64-bit test, since a stored position's cell is a float's floor, which
  * cell's float must equal, clamped as floor_sat clamps only where the host found that the
- * scene's cells may saturate (CACHE_CELLS_SATURATE, clcache/cache.py). */
+ * scene's cells may saturate (CACHE_CELLS_SATURATE, clcache/cache/photon_cache.py). */
 ALWAYS_INLINE float3 cache_gather_cell(const Cache *c, CellKey cell, float3 x, float3 n)
 {
 #if CACHE_CELL_IDS
@@ -89,8 +91,8 @@ ALWAYS_INLINE float3 cache_gather_cell(const Cache *c, CellKey cell, float3 x, f
     float4 sum = (float4)(0.0f);
     uint j = s;
     do { /* one step even for an empty bucket, so no branch to mispredict where a bucket
-          * holds 0-4 photons (the Cornell box with 1000 photons: 1.4 on average, 5% more
-          * than four); the rows are padded for it */
+          * holds 0-4 photons, as most do (docs/PERF.md: Photon cache: lookup); the rows are
+          * padded for it */
         float4 px = LOAD4(r + j), py = LOAD4(r + st + j), pz = LOAD4(r + 2 * st + j);
         float4 dx = px - x.x, dy = py - x.y, dz = pz - x.z;
         float4 r2 = (dx * dx + dy * dy + dz * dz) * ih2;
@@ -112,8 +114,8 @@ ALWAYS_INLINE float3 cache_gather_cell(const Cache *c, CellKey cell, float3 x, f
 #if CACHE_CELL_IDS
 /* The first of the cells a query at g = x / w gathers from (below), as grid_cell_id names
  * it. Where the cells are numbered, every scene coordinate lies under 2^22 voxels from the
- * origin (grid_box in clcache/cache.py), so a query on the scene converts its floors as one
- * int4 (two vector operations for six; and its neighbours' ids are sums). A point past
+ * origin (grid_box in clcache/cache/grid.py), so a query on the scene converts its floors as
+ * one int4 (two vector operations for six; and its neighbours' ids are sums). A point past
  * 2^31 voxels gets whatever id its device's conversion gives, which is harmless: any photon
  * that id names lies far from it, outside the kernel's support. */
 ALWAYS_INLINE CellKey query_cells(const Cache *c, float3 g)
@@ -137,8 +139,8 @@ ALWAYS_INLINE CellKey query_cell_k(const Cache *c, CellKey lo, int k)
 /* The first of the cells a query at g = x / w gathers from: its own, or with
  * CACHE_GATHER_NEIGHBOURS the low corner of the 2x2x2 block nearest it (below). Its cell is
  * grid_cell's, with the saturation only where the host found that the scene's cells may
- * need it (elsewhere |g| < 2^60: the conversion cannot overflow; 7% of an isolated
- * lookup). */
+ * need it (elsewhere |g| < 2^60: the conversion cannot overflow, and the saturation's
+ * selects are saved; docs/PERF.md: Photon cache: lookup). */
 ALWAYS_INLINE CellKey query_cells(const Cache *c, float3 g)
 {
 #if CACHE_CELLS_SATURATE
@@ -181,10 +183,9 @@ ALWAYS_INLINE float3 cache_radiance(const Cache *c, float3 x, float3 n, float3 r
 
 /* Starts a lookup at x early: its bucket's entry prefetched as soon as a vertex knows its
  * point, so that it arrives while the vertex loads its material, which decides whether it
- * reads the cache (the Cornell box's cache render at c=1 ~1% less CPU). The bucket is the
- * one cache_radiance computes again; the compiler merges the two (one hash in the build).
- * Not for CACHE_GATHER_NEIGHBOURS: its eight buckets' prefetches cost more than they saved
- * (c=1 render 1.27-1.28x the path tracer's CPU without, 1.33-1.35x with). */
+ * reads the cache. The bucket is the one cache_radiance computes again; the compiler merges
+ * the two (one hash in the build). Not for CACHE_GATHER_NEIGHBOURS: its eight buckets'
+ * prefetches cost more than they saved (docs/PERF.md: Photon cache: lookup). */
 ALWAYS_INLINE void cache_prefetch(const Cache *c, float3 x)
 {
 #if !CACHE_GATHER_NEIGHBOURS

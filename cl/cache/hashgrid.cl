@@ -1,5 +1,6 @@
 /* hashgrid.cl - stable counting sort of photons into hash-grid buckets, and cache lookups
- * for tests and benchmarks (host: clcache/cache.py, which derives the structure).
+ * for tests and benchmarks (host: clcache/cache/sort.py, which derives the structure, and
+ * clcache/cache/photon_cache.py's lookup).
  *
  * Two levels, each count -> exclusive scan -> scatter, each sequential within a work-item,
  * so stable by construction: the MSD pre-pass (partition_count, scan, partition_scatter)
@@ -14,7 +15,7 @@ ALWAYS_INLINE uint umn(uint a, uint b) { return a < b ? a : b; }
 
 /* Bucket of every stored photon (slots whose key is not GRID_EMPTY); grid_lo and grid_dims
  * number the cells, or are zero (hashgrid.h). Scalar loads and no float3: PoCL vectorises the
- * work-items only then (3M slots: 24 -> 11 ms). */
+ * work-items only then (docs/PERF.md: Photon cache: sort). */
 __kernel void assign_buckets(int n, float inv_w, uint num_buckets, int4 grid_lo,
                              uint4 grid_dims, __global const float *pos, __global uint *keys)
 {
@@ -73,7 +74,7 @@ __kernel void scan_chunks(__global const uint *counts, uint n, uint chunk,
  * so the exclusive scan of hist is each block's first slot in each partition. The extra last
  * entry is 0: its scanned value is the number of keys stored. Empty slots count into a spare
  * bin rather than branch: their pattern is random, and mispredictions cost more than the
- * increment (3M photon slots, half empty: 4.8 -> 2.9 ms). */
+ * increment (docs/PERF.md: Photon cache: sort). */
 __kernel void partition_count(__global const uint *keys, uint n, uint len, uint shift,
                               uint parts, uint blocks, __global uint *hist)
 {
@@ -115,7 +116,7 @@ ALWAYS_INLINE void partition_scatter_impl(__global const uint *keys, uint n, uin
     for (uint i = g * len; i < e; ++i) {
         uint k = keys[i];
         if (k == GRID_EMPTY)
-            continue; /* a write to a spare slot instead costs 4x: both cores write that line */
+            continue; /* a spare-slot write instead is dearer: both cores write that line */
         uint j = o[k >> shift]++;
         if (move) {
             uint4 f = as_uint4(flux[i]);
@@ -186,10 +187,11 @@ ALWAYS_INLINE void partition_sort_impl(__global const uint2 *pairs,
 }
 
 /* The cache's layout (hashgrid.h) from the staged records in sorted order, one photon per
- * work-item: scalar loads and no float3, so PoCL vectorises the work-items (the photons'
- * stores scattered inside partition_sort cost 2.5x that whole kernel). An infinite flux
- * (emission near float32's limit) is stored as FLT_MAX: a lookup multiplies every loaded
- * photon's flux by its weight, zero for photons it does not count, and 0 x Inf is NaN. */
+ * work-item: scalar loads and no float3, so PoCL vectorises the work-items (cheaper than
+ * scattering the photons' stores inside partition_sort; docs/PERF.md: Photon cache: sort).
+ * An infinite flux (emission near float32's limit) is stored as FLT_MAX: a lookup multiplies
+ * every loaded photon's flux by its weight, zero for photons it does not count, and 0 x Inf
+ * is NaN. */
 ALWAYS_INLINE float finite_flux(float f) { return f > FLT_MAX ? FLT_MAX : f; }
 
 __kernel void photon_rows(int m, __global const uint *perm, __global const float *ppos,

@@ -1,4 +1,5 @@
-/* hashgrid.h - the spatial hash grid of the ambient light cache (host: clcache/cache.py).
+/* hashgrid.h - the spatial hash grid of the ambient light cache (host: clcache/cache/grid.py
+ * numbers the cells and reads the rows back, clcache/cache/sort.py sorts photons into it).
  *
  * A point p lies in cell floor(p / w) (64-bit, saturating, so no voxel width or coordinate can
  * overflow it); the cell's bucket is hash64 (the project's one hash function) of its key, mod
@@ -34,7 +35,8 @@
 
 /* floor(x) as a 64-bit integer, saturated (no float-to-integer overflow for any x; NaN gives
  * the low end). Nested selects rather than mn(mx()): PoCL vectorises kernels calling this
- * across work-items only so (assign_buckets, with scalar loads: 3M slots 24 -> 11 ms). */
+ * across work-items only so (assign_buckets, with scalar loads; docs/PERF.md: Photon cache:
+ * sort). */
 ALWAYS_INLINE long floor_sat(float x)
 {
     float f = FLOOR(x);
@@ -72,7 +74,8 @@ ALWAYS_INLINE ulong grid_pack(long x, long y, long z)
 /* Hash key of cell (x, y, z): its id in the box where one is passed (dims.x > 0), else
  * grid_pack. The id is also the cheaper key: the lookup computes it anyway, and a packed
  * key costs seven more integer operations a lookup. Both are formed and one masked out:
- * with a select, PoCL no longer vectorised assign_buckets (1M photons: 5 -> 14 ms). */
+ * with a select, PoCL no longer vectorised assign_buckets (docs/PERF.md: Photon cache:
+ * sort). */
 ALWAYS_INLINE ulong grid_key(long x, long y, long z, int4 lo, uint4 dims)
 {
     ulong id = grid_cell_id(x, y, z, lo, dims);
@@ -81,9 +84,9 @@ ALWAYS_INLINE ulong grid_key(long x, long y, long z, int4 lo, uint4 dims)
     return (id & use_id) | (packed & ~use_id);
 }
 
-/* Bucket of a cell's key: one hash64 (a third of hash3's work: lookups at ~2.5 photons per
- * voxel 15% faster), mod T; a power-of-two T (the default) masks instead, the same bucket
- * without a 64-bit division, decided at build time where the host knows T
+/* Bucket of a cell's key: one hash64 (a third of hash3's work, which lookups feel:
+ * docs/PERF.md: Photon cache: lookup), mod T; a power-of-two T (the default) masks instead,
+ * the same bucket without a 64-bit division, decided at build time where the host knows T
  * (CACHE_BUCKETS_POW2: the lookup kernels) and per call elsewhere (the sort). */
 ALWAYS_INLINE uint grid_bucket(ulong key, uint num_buckets)
 {

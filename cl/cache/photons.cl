@@ -1,4 +1,5 @@
-/* photons.cl - the photon pass of the ambient light cache (host: clcache/cache.py).
+/* photons.cl - the photon pass of the ambient light cache (host:
+ * clcache/cache/photon_cache.py).
  *
  * Photon path i is emitted from a light chosen by power, at a uniform point, in a cosine
  * direction (either side, for two-sided lights), carrying flux Phi = Le * pi * sides / pdf_area
@@ -54,7 +55,7 @@ ALWAYS_INLINE void photon_emit(PhotonPath *p, int i, int depth, ulong seed, floa
 
 /* Surface hit k of a live path (h->slot < 0: it escaped): store, scatter, roulette. The last
  * hit scatters nothing, so it needs only the geometry and the material's kind (the shading
- * frame and textures skipped there: -2% of this kernel). */
+ * frame and textures skipped there). */
 ALWAYS_INLINE void photon_bounce(PhotonPath *p, int k, int depth, const Hit *h,
                                  float scene_eps, const SceneData *sd,
                                  __global float4 *ph_pos, __global float4 *ph_flux,
@@ -203,12 +204,12 @@ ALWAYS_INLINE void photon_trace(__global const float8 *nodes, __global const flo
 #endif
 
 /* PHOTON_LANES photon paths per work-item (photon_paths), their bounces traced together
- * while any lives, as the renderer's extend does (two paths: 5% less time for 1M photons on
- * the Cornell box than one path per work-item; a small mesh's, by photon_trace, in the
- * work-group's order of dominant axes); work-item 0 sums its group's stored counts and adds
- * them with one global atomic (a contended atomic per photon cost ~70 ns on PoCL, and a
- * local atomic per work-item is an out-of-line call there: ~2% of this kernel). Every
- * work-item runs to the end: the barriers need everyone. Host: launch
+ * while any lives, as the renderer's extend does (two paths beat one a work-item; a small
+ * mesh's, by photon_trace, in the work-group's order of dominant axes); work-item 0 sums its
+ * group's stored counts and adds them with one global atomic (a contended atomic per photon
+ * is slow on PoCL, and a local atomic per work-item is an out-of-line call there;
+ * docs/PERF.md: Photon cache: trace). Every work-item runs to the end: the barriers need
+ * everyone. Host: launch
  * Accel.work_items(n) work-items. */
 __kernel __attribute__((reqd_work_group_size(WG_SIZE, 1, 1)))
 void trace_photons(int n, int depth, ulong seed, float scene_eps,

@@ -1,4 +1,5 @@
-/* hash.h - the one hash function of clcache.
+/* hash.h - the one hash function of clcache (device-only: clcache/core/device.py assembles it
+ * into the programs that include it).
  *
  * hash64 is the splitmix64 finaliser (Steele, Lea & Flood 2014): a bijection on 64-bit words
  * whose every output bit depends on every input bit. It seeds the RNG streams of every kernel

@@ -1,8 +1,9 @@
-/* math.h - inline arithmetic for hot paths.
+/* math.h - inline arithmetic for hot paths, included by every kernel (clcache/core/device.py
+ * assembles it into each program; no host module reads it otherwise).
  *
  * Why: PoCL (3.0, as shipped in pocl-binary-distribution) compiles OpenCL builtins such as
  * fmin, fmax, fma, fabs, select, dot, cross and normalize as out-of-line calls that LLVM
- * refuses to inline, which made every ray-box test about ten function calls. These helpers
+ * refuses to inline, which turned every ray-box test into a chain of calls. These helpers
  * are plain expressions (or clang builtins that lower to single instructions) forced inline;
  * on a non-clang OpenCL compiler they fall back to the standard builtins.
  * Semantics: mn/mx are plain comparisons (the first operand wins on NaN); callers never feed
@@ -52,8 +53,8 @@ typedef struct __attribute__((packed)) { float4 v; } float4_unaligned;
 
 /* A read hint for the wavefront kernels, which load path state by queued id: a CPU
  * work-group runs its work-items in turn, so touching the state of the entry PREFETCH_AHEAD
- * places on overlaps its memory latency with this one's work (Cornell 256^2 16 spp: 8-15%
- * less CPU; bedroom: 6%). CPU targets only: elsewhere it is a no-op. */
+ * places on overlaps its memory latency with this one's work (docs/PERF.md: Render). CPU
+ * targets only: elsewhere it is a no-op. */
 #define PREFETCH_AHEAD 8
 #if defined(__clang__) && (defined(__x86_64__) || defined(__aarch64__))
 #define PREFETCH(p) __builtin_prefetch((p))

@@ -1,4 +1,6 @@
 /* rng.h - the one random number generator of clcache: PCG32 (O'Neill 2014, XSH-RR output).
+ * Device-only: the seeds come from the host launches in clcache/render/integrator.py and
+ * clcache/cache/photon_cache.py.
  *
  * Each sample owns a stream whose 64-bit state is seeded by hash3(seed, a, b) (e.g. pixel and
  * sample index, or photon index), so results do not depend on how work is split into launches

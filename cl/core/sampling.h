@@ -1,5 +1,6 @@
 /* sampling.h - the one sampling library: warps of uniform numbers and MIS weights.
- * Every pdf here is returned beside its sample so the pairing cannot drift. */
+ * Every pdf here is returned beside its sample so the pairing cannot drift. Device-only:
+ * included by bsdf.h and lights.h (clcache/core/device.py assembles the programs). */
 #ifndef CLCACHE_SAMPLING_H
 #define CLCACHE_SAMPLING_H
 #include "core/math.h"
@@ -30,7 +31,7 @@ ALWAYS_INLINE float2 cos_sin_quarter(float t)
 
 /* Concentric map of [0,1)^2 to the unit disk (Shirley & Chiu). Its angle is pi/4 * ratio
  * (|ratio| <= 1) or pi/2 minus that, so a quarter-range cos/sin suffices. Which coordinate
- * is larger is a coin flip: vector-mask selects, no branch (shade stage 4-6% less CPU). */
+ * is larger is a coin flip: vector-mask selects, no branch (docs/PERF.md: Render). */
 ALWAYS_INLINE float2 sample_disk_concentric(float2 u)
 {
     float2 o = 2.0f * u - 1.0f;
@@ -112,7 +113,7 @@ ALWAYS_INLINE float2 cos_sin_2pi(float u)
 /* -- microfacet distributions (local frame, z = macro normal) -----------------------------
  * Anisotropic Trowbridge-Reitz/GGX and Beckmann with roughness alpha_x, alpha_y along x, y
  * (pbrt-v3 sec. 8.4; Heitz 2014 "Understanding the masking-shadowing function"). Compiled
- * for the materials that use them: conductor and substrate (clcache/materials.py). */
+ * for the materials that use them: conductor and substrate (clcache/render/materials.py). */
 #if MAT_CONDUCTOR || MAT_SUBSTRATE
 
 /* m.x^2/ax^2 + m.y^2/ay^2: the slope term, over cos^2 theta_m, of both distributions */

@@ -1,5 +1,6 @@
 /* bsdf.h - the BSDFs a scene may use, each compiled in only when the scene needs it
- * (-DMAT_<KIND>=1 from clcache/materials.py; shared helpers under the union of their users).
+ * (-DMAT_<KIND>=1 from clcache/render/materials.py; shared helpers under the union of their
+ * users).
  *
  * Frame: every direction here is a unit vector in the LOCAL shading frame, pointing away from
  * the surface, z = the shading normal as the geometry gives it (NOT turned towards wo; see
@@ -19,8 +20,9 @@
  * pdf 0, flags 0. u.xy place the direction, u.z picks the lobe (dielectric reflect/refract,
  * substrate diffuse/glossy, uber diffuse/pass-through).
  *
- * Material record (MAT_STRIDE float4 per material; the layout is documented once, in
- * clcache/materials.py; tests/test_bsdf.py checks that these offsets agree with it). */
+ * Material record (MAT_STRIDE float4 per material; its constants are defined once, in
+ * clcache/core/layouts.py, and the layout documented in clcache/render/materials.py, which
+ * packs it; tests/test_bsdf.py checks that these offsets agree with it). */
 #ifndef CLCACHE_BSDF_H
 #define CLCACHE_BSDF_H
 #include "core/sampling.h"
@@ -114,7 +116,8 @@ ALWAYS_INLINE void material_kind(__global const float4 *materials, int id, int *
 }
 
 /* Material id with its textures evaluated at uv. The two texture buffers are those of
- * clcache/textures.py's pack_textures (a dummy buffer each when the scene has no texture). */
+ * clcache/render/textures.py's pack_textures (a dummy buffer each when the scene has no
+ * texture). */
 ALWAYS_INLINE Material material_load(__global const float4 *materials, int id, float2 uv,
                                      __global const float4 *tex_records,
                                      __global const tex_texel_t *texels)

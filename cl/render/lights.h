@@ -1,4 +1,5 @@
-/* lights.h - diffuse area lights: emitted radiance at a hit and light sampling for NEE.
+/* lights.h - diffuse area lights: emitted radiance at a hit and light sampling for NEE (host:
+ * clcache/render/lights.py builds the emitters, records and cdf).
  *
  * Emissive triangles are chosen by power (luminance x area x sides) through a cdf; the point
  * is uniform on the triangle. The host stores in each emitter the resulting area density
@@ -28,7 +29,7 @@ typedef struct {
 
 /* Samples a point on an emissive triangle chosen by power; false when the scene has no
  * usable light. light_rec: per light LIGHT_ROWS float4, (v0, pdf_area), (v1 - v0, twosided),
- * (v2 - v0, 0), (unit normal, 0), (L, 0) (clcache/lights.py: one record instead of nine
+ * (v2 - v0, 0), (unit normal, 0), (L, 0) (clcache/render/lights.py: one record instead of nine
  * scattered vertex loads and the emitter's). */
 ALWAYS_INLINE bool sample_light(__global const float4 *light_rec, __global const float *light_cdf,
                                 int num_lights, float u, float2 ut, LightSample *ls)

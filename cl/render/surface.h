@@ -3,7 +3,8 @@
  * resolved. Shared by both kernels (wavefront.cl, photons.cl), in steps (surface_geometry,
  * surface_material, the frame) so a vertex computes only what it uses.
  *
- * Per-slot vertex attributes exist only for scenes that have them (clcache/integrator.py):
+ * Per-slot vertex attributes exist only for scenes that have them (uploaded by
+ * clcache/render/device_scene.py):
  *   HAS_UV:      tri_uv, 2 float4 per slot: (u0, v0, u1, v1), (u2, v2, 0, 0)
  *   HAS_NORMALS: tri_n, 3 float4 per slot (world-space vertex normals; a zero normal means
  *                "none": the geometric normal is used, as for a zero-length interpolation)
@@ -82,8 +83,8 @@ ALWAYS_INLINE float3 surface_material(const SceneData *sd, int slot, float2 bary
 
 /* The shading frame about ns: its tangent along dp/du where an anisotropic lobe needs it
  * (MAT_ANISOTROPIC; pbrt's convention, alpha_u along dp/du), else frame_make's, which no
- * isotropic lobe can tell apart (no projection, square root or division: the shade stage
- * 8% less CPU on the Cornell box). */
+ * isotropic lobe can tell apart (no projection, square root or division: docs/PERF.md:
+ * Render). */
 ALWAYS_INLINE Frame surface_frame(float3 ns, float3 dpdu)
 {
 #if MAT_ANISOTROPIC

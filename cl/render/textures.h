@@ -1,12 +1,12 @@
 /* textures.h - the texture lookups a scene may use, each compiled in only when the scene
- * needs it (-DTEX_IMAGE=1, -DTEX_CHECKER=1 from clcache/textures.py; -DTEX_TEXELS_FLOAT=1
- * when the texel buffer holds float4 rather than RGBA8).
+ * needs it (-DTEX_IMAGE=1, -DTEX_CHECKER=1 from clcache/render/textures.py;
+ * -DTEX_TEXELS_FLOAT=1 when the texel buffer holds float4 rather than RGBA8).
  *
- * Constant textures never reach the device: clcache/materials.py folds them into the
+ * Constant textures never reach the device: clcache/render/materials.py folds them into the
  * material record. A material slot that is a texture holds the texture's index; the value is
  * the slot's rgb times tex_eval(...) at the hit's uv.
  *
- * Buffers (layout written once, in clcache/textures.py; offsets repeated here):
+ * Buffers (layout written once, in clcache/render/textures.py; offsets repeated here):
  *   tex_records: TEX_STRIDE float4 per texture
  *     [0] int4 bit patterns (as_int4): (kind | flags, first texel, width, height)
  *     [1] uv map (uscale, vscale, udelta, vdelta): s = uscale u + udelta, t = vscale v + vdelta

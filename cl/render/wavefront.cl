@@ -1,4 +1,4 @@
-/* wavefront.cl - the wavefront path tracer launched by clcache/integrator.py.
+/* wavefront.cl - the wavefront path tracer launched by clcache/render/integrator.py.
  *
  * Stages per bounce: generate (once) -> extend (closest hit) -> shade (emission with MIS,
  * NEE with MIS, BSDF sampling, Russian roulette; pushes the next bounce and shadow rays onto
@@ -126,8 +126,8 @@ __kernel FLAT_WG void extend(__global const int *queue, int n, __global const fl
 }
 
 /* extend for the camera's rays (depth 0): neighbouring queue entries are neighbouring
- * pixels, so entries 8i .. 8i + 7 are traced as one packet (trace8 in traverse.h; the
- * Cornell box's camera rays 2x faster than in pairs); a short last group repeats its last
+ * pixels, so entries 8i .. 8i + 7 are traced as one packet (trace8 in traverse.h, faster
+ * than pairs for camera rays: docs/PERF.md: Traversal); a short last group repeats its last
  * entry. Host: ceil(n / 8) work-items. */
 __kernel void extend_coherent(__global const int *queue, int n, __global const float4 *ray_o,
                               __global const float4 *ray_d, __global const float8 *nodes,
@@ -302,9 +302,9 @@ ALWAYS_INLINE int shade_path(int pid, int depth, int max_depth, float scene_eps,
 }
 
 /* The shade stage: shade_path for every queued path, then both queues filled with one
- * global atomic per work-group (a contended global atomic per path cost ~70 ns on PoCL,
- * most of the stage), at offsets from one work-item's scan of the group's flags (two local
- * atomics per path cost ~12% of the stage). Paths keep work-item order within a group. The
+ * global atomic per work-group (a contended global atomic per path would dominate the stage
+ * on PoCL), at offsets from one work-item's scan of the group's flags (cheaper than two local
+ * atomics per path; docs/PERF.md: Render). Paths keep work-item order within a group. The
  * barriers need every work-item, so none returns early here. */
 __kernel __attribute__((reqd_work_group_size(WG_SIZE, 1, 1)))
 void shade(__global const int *queue, int n, int depth, int max_depth, float scene_eps,

@@ -1,5 +1,7 @@
 """Ray-triangle acceleration: builds the BVH on the host, uploads it, and answers ray queries
-with the same OpenCL traversal (``cl/traverse.h``) the renderer uses."""
+(``cl/accel/accel.cl``) with the same OpenCL traversal (``cl/accel/traverse.h``) the renderer
+uses. render/device_scene.py builds one per scene; tests, benchmarks and the Python API query
+it directly."""
 from __future__ import annotations
 
 import math
@@ -26,19 +28,19 @@ def check_finite_vertices(vertices: np.ndarray, what: str = "mesh") -> None:
 def stack_size(levels: int) -> int:
     """Traversal stack entries for 8-wide nodes in ``levels`` levels (each visited node
     pushes at most seven: 7 * levels + 1 live entries, plus the seven more a closest-hit push
-    writes above its top, cl/traverse.h), rounded to limit recompiles."""
+    writes above its top, cl/accel/traverse.h), rounded to limit recompiles."""
     return max(32, -(-(7 * levels + 8) // 16) * 16)
 
 
 def ray_pairs(n: int) -> int:
     """Work-items for ``n`` rays: the traversal kernels take two each, interleaved visit by
-    visit (cl/traverse.h)."""
+    visit (cl/accel/traverse.h)."""
     return (n + 1) // 2
 
 
 def ray_packets(n: int) -> int:
     """Work-items for ``n`` coherent rays: the _coherent kernels take eight each, traced as
-    one packet where they are coherent (trace8 in cl/traverse.h)."""
+    one packet where they are coherent (trace8 in cl/accel/traverse.h)."""
     return (n + 7) // 8
 
 
@@ -69,8 +71,8 @@ def check_fits(device: Device, n_tri: int, wide_bytes: int | None = None) -> Non
 
 
 def triangle_planes(tri: np.ndarray) -> np.ndarray:
-    """The device's triangle layout (TriPlanes in cl/geometry.h): structure-of-arrays planes,
-    so the traversal tests a leaf's triangles with one float4 per coordinate.
+    """The device's triangle layout (TriPlanes in cl/accel/geometry.h): structure-of-arrays
+    planes, so the traversal tests a leaf's triangles with one float4 per coordinate.
 
     Element 0 holds the plane stride ``np`` and element 1 the triangle count (int32 bits),
     planes start at element 4 and
@@ -85,13 +87,10 @@ def triangle_planes(tri: np.ndarray) -> np.ndarray:
 
 
 #: Closest hits in meshes of at most this many triangles skip the BVH: eight rays in lanes
-#: test every triangle (BVH_FLAT in cl/traverse.h). scripts/bench_flat.py measures the two on
-#: bounce rays: flat takes 0.5x the BVH's time in the Cornell box (32 triangles) and in a
-#: room of 12, 0.75-0.9x in rooms of boxes up to 36 and 1.07-1.16x at 48-72 (its cost grows
-#: with the triangles, the BVH's with their log). A whole render gains more (shadow rays as
-#: packets, photons sorted by axis: BVH_FLAT kernels): the Cornell box with 1-3 more blocks
-#: (42-62 triangles) took 0.90-0.93x the BVH's CPU time at 16 spp, and its 1M photons
-#: 0.87-0.95x.
+#: test every triangle (BVH_FLAT in cl/accel/traverse.h). That cost grows with the triangles,
+#: the BVH's with their log; the bound sits a little past the rays' break-even because whole
+#: renders and photon passes also gain from BVH_FLAT's sorted packets (docs/PERF.md:
+#: Traversal; scripts/bench_flat.py measures the rays).
 FLAT_MAX = 64
 
 #: A mesh whose centre lies more than this many of its extents from the origin is moved
@@ -108,9 +107,9 @@ def scene_origin(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
         centre = 0.5 * (lo + hi)
         return centre if np.max(np.abs(centre)) > RECENTER_AT * np.max(hi - lo) else None
 
-    # every vertex first (4 ms on 1.3M triangles); only a box far off is checked again over
-    # the used ones (a mask over every face index: 60 ms), so that unused vertices cannot
-    # pull the origin away from the geometry
+    # every vertex first (cheap); only a box far off is checked again over the used ones (a
+    # mask over every face index, far dearer: docs/PERF.md: Scene loading), so that unused
+    # vertices cannot pull the origin away from the geometry
     if not faces.size or far(vertices) is None:
         return np.zeros(3)
     centre = far(used_vertices(vertices, faces))

@@ -1,20 +1,21 @@
-"""The device's node layout: the binary BVH collapsed into 8-wide nodes.
+"""The device's node layout: the binary BVH collapsed into 8-wide nodes (:func:`collapse`,
+called by :class:`~clcache.accel.accel.Accel`).
 
 Why: on the CPU device each work-item traces one ray with scalar control flow, so the
 traversal's cost is mostly its loop iterations and their unpredictable branches. A node
 holding eight children's boxes is tested with one set of float8 operations (one AVX
 register a row) and divides the tree's depth by about three (Embree's CPU layout is 8-wide
-for the same reason). Against 4-wide nodes, on the Cornell box's and the bedroom's bounce
-rays: a third fewer node visits (3.5 -> 2.3 and 12.8 -> 8.0 a ray), 8-9% less time. The
-binary BVH of :mod:`clcache.bvh` stays the builder's product; this module only regroups
-it: each wide node takes a binary interior node and repeatedly opens its interior child of
-largest surface area (the child most likely to be entered) until it has NODE_WIDTH children or
-none left to open, as in Wald et al. 2008, "Getting rid of packets".
+for the same reason); against 4-wide nodes a ray visits fewer nodes and takes less time
+(docs/PERF.md: Traversal). The binary BVH of :mod:`clcache.accel.bvh` stays the builder's
+product; this module only regroups it: each wide node takes a binary interior node and
+repeatedly opens its interior child of largest surface area (the child most likely to be
+entered) until it has NODE_WIDTH children or none left to open, as in Wald et al. 2008,
+"Getting rid of packets".
 
-Layout (read by cl/traverse.h): NODE_ROWS float8 per node. Rows 0-2: the children's box minima
-x, y, z; rows 3-5: maxima; row 6: child references (int bits), row 7: counts (int bits). A
-count >= 0 is a leaf of that many triangles starting at slot ``ref``; count -1 is an
-interior node ``ref``. Unused lanes hold an empty box (+inf, -inf), which no ray enters.
+Layout (read by cl/accel/traverse.h): NODE_ROWS float8 per node. Rows 0-2: the children's
+box minima x, y, z; rows 3-5: maxima; row 6: child references (int bits), row 7: counts
+(int bits). A count >= 0 is a leaf of that many triangles starting at slot ``ref``; count -1
+is an interior node ``ref``. Unused lanes hold an empty box (+inf, -inf), which no ray enters.
 Node 0 is the root; nodes are numbered breadth-first.
 """
 

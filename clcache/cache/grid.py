@@ -5,8 +5,9 @@ back). Used by the sort and the photon cache.
 The sort's last pass (photon_rows) lays the photons out as the lookup reads them (44 bytes a
 photon): each photon's flux as one float4, then seven rows of 32-bit words (x, y, z, unit
 normal, cell id), so one load gives four photons' x, a lookup step needs no transposes or
-normal decode, and adds a photon's flux with one FMA (docs/PERF.md: against 32-byte records). The cell id (grid_box) numbers the cells of the scene's box, so telling a
-bucket's cells apart is one integer compare a photon; scenes too large in voxels for 32-bit
+normal decode, and adds a photon's flux with one FMA (docs/PERF.md: Photon cache: lookup).
+The cell id (grid_box) numbers the cells of the scene's box, so telling a bucket's cells
+apart is one integer compare a photon; scenes too large in voxels for 32-bit
 ids (or for float positions finer than w/32) fall back to comparing recomputed floors.
 """
 from __future__ import annotations

@@ -22,9 +22,10 @@ times Accel.unit, a power of two), so cells are floor(p / w) of those: the scene
 wherever the origin stays 0, and cells anchored at its centre for a scene moved there. Voxel
 widths, kernel widths, stats, lookups and photons() are in scene units.
 
-Gather and cache modes: clcache/cache/settings.py. A photon counts only on the query's plane: normals within ~26 degrees (both turned to the side
-the light arrived from / the viewer is on, so the far side of a thin wall never counts) and a
-distance from the plane of at most PLANE_FRACTION * w.
+Gather and cache modes: clcache/cache/settings.py. A photon counts only on the query's
+plane: normals within ~26 degrees (both turned to the side the light arrived from / the
+viewer is on, so the far side of a thin wall never counts) and a distance from the plane of
+at most PLANE_FRACTION * w.
 """
 from __future__ import annotations
 
@@ -143,9 +144,10 @@ class PhotonCache:
         norm = min(3.0 / (math.pi ** 2 * max(n, 1) * h_dev ** 2), f32_max)
         ih2 = min(1.0 / h_dev ** 2, f32_max)
         self.photons_traced = n
-        # Cells saturate (hashgrid.h) only past 2^63 voxels from the origin; while the
-        # scene's bounds stay below 2^60 of them (margin for the points' rounding), the
-        # lookup's cell test can skip the saturation (6% of an isolated lookup).
+        # Cells saturate (cl/cache/hashgrid.h) only past 2^63 voxels from the origin; while
+        # the scene's bounds stay below 2^60 of them (margin for the points' rounding), the
+        # lookup's cell test can skip the saturation's selects (docs/PERF.md: Photon cache:
+        # lookup).
         reach = float(np.max(np.abs(ds.bounds))) * float(inv_w)
         self.cells_saturate = not reach < 2.0 ** 60
         self.nbytes = 4 * CACHE_FLOATS * self.stride + 8 * self.num_buckets

@@ -100,7 +100,7 @@ def count_sort(device: Device, keys: cla.Array, num_buckets: int):
     in a scratch buffer, valid until the next sort on this device.
 
     Why two levels: with T >= 2 x keys buckets, a one-level sort counts and scatters into
-    random places of 8T bytes, one cache miss (~50 ns) per key. The MSD pre-pass groups the
+    random places of 8T bytes, one cache miss per key. The MSD pre-pass groups the
     keys by partition (streaming through memory), then each partition counting-sorts inside
     its own 2^shift buckets, whose count and start stay in L2.
     """
@@ -125,11 +125,12 @@ def sort_photons(device: Device, keys: cla.Array, pos, flux, inv_w: float, num_b
     """:func:`count_sort` of the photon slots by bucket, with the photons' own work: ``keys``
     marks stored slots (any value but 0xFFFFFFFF) and receives their buckets, computed from
     ``pos`` first; the float4 photon slots (``pos``, ``flux``) land in ``out``, the cache's
-    CACHE_FLOATS x ``stride`` floats (cl/hashgrid.h, :func:`unpack`), in bucket order: the pre-pass
-    moves them into their partitions (read in slot order, where a gather by the sorted
-    order would miss the cache once per photon), and the rows gather each partition's own
-    staged records, from cache; ``box`` (:func:`grid_box`) numbers their cells (None: the
-    ids are not read). Returns device arrays ``(start, count)``."""
+    CACHE_FLOATS x ``stride`` floats (cl/cache/hashgrid.h, :func:`~clcache.cache.grid.unpack`),
+    in bucket order: the pre-pass moves them into their partitions (read in slot order,
+    where a gather by the sorted order would miss the cache once per photon), and the rows
+    gather each partition's own staged records, from cache; ``box``
+    (:func:`~clcache.cache.grid.grid_box`) numbers their cells (None: the ids are not
+    read). Returns device arrays ``(start, count)``."""
     d = device
     n = keys.size
     d.run(d.kernel("cache/hashgrid.cl", "assign_buckets"), n, np.int32(n), np.float32(inv_w),
@@ -147,7 +148,7 @@ def sort_photons(device: Device, keys: cla.Array, pos, flux, inv_w: float, num_b
     d.run(d.kernel("cache/hashgrid.cl", "photon_rows"), m, np.int32(m), perm, ppos, pflux,
           np.uint32(stride), np.float32(inv_w), *box_args(box), out)
     # a reused buffer holds any bits: the padding's flux is multiplied by a zero weight, so it
-    # is zeroed; its positions are NaN, which no lookup counts (cl/cache.h)
+    # is zeroed; its positions are NaN, which no lookup counts (cl/cache/cache.h)
     cl.enqueue_fill_buffer(d.queue, out, np.float32(0), 16 * m, 16 * CACHE_ROW_PAD)
     for row in range(3):
         cl.enqueue_fill_buffer(d.queue, out, np.float32(np.nan), 4 * ((4 + row) * stride + m),

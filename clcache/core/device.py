@@ -1,15 +1,17 @@
-"""OpenCL device selection and the one program-build path every kernel goes through.
+"""OpenCL device selection and the one program-build path every kernel goes through: every
+stage that launches kernels (accel, render, cache) gets its :class:`Device` from here.
 
 Sources under ``cl/`` are assembled on the host: ``#include "x.h"`` lines are inlined (once
 each) with ``#line`` markers, so a build error names the real ``cl/`` file and line, and the
 full text, which is what PoCL's and pyopencl's binary caches hash, changes whenever any header
 does. Scene features arrive as ``-D`` options, so a scene compiles only the code it uses.
 
-Every program is built with ``-cl-denorms-are-zero``: BVH nodes keep integer fields in the w
-lanes of float4s, which read as float are denormals, and the hidden fourth lane of float3
-arithmetic then takes x86's slow denormal path (measured: camera-ray traversal 1.1 vs 9.8
-Mrays/s). Values below 1.2e-38 are far below anything the renderer resolves. ``-DWG_SIZE``
-passes the launch's work-group size to kernels that scan within a work-group.
+Every program is built with ``-cl-denorms-are-zero``: float buffers keep integer fields (node
+references and counts, the triangle planes' header), which read as float are denormals, and
+the hidden fourth lane of float3 arithmetic can take x86's slow denormal path (docs/PERF.md:
+Device and kernels build). Values below 1.2e-38 are far below anything the renderer
+resolves. ``-DWG_SIZE`` passes the launch's work-group size to kernels that scan within a
+work-group.
 """
 from __future__ import annotations
 
@@ -146,8 +148,9 @@ def define_options(defines: dict[str, object]) -> list[str]:
 class Device:
     """A context + in-order queue, with memoised programs and kernel objects.
 
-    Fetching ``program.name`` creates a new ``cl.Kernel`` each time (0.1-0.2 ms on PoCL), so
-    kernels are cached here, once per (source, options, name).
+    Fetching ``program.name`` creates a new ``cl.Kernel`` each time, which is not free on PoCL
+    (docs/PERF.md: Device and kernels build), so kernels are cached here, once per (source,
+    options, name).
     """
     device: cl.Device
     ctx: cl.Context = field(init=False)
@@ -214,16 +217,16 @@ class Device:
     def pooled(self, nbytes: int) -> cltools.PooledBuffer:
         """A buffer for a result (e.g. a cache's bucket arrays) from a pool that takes it back
         when its last user drops it, so the next result of that size reuses touched pages
-        (first touch: ~9 us per 4 KiB page, see :meth:`scratch`). The pool holds what it took
-        back until ``pool.free_held()``."""
+        (a first touch is slow, see :meth:`scratch`). The pool holds what it took back until
+        ``pool.free_held()``."""
         return self.pool.allocate(max(int(nbytes), 16))
 
     def scratch(self, name: str, nbytes: int) -> cl.Buffer:
         """A reusable buffer of at least ``nbytes`` for intermediate data named ``name``.
 
-        Touching fresh memory costs ~9 us per 4 KiB page on this project's VMs (a new 128 MiB
-        buffer: ~0.3 s before any work), so intermediates of repeated builds (photon slots,
-        sort ranks) reuse one buffer that only grows. Never hand one out as a result."""
+        Touching fresh memory is slow on this project's VMs (a page fault a page:
+        docs/PERF.md: Device and kernels build), so intermediates of repeated builds (photon
+        slots, sort ranks) reuse one buffer that only grows. Never hand one out as a result."""
         buf = self._scratch.get(name)
         if buf is None or buf.size < nbytes:
             buf = self._scratch[name] = self.empty(nbytes)

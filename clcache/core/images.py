@@ -1,5 +1,5 @@
 """Image files through OpenImageIO: HDR EXR with the render settings in its metadata, and an
-sRGB 8-bit PNG preview."""
+sRGB 8-bit PNG preview. Used by the CLI, the measurement modules and the texture loader."""
 from __future__ import annotations
 
 import json

@@ -1,4 +1,5 @@
-"""A dependency-free progress bar on stderr (redrawn at most 10 times a second)."""
+"""A dependency-free progress bar on stderr (redrawn at most 10 times a second), for the CLI's
+renders and the measurement runs."""
 from __future__ import annotations
 
 import sys

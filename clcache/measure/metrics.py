@@ -1,4 +1,5 @@
-"""Image error metrics against a reference, and the box resampling that matches resolutions.
+"""Image error metrics against a reference, and the box resampling that matches resolutions;
+used by ``clcache compare``, references and sweeps.
 
 Every metric takes (test, reference) as (H, W, C) arrays of linear radiance and uses the
 first three channels (a fourth, alpha, is dropped; one channel is repeated to RGB).

@@ -1,6 +1,6 @@
 """Plots of a sweep's results (matplotlib, Agg backend, no display needed). Every function
-takes the run records of ``clcache.sweep`` and writes one PNG; a plot without data says so in
-the figure instead of being left out.
+takes the run records of ``clcache.measure.sweep`` and writes one PNG; a plot without data
+says so in the figure instead of being left out.
 
 - ``error_vs_depth.png``: MSE and FLIP against depth; the cache at its cut-off c (baseline
   configuration) and the path tracer at its max depth, one line per spp (or the equal-time

@@ -1,6 +1,7 @@
 """Reference images: high-spp, deep path-traced renders (no cache), reused while nothing that
 determines them has changed; or a given image (e.g. a scene's ``TungstenRender.exr``) used as
-the reference, box-resampled to the wanted resolution.
+the reference, box-resampled to the wanted resolution. Used by ``clcache reference`` and by
+sweeps.
 
 The reuse key is the SHA-256 of these components (all stored, so a mismatch says what changed):
 

@@ -1,6 +1,6 @@
-"""Parameter sweeps: the cache over a grid of its parameters against the plain path tracer,
-every run timed and compared with a reference; results written after every run, so an
-interrupted sweep keeps what finished and a rerun resumes.
+"""Parameter sweeps (``clcache sweep``): the cache over a grid of its parameters against the
+plain path tracer, every run timed and compared with a reference; results written after every
+run, so an interrupted sweep keeps what finished and a rerun resumes.
 
 Depth convention everywhere (columns, plots): scattering events as pbrt counts them, 1 =
 direct light only; Mitsuba's ``max_depth`` is one more.
@@ -31,10 +31,11 @@ the render calls, ``time_total_s`` their sum. Scene loading and the BVH build ar
 all runs and recorded once in ``results.json``'s ``meta``. Metric computation is not timed.
 
 Resume: every run has a key, the digest of its configuration plus the context (scene
-fingerprint, resolution, seed, device, renderer code; see ``clcache.reference``). A run whose
-key is in ``results.json`` with its image present is skipped; if only the reference changed
-(SHA-256 of the reference pixels at the render resolution), its metrics are recomputed from
-the stored EXR (convergence runs, whose intermediate images are not kept, render again).
+fingerprint, resolution, seed, device, renderer code; see ``clcache.measure.reference``). A
+run whose key is in ``results.json`` with its image present is skipped; if only the
+reference changed (SHA-256 of the reference pixels at the render resolution), its metrics are
+recomputed from the stored EXR (convergence runs, whose intermediate images are not kept,
+render again).
 """
 from __future__ import annotations
 
@@ -412,7 +413,7 @@ def run_sweep(scene_spec, reference, out_dir, cfg: SweepConfig, device=None,
                        (d.split(":")[0].split(" ")[0].split(".")[0]
                         for d in diff_components(old_ctx, ctx))})
         log(f"the last sweep in {out} ran with a different {', '.join(what)} (see "
-            f"clcache.reference): its runs do not match this one's keys and are kept in "
+            f"clcache/measure/reference.py): its runs do not match this one's keys and are kept in "
             f"results.json as earlier_runs")
     measure = _Measure(ref, ldr, ref_sha, out)
 
@@ -533,8 +534,8 @@ def _cache_settings(run: Run):
 def _warm_up(renderer, runs: list, res, seed: int) -> None:
     """Compile (or load from the binary cache) every kernel the timed runs use, and touch
     buffers of the largest size they need, so neither compile time nor first-touch page
-    faults (~9 us per 4 KiB page on this project's VMs: 0.5-1.3 s for the first run of a
-    fresh process) land in a measurement."""
+    faults (slow on this project's VMs: docs/PERF.md: Device and kernels build) land in a
+    measurement."""
     from ..render.settings import RenderSettings
     npix = res[0] * res[1]
     spp = max((r.spp or renderer.max_paths) for r in runs) if runs else 1

@@ -1,6 +1,7 @@
 """The scene on the device: its BVH, triangle records, materials, textures, vertex
 attributes and lights uploaded once, the ``-D`` features its kernels compile in, and the
-device units its coordinates are in. The renderer and the photon pass both read it."""
+device units its coordinates are in. Built by clcache/pipeline.py; the renderer and the
+photon pass both read it."""
 from __future__ import annotations
 
 import time

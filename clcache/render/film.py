@@ -1,6 +1,7 @@
 """The film: per-pixel float64 sums and sample counts on the host, so the mean of millions of
 samples stays exact to float64 and an interrupted render still has a valid image (every pixel
-is divided by its own count)."""
+is divided by its own count). The renderer adds each wave to it; the CLI and the measurement
+modules read its image."""
 from __future__ import annotations
 
 import os

@@ -130,9 +130,10 @@ class Renderer:
 
         Why: PoCL compiles a kernel's work-group function at its first launch with a given
         local size, and again at its first launch of >= 2^16 work-items (SMALL_GRID), which
-        costs seconds the first time a scene's feature set is rendered (PoCL's disk cache
-        serves later processes). Each stage is launched over no paths, once below and once
-        at SMALL_GRID where the render's waves reach it (~1 ms a launch)."""
+        is slow the first time a scene's feature set is rendered (PoCL's disk cache serves
+        later processes). Each stage is launched over no paths, once below and once at
+        SMALL_GRID where the render's waves reach it, which is cheap (docs/PERF.md: Device and
+        kernels build)."""
         t0 = time.perf_counter()
         s = settings.validate()
         w, h = s.resolution
@@ -193,7 +194,7 @@ class Renderer:
                 if active == 0:
                     break
                 qin, qout = self.queues[cur], self.queues[1 - cur]
-                camera = depth == 0  # coherent rays: packets of eight (cl/traverse.h)
+                camera = depth == 0  # coherent rays: packets of eight (cl/accel/traverse.h)
                 self._extend(self.accel.work_items(active, camera), qin, active, camera)
                 at_cache = cache is not None and depth >= cache.cutoff
                 self._shade(active, qin, active, depth, s.max_depth, qout,

@@ -1,4 +1,5 @@
-"""Emitter packing and the power-proportional light-selection cdf (see ``cl/lights.h``)."""
+"""Emitter packing and the power-proportional light-selection cdf (see ``cl/render/lights.h``),
+built by render/device_scene.py."""
 from __future__ import annotations
 
 from dataclasses import dataclass

@@ -1,4 +1,5 @@
-"""Material records for the device and the -D flags that compile in only the kinds a scene uses.
+"""Material records for the device and the -D flags that compile in only the kinds a scene uses
+(render/device_scene.py packs them).
 
 Layout (its constants are clcache/core/layouts.py's ``MAT_*``, which the kernels see through
 the generated ``core/layouts.h``): ``MAT_STRIDE`` = 4 float4 (64 bytes) per
@@ -18,8 +19,9 @@ slot  lanes                                    meaning per kind
 ====  =======================================  ==============================================
 
 Integers (kind, flags, texture indices) are stored as float values (exact below 2**24). A slot
-that is a texture holds rgb = 1 and the index into ``clcache.textures``' records; the device
-multiplies the rgb by the texture's value at the hit (``material_load`` in ``cl/bsdf.h``).
+that is a texture holds rgb = 1 and the index into ``clcache.render.textures``' records; the
+device multiplies the rgb by the texture's value at the hit (``material_load`` in
+``cl/render/bsdf.h``).
 Constant textures are folded into the rgb here and never reach the device.
 """
 from __future__ import annotations
@@ -161,7 +163,8 @@ def material_record(m: Material, tex_ids: dict | None = None) -> np.ndarray:
 
 def pack_materials(scene: Scene) -> np.ndarray:
     """``(MAT_STRIDE * N, 4)`` float32: every material's record, material i at rows
-    ``MAT_STRIDE * i ...``; texture indices agree with ``clcache.textures.pack_textures``."""
+    ``MAT_STRIDE * i ...``; texture indices agree with
+    ``clcache.render.textures.pack_textures``."""
     tex_ids = texture_indices(scene)
     recs = [material_record(m, tex_ids) for m in scene.materials]
     if not recs:

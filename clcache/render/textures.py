@@ -1,7 +1,8 @@
-"""Texture records and texels for the device, and the -D flags that compile texture code in.
+"""Texture records and texels for the device, and the -D flags that compile texture code in
+(render/device_scene.py packs them).
 
 Only non-constant textures referenced by materials that some face uses are packed (constants
-are folded into the material records by ``clcache.materials``): each texture once, each
+are folded into the material records by ``clcache.render.materials``): each texture once, each
 image file's texels once (once per sRGB flag in the float format, where decoding is baked).
 Layout (its constants are clcache/core/layouts.py's ``TEX_*``, which the kernels see through
 the generated ``core/layouts.h``):
@@ -21,7 +22,7 @@ the generated ``core/layouts.h``):
   table where the texture says ``srgb``, else c / 255), otherwise float32 RGBA, linear (8-bit
   images then sRGB-decoded here). Alpha is ignored (pbrt's spectrum textures ignore it).
 
-Conventions (see ``cl/textures.h``): pbrt-v3's image orientation (t = 0 is the image's
+Conventions (see ``cl/render/textures.h``): pbrt-v3's image orientation (t = 0 is the image's
 bottom row, so the device's row coordinate is (1 - t) H - 1/2; the Mitsuba loader expresses
 Mitsuba's bitmap ``to_uv`` in these terms), bilinear filtering, repeat wrap; pbrt-v3's 2D
 checkerboard. Defines: ``TEX_IMAGE``, ``TEX_CHECKER`` when used, ``TEX_TEXELS_FLOAT`` for the
@@ -38,7 +39,7 @@ from ..core.layouts import TEX_FLAG_SRGB, TEX_KIND_CHECKER, TEX_KIND_IMAGE, TEX_
 from ..scene.model import Scene, Texture
 
 
-# material params that may hold a texture, per kind, in slot order (see clcache.materials)
+# material params that may hold a texture, per kind, in slot order (see render/materials.py)
 TEXTURED_PARAMS = {"diffuse": ("reflectance",), "mirror": ("reflectance",),
                    "conductor": ("reflectance",), "substrate": ("Kd", "Ks"),
                    "uber": ("Kd", "opacity")}

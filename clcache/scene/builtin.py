@@ -1,4 +1,5 @@
-"""The embedded default scene: a Cornell-style box built in code (no data files).
+"""The embedded default scene: a Cornell-style box built in code (no data files), what
+``load_scene(None)`` returns.
 
 A 2 x 2 x 2 room (x in [-1, 1], y in [0, 2], z in [-1, 1]) open towards +z, red wall at
 x = -1, green at x = +1, a short and a tall block, and a square ceiling light facing down.

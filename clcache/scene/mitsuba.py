@@ -1,4 +1,5 @@
-"""Mitsuba 3 XML scene loader (also reads the camelCase names of Mitsuba 0.6 files).
+"""Mitsuba 3 XML scene loader (also reads the camelCase names of Mitsuba 0.6 files);
+``load_scene`` calls it for ``.xml`` files.
 
 Supported: ``<default>`` and ``$name`` substitution, ``<include>``; ``sensor`` perspective
 (``fov``/``fov_axis``/``focal_length``, ``to_world``) with ``film`` (width, height) and

@@ -69,14 +69,16 @@ class Camera:
 
 
 def used_vertices(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """The vertices some face uses (by a mask: np.unique took 0.11 s on the bedroom's)."""
+    """The vertices some face uses (by a mask, far cheaper than np.unique: docs/PERF.md: Scene
+    loading)."""
     mask = np.zeros(len(vertices), bool)
     mask[np.asarray(faces).reshape(-1)] = True
     return vertices[mask]
 
 
 def box(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(lo, hi) of (N, 3) points, per column: min(axis=0) over rows is ten times slower."""
+    """(lo, hi) of (N, 3) points, per column: min(axis=0) over rows is much slower
+    (docs/PERF.md: Scene loading)."""
     return (np.array([points[:, k].min() for k in range(3)]),
             np.array([points[:, k].max() for k in range(3)]))
 

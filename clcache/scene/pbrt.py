@@ -1,4 +1,4 @@
-"""pbrt-v3 / pbrt-v4 scene loader.
+"""pbrt-v3 / pbrt-v4 scene loader (``load_scene`` calls it for ``.pbrt`` files).
 
 Reads the scene description format of pbrt-v3 and (the common subset of) pbrt-v4 into the
 triangle soup of :class:`~clcache.scene.model.Scene`; see ``meshes.py`` for the conventions of
