@@ -41,8 +41,7 @@
 
 __kernel void generate(int width, int height, int p0, int npix, int s0, int n, ulong seed,
                        float4 cam_x, float4 cam_y, float4 cam_z, float4 cam_p, float2 screen,
-                       __global float4 *ray_o, __global float4 *ray_d, __global float4 *beta,
-                       __global float4 *L, __global ulong *rng, __global int *queue)
+                       PATH_PARAMS, __global int *queue)
 {
     int i = get_global_id(0);
     if (i >= n)
@@ -158,13 +157,9 @@ ALWAYS_INLINE float3 cache_vertex(const Cache *c, const Surface *sf, float3 wo)
  * slots (L, rng, ray, beta, and its shadow ray at index pid); returns bit 1 if the path
  * continues and bit 2 if it cast a shadow ray (the kernel below queues it). */
 ALWAYS_INLINE int shade_path(int pid, int depth, int max_depth, float scene_eps,
-                    const SceneData *sd, __global const float4 *emitters,
-                    __global const float4 *light_rec, __global const float *light_cdf,
-                    int num_lights, __global const float4 *hit, __global float4 *ray_o,
-                    __global float4 *ray_d, __global float4 *beta, __global float4 *L,
-                    __global ulong *rng, __global int *counters,
-                    __global float4 *shadow_o, __global float4 *shadow_d,
-                    __global float4 *shadow_c
+                    const SceneData *sd, __global const float4 *emitters, LIGHTS_PARAMS,
+                    __global const float4 *hit, PATH_PARAMS, __global int *counters,
+                    SHADOW_PARAMS
 #if CACHE
                     , const Cache *cache
 #endif
@@ -309,11 +304,8 @@ ALWAYS_INLINE int shade_path(int pid, int depth, int max_depth, float scene_eps,
 __kernel __attribute__((reqd_work_group_size(WG_SIZE, 1, 1)))
 void shade(__global const int *queue, int n, int depth, int max_depth, float scene_eps,
                     SCENE_PARAMS, __global const float4 *emitters, LIGHTS_PARAMS,
-                    __global const float4 *hit, __global float4 *ray_o,
-                    __global float4 *ray_d, __global float4 *beta, __global float4 *L,
-                    __global ulong *rng, __global int *next_queue, __global int *counters,
-                    __global float4 *shadow_o, __global float4 *shadow_d,
-                    __global float4 *shadow_c, __global int *shadow_queue
+                    __global const float4 *hit, PATH_PARAMS, __global int *next_queue,
+                    __global int *counters, SHADOW_PARAMS, __global int *shadow_queue
 #if CACHE
                     , CACHE_PARAMS
 #endif
@@ -337,8 +329,7 @@ void shade(__global const int *queue, int n, int depth, int max_depth, float sce
     Cache cache = {CACHE_NAMES};
 #endif
     int out = pid < 0 ? 0 : shade_path(pid, depth, max_depth, scene_eps, &sd, emitters,
-                                       light_rec, light_cdf, num_lights, hit, ray_o, ray_d,
-                                       beta, L, rng, counters, shadow_o, shadow_d, shadow_c
+                                       LIGHTS_NAMES, hit, PATH_NAMES, counters, SHADOW_NAMES
 #if CACHE
                                        , &cache
 #endif
@@ -367,10 +358,9 @@ void shade(__global const int *queue, int n, int depth, int max_depth, float sce
 
 /* Shadow rays of queued paths, two per work-item as in extend; in a small scene (BVH_FLAT)
  * eight, by occluded8, in the work-group's order of their dominant axes. */
-__kernel FLAT_WG void shadow(__global const int *shadow_queue, int n,
-                             __global const float4 *shadow_o, __global const float4 *shadow_d,
-                             __global const float4 *shadow_c, __global const float8 *nodes,
-                             __global const float *tris, __global float4 *L)
+__kernel FLAT_WG void shadow(__global const int *shadow_queue, int n, SHADOW_PARAMS,
+                             __global const float8 *nodes, __global const float *tris,
+                             __global float4 *L)
 {
 #if BVH_FLAT
     KZ_SORT_LOCALS

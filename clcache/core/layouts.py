@@ -59,7 +59,8 @@ CACHE_GRID = np.dtype({"names": ["params", "grid_lo", "grid_dims", "stride", "bu
 #: Kernel arguments that travel together, in their order: <GROUP>_PARAMS in a kernel's
 #: parameter list declares them, <GROUP>_NAMES lists them (a struct's initialiser),
 #: <GROUP>_FIELDS declares them as struct fields (cl/render/surface.h's SceneData); the host
-#: passes ``DeviceScene.args(group)`` or the cache's ``kernel_args()``.
+#: passes ``DeviceScene.args(group)``, the renderer's path state or the cache's
+#: ``kernel_args()``.
 ARG_GROUPS = {
     "SCENE": (("tris", "__global const float *"), ("tri_info", "__global const int2 *"),
               ("tri_uv", "__global const float4 *"), ("tri_n", "__global const float4 *"),
@@ -68,6 +69,11 @@ ARG_GROUPS = {
               ("texels", "__global const tex_texel_t *")),
     "LIGHTS": (("light_rec", "__global const float4 *"),
                ("light_cdf", "__global const float *"), ("num_lights", "int")),
+    "PATH": (("ray_o", "__global float4 *"), ("ray_d", "__global float4 *"),
+             ("beta", "__global float4 *"), ("L", "__global float4 *"),
+             ("rng", "__global ulong *")),
+    "SHADOW": (("shadow_o", "__global float4 *"), ("shadow_d", "__global float4 *"),
+               ("shadow_c", "__global float4 *")),
     "CACHE": (("cache_start", "__global const uint *"), ("cache_count", "__global const uint *"),
               ("cache_rows", "__global const float *"), ("cache_grid", "CacheGrid")),
 }

@@ -16,6 +16,7 @@ import pyopencl as cl
 import pyopencl.cltypes as clt
 
 from ..core.checks import check_int
+from ..core.layouts import ARG_GROUPS
 from .device_scene import DeviceScene
 from .film import Film
 from .settings import MAX_SAMPLE, RenderSettings, reads_cache, screen_scale
@@ -74,6 +75,8 @@ class Renderer:
                              f"bytes): use max_paths <= {fit}")
         for name, size in PATH_BUFFERS.items():
             setattr(self, name, d.empty(size * n))
+        self.path_args = [getattr(self, name) for name, _ in ARG_GROUPS["PATH"]]
+        self.shadow_args = [getattr(self, name) for name, _ in ARG_GROUPS["SHADOW"]]
         self.queues = [self.queue_a, self.queue_b]
         self.counters = d.empty(12)
         self._buffers_for = n
@@ -96,7 +99,7 @@ class Renderer:
     def _generate(self, g, n, w, h, p0, nw, s0, seed, cols, screen):
         self.device.run(self._k("generate"), g, np.int32(w), np.int32(h), np.int32(p0),
                         np.int32(nw), np.int32(s0), np.int32(n), np.uint64(seed), *cols, screen,
-                        self.ray_o, self.ray_d, self.beta, self.L, self.rng, self.queues[0])
+                        *self.path_args, self.queues[0])
 
     def _extend(self, g, qin, n, coherent=False):
         self.device.run(self._k("extend_coherent" if coherent else "extend"), g, qin,
@@ -110,14 +113,13 @@ class Renderer:
         cl.enqueue_copy(self.device.queue, self.counters, _COUNTERS_ZERO)
         self.device.run(self._k("shade", cache), g, qin, np.int32(n), np.int32(depth),
                         np.int32(max_depth), ds.scene_eps, *ds.args("SCENE"), ds.emitters,
-                        *ds.args("LIGHTS"), self.hit, self.ray_o, self.ray_d,
-                        self.beta, self.L, self.rng, qout, self.counters, self.shadow_o,
-                        self.shadow_d, self.shadow_c, self.shadow_queue,
+                        *ds.args("LIGHTS"), self.hit, *self.path_args, qout, self.counters,
+                        *self.shadow_args, self.shadow_queue,
                         *(cache.kernel_args() if cache else []))
 
     def _shadow(self, g, n):
-        self.device.run(self._k("shadow"), g, self.shadow_queue, np.int32(n), self.shadow_o,
-                        self.shadow_d, self.shadow_c, self.accel.nodes, self.accel.tris, self.L)
+        self.device.run(self._k("shadow"), g, self.shadow_queue, np.int32(n),
+                        *self.shadow_args, self.accel.nodes, self.accel.tris, self.L)
 
     def _accumulate(self, g, nw, ns):
         self.device.run(self._k("accumulate"), g, np.int32(nw), np.int32(ns), self.L,
