@@ -10,7 +10,8 @@ import pytest
 from clcache.scene import SceneError, Texture, load_scene
 from clcache.scene.meshes import rotate, scale, translate
 from clcache.scene.model import look_at
-from clcache.scene.pbrt import roughness_to_alpha_v3, tokenize
+from clcache.scene.pbrt import roughness_to_alpha_v3
+from clcache.scene.pbrt_syntax import tokenize
 
 from conftest import shared_scene
 
