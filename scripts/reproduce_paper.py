@@ -128,7 +128,7 @@ def run_cli(argv: list[str], commands: list[str]) -> int:
 
 def check_scene(name: str, scenes_dir: Path) -> tuple[Path | None, str]:
     """(scene file, '') if it loads, else (None, why it is skipped)."""
-    from clcache.measure.reference import load_scene_with
+    from clcache.scene.files import load_scene_with
     spec = SCENES[name]
     folder = scenes_dir / name
     if not folder.is_dir():
@@ -447,7 +447,7 @@ def main(argv=None) -> int:
     commands = [f"python scripts/reproduce_paper.py {shlex.join(argv)}".rstrip(),
                 "# which runs:"]
     done, skipped = [], []
-    from clcache.measure.reference import load_scene_with
+    from clcache.scene.files import load_scene_with
     for name in names:
         print(f"\n=== {name} ===", flush=True)
         path, why = check_scene(name, args.scenes_dir)

@@ -8,7 +8,8 @@ import pytest
 
 from clcache import cli
 from clcache.core.images import read_image, write_exr
-from clcache.measure.reference import ensure_reference, reference_from_image, scene_fingerprint
+from clcache.measure.reference import ensure_reference, reference_from_image
+from clcache.scene.files import scene_fingerprint
 from clcache.measure.sweep import COLUMNS, Run, SweepConfig, plan, run_sweep
 
 RES = (16, 16)

@@ -172,7 +172,8 @@ def run(args, argv: list | None = None) -> int:
 
 def cmd_reference(args) -> int:
     from ..core.device import get_device
-    from ..measure.reference import ensure_reference, load_scene_with, reference_from_image
+    from ..measure.reference import ensure_reference, reference_from_image
+    from ..scene.files import load_scene_with
     if args.image:
         res = args.resolution
         if res is None and args.scene is not None:

@@ -27,10 +27,8 @@ is copied, not re-rendered, when another path asks for the same key.
 from __future__ import annotations
 
 import hashlib
-import inspect
 import json
 import os
-import re
 import shutil
 import sys
 import time
@@ -40,92 +38,13 @@ from pathlib import Path
 
 import numpy as np
 
+from ..scene.files import digest, load_scene_with, rel_path, scene_fingerprint, sha256_file
+
 DEFAULT_SPP = 1024
 DEFAULT_MAX_DEPTH = 64
 CACHE_DIR_ENV = "CLCACHE_CACHE_DIR"
-ASSET_SUFFIXES = {".ply", ".obj", ".serialized", ".pbrt", ".xml", ".png", ".jpg", ".jpeg",
-                  ".tga", ".exr", ".hdr", ".pfm", ".bmp", ".tif", ".tiff", ".spd", ".gz",
-                  ".bsdf", ".vol"}
-SCENE_SUFFIXES = {".pbrt", ".xml"}
 # Packages and modules that measure or drive renders; their code does not change an image.
 NOT_RENDER_CODE = {"measure", "cli", "core/progress.py", "core/images.py"}
-_QUOTED = re.compile(r'"([^"\n\r]{1,1024})"')
-_PBRT_FILM = re.compile(r'^\s*Film\b[^\n]*(?:\n\s*"[^\n]*)*', re.M)
-
-
-def sha256_file(path, chunk: int = 1 << 20) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        while True:
-            b = f.read(chunk)
-            if not b:
-                break
-            h.update(b)
-    return h.hexdigest()
-
-
-def referenced_files(scene_path) -> tuple[list[Path], list[Path]]:
-    """(existing files, missing asset paths) that the scene file references, recursively,
-    the scene file first."""
-    root = Path(scene_path).resolve()
-    top = root.parent
-    found, missing, todo, seen = [], [], [root], {root}
-    while todo:
-        f = todo.pop(0)
-        found.append(f)
-        if f.suffix.lower() not in SCENE_SUFFIXES:
-            continue
-        try:
-            text = f.read_text(errors="replace")
-        except OSError:
-            continue
-        if f.suffix.lower() == ".pbrt":
-            text = _PBRT_FILM.sub("", text)  # the film's output filename is no input
-        for s in _QUOTED.findall(text):
-            s = s.strip()
-            if not s or not Path(s).suffix or s.startswith("$"):
-                continue
-            cands = [f.parent / s, top / s]
-            hit = next((c.resolve() for c in cands if c.is_file()), None)
-            if hit is not None:
-                if hit not in seen:
-                    seen.add(hit)
-                    todo.append(hit)
-            elif Path(s).suffix.lower() in ASSET_SUFFIXES:
-                m = (f.parent / s).resolve()
-                if m not in seen:
-                    seen.add(m)
-                    missing.append(m)
-    return found, missing
-
-
-def _rel(p: Path, top: Path) -> str:
-    try:
-        return p.relative_to(top).as_posix()
-    except ValueError:
-        return p.as_posix()
-
-
-def scene_fingerprint(spec: str | None, loader_options: dict | None = None) -> dict:
-    """What identifies a scene's content (see the module docstring)."""
-    opts = {k: v for k, v in sorted((loader_options or {}).items()) if v}
-    from ..scene import BUILTIN
-    if spec is None or spec in BUILTIN:
-        return {"builtin": spec or "cornell", "loader": opts}
-    path = Path(spec)
-    if not path.is_file():
-        return {"file": str(spec), "missing": True, "loader": opts}
-    top = path.resolve().parent
-    found, missing = referenced_files(path)
-    files = {_rel(f, top): sha256_file(f) for f in found}
-    for m in missing:
-        sub = {}
-        if m.parent.is_dir():
-            for sib in sorted(m.parent.glob(m.stem + ".*")):
-                if sib.is_file() and sib != m:
-                    sub[sib.name] = sha256_file(sib)
-        files[_rel(m, top)] = {"missing": True, "same_stem": sub}
-    return {"file": path.name, "files": files, "loader": opts}
 
 
 def code_fingerprint() -> str:
@@ -136,28 +55,12 @@ def code_fingerprint() -> str:
     cl = cl_dir()
     files = sorted(p for p in cl.rglob("*") if p.suffix in (".cl", ".h") and p.is_file())
     files += sorted(p for p in pkg.rglob("*.py")
-                    if not {p.relative_to(pkg).parts[0], _rel(p, pkg)} & NOT_RENDER_CODE)
+                    if not {p.relative_to(pkg).parts[0], rel_path(p, pkg)} & NOT_RENDER_CODE)
     for p in files:
         base = cl if p.is_relative_to(cl) else pkg
-        h.update(_rel(p, base).encode() + b"\0")
+        h.update(rel_path(p, base).encode() + b"\0")
         h.update(p.read_bytes() + b"\0")
     return h.hexdigest()[:32]
-
-
-def digest(obj) -> str:
-    return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:32]
-
-
-def load_scene_with(spec, loader_options: dict | None = None):
-    """``load_scene(spec, **options)``, passing only the options this loader accepts."""
-    from ..scene import load_scene
-    opts = {k: v for k, v in (loader_options or {}).items() if v}
-    params = inspect.signature(load_scene).parameters
-    unsupported = [k for k in opts if k not in params]
-    if unsupported:
-        warnings.warn(f"load_scene does not take {', '.join(unsupported)}: ignored",
-                      stacklevel=2)
-    return load_scene(spec, **{k: v for k, v in opts.items() if k in params})
 
 
 def diff_components(old: dict, new: dict, prefix: str = "") -> list[str]:

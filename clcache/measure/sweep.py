@@ -374,8 +374,8 @@ def run_sweep(scene_spec, reference, out_dir, cfg: SweepConfig, device=None,
     from ..pipeline import Pipeline
     from .metrics import is_ldr_path, match_resolution, rgb, srgb_decode
     from ..core.progress import Progress
-    from .reference import code_fingerprint, diff_components, digest, load_scene_with, \
-        scene_fingerprint
+    from ..scene.files import digest, load_scene_with, scene_fingerprint
+    from .reference import code_fingerprint, diff_components
     from . import plots
     log = log or (lambda m: print(f"clcache: {m}", file=sys.stderr))
     cfg.validate()
