@@ -1,11 +1,11 @@
-"""The package reads one way: core -> scene -> accel -> render -> cache -> pipeline ->
+"""The package reads one way: core -> scene -> accel -> render -> cache -> pipeline -> cluster ->
 measure -> cli. A module imports only from its own stage or an earlier one, and no group of
 modules imports itself round in a cycle (imports inside functions count too)."""
 import ast
 from pathlib import Path
 
 PKG = Path(__file__).resolve().parents[1] / "clcache"
-STAGES = ["core", "scene", "accel", "render", "cache", "pipeline", "measure", "cli"]
+STAGES = ["core", "scene", "accel", "render", "cache", "pipeline", "cluster", "measure", "cli"]
 
 
 def module_name(path: Path) -> str:

@@ -42,3 +42,14 @@ class Parser(argparse.ArgumentParser):
 
     def error(self, message):
         self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see `{self.prog} --help`)\n")
+
+
+def add_cluster_arguments(p, task_spp: bool = True) -> None:
+    """``--scheduler`` (render, reference, sweep) and ``--task-spp`` (render)."""
+    g = p.add_argument_group("on a Dask cluster (README: On a cluster)")
+    g.add_argument("--scheduler", metavar="ADDRESS",
+                   help="run on the Dask scheduler at ADDRESS (tcp://host:8786), or local:N "
+                        "to start N worker processes here")
+    if task_spp:
+        g.add_argument("--task-spp", type=positive_int, default=None,
+                       help="samples per pixel a task renders (default: the spp in 16 tasks)")

@@ -10,9 +10,11 @@ import argparse
 import json
 import sys
 import warnings
+from contextlib import contextmanager
 from pathlib import Path
 
-from .args import nonneg_float, nonneg_int, parse_resolution, positive_float, positive_int
+from .args import (add_cluster_arguments, nonneg_float, nonneg_int, parse_resolution,
+                   positive_float, positive_int)
 
 COMMANDS = ("reference", "compare", "sweep")
 DEPTH_HELP = "scattering events, pbrt's convention: 1 = direct light only (Mitsuba's " \
@@ -82,6 +84,7 @@ def register(sub) -> None:
     r.add_argument("--force", action="store_true", help="render even if a matching one exists")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     _loader_flags(r)
+    add_cluster_arguments(r, task_spp=False)
 
     c = sub.add_parser("compare", help="MSE, relative MSE and FLIP of an image vs a reference",
                        description="Prints MSE, relative MSE = mean((a-b)^2 / (b^2 + 1e-2)) "
@@ -150,6 +153,7 @@ def register(sub) -> None:
                    help="hash-grid buckets (default: a power of two >= 2 x stored photons)")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     _loader_flags(s)
+    add_cluster_arguments(s, task_spp=False)
 
 
 def run(args, argv: list | None = None) -> int:
@@ -170,6 +174,18 @@ def run(args, argv: list | None = None) -> int:
             return 2
 
 
+@contextmanager
+def _cluster(args):
+    """The Dask client of ``--scheduler`` (None without it: Dask is then not imported)."""
+    if not getattr(args, "scheduler", None):
+        yield None
+        return
+    from ..cluster.connect import check_address, connect
+    check_address(args.scheduler)
+    with connect(args.scheduler) as client:
+        yield client
+
+
 def cmd_reference(args) -> int:
     from ..core.device import get_device
     from ..measure.reference import ensure_reference, reference_from_image
@@ -182,10 +198,14 @@ def cmd_reference(args) -> int:
         print(f"clcache: {r.message}", file=sys.stderr)
         return 0
     try:
-        r = ensure_reference(args.scene, args.output, spp=args.spp, max_depth=args.max_depth,
-                             resolution=args.resolution, seed=args.seed,
-                             device=get_device(args.device), force=args.force,
-                             loader_options=_loader_options(args), progress=not args.quiet)
+        with _cluster(args) as client:
+            r = ensure_reference(args.scene, args.output, spp=args.spp,
+                                 max_depth=args.max_depth, resolution=args.resolution,
+                                 seed=args.seed,
+                                 device=None if client else get_device(args.device),
+                                 force=args.force, loader_options=_loader_options(args),
+                                 progress=not args.quiet, client=client,
+                                 worker_device=args.device)
     except KeyboardInterrupt:
         print("clcache: interrupted: no reference written", file=sys.stderr)
         return 130
@@ -229,10 +249,11 @@ def cmd_sweep(args) -> int:
                       buckets=args.hash_buckets)
     argv = ["clcache", *args._argv]
     try:
-        records = run_sweep(args.scene, args.reference, args.out, cfg,
-                            device=get_device(args.device),
-                            loader_options=_loader_options(args), progress=not args.quiet,
-                            argv=argv)
+        with _cluster(args) as client:
+            records = run_sweep(args.scene, args.reference, args.out, cfg,
+                                device=None if client else get_device(args.device),
+                                loader_options=_loader_options(args), progress=not args.quiet,
+                                argv=argv, client=client, worker_device=args.device)
     except KeyboardInterrupt:
         print(f"clcache: interrupted: finished runs are in {args.out}/results.csv; run the "
               f"same command again to resume", file=sys.stderr)

@@ -12,7 +12,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from ..cache.settings import DEFAULT_VOXELS_PER_EXTENT, GATHERS, MODES
-from .args import nonneg_int, parse_resolution, positive_float, positive_int
+from .args import add_cluster_arguments, nonneg_int, parse_resolution, positive_float, positive_int
 
 
 def register(sub) -> None:
@@ -67,6 +67,7 @@ def register(sub) -> None:
                         "first diffuse hit (directly seen emitters included)")
     c.add_argument("--export-photons", metavar="PLY",
                    help="write the stored photons as a point cloud coloured by flux")
+    add_cluster_arguments(r)
     sub.add_parser("devices", help="list OpenCL devices")
 
 
@@ -97,12 +98,9 @@ def _step(text: str):
 
 def cmd_render(args) -> int:
     from ..cache.settings import CacheSettings
-    from ..core.device import get_device
     from ..core.images import write_exr, write_png
-    from ..core.progress import Progress
     from ..pipeline import Pipeline
     from ..render.film import Film
-    from ..render.integrator import DEFAULT_MAX_PATHS
     from ..render.settings import RenderSettings
     from ..scene import load_scene
 
@@ -115,7 +113,12 @@ def cmd_render(args) -> int:
         verb = "read" if len(cache_outputs) > 1 else "reads"
         raise ValueError(f"{' and '.join(cache_outputs)} {verb} the photon cache, which "
                          f"--no-cache turns off: drop one or the other")
-    device = get_device(args.device)
+    if args.scheduler:
+        from ..cluster.connect import check_address
+        check_address(args.scheduler)
+        if cache_outputs:
+            raise ValueError(f"{' and '.join(cache_outputs)} are written by a local render: "
+                             f"drop --scheduler or them")
     t0 = time.perf_counter()
     with _step(f"loading {args.scene or 'the default scene'}"):
         scene = load_scene(args.scene, skip_missing=args.skip_missing,
@@ -129,18 +132,7 @@ def cmd_render(args) -> int:
                               seed=args.seed).validate()
     w, h = settings.resolution
     film = Film(w, h)  # before the long steps: a film too large for the host fails here
-    with _step(f"building the BVH of {scene.num_triangles:,} triangles and uploading the "
-               f"scene"):
-        pipe = Pipeline(scene, device, max_paths=args.max_paths or DEFAULT_MAX_PATHS,
-                            debug_nan=args.debug_nan)
-    print(f" {pipe.timings['bvh']:.2f} s", file=sys.stderr)
-    for warning in scene.warnings:
-        print(f"clcache: warning: {warning}", file=sys.stderr)
-    print(f"clcache: {scene.name}: {scene.num_triangles} triangles, {w}x{h}, "
-          f"{settings.spp} spp, max depth {settings.max_depth} (scattering events, pbrt "
-          f"convention), device {device.name}, features {' '.join(pipe.features)}",
-          file=sys.stderr)
-    cache, cache_stats, cs = None, {}, None
+    cs = None
     if not args.no_cache:
         cs = CacheSettings(cutoff=args.cutoff, photons=args.photons,
                            photon_depth=args.photon_depth, voxel=args.voxel,
@@ -155,18 +147,93 @@ def cmd_render(args) -> int:
                 print(f"clcache: cut-off {cs.cutoff} >= max depth {settings.max_depth}: the "
                       f"cache would never be read; rendering without it", file=sys.stderr)
                 cs = None
+    for warning in scene.warnings:
+        print(f"clcache: warning: {warning}", file=sys.stderr)
+    head = (f"clcache: {scene.name}: {scene.num_triangles} triangles, {w}x{h}, "
+            f"{settings.spp} spp, max depth {settings.max_depth} (scattering events, pbrt "
+            f"convention)")
+    run = _render_on_cluster if args.scheduler else _render_here
+    r = run(args, scene, settings, cs, film, head)
+    total = time.perf_counter() - t_start
+    cache_stats = r["cache"] or {}
+    stats = {
+        "scene": scene.source or scene.name,
+        "resolution": [w, h],
+        "spp": settings.spp,
+        "spp_completed": film.complete_spp,
+        "max_depth": settings.max_depth,
+        "depth_convention": "scattering events (pbrt); Mitsuba max_depth = this + 1",
+        "seed": settings.seed,
+        "device": r["device"],
+        "features": r["features"],
+        "triangles": scene.num_triangles,
+        "samples": film.samples,
+        "samples_per_s": film.samples / r["render"] if r["render"] > 0 else 0.0,
+        "interrupted": r["interrupted"],
+        "nan_report": r["nan_report"],
+        "cache": cache_stats or None,
+        "cache_read": Pipeline.cache_read(cs, settings.max_depth),
+        "photons_traced": cache_stats.get("photons_traced", 0),
+        "photons_stored": cache_stats.get("photons_stored", 0),
+        "cache_buckets": cache_stats.get("cache_buckets", 0),
+        "cache_bytes": cache_stats.get("cache_bytes", 0),
+        "time_s": {"load": t_load, **r["time_s"], "render": r["render"], "total": total},
+        **({"cluster": r["cluster"]} if "cluster" in r else {}),
+    }
+    out = Path(args.output)
+    write_exr(out, film.image(), stats)
+    write_png(out.with_suffix(".png"), film.image())
+    if args.stats:
+        Path(args.stats).write_text(json.dumps(stats, indent=2) + "\n")
+    cache, pipe = r.get("cache_object"), r.get("pipeline")
+    if cache is not None and "cache" in args.aov and not r["interrupted"]:
+        aov = pipe.render(RenderSettings(settings.spp, max(settings.max_depth, 1),
+                                         settings.resolution, settings.seed),
+                          cache=cache.at_cutoff(0)).image()
+        write_exr(out.with_suffix(".cache.exr"), aov, {**stats, "aov": "cache"})
+        write_png(out.with_suffix(".cache.png"), aov)
+    if cache is not None and args.export_photons:
+        cache.export_ply(args.export_photons)
+    if r["nan_report"]:
+        print(f"clcache: debug-nan: {r['nan_report']}", file=sys.stderr)
+    msg = ("interrupted: wrote the samples accumulated so far to" if r["interrupted"]
+           else "wrote")
+    print(f"clcache: {msg} {out} and {out.with_suffix('.png')} "
+          f"({stats['samples_per_s'] / 1e6:.2f} M samples/s, render {r['render']:.2f} s)",
+          file=sys.stderr)
+    return 130 if r["interrupted"] else 0
+
+
+def _print_cache(stats: dict) -> None:
+    print("clcache: cache: " + ", ".join(
+        f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {'auto' if v is None else v}"
+        for k, v in stats.items()), file=sys.stderr)
+
+
+def _render_here(args, scene, settings, cs, film, head) -> dict:
+    """The render in this process: the pipeline, its warm-up, the cache, the samples."""
+    from ..core.device import get_device
+    from ..core.progress import Progress
+    from ..pipeline import Pipeline
+    from ..render.integrator import DEFAULT_MAX_PATHS
+    device = get_device(args.device)
+    with _step(f"building the BVH of {scene.num_triangles:,} triangles and uploading the "
+               f"scene"):
+        pipe = Pipeline(scene, device, max_paths=args.max_paths or DEFAULT_MAX_PATHS,
+                        debug_nan=args.debug_nan)
+    print(f" {pipe.timings['bvh']:.2f} s", file=sys.stderr)
+    print(f"{head}, device {device.name}, features {' '.join(pipe.features)}", file=sys.stderr)
     with _step("compiling kernels (seconds on a feature set's first use, then cached by "
                "PoCL)"):
         t_compile = pipe.compile_kernels(settings, cs, seed=settings.seed)
     print(f" ready in {t_compile:.2f} s (not in the times below)", file=sys.stderr)
+    cache = None
     if cs is not None:
         with _step(f"tracing {cs.photons:,} photons into the cache"):
             cache = pipe.build_cache(cs, seed=settings.seed)
         print(f" preprocessing {1e3 * sum(cache.timings.values()):.2f} ms", file=sys.stderr)
-        cache_stats = cache.stats()
-        print("clcache: cache: " + ", ".join(
-            f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {'auto' if v is None else v}"
-            for k, v in cache_stats.items()), file=sys.stderr)
+        _print_cache(cache.stats())
+    w, h = settings.resolution
     bar = Progress("rendering", w * h * settings.spp, enabled=not args.quiet)
     interrupted = False
     t0 = time.perf_counter()
@@ -177,50 +244,48 @@ def cmd_render(args) -> int:
     t_render = time.perf_counter() - t0
     bar.close()
     pre = cache.timings if cache else {"photon_trace": 0.0, "photon_sort": 0.0}
-    total = time.perf_counter() - t_start
-    stats = {
-        "scene": scene.source or scene.name,
-        "resolution": [w, h],
-        "spp": settings.spp,
-        "spp_completed": film.complete_spp,
-        "max_depth": settings.max_depth,
-        "depth_convention": "scattering events (pbrt); Mitsuba max_depth = this + 1",
-        "seed": settings.seed,
-        "device": device.name,
-        "features": pipe.features,
-        "triangles": scene.num_triangles,
-        "samples": film.samples,
-        "samples_per_s": film.samples / t_render if t_render > 0 else 0.0,
-        "interrupted": interrupted,
-        "nan_report": pipe.nan_report,
-        "cache": cache_stats or None,
-        "cache_read": Pipeline.cache_read(cs, settings.max_depth),
-        "photons_traced": cache_stats.get("photons_traced", 0),
-        "photons_stored": cache_stats.get("photons_stored", 0),
-        "cache_buckets": cache_stats.get("cache_buckets", 0),
-        "cache_bytes": cache_stats.get("cache_bytes", 0),
-        "time_s": {"load": t_load, "bvh": pipe.timings["bvh"],
-                   "build_kernels": pipe.timings["build_kernels"], "compile": t_compile,
-                   "preprocess": sum(pre.values()), **pre,
-                   "render": t_render, "total": total},
-    }
-    out = Path(args.output)
-    write_exr(out, film.image(), stats)
-    write_png(out.with_suffix(".png"), film.image())
-    if args.stats:
-        Path(args.stats).write_text(json.dumps(stats, indent=2) + "\n")
-    if cache is not None and "cache" in args.aov and not interrupted:
-        aov = pipe.render(RenderSettings(settings.spp, max(settings.max_depth, 1),
-                                             settings.resolution, settings.seed),
-                              cache=cache.at_cutoff(0)).image()
-        write_exr(out.with_suffix(".cache.exr"), aov, {**stats, "aov": "cache"})
-        write_png(out.with_suffix(".cache.png"), aov)
-    if cache is not None and args.export_photons:
-        cache.export_ply(args.export_photons)
-    if pipe.nan_report:
-        print(f"clcache: debug-nan: {pipe.nan_report}", file=sys.stderr)
-    msg = "interrupted: wrote the samples accumulated so far to" if interrupted else "wrote"
-    print(f"clcache: {msg} {out} and {out.with_suffix('.png')} "
-          f"({stats['samples_per_s'] / 1e6:.2f} M samples/s, render {t_render:.2f} s)",
-          file=sys.stderr)
-    return 130 if interrupted else 0
+    return {"device": device.name, "features": pipe.features, "nan_report": pipe.nan_report,
+            "cache": cache.stats() if cache else None, "interrupted": interrupted,
+            "render": t_render, "cache_object": cache, "pipeline": pipe,
+            "time_s": {"bvh": pipe.timings["bvh"],
+                       "build_kernels": pipe.timings["build_kernels"], "compile": t_compile,
+                       "preprocess": sum(pre.values()), **pre}}
+
+
+def _render_on_cluster(args, scene, settings, cs, film, head) -> dict:
+    """The render as tasks on the Dask cluster of ``--scheduler`` (clcache/cluster)."""
+    from ..cluster.connect import connect
+    from ..cluster.render import render_on_cluster
+    from ..cluster.tasks import SceneJob
+    from ..core.progress import Progress
+    job = SceneJob.make(args.scene, {"skip_missing": args.skip_missing,
+                                     "substitute_unsupported": args.substitute_unsupported},
+                        args.device, args.max_paths, args.debug_nan)
+    interrupted, info = False, {}
+    t0 = time.perf_counter()
+    print(f"clcache: connecting to {args.scheduler} ...", end="", file=sys.stderr, flush=True)
+    with connect(args.scheduler) as client:
+        workers = len(client.scheduler_info()["workers"])
+        print(f" {workers} worker(s) in {time.perf_counter() - t0:.2f} s", file=sys.stderr)
+        print(f"{head}, on {workers} Dask worker(s)", file=sys.stderr)
+        w, h = settings.resolution
+        bar = Progress("rendering", w * h * settings.spp, enabled=not args.quiet)
+        t0 = time.perf_counter()
+        try:
+            info = render_on_cluster(client, job, settings, film, cs, bar, args.task_spp)
+        except KeyboardInterrupt:
+            interrupted = True
+        t_render = time.perf_counter() - t0
+        bar.close()
+    if info.get("cache"):
+        _print_cache(info["cache"])
+    pre = info.get("cache_timings") or {"photon_trace": 0.0, "photon_sort": 0.0}
+    timings = info.get("timings") or {}
+    return {"device": info.get("device"), "features": info.get("features"),
+            "nan_report": info.get("nan_report"), "cache": info.get("cache"),
+            "interrupted": interrupted, "render": t_render,
+            "time_s": {"bvh": timings.get("bvh"), "build_kernels": timings.get("build_kernels"),
+                       "preprocess": sum(pre.values()), **pre},
+            "cluster": {"scheduler": args.scheduler, **{k: info.get(k) for k in (
+                "workers", "tasks", "task_spp", "retried", "bytes_received",
+                "worker_render_s", "worker_setup_s")}}}

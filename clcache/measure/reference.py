@@ -153,16 +153,19 @@ def reference_components(spec, spp: int, max_depth: int, resolution, seed: int,
 def ensure_reference(spec, out, spp: int | None = None, max_depth: int | None = None,
                      resolution=None, seed: int = 0, device=None, force: bool = False,
                      loader_options: dict | None = None, progress: bool = True,
-                     log=None) -> ReferenceResult:
+                     log=None, client=None, worker_device: str | None = None
+                     ) -> ReferenceResult:
     """Write (or reuse) the path-traced reference of ``spec`` at ``out`` (EXR + PNG preview).
 
     Reused when ``out`` holds the same key, or the index names another file with it (copied);
     otherwise rendered, saying which key components changed. ``spp``/``max_depth`` default
     to DEFAULT_SPP / DEFAULT_MAX_DEPTH, ``resolution`` to the scene's (which needs the
-    scene loaded: then it is loaded once, before the key is computed)."""
+    scene loaded: then it is loaded once, before the key is computed). ``client``: render
+    on that Dask cluster (clcache/cluster), its workers on ``worker_device``."""
     from ..core.device import get_device
     from ..core.images import write_exr, write_png
     from ..pipeline import Pipeline
+    from ..render.film import Film
     from ..render.settings import RenderSettings
     from ..core.progress import Progress
     log = log or (lambda m: print(f"clcache: {m}", file=sys.stderr))
@@ -204,14 +207,23 @@ def ensure_reference(spec, out, spp: int | None = None, max_depth: int | None = 
         scene = load_scene_with(spec, loader_options)
     for w in scene.warnings:
         log(f"warning: {w}")
-    renderer = Pipeline(scene, device or get_device())
     settings = RenderSettings(spp, max_depth, tuple(resolution), seed ^ REFERENCE_STREAM)
-    t_compile = renderer.compile_kernels(settings)
     w, h = resolution
+    if client is None:
+        renderer = Pipeline(scene, device or get_device())
+        t_compile, where = renderer.compile_kernels(settings), renderer.device.name
     bar = Progress("reference", w * h * spp, enabled=progress)
     t0 = time.perf_counter()
     try:
-        film = renderer.render(settings, progress=bar)
+        if client is None:
+            film = renderer.render(settings, progress=bar)
+        else:
+            from ..cluster.render import render_on_cluster
+            from ..cluster.tasks import SceneJob
+            film = Film(w, h)
+            info = render_on_cluster(client, SceneJob.make(spec, loader_options, worker_device),
+                                     settings, film, None, bar)
+            t_compile, where = 0.0, f"{info['device']} on {info['workers']} Dask worker(s)"
     finally:
         bar.close()
     t_render = time.perf_counter() - t0
@@ -221,7 +233,7 @@ def ensure_reference(spec, out, spp: int | None = None, max_depth: int | None = 
             "max_depth": max_depth,
             "depth_convention": "scattering events (pbrt); Mitsuba max_depth = this + 1",
             "seed": seed, "sample_seed": seed ^ REFERENCE_STREAM,
-            "device": renderer.device.name,
+            "device": where,
             "time_s": {"compile": t_compile, "render": t_render}}
     write_exr(out, img, meta)
     write_png(out.with_suffix(".png"), img)

@@ -48,6 +48,7 @@ import os
 import sys
 import time
 import uuid
+import weakref
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
@@ -364,11 +365,14 @@ def _now_iso() -> str:
 
 def run_sweep(scene_spec, reference, out_dir, cfg: SweepConfig, device=None,
               loader_options: dict | None = None, progress: bool = True, on_run=None,
-              log=None, argv: list | None = None) -> list[dict]:
+              log=None, argv: list | None = None, client=None,
+              worker_device: str | None = None) -> list[dict]:
     """Plan, render, measure and plot a sweep; return the records of the plan's runs.
 
     ``on_run(record, done, total)`` is called after each run is written (an exception it
-    raises, e.g. KeyboardInterrupt, stops the sweep with everything so far saved)."""
+    raises, e.g. KeyboardInterrupt, stops the sweep with everything so far saved).
+    ``client``: every run is a task on that Dask cluster (its workers on ``worker_device``);
+    records land in the same files in the order runs finish."""
     from ..core.device import get_device
     from ..core.images import read_image, write_png
     from ..pipeline import Pipeline
@@ -381,7 +385,7 @@ def run_sweep(scene_spec, reference, out_dir, cfg: SweepConfig, device=None,
     cfg.validate()
     out = Path(out_dir)
     (out / "images").mkdir(parents=True, exist_ok=True)
-    device = device or get_device()
+    device = device or (get_device() if client is None else None)
     t0 = time.perf_counter()
     scene = load_scene_with(scene_spec, loader_options)
     t_load = time.perf_counter() - t0
@@ -401,8 +405,15 @@ def run_sweep(scene_spec, reference, out_dir, cfg: SweepConfig, device=None,
     ref_sha = hashlib.sha256(np.ascontiguousarray(ref, np.float64).tobytes()).hexdigest()
     write_png(out / "images" / "reference.png", srgb_decode(ref) if ldr else ref)
 
+    if client is not None:  # the workers' pipeline: its device is part of every run's key
+        from ..cluster.tasks import SceneJob, on_pipeline
+        t0 = time.perf_counter()
+        job = SceneJob.make(scene_spec, loader_options, worker_device)
+        info = client.submit(on_pipeline, job, _pipeline_info, (), "info", pure=False).result()
+        t_setup = time.perf_counter() - t0
     ctx = {"scene": scene_fingerprint(scene_spec, loader_options),
-           "resolution": list(res), "seed": cfg.seed, "device": device.name,
+           "resolution": list(res), "seed": cfg.seed,
+           "device": device.name if client is None else info["device"],
            "code": code_fingerprint()}
     keys = [digest({"run": r.config(), "context": ctx}) for r in runs]
     store = ResultStore(out)
@@ -432,24 +443,39 @@ def run_sweep(scene_spec, reference, out_dir, cfg: SweepConfig, device=None,
     if skipped:
         log(f"resuming {out}: {skipped} of {len(runs)} runs already done, {len(todo)} to go")
 
-    t0 = time.perf_counter()
-    renderer = Pipeline(scene, device)
-    t_setup = time.perf_counter() - t0
+    if client is None:
+        t0 = time.perf_counter()
+        renderer = Pipeline(scene, device)
+        info = _pipeline_info(renderer)
+        t_setup = time.perf_counter() - t0
     store.meta = {
         "scene": str(scene_spec) if scene_spec else f"builtin:{scene.name}",
         "scene_name": scene.name, "triangles": scene.num_triangles,
         "reference": str(ref_path.resolve()), "reference_sha256": ref_sha,
         "reference_resolution": [ref_px.shape[1], ref_px.shape[0]],
-        "resolution": list(res), "seed": cfg.seed, "device": device.name,
-        "features": renderer.features, "depth_convention": DEPTH_DOC,
+        "resolution": list(res), "seed": cfg.seed, "device": info["device"],
+        "features": info["features"], "depth_convention": DEPTH_DOC,
         "config": asdict(cfg), "argv": argv, "context": ctx,
-        "time_s": {"load": t_load, "bvh": renderer.timings["bvh"],
-                   "build_kernels": renderer.timings["build_kernels"], "setup": t_setup},
+        "time_s": {"load": t_load, "bvh": info["timings"]["bvh"],
+                   "build_kernels": info["timings"]["build_kernels"], "setup": t_setup},
         "rel_mse_eps": 1e-2, "flip_mode": "LDR" if ldr else "HDR",
     }
     store.write(keys)
 
     session = f"{time.strftime('%Y%m%d-%H%M%S')}-{uuid.uuid4().hex[:6]}"
+
+    def finish(run, key, rec, img):
+        rec.update({"key": key, "run_id": run.run_id(), "label": run.label(),
+                    "base": is_base(run, cfg), "run_index": store.next_index(),
+                    "finished_at": _now_iso(), "session": session})
+        measure.save(rec, img)
+        store.put(rec, keys)
+
+    if client is not None:
+        _sweep_on_cluster(client, job, todo, res, cfg.seed, measure, finish, progress, on_run)
+        records = store.in_order(keys)
+        plots.make_plots(records, out, out / "images" / "reference.png")
+        return records
     est = _Estimator(res[0] * res[1])
     _warm_up(renderer, [r for r, _ in todo], res, cfg.seed)
     bar = Progress("sweep", 1.0, enabled=progress and bool(todo))
@@ -466,11 +492,7 @@ def run_sweep(scene_spec, reference, out_dir, cfg: SweepConfig, device=None,
 
             t_run = time.perf_counter()
             rec, img = _execute(renderer, run, res, cfg.seed, measure, tick)
-            rec.update({"key": key, "run_id": run.run_id(), "label": run.label(),
-                        "base": is_base(run, cfg), "run_index": store.next_index(),
-                        "finished_at": _now_iso(), "session": session})
-            measure.save(rec, img)
-            store.put(rec, keys)
+            finish(run, key, rec, img)
             est.learn(run, rec["spp"], rec["time_render_s"], time.perf_counter() - t_run)
             done_units += this
             bar(done_units, total)
@@ -529,6 +551,48 @@ def _cache_settings(run: Run):
     return CacheSettings(cutoff=run.cutoff, photons=run.photons, photon_depth=run.photon_depth,
                          voxel=run.voxel, gather=run.gather, mode=run.mode,
                          buckets=run.buckets).validate()
+
+
+def _pipeline_info(pipeline) -> dict:
+    """What a sweep records of the pipeline that renders its runs."""
+    return {"features": pipeline.features, "timings": pipeline.timings,
+            "device": pipeline.device.name}
+
+
+#: Pipelines of this (worker) process that a cluster sweep has warmed up.
+_warmed = weakref.WeakSet()
+
+
+def _execute_on_worker(pipeline, run, res, seed, measure, runs) -> tuple[dict, np.ndarray]:
+    """A sweep's run as a cluster task: the worker's pipeline is warmed up once for all the
+    sweep's runs, then the run renders as it does in one process."""
+    if pipeline not in _warmed:
+        _warm_up(pipeline, runs, res, seed)
+        _warmed.add(pipeline)
+    return _execute(pipeline, run, res, seed, measure, lambda frac: None)
+
+
+def _sweep_on_cluster(client, job, todo, res, seed, measure, finish, progress, on_run) -> None:
+    """Every run of ``todo`` as a task; each is saved (``finish``) as it arrives."""
+    from ..cluster.render import TaskSet
+    from ..cluster.tasks import on_pipeline
+    from ..core.progress import Progress
+    ts = TaskSet(client)
+    runs = [r for r, _ in todo]
+    for run, _ in todo:
+        ts.submit(on_pipeline, job, _execute_on_worker, (run, res, seed, measure, runs))
+    bar = Progress("sweep on the cluster", len(todo), enabled=progress and bool(todo))
+    done = 0
+    try:
+        for i, (rec, img) in ts.completed():
+            run, key = todo[i]
+            finish(run, key, rec, img)
+            done += 1
+            bar(done, len(todo))
+            if on_run:
+                on_run(rec, done, len(todo))
+    finally:
+        bar.close()
 
 
 def _warm_up(renderer, runs: list, res, seed: int) -> None:
