@@ -76,6 +76,7 @@ class Pipeline:
         return time.perf_counter() - t0
 
     def render(self, settings: RenderSettings, film: Film | None = None, progress=None,
-               sample_offset: int = 0, cache: PhotonCache | None = None) -> Film:
+               sample_offset: int = 0, cache: PhotonCache | None = None,
+               pixels: tuple[int, int] | None = None) -> Film:
         """:meth:`Renderer.render`, reading ``cache`` where ``settings`` reach its cut-off."""
-        return self.renderer.render(settings, film, progress, sample_offset, cache)
+        return self.renderer.render(settings, film, progress, sample_offset, cache, pixels)

@@ -158,3 +158,25 @@ def test_ctrl_c_on_the_cluster_writes_the_samples_merged_so_far(tmp_path):
     assert stats["interrupted"] is True and 0 < stats["samples"] < 32 * 32 * 4000
     assert stats["samples"] % (32 * 32 * 8) == 0  # whole tasks only
     assert "Traceback" not in rest and out.with_suffix(".png").exists()
+
+
+def test_a_large_image_goes_in_bands_of_pixels(client, monkeypatch):
+    """Past BAND_BYTES of sums a task renders a band of pixels; the bands tile the image and
+    the merged film is the in-process render of the same (sample range, band) tasks."""
+    from clcache.cluster import render as cluster_render
+    monkeypatch.setattr(cluster_render, "BAND_BYTES", 24 * 100)  # 100 pixels a band
+    s = RenderSettings(spp=4, max_depth=3, resolution=(20, 15), seed=1)
+    bands = cluster_render.pixel_bands(300)
+    assert len(bands) == 3 and bands[0][0] == 0 and bands[-1][1] == 300
+    assert all(a[1] == b[0] for a, b in zip(bands, bands[1:]))
+    film = Film(*s.resolution)
+    info = render_on_cluster(client, SceneJob.make(None), s, film, None, task_spp=2)
+    assert info["bands"] == 3 and info["tasks"] == 6 and (film.count == 4).all()
+    p = Pipeline(load_scene(None))
+    same = Film(*s.resolution)
+    for s0, n in sample_ranges(4, 2):
+        for a, b in bands:
+            part = p.render(replace(s, spp=n), sample_offset=s0, pixels=(a, b))
+            same.sum[a:b] += part.sum[a:b]
+    np.testing.assert_array_equal(film.sum, same.sum)
+    np.testing.assert_allclose(film.image(), p.render(s).image(), rtol=1e-5, atol=1e-7)

@@ -287,5 +287,5 @@ def _render_on_cluster(args, scene, settings, cs, film, head) -> dict:
             "time_s": {"bvh": timings.get("bvh"), "build_kernels": timings.get("build_kernels"),
                        "preprocess": sum(pre.values()), **pre},
             "cluster": {"scheduler": args.scheduler, **{k: info.get(k) for k in (
-                "workers", "tasks", "task_spp", "retried", "bytes_received",
+                "workers", "tasks", "task_spp", "bands", "retried", "bytes_received",
                 "worker_render_s", "worker_setup_s")}}}

@@ -1,5 +1,5 @@
-"""The client's side: a render split into tasks of sample ranges, their float64 sums merged
-in task order, and the task bookkeeping a sweep shares (retries counted from the workers'
+"""The client's side: a render split into tasks of sample ranges (and, for a large image,
+bands of pixels), their float64 sums merged in task order, and the task bookkeeping a sweep shares (retries counted from the workers'
 start events, cancellation on Ctrl-C, a worker's failure reported once)."""
 from __future__ import annotations
 
@@ -18,6 +18,9 @@ from . import tasks
 #: the same bits on any cluster): enough to balance a few workers and to lose little when one
 #: dies, few enough that per-task overhead stays small (scripts/bench_distributed.py).
 TASKS = 16
+#: Largest float64 pixel sums a task returns: larger images are split into bands of pixels
+#: too, so no task ships (or holds) a whole large image.
+BAND_BYTES = 8 << 20
 
 
 class ClusterError(ValueError):
@@ -74,6 +77,13 @@ def sample_ranges(spp: int, task_spp: int) -> list[tuple[int, int]]:
     return [(s0, min(task_spp, spp - s0)) for s0 in range(0, spp, task_spp)]
 
 
+def pixel_bands(npix: int) -> list[tuple[int, int]]:
+    """(first pixel, end) of each band: one band unless its sums pass BAND_BYTES."""
+    bands = max(1, -(-24 * npix // BAND_BYTES))
+    cuts = [npix * i // bands for i in range(bands + 1)]
+    return list(zip(cuts[:-1], cuts[1:]))
+
+
 def render_on_cluster(client, job: tasks.SceneJob, settings: RenderSettings, film: Film,
                       cache_settings=None, progress=None, task_spp: int | None = None) -> dict:
     """Render ``settings.spp`` samples per pixel into ``film`` on the cluster; returns the
@@ -83,28 +93,31 @@ def render_on_cluster(client, job: tasks.SceneJob, settings: RenderSettings, fil
     s = settings.validate()
     workers = max(1, len(client.scheduler_info()["workers"]))
     task_spp = task_spp or max(1, -(-s.spp // TASKS))
-    ranges = sample_ranges(s.spp, task_spp)
-    ts = TaskSet(client)
-    for s0, n in ranges:
-        ts.submit(tasks.render_samples, job, replace(s, spp=n), s0, cache_settings)
-    results: list = [None] * len(ranges)
     npix = s.resolution[0] * s.resolution[1]
+    ranges = [(s0, n, band) for s0, n in sample_ranges(s.spp, task_spp)
+              for band in pixel_bands(npix)]
+    ts = TaskSet(client)
+    for s0, n, band in ranges:
+        ts.submit(tasks.render_samples, job, replace(s, spp=n), s0, band, cache_settings)
+    results: list = [None] * len(ranges)
     done, t0 = 0, time.perf_counter()
     try:
         for i, r in ts.completed():
             results[i] = r
-            done += r["samples"] * npix
+            done += r["samples"] * (r["pixels"][1] - r["pixels"][0])
             if progress:
                 progress(done, s.spp * npix)
     finally:
         received = 0
         for r in results:  # in task order: the same split sums in the same order
             if r is not None:
-                film.sum += r["sum"]
-                film.count += r["samples"]
+                a, b = r["pixels"]
+                film.sum[a:b] += r["sum"]
+                film.count[a:b] += r["samples"]
                 received += r["sum"].nbytes
     first = next(r for r in results if r is not None)
     return {"workers": workers, "tasks": len(ranges), "task_spp": task_spp,
+            "bands": len(pixel_bands(npix)),
             "retried": ts.retried(), "bytes_received": received,
             "wall_s": time.perf_counter() - t0,
             "worker_render_s": float(np.sum([r["render_s"] for r in results if r])),

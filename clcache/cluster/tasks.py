@@ -82,16 +82,19 @@ def log_start(task: str) -> None:
 
 
 def render_samples(job: SceneJob, settings: RenderSettings, sample_offset: int,
-                   cache_settings: CacheSettings | None, task: str) -> dict:
-    """Samples ``sample_offset ..+ settings.spp`` of every pixel: their float64 sums and what
-    the client reports (the worker's pipeline timings, features, cache statistics)."""
+                   pixels: tuple[int, int], cache_settings: CacheSettings | None,
+                   task: str) -> dict:
+    """Samples ``sample_offset ..+ settings.spp`` of the pixels ``pixels`` (a, b): their
+    float64 sums and what the client reports (the worker's pipeline timings, features, cache
+    statistics)."""
     log_start(task)
     with _device_lock:
         p, setup = pipeline_for(job)
         cache = cache_for(job, p, cache_settings, settings.seed) if cache_settings else None
         t0 = time.perf_counter()
-        film = p.render(settings, sample_offset=sample_offset, cache=cache)
-    return {"sum": film.sum, "samples": settings.spp, "render_s": time.perf_counter() - t0,
+        film = p.render(settings, sample_offset=sample_offset, cache=cache, pixels=pixels)
+    a, b = pixels
+    return {"sum": film.sum[a:b], "pixels": pixels, "samples": settings.spp, "render_s": time.perf_counter() - t0,
             "setup_s": setup, "features": p.features, "nan_report": p.nan_report,
             "timings": p.timings, "cache": cache.stats() if cache else None,
             "cache_timings": cache.timings if cache else None, "device": p.device.name}

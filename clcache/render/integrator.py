@@ -155,7 +155,8 @@ class Renderer:
         return time.perf_counter() - t0
 
     def render(self, settings: RenderSettings, film: Film | None = None, progress=None,
-               sample_offset: int = 0, cache=None) -> Film:
+               sample_offset: int = 0, cache=None, pixels: tuple[int, int] | None = None
+               ) -> Film:
         """Render ``settings.spp`` samples per pixel into ``film`` (a new one by default).
 
         ``sample_offset`` starts the sample indices later, so successive calls continue one
@@ -163,6 +164,7 @@ class Renderer:
         the film is complete for every wave that finished, so an interrupt loses only the
         wave in flight. ``cache`` (a PhotonCache of this scene) is read at its cut-off depth;
         one that a render of this depth does not read (:func:`reads_cache`) is not used.
+        ``pixels``: only the pixels ``a <= i < b`` (row-major), a band of a larger job.
         """
         s = settings.validate()
         w, h = s.resolution
@@ -171,7 +173,10 @@ class Renderer:
             raise ValueError(f"the film is {film.width}x{film.height}, the settings' "
                              f"resolution {w}x{h}")
         film = film or Film(w, h)
-        npix = w * h
+        first, end = pixels or (0, w * h)
+        if not 0 <= first < end <= w * h:
+            raise ValueError(f"pixels {pixels}: not a range of the {w * h} pixels")
+        npix = end - first
         q = self.device.queue
         self._alloc(min(self.max_paths, npix * s.spp))
         cam = self.scene.camera.to_world.copy()
@@ -189,6 +194,7 @@ class Renderer:
         if cache is not None and not reads_cache(cache.cutoff, s.max_depth):
             cache = None
         for p0, nw, s0, ns in self.waves(s.spp, npix):
+            p0 += first
             n = nw * ns
             self._generate(n, n, w, h, p0, nw, s0 + sample_offset, s.seed, cols, screen)
             active, cur = n, 0
