@@ -379,81 +379,6 @@ def far_clumps_soup():
     return v, np.arange(len(v)).reshape(-1, 3)
 
 
-def test_process_build_is_the_single_process_tree(monkeypatch):
-    """Subtrees built in worker processes and here (lone and grouped tasks) stitch into
-    exactly the tree of the one-process build: same prim_order, same nodes up to
-    numbering, same 8-wide layout; the workers are gone afterwards."""
-    from clcache.accel import bvh as bvh_module
-    from clcache.bvh8 import collapse
-
-    monkeypatch.setattr(bvh_module, "_PARALLEL_MIN", 1000)  # workers on a test-sized mesh
-    started = []
-    worker = bvh_module._Worker
-    monkeypatch.setattr(bvh_module, "_Worker", lambda *a: started.append(worker(*a)) or started[-1])
-    v, f = far_clumps_soup()
-    ref = build_bvh_triangles(v, f, workers=1)
-    assert not started
-    for workers in (2, 4):
-        bvh = build_bvh_triangles(v, f, workers=workers)
-        assert np.array_equal(bvh.prim_order, ref.prim_order)
-        assert bvh.depth == ref.depth and len(bvh.nodes) == len(ref.nodes)
-        assert dfs_nodes(bvh.nodes).tobytes() == dfs_nodes(ref.nodes).tobytes()
-        wide, levels = collapse(bvh.nodes)
-        wide_ref, levels_ref = collapse(ref.nodes)
-        assert levels == levels_ref and wide.tobytes() == wide_ref.tobytes()
-    check_bvh(bvh, *boxes(v, f)[:2])
-    assert len(started) == 1 + 3 and all(w.proc.returncode == 0 for w in started)
-    assert all(w.shared is not None for w in started) or not hasattr(os, "memfd_create")
-    lo, hi, cen = boxes(v, f)
-    assert build_bvh(lo, hi, cen, workers=2).prim_order.tobytes() == ref.prim_order.tobytes()
-
-
-def test_process_build_without_shared_rows(monkeypatch):
-    """Where no memfd can be made, tasks carry their triangles' rows: the same tree, and
-    the workers are gone afterwards."""
-    from clcache.accel import bvh as bvh_module
-
-    monkeypatch.setattr(bvh_module, "_PARALLEL_MIN", 1000)
-    v, f = far_clumps_soup()
-    ref = build_bvh_triangles(v, f, workers=1)
-    opened = []
-    monkeypatch.setattr(bvh_module._SharedRows, "open", lambda n: opened.append(n))
-    started = []
-    worker = bvh_module._Worker
-    monkeypatch.setattr(bvh_module, "_Worker", lambda *a: started.append(worker(*a)) or started[-1])
-    bvh = build_bvh_triangles(v, f, workers=3)
-    assert opened == [len(f)] and len(started) == 2
-    assert all(w.shared is None and w.proc.returncode == 0 for w in started)
-    assert bvh.prim_order.tobytes() == ref.prim_order.tobytes()
-    assert dfs_nodes(bvh.nodes).tobytes() == dfs_nodes(ref.nodes).tobytes()
-
-
-@pytest.mark.parametrize("code, message", [
-    ("sys.exit(3)", "exited with status 3"),
-    ("m._run_task = lambda *a, **k: 1 / 0; m._serve(*map(int, sys.argv[2:]))",
-     "ZeroDivisionError"),
-    ("print('hello'); m._serve(*map(int, sys.argv[2:]))", "something other than a result"),
-])
-def test_worker_failure_raises_and_leaves_no_process(monkeypatch, code, message):
-    """A worker that dies or raises makes the build raise RuntimeError (with the worker's
-    traceback), and every worker is reaped."""
-    import sys
-
-    from clcache.accel import bvh as bvh_module
-
-    monkeypatch.setattr(bvh_module, "_PARALLEL_MIN", 1000)
-    args = bvh_module._WORKER_ARGS
-    monkeypatch.setattr(bvh_module, "_WORKER_ARGS", [
-        sys.executable, "-c", args[2].replace("m._serve(*map(int, sys.argv[2:]))", code), *args[3:]])
-    started = []
-    worker = bvh_module._Worker
-    monkeypatch.setattr(bvh_module, "_Worker", lambda *a: started.append(worker(*a)) or started[-1])
-    v, f = far_clumps_soup()
-    with pytest.raises(RuntimeError, match=message):
-        build_bvh_triangles(v, f, workers=3)
-    assert len(started) == 2 and all(w.proc.returncode is not None for w in started)
-
-
 def ray_hits(orig, d, tri):
     """Möller-Trumbore: hit distance of one ray against triangles (n, 3, 3), inf on a miss."""
     e1, e2 = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
@@ -536,49 +461,6 @@ def test_invalid_input():
         build_bvh_triangles(v, f.astype(float))
 
 
-def test_interrupt_in_the_main_process_kills_the_workers(monkeypatch):
-    """Ctrl-C (or any exception) while this process builds its share: the workers are
-    killed and reaped, the exception goes on."""
-    from clcache.accel import bvh as bvh_module
-
-    monkeypatch.setattr(bvh_module, "_PARALLEL_MIN", 1000)
-    started = []
-    worker = bvh_module._Worker
-    monkeypatch.setattr(bvh_module, "_Worker", lambda *a: started.append(worker(*a)) or started[-1])
-
-    def interrupt(self, *args):
-        raise KeyboardInterrupt
-
-    monkeypatch.setattr(bvh_module._LevelBuilder, "run", interrupt)
-    v, f = far_clumps_soup()
-    with pytest.raises(KeyboardInterrupt):
-        build_bvh_triangles(v, f, workers=2)
-    assert len(started) == 1 and started[0].proc.returncode is not None
-
-
-def test_failure_making_a_task_raises(monkeypatch):
-    """An exception while a task is made on the sending thread fails the build (no wait
-    for a reply that never comes) and the worker is reaped."""
-    from clcache.accel import bvh as bvh_module
-
-    monkeypatch.setattr(bvh_module, "_PARALLEL_MIN", 1000)
-    started = []
-    worker = bvh_module._Worker
-    monkeypatch.setattr(bvh_module, "_Worker", lambda *a: started.append(worker(*a)) or started[-1])
-    write = bvh_module._write
-
-    def broken(f, obj):
-        if isinstance(obj, tuple) and len(obj) == 8:  # a task
-            raise MemoryError
-        write(f, obj)
-
-    monkeypatch.setattr(bvh_module, "_write", broken)
-    v, f = far_clumps_soup()
-    with pytest.raises(RuntimeError, match="task failed"):
-        build_bvh_triangles(v, f, workers=2)
-    assert len(started) == 1 and started[0].proc.returncode is not None
-
-
 def test_round_out_matches_nextafter():
     """_round_out's masked integer steps equal a cast plus np.nextafter outwards wherever
     the cast rounded inwards: signed zeros, float32 denormals and their float64 neighbours,
@@ -599,3 +481,229 @@ def test_round_out_matches_nextafter():
     assert (lo <= x).all() and (hi >= x).all()
     assert np.array_equal(lo.view(np.int32), ref_lo.view(np.int32))
     assert np.array_equal(hi.view(np.int32), ref_hi.view(np.int32))
+
+
+# ------------------------------------------------------------ worker processes
+
+
+@pytest.fixture
+def pools(monkeypatch):
+    """The ``bvh_workers.Workers`` made during the test, with workers on test-sized meshes."""
+    from clcache.accel import bvh as bvh_module
+    from clcache.accel import bvh_workers
+
+    monkeypatch.setattr(bvh_module, "_PARALLEL_MIN", 1000)
+    made = []
+
+    class Recorded(bvh_workers.Workers):
+        def __init__(self, *args):
+            made.append(self)
+            super().__init__(*args)
+
+    monkeypatch.setattr(bvh_workers, "Workers", Recorded)
+    before = shm_blocks()
+    yield made
+    assert shm_blocks() <= before, "shared memory left behind"
+
+
+def shm_blocks():
+    """The names of the SharedMemory blocks there are (Linux), or an empty set."""
+    if not os.path.isdir("/dev/shm"):
+        return set()
+    return {name for name in os.listdir("/dev/shm") if name.startswith("psm_")}
+
+
+def shm_exists(name):
+    from multiprocessing import shared_memory
+    try:
+        shared_memory.SharedMemory(name).close()
+    except FileNotFoundError:
+        return False
+    return True
+
+
+def test_process_build_is_the_single_process_tree(pools):
+    """Subtrees built in worker processes and here (lone and grouped tasks) stitch into
+    exactly the tree of the one-process build: same prim_order, same nodes up to
+    numbering, same 8-wide layout; the workers exit and the shared rows are freed."""
+    from clcache.accel.bvh8 import collapse
+
+    v, f = far_clumps_soup()
+    ref = build_bvh_triangles(v, f, workers=1)
+    assert not pools
+    for workers in (2, 4):
+        bvh = build_bvh_triangles(v, f, workers=workers)
+        assert np.array_equal(bvh.prim_order, ref.prim_order)
+        assert bvh.depth == ref.depth and len(bvh.nodes) == len(ref.nodes)
+        assert dfs_nodes(bvh.nodes).tobytes() == dfs_nodes(ref.nodes).tobytes()
+        wide, levels = collapse(bvh.nodes)
+        wide_ref, levels_ref = collapse(ref.nodes)
+        assert levels == levels_ref and wide.tobytes() == wide_ref.tobytes()
+    check_bvh(bvh, *boxes(v, f)[:2])
+    assert [pool.n_proc for pool in pools] == [1, 3]
+    assert all(len(pool._futures) >= pool.n_proc for pool in pools)  # tasks went to workers
+    assert all(p.exitcode == 0 for pool in pools for p in pool.processes)
+    assert all(pool.rows is None and not shm_exists(pool._shm.name) for pool in pools)
+    lo, hi, cen = boxes(v, f)
+    assert build_bvh(lo, hi, cen, workers=2).prim_order.tobytes() == ref.prim_order.tobytes()
+    assert len(pools) == 3
+
+
+def test_process_build_without_shared_rows(pools, monkeypatch):
+    """Where no shared memory can be made, tasks carry their triangles' rows: the same
+    tree, and the workers exit."""
+    from clcache.accel import bvh_workers
+
+    v, f = far_clumps_soup()
+    ref = build_bvh_triangles(v, f, workers=1)
+    asked = []
+    monkeypatch.setattr(bvh_workers, "_create_shared", lambda size: asked.append(size))
+    bvh = build_bvh_triangles(v, f, workers=3)
+    assert asked == [36 * len(f)] and [pool.n_proc for pool in pools] == [2]
+    assert pools[0].rows is None and pools[0]._shm is None and len(pools[0]._futures) >= 2
+    assert all(p.exitcode == 0 for p in pools[0].processes)
+    assert bvh.prim_order.tobytes() == ref.prim_order.tobytes()
+    assert dfs_nodes(bvh.nodes).tobytes() == dfs_nodes(ref.nodes).tobytes()
+
+
+def test_no_interpreter_to_start_builds_here(pools, monkeypatch):
+    """Where no worker process can be started, this process builds the whole tree."""
+    from clcache.accel import bvh_workers
+
+    def no_processes(*args, **kwargs):
+        raise OSError("no interpreter")
+
+    v, f = far_clumps_soup()
+    ref = build_bvh_triangles(v, f, workers=1)
+    monkeypatch.setattr(bvh_workers, "ProcessPoolExecutor", no_processes)
+    bvh = build_bvh_triangles(v, f, workers=2)
+    assert len(pools) == 1 and not pools[0].wait_started() and not pools[0].processes
+    assert not shm_exists(pools[0]._shm.name)
+    assert bvh.prim_order.tobytes() == ref.prim_order.tobytes()
+    assert dfs_nodes(bvh.nodes).tobytes() == dfs_nodes(ref.nodes).tobytes()
+
+
+def test_workers_are_fresh_interpreters():
+    """A worker is spawned, not forked from this process (which may hold OpenCL threads):
+    no pyopencl in it although this process imported it; Ctrl-C is left to this process;
+    OpenBLAS on one thread; this process's environment as it was."""
+    pytest.importorskip("pyopencl")
+    import sys
+
+    from clcache.accel import bvh_workers
+
+    assert "pyopencl" in sys.modules
+    blas = os.environ.get("OPENBLAS_NUM_THREADS")
+    with bvh_workers.started(2, 1000, 0) as pool:
+        assert pool.result(pool.submit(os.getpid)) in {p.pid for p in pool.processes}
+        assert os.environ.get("OPENBLAS_NUM_THREADS") == blas  # (set while spawning only)
+        probe = ("__import__('sys').modules.get('pyopencl'), __import__('os').getppid(), "
+                 "__import__('signal').getsignal(2) == __import__('signal').SIG_IGN, "
+                 "__import__('os').environ.get('OPENBLAS_NUM_THREADS')")
+        for info in [pool.result(pool.submit(eval, probe)) for _ in range(4)]:
+            assert info == (None, os.getpid(), True, "1")
+        assert {f.result() for f in pool.ready} <= {p.pid for p in pool.processes}
+    assert len(pool.processes) == 2 and all(p.exitcode == 0 for p in pool.processes)
+
+
+@pytest.mark.parametrize("stdin", [False, True])
+def test_workers_skip_the_main_script(tmp_path, stdin):
+    """A script that builds at top level, with no ``if __name__ == "__main__"`` guard, runs
+    once: the workers do not run it again (spawn's default), also when it came on stdin."""
+    import subprocess
+    import sys
+
+    script = tmp_path / "build.py"
+    script.write_text(
+        "import os, sys\n"
+        "import numpy as np\n"
+        "from clcache.accel import bvh\n"
+        "print('ran', os.getpid(), file=sys.stderr)\n"
+        "bvh._PARALLEL_MIN = 1000\n"
+        "c = np.random.default_rng(0).random((3000, 1, 3))\n"
+        "v = (c + 0.01 * np.random.default_rng(1).random((3000, 3, 3))).reshape(-1, 3)\n"
+        "tree = bvh.build_bvh_triangles(v, np.arange(9000).reshape(-1, 3), workers=2)\n"
+        "print(len(tree.nodes))\n")
+    if stdin:
+        run = subprocess.run([sys.executable, "-"], input=script.read_text(),
+                             capture_output=True, text=True, cwd=tmp_path)
+    else:
+        run = subprocess.run([sys.executable, str(script)], capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr
+    assert run.stderr.count("ran ") == 1, run.stderr
+    assert int(run.stdout) > 1000
+
+
+def _exit_mid_task(*args):
+    os._exit(3)
+
+
+def _raise_in_task(*args):
+    raise ZeroDivisionError("from the worker")
+
+
+@pytest.mark.parametrize("task, message", [
+    (_exit_mid_task, "BVH worker process died"),
+    (_raise_in_task, "ZeroDivisionError.*from the worker"),
+    (lambda *args: None, "task failed.*pickle"),  # a task that cannot be sent
+])
+def test_worker_failure_raises_and_leaves_no_process(pools, monkeypatch, task, message):
+    """A worker that dies or raises, or a task that cannot reach it, makes the build raise
+    RuntimeError (with the worker's traceback) rather than hang; every worker is reaped."""
+    from clcache.accel import bvh as bvh_module
+
+    monkeypatch.setattr(bvh_module, "_run_task", task)
+    v, f = far_clumps_soup()
+    with pytest.raises(RuntimeError, match=f"(?s){message}"):
+        build_bvh_triangles(v, f, workers=3)
+    assert [pool.n_proc for pool in pools] == [2]
+    assert all(p.exitcode is not None for p in pools[0].processes)
+    assert not shm_exists(pools[0]._shm.name)
+
+
+@pytest.mark.filterwarnings("error::pytest.PytestUnraisableExceptionWarning")
+def test_interrupt_in_the_main_process_kills_the_workers(pools, monkeypatch):
+    """Ctrl-C (or any exception) while this process builds its share: the workers are
+    killed at once (mid-task) and reaped, the shared rows freed, the exception goes on."""
+    import time
+
+    from clcache.accel import bvh as bvh_module
+
+    def interrupt(self, *args):
+        time.sleep(0.5)  # the worker is busy with its task by now
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(bvh_module._LevelBuilder, "run", interrupt)
+    monkeypatch.setattr(bvh_module, "_run_task", _sleep_in_task)
+    v, f = far_clumps_soup()
+    t0 = time.perf_counter()
+    with pytest.raises(KeyboardInterrupt):
+        build_bvh_triangles(v, f, workers=2)
+    assert time.perf_counter() - t0 < 20
+    assert [pool.n_proc for pool in pools] == [1]
+    assert [p.exitcode for p in pools[0].processes] == [-9]  # SIGKILL, not an exit after the task
+    assert not shm_exists(pools[0]._shm.name)
+
+
+def test_interrupt_with_a_result_unread_frees_it(pools, monkeypatch):
+    """Ctrl-C once a worker's result is waiting: its shared memory is freed too."""
+    import time
+
+    from clcache.accel import bvh as bvh_module
+
+    def interrupt(self, *args):
+        deadline = time.monotonic() + 60
+        while not all(f.done() for f in pools[0]._futures) and time.monotonic() < deadline:
+            time.sleep(0.01)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(bvh_module._LevelBuilder, "run", interrupt)
+    v, f = far_clumps_soup()
+    with pytest.raises(KeyboardInterrupt):
+        build_bvh_triangles(v, f, workers=2)
+    assert pools[0]._futures and all(f.done() and not f.exception() for f in pools[0]._futures)
+
+
+def _sleep_in_task(*args):
+    import time
+    time.sleep(60)

@@ -1,19 +1,20 @@
-"""Binned-SAH BVH builder, vectorised with numpy.
+"""Binned-SAH BVH builder, vectorised with numpy: ``build_bvh_triangles`` (called by
+``clcache.accel.accel.Accel``) and ``build_bvh``, and the ``BVH`` they return; subtrees of
+large meshes are built in the worker processes of ``bvh_workers``.
 
-Why it is built this way:
+Why it is built this way (the measurements: docs/PERF.md, "BVH build"):
 
 * **Binned SAH.**  A node is split at the best of the planes between equal
   bins laid over its *centroid* bounds, on each of the three axes, by the
   surface area heuristic (traversal cost 1, intersection cost 1 per triangle,
   relative to the node's area).  Binning needs no per-node sort.  A node of
   n triangles gets ``node_bins``: ``min(bins, max(4, 2**ceil(log2 n) / 4))``;
-  more bins than about a quarter of its triangles buy nothing measurable
-  (half, with at least 8, built the bedroom and the 1.31M icosphere 9% slower
-  for 0.2% less SAH cost and the same traversal speed).  A node is a leaf
-  when it holds at most ``max_leaf`` triangles, or at most ``SAH_LEAF_CAP``
-  and no plane beats the leaf cost; a larger node that no plane can separate
-  (all centroids in one bin) is split at its median position, so every split
-  makes two non-empty children and the build always terminates.
+  more bins than about a quarter of its triangles built slower for no
+  measurable gain.  A node is a leaf when it holds at most ``max_leaf``
+  triangles, or at most ``SAH_LEAF_CAP`` and no plane beats the leaf cost; a
+  larger node that no plane can separate (all centroids in one bin) is split
+  at its median position, so every split makes two non-empty children and
+  the build always terminates.
 * **Level-synchronous vectorisation.**  Python cannot afford a loop over
   nodes or triangles, so the build loops over tree *levels* only.  The
   primitives of all nodes of a level live in one array, grouped by node (one
@@ -29,10 +30,9 @@ Why it is built this way:
   curve.  Nodes with more than ``_CLUSTER_NODE`` triangles are binned over
   cluster centroids and boxes, weighted by triangle counts; smaller nodes are
   expanded back into triangles, so the lower levels and every leaf are
-  triangle-level binned SAH.  Against binning triangles throughout it took
-  the 1.31M-triangle icosphere from 2.12 to 1.22 s for 1.9% more SAH cost,
-  the bedroom's 449k triangles from 1.23 to 0.72 s for 0.2% more (clusters of
-  8 had cost 2.2% and 3.6% more and built 5-9% slower).
+  triangle-level binned SAH.  It builds much faster than binning triangles
+  throughout, for a little more SAH cost (smaller clusters cost more and
+  built slower).
 * **Conservative float32 boxes.**  Triangle boxes are rounded outwards to
   float32 once, up front; every node box is an exact float32 min/max of
   those, so each triangle lies inside the box of its leaf and of every
@@ -41,34 +41,25 @@ Why it is built this way:
   ``_PARALLEL_MIN`` triangles the main process runs the levels only until
   nodes hold at most ``2 * _TASK_SHARE / workers`` of the triangles; their
   subtrees are tasks (a large node alone, small ones of a level together),
-  each given to the least loaded of ``workers - 1`` worker processes and
-  this one, which builds its own share once the levels above are done.  A
-  worker is this file run by a fresh interpreter (not the package, which
-  would import OpenCL; never a fork of a process holding OpenCL threads),
-  started as the build starts so its start-up overlaps the per-triangle
-  set-up.  The triangle rows are written into a memfd the workers map
-  (``_SharedRows``), so a task names its triangles and the worker gathers
-  their rows (without memfds, off Linux, a sending thread gathers them and
-  they travel with the task); a task travels through the worker's stdin as
-  a pickle with its arrays raw, out of band, and the node array and leaf
-  order come back through its stdout.  A worker's input ends after its last
-  task, so it exits while this process stitches.  A node's subtree depends
-  only on its own primitives, so the tree is the one a single-process build
-  makes; only the node numbering differs.  Threads were tried first: numpy
-  releases the GIL only inside its large-array loops, and ``ufunc.at`` (the
-  bin boxes: every alternative costs several times more), ``repeat``,
-  ``bincount`` and the Python between calls hold it, so two subtree threads
-  took 1.3 s where two processes take 0.9-1.1 s each.  The per-triangle
-  set-up before the levels still runs in threads, split by triangles (its
-  large calls release the GIL).
+  each given to ``workers - 1`` worker processes (``bvh_workers``: a
+  process pool, started as the build starts so that their start-up overlaps
+  the per-triangle set-up) or, by the least load, kept for this one, which
+  builds its own share once the levels above are done.  The triangle rows
+  live in memory the workers share, so a task names its triangles.  A
+  node's subtree depends only on its own primitives, so the tree is the one
+  a single-process build makes; only the node numbering differs.  Threads
+  do not serve for the subtrees: ``ufunc.at`` (the bin boxes: every
+  alternative costs several times more), ``repeat``, ``bincount`` and the
+  Python between calls hold the GIL.  The per-triangle set-up before the
+  levels does run in threads, split by triangles (its large calls release
+  the GIL).
 * **Page faults.**  A fresh 4 KiB page costs a fault (microseconds on the
-  VMs this was measured on; a first 1.3M-triangle build took 150-250k), and
-  malloc maps arrays over 32 MiB afresh each time.  So the per-triangle
-  set-up runs in cache-sized chunks, the bin tables and sweeps live in
-  buffers kept across levels (``_LevelBuilder._scratch``, shared by the
-  tasks this process builds one after the other), a worker faults in the
-  heap its task will need while it waits for it, and numpy's huge-page
-  advice is off (``_small_pages``).
+  VMs this was measured on), and malloc maps arrays over 32 MiB afresh each
+  time.  So the per-triangle set-up runs in cache-sized chunks, the bin
+  tables and sweeps live in buffers kept across levels
+  (``_LevelBuilder._scratch``, shared by the tasks this process builds one
+  after the other), a worker faults in the heap its task will need while it
+  waits for it, and numpy's huge-page advice is off (``_small_pages``).
 * **Node layout.**  32-byte ``NODE_DTYPE`` records; node 0 is the root and
   the children of a node are allocated as a pair, so an interior node stores
   its left child ``a`` (the right one is ``a + 1``) and ``b = -1``; a leaf
@@ -78,19 +69,14 @@ Why it is built this way:
 
 from __future__ import annotations
 
-import ctypes
-import mmap
 import os
-import pickle
-import signal
-import subprocess
-import sys
-import traceback
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numpy as np
+
+from . import bvh_workers
 
 NODE_DTYPE = np.dtype([("lo", "<f4", 3), ("a", "<i4"), ("hi", "<f4", 3), ("b", "<i4")])
 assert NODE_DTYPE.itemsize == 32
@@ -110,8 +96,8 @@ _PARALLEL_MIN = 500_000
 #: A node becomes a subtree task once it holds at most this share x 2 / workers
 #: of the triangles: 0.5 makes a task per process when the top splits are even.
 _TASK_SHARE = 0.5
-#: Heap a worker process prepares per triangle of its share (a 0.65M-triangle
-#: task still took 17k page faults beyond 400 bytes a triangle).
+#: Heap a worker process prepares per triangle of its share (with less, a task
+#: still took many page faults).
 _HEAP_PER_TRI = 500
 
 
@@ -132,16 +118,29 @@ class BVH:
     bins: int
 
 
+def _huge_page_switch():
+    """numpy's private switch of its huge-page advice (it returns the previous setting), or
+    None where it is absent."""
+    core = getattr(np, "_core", None) or getattr(np, "core", None)
+    return getattr(getattr(core, "multiarray", None), "_set_madvise_hugepage", None)
+
+
+def _worker_setup():
+    """A worker process's own set-up (bvh_workers runs it first): numpy's huge-page advice
+    off for good (``_small_pages`` says why)."""
+    switch = _huge_page_switch()
+    if switch is not None:
+        switch(False)
+
+
 @contextmanager
 def _small_pages():
     """numpy asks for transparent huge pages on arrays of >= 4 MiB; where the kernel
     compacts memory to serve such a fault (THP defrag "madvise", as on this project's
-    machines) the builder's many short-lived temporaries paid for it: a first 1.3M-triangle
-    build took 2.0-2.1 s with ~1.1 s of system time, 1.6 s with 4 KiB pages (later builds
-    1.45-1.5 s either way). Off for the build, restored after (numpy's private switch; a
-    no-op where it is absent)."""
-    core = getattr(np, "_core", None) or getattr(np, "core", None)
-    switch = getattr(getattr(core, "multiarray", None), "_set_madvise_hugepage", None)
+    machines) the builder's many short-lived temporaries paid for it in system time on a
+    first build (at d7b1feb; not measurably on the present kernel). Off for the build,
+    restored after (numpy's private switch; a no-op where it is absent)."""
+    switch = _huge_page_switch()
     if switch is None:
         yield
         return
@@ -163,12 +162,20 @@ def build_bvh(tri_lo, tri_hi, centroids, max_leaf=4, bins=16, workers=None) -> B
     first such triangle), RuntimeError if a worker process fails.
     """
     workers = _validate_params(max_leaf, bins, workers)
-    with _Workers(workers, len(tri_lo) if np.ndim(tri_lo) == 2 else 0) as procs:
-        return _build(tri_lo, tri_hi, centroids, max_leaf, bins, workers, procs)
+    with _workers(workers, len(tri_lo) if np.ndim(tri_lo) == 2 else 0) as pool:
+        return _build(tri_lo, tri_hi, centroids, max_leaf, bins, workers, pool)
 
 
-def _build(tri_lo, tri_hi, centroids, max_leaf, bins, workers, procs) -> BVH:
-    """``build_bvh`` with its worker processes ``procs`` (a list, maybe empty) started."""
+def _workers(workers, n_tri):
+    """The worker processes for a build on ``workers`` processes (``bvh_workers.started``):
+    ``workers - 1`` of them, none below ``_PARALLEL_MIN`` triangles."""
+    n_proc = workers - 1 if n_tri >= _PARALLEL_MIN else 0
+    return bvh_workers.started(n_proc, n_tri, n_tri // workers * _HEAP_PER_TRI, _worker_setup)
+
+
+def _build(tri_lo, tri_hi, centroids, max_leaf, bins, workers, pool) -> BVH:
+    """``build_bvh`` with its worker processes ``pool`` (a ``bvh_workers.Workers`` or None)
+    being started."""
     lo64 = _as_rows("tri_lo", tri_lo)
     n_tri = lo64.shape[0]
     hi64 = _as_rows("tri_hi", tri_hi, n_tri)
@@ -180,16 +187,14 @@ def _build(tri_lo, tri_hi, centroids, max_leaf, bins, workers, procs) -> BVH:
     def boxes(s, e):
         return lo64[s:e], hi64[s:e], cen64[s:e]
 
-    return _build_rows(n_tri, boxes, max_leaf, bins, workers, procs)
+    return _build_rows(n_tri, boxes, max_leaf, bins, workers, pool)
 
 
-def _build_rows(n_tri, boxes, max_leaf, bins, workers, procs) -> BVH:
+def _build_rows(n_tri, boxes, max_leaf, bins, workers, pool) -> BVH:
     """Build from ``boxes(s, e)``: float64 (lo, hi, centroid) of triangles s..e-1,
-    valid, taken in chunks (so that their temporaries stay in cache and malloc
-    reuses them: whole-mesh float64 temporaries cost ~0.1 s of page faults and
-    memory traffic on a 1.3M-triangle mesh; chunks of 2^12 triangles, below
-    malloc's first mmap threshold, filled its rows in 0.113-0.119 s in a fresh
-    process with 13.6k page faults, chunks of 2^15 in 0.130-0.134 s with 23.6k)."""
+    valid, taken in chunks of ``_CHUNK``: below malloc's first mmap threshold, their
+    temporaries stay in cache and malloc reuses them (whole-mesh temporaries cost page
+    faults and memory traffic; larger chunks, more faults)."""
     if n_tri == 0:
         nodes = np.zeros(1, NODE_DTYPE)
         nodes["lo"] = np.inf
@@ -198,8 +203,8 @@ def _build_rows(n_tri, boxes, max_leaf, bins, workers, procs) -> BVH:
 
     # Triangle rows: 0-2 box lo, 3-5 negated box hi (so every reduction is a
     # minimum), 6-8 centroid; in the memory the workers share, if any.
-    shared = procs[0].shared if procs else None
-    tris = np.empty((9, n_tri), np.float32) if shared is None else shared.rows
+    shared = None if pool is None else pool.rows
+    tris = np.empty((9, n_tri), np.float32) if shared is None else shared
 
     def fill(s, e):
         for c in range(s, e, _CHUNK):
@@ -230,8 +235,8 @@ def _build_rows(n_tri, boxes, max_leaf, bins, workers, procs) -> BVH:
         clus=np.array([weight is not None]),
         box=data[:6].min(axis=1, keepdims=True),
     )
-    if procs:
-        nodes, depth = builder.run_parallel(data, weight, first, root, procs)
+    if pool is not None and pool.wait_started():
+        nodes, depth = builder.run_parallel(data, weight, first, root, pool)
     else:
         builder.run(data, weight, first, root)
         nodes, depth = builder.nodes(), builder.depth
@@ -241,6 +246,13 @@ def _build_rows(n_tri, boxes, max_leaf, bins, workers, procs) -> BVH:
 @_small_pages()
 def build_bvh_triangles(vertices, faces, max_leaf=4, bins=16, workers=None) -> BVH:
     """Build a BVH for a mesh: ``vertices`` (V, 3) floats, ``faces`` (F, 3) vertex indices."""
+    workers = _validate_params(max_leaf, bins, workers)
+    with _workers(workers, len(faces) if np.ndim(faces) == 2 else 0) as pool:  # first: they
+        return _build_mesh(vertices, faces, max_leaf, bins, workers, pool)  # start meanwhile
+
+
+def _build_mesh(vertices, faces, max_leaf, bins, workers, pool) -> BVH:
+    """``build_bvh_triangles`` with its worker processes ``pool`` (or None) being started."""
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces)
     if v.ndim != 2 or v.shape[1] != 3:
@@ -253,10 +265,9 @@ def build_bvh_triangles(vertices, faces, max_leaf=4, bins=16, workers=None) -> B
         bad = int(np.argmax(~(np.abs(v) <= MAX_COORD).all(axis=1)))
         raise ValueError(f"vertices are non-finite or beyond {MAX_COORD:g} at vertex {bad}")
     f = f.astype(np.intp, copy=False)
-    workers = _validate_params(max_leaf, bins, workers)
 
     def boxes(s, e):
-        p0, p1, p2 = (np.take(v, f[s:e, i], axis=0) for i in range(3))  # ~3x faster than v[f]
+        p0, p1, p2 = (np.take(v, f[s:e, i], axis=0) for i in range(3))  # faster than v[f]
         lo = np.minimum(np.minimum(p0, p1), p2)
         hi = np.maximum(np.maximum(p0, p1), p2)
         cen = np.add(p0, p1, out=p0)
@@ -264,8 +275,7 @@ def build_bvh_triangles(vertices, faces, max_leaf=4, bins=16, workers=None) -> B
         cen /= 3.0
         return lo, hi, cen
 
-    with _Workers(workers, len(f)) as procs:  # they start while the main process works
-        return _build_rows(len(f), boxes, max_leaf, bins, workers, procs)
+    return _build_rows(len(f), boxes, max_leaf, bins, workers, pool)
 
 
 def _in_parts(fn, n, workers):
@@ -305,8 +315,8 @@ def _as_rows(name, arr, count=None):
 def _round_out(lo64, hi64):
     """Cast boxes to float32, moving lo down / hi up by one ulp where the cast
     rounded inwards (as np.nextafter would, but several times faster).  Steps are
-    masked by multiplying, not np.where, whose per-element branch costs ~4 ns
-    on a random mask (5 ns a box coordinate here, 15 ns with np.where)."""
+    masked by multiplying, not np.where, whose per-element branch is slow on a random
+    mask."""
     lo = lo64.astype(np.float32)
     hi = hi64.astype(np.float32)
     lo_bits, hi_bits = lo.view(np.int32), hi.view(np.int32)
@@ -350,7 +360,7 @@ def _clusters(tris, workers):
     scale = np.where(ext > 0, 1023.99 / np.where(ext > 0, ext, 1.0), 0.0)
     code = np.zeros(n_tri, np.uint32)
 
-    def morton(s, e):  # in chunks: whole-mesh float64 temporaries cost 15k page faults
+    def morton(s, e):  # in chunks: whole-mesh float64 temporaries cost page faults
         for c in range(s, e, _CHUNK):
             d = min(c + _CHUNK, e)
             for a in range(3):
@@ -358,8 +368,8 @@ def _clusters(tris, workers):
                 code[c:d] |= np.take(_MORTON_LUT, q) << a
 
     _in_parts(morton, n_tri, workers)
-    # one sort of (code, index) pairs as uint64 values: numpy sorts values with SIMD, 23 ms
-    # for 1.31M where argsort took 56, and ties keep index order
+    # one sort of (code, index) pairs as uint64 values: numpy sorts values with SIMD, faster
+    # than an argsort, and ties keep index order
     pair = code.astype(np.uint64)
     pair <<= np.uint64(32)
     pair |= np.arange(n_tri, dtype=np.uint64)
@@ -457,7 +467,8 @@ def _best_split(box, counts, n_tot, area_type, scratch):
 
 def _segment_reduce(ufunc, rows, seg, node_t, k):
     """Per-segment ``ufunc`` (minimum or maximum) reduction (r, k) of ``rows`` (r, m):
-    ``reduceat`` costs ~60 ns a segment, ``ufunc.at`` ~2 ns an element."""
+    ``reduceat`` for long segments (it costs per segment), ``ufunc.at`` for short ones (it
+    costs per element)."""
     if rows.shape[1] >= 32 * k:
         out = np.empty((rows.shape[0], k), rows.dtype)
         for r in range(rows.shape[0]):
@@ -481,254 +492,28 @@ def _drop_nodes(data, weight, first, nd, keep):
     return data, weight, np.take(first, pos), nd
 
 
-def _worker_env():
-    """The environment with OpenBLAS on one thread: numpy's OpenBLAS starts a thread per
-    further core at import, spinning for a while, which a worker (it calls no BLAS) takes
-    from this process's set-up (1.31M-triangle first builds, 7 fresh processes each,
-    alternating: median 1.187 -> 1.160 s, faster in 5 of the 7 pairs, best equal)."""
-    return {**os.environ, "OPENBLAS_NUM_THREADS": "1"}
-
-
-#: The worker process: this file run as a module of its own (not the package,
-#: which would import OpenCL), serving ``_serve``.  Tests replace it.
-_WORKER_ARGS = [sys.executable, "-c",
-                "import sys; del sys.path[0]; import importlib.util as u; "
-                "s = u.spec_from_file_location('_clcache_bvh_worker', sys.argv[1]); "
-                "m = sys.modules[s.name] = u.module_from_spec(s); s.loader.exec_module(m); "
-                "m._serve(*map(int, sys.argv[2:]))", __file__]
-
-
-class _SharedRows:
-    """The triangle rows (9, n_tri) float32 in a memfd the worker processes map, so a
-    task names its triangles instead of carrying their rows: the 24 MB of rows of a
-    0.65M-triangle task took 0.1-0.15 s to reach the worker through its pipe (the
-    sending thread and the pipe copies competing with the levels for the 2 cores)."""
-
-    def __init__(self, n_tri):
-        self.fd = os.memfd_create("clcache-bvh-rows")  # AttributeError off Linux
-        try:
-            os.ftruncate(self.fd, 36 * n_tri)
-            self.rows = np.frombuffer(mmap.mmap(self.fd, 36 * n_tri), np.float32).reshape(9, -1)
-        except BaseException:
-            os.close(self.fd)
-            raise
-
-    @staticmethod
-    def open(n_tri):
-        """Shared rows for ``n_tri`` triangles, or None where memfds are missing."""
-        try:
-            return _SharedRows(n_tri)
-        except (AttributeError, OSError):
-            return None
-
-    def args(self):
-        """The worker's command-line arguments that map these rows."""
-        return [str(self.fd), str(self.rows.shape[1])]
-
-
-def _map_rows(fd, n_tri):
-    """A worker's read-only view of the ``_SharedRows`` on ``fd``, mapped whole at once."""
-    flags = mmap.MAP_SHARED | getattr(mmap, "MAP_POPULATE", 0)
-    mm = mmap.mmap(fd, 36 * n_tri, flags=flags, prot=mmap.PROT_READ)
-    os.close(fd)
-    return np.frombuffer(mm, np.float32).reshape(9, -1)
-
-
-class _Worker:
-    """A worker process building subtree tasks sent through its stdin, results
-    read back from its stdout; sends and receives run on threads of their own,
-    in order, so neither side ever waits on a full pipe.  ``shared``: the
-    ``_SharedRows`` it maps, or None (tasks carry their rows)."""
-
-    def __init__(self, n_tri, shared=None):
-        self.shared = shared
-        extra = shared.args() if shared is not None else []
-        self.proc = subprocess.Popen(_WORKER_ARGS + [str(n_tri)] + extra, stdin=subprocess.PIPE,
-                                     stdout=subprocess.PIPE, env=_worker_env(),
-                                     pass_fds=[shared.fd] if shared is not None else [])
-        self._tx = ThreadPoolExecutor(1)
-        self._rx = ThreadPoolExecutor(1)
-        self._send_error = None
-        for pipe in (self.proc.stdin, self.proc.stdout):
-            try:  # 1 MiB pipes (Linux): a 19 MB result took 28 ms through 64 KiB ones
-                import fcntl
-                fcntl.fcntl(pipe.fileno(), getattr(fcntl, "F_SETPIPE_SZ", 1031), 1 << 20)
-            except (ImportError, OSError):
-                pass
-
-    def submit(self, make_task):
-        """Future of the worker's result for the task ``make_task()`` returns (made
-        on the sending thread)."""
-        self._tx.submit(self._send, make_task)
-        return self._rx.submit(self._result)
-
-    def _send(self, make_task):
-        try:
-            _write(self.proc.stdin, make_task())
-        except BaseException as e:  # the worker would wait for it forever: stop it
-            if not isinstance(e, OSError):  # (a broken pipe: the worker's exit says why)
-                self._send_error = e
-            self.proc.kill()
-            raise
-
-    def _result(self):
-        try:
-            ok, value = _read(self.proc.stdout)
-        except (EOFError, OSError, pickle.UnpicklingError) as e:
-            if self._send_error is not None:
-                raise RuntimeError("making a BVH worker's task failed") from self._send_error
-            if isinstance(e, _NotAMessage):  # alive or not, it is out of step: stop it
-                self.proc.kill()
-                self.proc.wait()
-                raise RuntimeError("BVH worker process wrote something other than a result") from e
-            try:
-                code = self.proc.wait(1)
-            except subprocess.TimeoutExpired:  # alive but talking nonsense
-                self.proc.kill()
-                code = self.proc.wait()
-            raise RuntimeError(f"BVH worker process exited with status {code}") from e
-        if not ok:
-            raise RuntimeError(f"BVH worker process failed:\n{value}")
-        return value
-
-    def last_sent(self):
-        """No more tasks: the worker gets end of input after the last one, so it exits
-        (freeing its ~0.4 GB, 30-40 ms) while this process reads and stitches."""
-        self._tx.submit(self.proc.stdin.close)
-
-    def close(self, kill):
-        """Stop the process (at once if ``kill``, else once its queue is done) and reap it."""
-        if kill:
-            self.proc.kill()
-        for pool in (self._tx, self._rx):
-            pool.shutdown()
-        for pipe in (self.proc.stdin, self.proc.stdout):
-            try:
-                pipe.close()
-            except OSError:  # a broken pipe flushing stdin: the process is gone
-                pass
-        self.proc.wait()
-
-
-@contextmanager
-def _Workers(workers, n_tri):
-    """``workers - 1`` started worker processes for a mesh of ``n_tri`` triangles
-    (none below ``_PARALLEL_MIN``); on leaving, all are stopped and reaped, killed
-    if an exception (a worker's failure, KeyboardInterrupt) is on its way."""
-    procs = []
-    shared = _SharedRows.open(n_tri) if n_tri >= _PARALLEL_MIN and workers > 1 else None
-    try:
-        if n_tri >= _PARALLEL_MIN:
-            for _ in range(workers - 1):
-                try:
-                    procs.append(_Worker(n_tri // workers, shared))
-                except OSError:  # no interpreter to start: build with the ones there are
-                    break
-        yield procs
-    except BaseException:
-        for p in procs:
-            p.close(kill=True)
-        raise
-    finally:
-        if shared is not None:
-            os.close(shared.fd)  # the mappings stay
-    for p in procs:
-        p.close(kill=False)
-
-
-_MAGIC = b"clcache-bvh\0"
-
-
-class _NotAMessage(EOFError):
-    """Bytes other than ``_MAGIC`` where a message starts (e.g. a sitecustomize
-    printing to stdout)."""
-
-
-def _write(f, obj):
-    """Send ``obj`` as a pickle whose (contiguous) arrays follow it raw, out of band
-    (no copies into or out of a pickle stream)."""
-    bufs = []
-    meta = pickle.dumps(obj, 5, buffer_callback=bufs.append)
-    raws = [b.raw() for b in bufs]
-    f.write(_MAGIC)
-    f.write(np.array([len(meta), len(raws)] + [r.nbytes for r in raws], np.int64).tobytes())
-    f.write(meta)
-    for r in raws:
-        f.write(r)
-    f.flush()
-
-
-def _read(f):
-    """Receive a ``_write``, its arrays read straight into fresh memory."""
-    def exactly(n):
-        buf = np.empty(n, np.uint8)
-        if f.readinto(buf) != n:
-            raise EOFError("truncated message")
-        return buf
-
-    if exactly(len(_MAGIC)).tobytes() != _MAGIC:
-        raise _NotAMessage("not a message")
-    n_meta, n_bufs = exactly(16).view(np.int64)
-    sizes = exactly(8 * int(n_bufs)).view(np.int64)
-    meta = exactly(int(n_meta))
-    return pickle.loads(meta, buffers=[exactly(int(n)) for n in sizes])
-
-
-def _serve(n_tri, rows_fd=-1, n_rows=0):
-    """A worker process's loop: run each task read from stdin, write its result
-    (ok, value) to stdout, exit at end of input.  Ctrl-C is the parent's to handle
-    (it kills its workers), so the worker ignores it.  ``rows_fd``: the memfd of
-    the parent's ``_SharedRows`` (of ``n_rows`` triangles), or -1.
-
-    While it waits for its first task (of about ``n_tri`` triangles) it faults in
-    the heap the task will need and keeps it (malloc neither trims nor mmaps
-    below 32 MiB): a 0.65M-triangle task took 1.08-1.17 s with 60-170k page
-    faults, 0.87-0.89 s with none."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    out = os.fdopen(os.dup(1), "wb")
-    os.dup2(2, 1)  # stray prints go to stderr, not into the results
-    inp = sys.stdin.buffer
-    try:
-        libc = ctypes.CDLL(None)
-        if libc.mallopt(-1, 1 << 30) and libc.mallopt(-3, 32 << 20):  # M_TRIM/MMAP_THRESHOLD
-            with _small_pages():
-                chunks = [np.empty(16 << 20, np.uint8) for _ in range(n_tri * _HEAP_PER_TRI >> 24)]
-                for c in chunks:
-                    c[::4096] = 0
-                del chunks
-    except (OSError, AttributeError, TypeError):  # not glibc: no such tuning
-        pass
-    shared = None
-    while True:
-        try:
-            task = _read(inp)
-        except EOFError:
-            return
-        try:
-            if shared is None and rows_fd >= 0:  # filled by now: mapped with its pages
-                shared = _map_rows(rows_fd, n_rows)
-            with _small_pages():
-                result = (True, _run_task(*task, shared=shared))
-        except BaseException:  # noqa: BLE001 - reported to the parent, which raises
-            result = (False, traceback.format_exc())
-        _write(out, result)
-
-
-def _run_task(rows, data, weight, first, nd, max_leaf, bins, area_type, shared=None):
-    """Build a task of ``_LevelBuilder._send``: (nodes, depth, local prim_order).
-    ``rows``: its triangles' rows (9, n), or (n,) their indices in ``shared``.
+@_small_pages()
+def _run_task(rows, data, weight, first, nd, max_leaf, bins, area_type, slot_base, tri=None):
+    """Build a task of ``_LevelBuilder._send`` in a worker process: ((nodes, triangle of
+    each slot) for ``Workers.arrays``, depth), the leaves already at the caller's slots
+    (each node's local slot plus ``slot_base``) and the triangles its own (``tri``: the
+    caller's triangle of each local one).  ``rows``: its triangles' rows (9, n), or (n,)
+    their indices in the shared rows (``bvh_workers.shared_rows``), which are ``tri``.
+    The mapping is the worker's: the caller usually ends its own share later.
 
     Unpickled arrays carry fresh dtype instances, which take ``ufunc.at`` off its
-    fast path (20x slower); views with numpy's own dtypes restore it."""
+    fast path (many times slower); views with numpy's own dtypes restore it."""
     def own(a):
         return None if a is None else a.view(np.dtype(a.dtype.str))
 
     rows, data, weight, first = own(rows), own(data), own(weight), own(first)
     if rows.ndim == 1:
         tri = rows.astype(np.intp)
+        shared = bvh_workers.shared_rows()
         rows = np.empty((9, tri.size), np.float32)
-        for r in range(9):  # random reads, 20-30 ms for 0.65M triangles
+        for r in range(9):  # random reads, row by row
             np.take(shared[r], tri, out=rows[r])
+    tri = own(tri)
     nd = {key: own(val) for key, val in nd.items()}
     n = rows.shape[1]
     order = None if weight is None else np.arange(n, dtype=np.int32)
@@ -736,7 +521,12 @@ def _run_task(rows, data, weight, first, nd, max_leaf, bins, area_type, shared=N
                       np.empty(n, np.int32), n)
     b.n_nodes = nd["nid"].size
     b.run(rows if data is None else data, weight, first, nd)
-    return b.node_buf[:b.n_nodes], b.depth, b.prim_order
+    nodes = b.node_buf[:b.n_nodes]
+    shift = np.repeat(own(slot_base), nd["tris"])  # of each local slot
+    leaf = nodes["b"] >= 0
+    a = nodes["a"][leaf]
+    nodes["a"][leaf] = a + np.take(shift, a, mode="clip")
+    return bvh_workers.to_parent(nodes, np.take(tri, b.prim_order).astype(np.int32)), b.depth
 
 
 class _LevelBuilder:
@@ -775,12 +565,12 @@ class _LevelBuilder:
             data, weight, first, nd = self._level(data, weight, first, nd)
         return self
 
-    def run_parallel(self, data, weight, first, nd, procs):
+    def run_parallel(self, data, weight, first, nd, pool):
         """Build like ``run``, handing nodes of few enough triangles on as
         subtree tasks (alone or grouped with small ones from the same level),
-        each to the least loaded of the worker processes ``procs`` and this
-        one; returns (stitched nodes, depth)."""
-        n_proc = len(procs) + 1
+        each to the least loaded of the worker processes of ``pool`` (a
+        ``bvh_workers.Workers``) and this one; returns (stitched nodes, depth)."""
+        n_proc = pool.n_proc + 1
         limit = 2 * _TASK_SHARE / n_proc * self.tris.shape[1]
         load = [0] * n_proc  # triangles given to each process, this one last
         tasks = []  # (node ids, level, future of a worker's result or a builder here, args)
@@ -808,8 +598,8 @@ class _LevelBuilder:
                 g[3]["nid"] = np.arange(nids.size)
                 p = int(np.argmin(load))  # a worker on ties: it is busy at once
                 load[p] += int(g[3]["tris"].sum())
-                if p < len(procs):
-                    tasks.append((nids, self.level, *self._send(procs[p], *g)))
+                if p < pool.n_proc:  # the pool's (any idle worker takes it)
+                    tasks.append((nids, self.level, *self._send(pool, *g)))
                 else:
                     sub = _LevelBuilder(self.tris, self.order, self.max_leaf, self.bins,
                                         self.area_type, self.prim_order,
@@ -821,8 +611,7 @@ class _LevelBuilder:
             if aside.any():
                 data, weight, first, nd = _drop_nodes(data, weight, first, nd, ~aside)
             data, weight, first, nd = self._level(data, weight, first, nd)
-        for p in procs:
-            p.last_sent()
+        pool.done_submitting()
         for _, _, sub, g in tasks:
             if isinstance(sub, _LevelBuilder):
                 sub._buffers = self._buffers  # one after the other: they can share
@@ -833,7 +622,7 @@ class _LevelBuilder:
             if isinstance(sub, _LevelBuilder):
                 subs.append((nids, level, sub.node_buf[:sub.n_nodes], sub.depth))
             else:
-                subs.append((nids, level, *self._receive(sub, *g)))
+                subs.append((nids, level, *self._receive(pool, sub, *g)))
 
         # A task's first nodes are this builder's nodes ``nids``; the rest go
         # after this builder's, in task order, their interior links moved by
@@ -853,49 +642,51 @@ class _LevelBuilder:
         depth = max([self.depth] + [level - 1 + d for _, level, _, d in subs])
         return out, depth
 
-    def _send(self, proc, data, weight, first, nd):
-        """Submit the subtrees of ``nd`` to the worker ``proc`` as a self-contained
-        problem: its triangles' rows in a local array (clusters' triangles in their
-        Morton order, so the local Morton order is the identity) and local prim_order
-        slots from 0.  Returns (future of the result, what ``_receive`` needs)."""
+    def _send(self, pool, data, weight, first, nd):
+        """Submit the subtrees of ``nd`` to ``pool`` as a self-contained problem: its
+        triangles' rows in a local array (clusters' triangles in their Morton order, so
+        the local Morton order is the identity) and local prim_order slots from 0.
+        Returns (future of the result, what ``_receive`` needs)."""
         w = np.ones(data.shape[1], np.int64) if weight is None else weight.astype(np.int64)
         local_first = np.cumsum(w) - w  # local index of each primitive's first triangle
         n_local = int(w.sum())
         pos = np.repeat(first - local_first, w) + np.arange(n_local)
         if weight is None:  # triangles: their rows are the data
-            tri, rows = pos, np.ascontiguousarray(data)
+            tri = pos
         else:  # a cluster's triangles are Morton positions, a triangle's its own index
             clus = np.repeat(np.repeat(nd["clus"], nd["count"]), w)
             tri = np.where(clus, np.take(self.order, pos, mode="clip"), pos)
-            rows = None  # gathered by the sending thread (the GIL-free part)
-        slot = nd["slot"]
+        tri = tri.astype(np.int32)
+        if pool.rows is not None:  # the worker gathers the rows from the shared ones
+            rows = tri
+        elif weight is None:
+            rows = np.ascontiguousarray(data)
+        else:
+            rows = np.empty((9, n_local), np.float32)
+            for r in range(9):  # random reads, row by row
+                np.take(self.tris[r], tri, out=rows[r])
         local_nd = {key: np.ascontiguousarray(val) for key, val in nd.items()}
         local_nd["slot"] = np.cumsum(nd["tris"]) - nd["tris"]
-        task = [rows, None if weight is None else np.ascontiguousarray(data),
-                None if weight is None else np.ascontiguousarray(weight),
-                local_first.astype(np.int32), local_nd, self.max_leaf, self.bins,
-                np.dtype(self.area_type).str]
-        tris = self.tris
-        if proc.shared is not None:
-            task[0] = tri  # the worker gathers the rows
+        slot_base = nd["slot"] - local_nd["slot"]
+        future = pool.submit(_run_task, rows,
+                             None if weight is None else np.ascontiguousarray(data),
+                             None if weight is None else np.ascontiguousarray(weight),
+                             local_first.astype(np.int32), local_nd, self.max_leaf, self.bins,
+                             np.dtype(self.area_type).str, slot_base,
+                             None if pool.rows is not None else tri)
+        if (slot_base == slot_base[0]).all():  # one run of slots (a lone node's, say)
+            return future, (int(slot_base[0]),)
+        return future, (np.repeat(slot_base, nd["tris"]),)
 
-        def make():
-            if task[0] is None:
-                task[0] = np.empty((9, n_local), np.float32)
-                for r in range(9):  # random reads, 20-30 ms for 0.65M triangles
-                    np.take(tris[r], tri, out=task[0][r])
-            return tuple(task)
-
-        return proc.submit(make), (tri, np.repeat(slot - local_nd["slot"], nd["tris"]))
-
-    def _receive(self, future, tri, slot_shift):
-        """A worker's (nodes, depth), its leaves moved to global slots and their
-        triangles written into prim_order."""
-        part, depth, order = future.result()
-        self.prim_order[np.arange(order.size) + slot_shift] = np.take(tri, order)
-        leaf = part["b"] >= 0
-        a = part["a"][leaf]
-        part["a"][leaf] = a + np.take(slot_shift, a, mode="clip")
+    def _receive(self, pool, future, slot_shift):
+        """A worker's (nodes, depth), their triangles written into prim_order at the
+        slots ``slot_shift`` (one offset, or one per local slot) places them."""
+        arrays, depth = pool.result(future)
+        part, order = pool.arrays(arrays)
+        if isinstance(slot_shift, int):
+            self.prim_order[slot_shift:slot_shift + order.size] = order
+        else:
+            self.prim_order[np.arange(order.size) + slot_shift] = order
         return part, depth
 
     def _scratch(self, name, shape, dtype):
@@ -903,8 +694,7 @@ class _LevelBuilder:
         sweeps are large (over malloc's 32 MiB mmap limit at the bottom levels) and
         freshly mapped ones cost a page fault per 4 KiB at every level.  A buffer
         grows to at least twice its size (only the pages used are ever touched):
-        grown to fit, the last levels' buffers were faulted in afresh at 14.7, 18.3,
-        18.7 and 18.8 MB for one of 18.8."""
+        grown just to fit, the last levels' buffers were each faulted in afresh."""
         n = int(np.prod(shape))
         buf = self._buffers.get(name)
         if buf is None or buf.size < n or buf.dtype != dtype:
@@ -914,7 +704,7 @@ class _LevelBuilder:
 
     def _write_nodes(self, nid, box, a, b):
         """Node records ``nid`` from boxes (6, k) as (lo, -hi) and fields a, b: rows
-        made whole, then scattered at once (field by field cost 4x more)."""
+        made whole, then scattered at once (field by field cost several times more)."""
         rows = np.empty((nid.size, 8), np.float32)
         rows[:, 0:3] = box[0:3].T
         np.negative(box[3:6].T, out=rows[:, 4:7])
@@ -944,8 +734,7 @@ class _LevelBuilder:
 
         # Side of each primitive: its bin key on the chosen axis against the
         # split key, or (axis 3, median fallback) its position against the median.
-        # The key is picked with one take (nested np.where cost ~4 ns an element
-        # on mixed axes).
+        # The key is picked with one take (nested np.where is slow on mixed axes).
         th_t = np.take(thresh, node_t)
         pick = np.take(np.minimum(axis, 2).astype(np.intp) * m, node_t)
         pick += np.arange(m)
@@ -1001,7 +790,7 @@ class _LevelBuilder:
         dest = ar - rank  # right side: rank among the right ones, plus offset
         dest += np.take(off_r, node_t)
         left = rank + np.take(off_l, node_t)
-        left -= dest  # blended arithmetically: np.where costs ~4 ns an element here
+        left -= dest  # blended arithmetically: np.where is slower on a random mask
         left *= go_left
         dest += left
         del left
@@ -1067,7 +856,7 @@ class _LevelBuilder:
         (bin, node) so the sweeps run along the long axis.
         """
         bins, max_leaf, area_type = self.bins, self.max_leaf, self.area_type
-        k, m = count.size, data.shape[1]
+        k = count.size
         big = ntri > max_leaf
         n_bins = node_bins(ntri, bins)
         n_bins[~big] = 0
