@@ -1,5 +1,7 @@
 """Shared fixtures: the default OpenCL device (PoCL's CPU device unless CLCACHE_DEVICE says
 otherwise) and the repository's scenes/."""
+import signal
+import time
 from pathlib import Path
 
 import pytest
@@ -30,3 +32,15 @@ def limit_device(monkeypatch):
         monkeypatch.setattr(Device, "max_alloc", property(lambda self: max_alloc))
         monkeypatch.setattr(Device, "global_mem", property(lambda self: global_mem))
     return limit
+
+
+def interrupt_after(p, marker: str, delay: float = 0.0, timeout: float = 120) -> tuple[str, str]:
+    """Ctrl-C (SIGINT) to the process ``p`` once its stderr has shown ``marker`` and
+    ``delay`` seconds more have passed; returns (stderr until then, the rest) after it
+    ends."""
+    seen, deadline = "", time.time() + timeout
+    while marker not in seen and time.time() < deadline:
+        seen += p.stderr.read(1)
+    time.sleep(delay)
+    p.send_signal(signal.SIGINT)
+    return seen, p.communicate(timeout=60)[1]

@@ -1,10 +1,8 @@
 """The command line: outputs, stats, exit codes, Ctrl-C, build errors, kernel cache."""
 import json
 import os
-import signal
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
@@ -12,6 +10,7 @@ import pytest
 from clcache import cli
 from clcache.core.device import KernelBuildError, assemble_source
 from clcache.core.images import read_image
+from conftest import interrupt_after
 
 STATS_KEYS = {"scene", "resolution", "spp", "max_depth", "seed", "device", "triangles",
               "samples_per_s", "time_s"}
@@ -76,12 +75,7 @@ def test_ctrl_c_before_rendering_exits_130_without_a_traceback(tmp_path):
     p = subprocess.Popen([sys.executable, "-m", "clcache.cli", "render", "--spp", "4",
                           "--resolution", "32x32", "-o", str(out)],
                          stderr=subprocess.PIPE, text=True, env=env)
-    seen = ""
-    deadline = time.time() + 120
-    while "features" not in seen and time.time() < deadline:  # the header, then compiling
-        seen += p.stderr.read(1)
-    p.send_signal(signal.SIGINT)
-    rest = p.communicate(timeout=60)[1]
+    seen, rest = interrupt_after(p, "features")  # the header, then compiling
     assert p.returncode == 130, seen + rest
     assert "interrupted before rendering" in rest and "Traceback" not in rest, rest
     assert not out.exists()
@@ -92,13 +86,7 @@ def test_ctrl_c_writes_what_was_accumulated(tmp_path):
     p = subprocess.Popen([sys.executable, "-m", "clcache.cli", "render", "--spp", "1000000",
                           "--resolution", "16x16", "--max-paths", "256", "-o", str(out)],
                          stderr=subprocess.PIPE, text=True)
-    seen = ""
-    deadline = time.time() + 120
-    while "rendering [" not in seen and time.time() < deadline:
-        seen += p.stderr.read(1)
-    time.sleep(0.5)
-    p.send_signal(signal.SIGINT)
-    rest = p.communicate(timeout=60)[1]
+    seen, rest = interrupt_after(p, "rendering [", 0.5)
     assert p.returncode == 130, seen + rest
     px, meta = read_image(out)
     assert meta["interrupted"] is True and 0 < meta["samples"] < 16 * 16 * 1000000

@@ -17,6 +17,7 @@ from clcache.cluster.connect import check_address, connect
 from clcache.cluster.render import ClusterError, render_on_cluster, sample_ranges
 from clcache.cluster.tasks import SceneJob
 from clcache.render.film import Film
+from conftest import interrupt_after
 
 S = RenderSettings(spp=12, max_depth=4, resolution=(24, 16), seed=5)
 CS = CacheSettings(cutoff=2, photons=3000)
@@ -141,18 +142,12 @@ def test_without_scheduler_dask_is_not_imported(tmp_path):
 
 
 def test_ctrl_c_on_the_cluster_writes_the_samples_merged_so_far(tmp_path):
-    import time
     out, st = tmp_path / "partial.exr", tmp_path / "s.json"
     p = subprocess.Popen([sys.executable, "-m", "clcache.cli", "render", "--scheduler",
                           "local:1", "--spp", "4000", "--task-spp", "8", "--resolution",
                           "32x32", "-o", str(out), "--stats", str(st)],
                          stderr=subprocess.PIPE, text=True)
-    seen, deadline = "", time.time() + 120
-    while "rendering [" not in seen and time.time() < deadline:
-        seen += p.stderr.read(1)
-    time.sleep(0.5)
-    p.send_signal(signal.SIGINT)
-    rest = p.communicate(timeout=60)[1]
+    seen, rest = interrupt_after(p, "rendering [", 0.5)
     assert p.returncode == 130, seen + rest
     stats = json.loads(st.read_text())
     assert stats["interrupted"] is True and 0 < stats["samples"] < 32 * 32 * 4000
