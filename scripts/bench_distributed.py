@@ -87,14 +87,12 @@ def main() -> int:
         print("target: local:1 within 10% of no scheduler; local:2 >= 0.9x (2 cores: no more "
               "to gain)")
 
-    s = RenderSettings(spp, DEPTH, RES, 0)
+    s = RenderSettings(max(64, spp // 6), DEPTH, RES, 0)  # ~1/6 of the end-to-end render
     rows = []
     with connect("local:1") as client:
         job = SceneJob.make(None)
         render_on_cluster(client, job, replace(s, spp=1), Film(*RES))  # worker set-up
-        for task_spp in sorted({1, 4, 16, 64, spp // 4, spp}):
-            if task_spp > spp:
-                continue
+        for task_spp in (1, 4, 16, 64):
             single, wall = [], []
             for _ in range(2):  # alternating pairs, the best of each side
                 t0 = time.perf_counter()
@@ -109,8 +107,8 @@ def main() -> int:
                          f"{1e3 * over:.1f}", f"{100 * (many - one) / one:.1f}",
                          f"{1e3 * one / info['tasks']:.1f}"])
         job_bytes = len(pickle.dumps((job, s, None)))
-    table("overhead per task on local:1 (render only, set-up done; best of 2 alternating "
-          "pairs)",
+    table(f"overhead per task on local:1 ({s.spp} spp, render only, set-up done; best of 2 "
+          "alternating pairs)",
           ["task spp", "tasks", "cluster s", "one process s", "overhead ms/task",
            "overhead %", "task work ms"], rows)
     print(f"a task sends {job_bytes} bytes (job, settings) and returns the float64 sums of "
