@@ -6,6 +6,7 @@ the warm-up before anything is timed are written once.
 """
 from __future__ import annotations
 
+import time
 from dataclasses import replace
 
 from .cache.photon_cache import PhotonCache
@@ -65,7 +66,6 @@ class Pipeline:
         read by the render or not (the CLI builds one for --aov cache and --export-photons
         alone), with the same launch shapes as the real build up to there and the same -D
         options, so the render's cache-reading shade compiles too where it reads the cache."""
-        import time
         t0 = time.perf_counter()
         settings.validate()
         cache = None
