@@ -9,18 +9,52 @@ from __future__ import annotations
 import time
 from dataclasses import replace
 
-from .cache.photon_cache import PhotonCache
+from .cache.photon_cache import SLOT_BYTES, SORTED_BYTES, PhotonCache
 from .cache.settings import CacheSettings
 from .core.device import Device
+from .core.memory import MemoryPlan, Part
 from .render.device_scene import DeviceScene
-from .render.film import Film
-from .render.integrator import DEFAULT_MAX_PATHS, Renderer
+from .accel.accel import planes_size
+from .render.film import PIXEL_BYTES, Film
+from .render.integrator import DEFAULT_MAX_PATHS, PATH_BYTES, Renderer
+from .render.textures import texel_bytes
 from .render.settings import RenderSettings
 from .scene.model import Scene
 
 # compile_kernels builds its cache with at most this many photons: by then the build's launches
 # that grow with the photon count (ray pairs, slots, stored photons) have reached SMALL_GRID
 WARM_PHOTONS = 1 << 17
+#: Host bytes a triangle takes at the peak of loading and the BVH build, and device bytes of
+#: its nodes (docs/PERF.md: Memory)
+HOST_TRIANGLE_BYTES = 1024
+NODE_TRIANGLE_BYTES = 64
+
+
+def memory_plan(scene: Scene, device: Device, settings: RenderSettings,
+                cache_settings: CacheSettings | None = None,
+                max_paths: int = DEFAULT_MAX_PATHS, films: int = 1) -> MemoryPlan:
+    """What a render of ``scene`` with these settings will allocate, part by part, before
+    any of it is (``films``: how many images of its resolution the run keeps)."""
+    w, h = settings.resolution
+    n_tri = scene.num_triangles
+    paths = min(max_paths, w * h * settings.spp)
+    parts = [Part("film", films * PIXEL_BYTES * w * h, False, "pixels of --resolution",
+                  w * h, films * PIXEL_BYTES),
+             Part("scene and BVH build", HOST_TRIANGLE_BYTES * n_tri, False),
+             Part("triangles and nodes", 4 * planes_size(n_tri) + NODE_TRIANGLE_BYTES * n_tri,
+                  True),
+             Part("textures", texel_bytes(scene), True),
+             Part("path state", PATH_BYTES * paths, True, "--max-paths", paths, PATH_BYTES)]
+    cs = cache_settings
+    if cs is not None:
+        # every slot may store a photon: the trace's slots, the sort's rows, and default
+        # buckets up to 4 a stored photon (a power of two >= 2x), 8 bytes each
+        per = cs.photon_depth * (SLOT_BYTES + SORTED_BYTES + (0 if cs.buckets else 32))
+        parts.append(Part("photons", per * cs.photons, True, "--photons", cs.photons, per))
+        if cs.buckets:
+            parts.append(Part("hash buckets", 8 * cs.buckets, True, "--hash-buckets",
+                              cs.buckets, 8))
+    return MemoryPlan(parts, device.global_mem, device.host_memory)
 
 
 class Pipeline:

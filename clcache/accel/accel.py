@@ -15,6 +15,7 @@ from .bvh8 import collapse
 from ..core.device import Device, get_device
 from ..core.layouts import TRI_HEADER, TRI_PLANES
 from ..scene.model import box, used_vertices
+from ..core.errors import UserError
 
 
 def check_finite_vertices(vertices: np.ndarray, what: str = "mesh") -> None:
@@ -22,7 +23,7 @@ def check_finite_vertices(vertices: np.ndarray, what: str = "mesh") -> None:
     bad = ~np.isfinite(vertices).all(axis=1)
     if bad.any():
         i = int(np.argmax(bad))
-        raise ValueError(f"{what}: vertex {i} has a non-finite coordinate {vertices[i].tolist()}")
+        raise UserError(f"{what}: vertex {i} has a non-finite coordinate {vertices[i].tolist()}")
 
 
 def stack_size(levels: int) -> int:
@@ -62,11 +63,11 @@ def check_fits(device: Device, n_tri: int, wide_bytes: int | None = None) -> Non
     need = 4 * planes_size(n_tri)
     if need > cap:
         fit = max(0, (cap // 4 - 4) // 9 - 6)
-        raise ValueError(f"{n_tri} triangles need {need} bytes of triangle planes, beyond "
+        raise UserError(f"{n_tri} triangles need {need} bytes of triangle planes, beyond "
                          f"the device's largest allocation ({cap} bytes): at most about "
                          f"{fit} triangles fit")
     if wide_bytes is not None and wide_bytes > cap:
-        raise ValueError(f"the BVH of {n_tri} triangles needs {wide_bytes} bytes of nodes, "
+        raise UserError(f"the BVH of {n_tri} triangles needs {wide_bytes} bytes of nodes, "
                          f"beyond the device's largest allocation ({cap} bytes)")
 
 
@@ -154,15 +155,15 @@ class Accel:
         v = np.asarray(vertices, dtype=np.float64)
         f = np.asarray(faces)
         if v.ndim != 2 or v.shape[1] != 3 or f.ndim != 2 or f.shape[1] != 3:
-            raise ValueError(f"vertices and faces must be (V, 3) and (F, 3), got {v.shape} "
+            raise UserError(f"vertices and faces must be (V, 3) and (F, 3), got {v.shape} "
                              f"and {f.shape}")
         if f.size and not np.issubdtype(f.dtype, np.integer):
             if not np.array_equal(f, np.round(f)):  # float indices were truncated silently
-                raise ValueError("faces must hold integer vertex indices")
+                raise UserError("faces must hold integer vertex indices")
         f = f.astype(np.int64, copy=False)
         check_finite_vertices(v)
         if f.size and (f.min() < 0 or f.max() >= len(v)):
-            raise ValueError(f"faces index vertices outside [0, {len(v)})")
+            raise UserError(f"faces index vertices outside [0, {len(v)})")
         check_fits(self.device, len(f))
         self.origin = scene_origin(v, f)
         if self.origin.any():
@@ -206,7 +207,7 @@ class Accel:
         moved = self.origin.any()  # (then float64 until after the move)
         o = np.asarray(origins, dtype=np.float64 if moved else np.float32).reshape(-1, 3)
         if o.shape != dr.shape:
-            raise ValueError("origins and directions must have the same shape")
+            raise UserError("origins and directions must have the same shape")
         n = len(o)
         o4 = np.empty((n, 4), np.float32)
         if moved or not 2.0 ** -126 <= self.unit <= 2.0 ** 127:

@@ -77,6 +77,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import bvh_workers
+from ..core.errors import UserError
 
 NODE_DTYPE = np.dtype([("lo", "<f4", 3), ("a", "<i4"), ("hi", "<f4", 3), ("b", "<i4")])
 assert NODE_DTYPE.itemsize == 32
@@ -182,7 +183,7 @@ def _build(tri_lo, tri_hi, centroids, max_leaf, bins, workers, pool) -> BVH:
     cen64 = _as_rows("centroids", centroids, n_tri)
     if np.any(lo64 > hi64):
         bad = int(np.argmax((lo64 > hi64).any(axis=1)))
-        raise ValueError(f"tri_lo > tri_hi at triangle {bad}")
+        raise UserError(f"tri_lo > tri_hi at triangle {bad}")
 
     def boxes(s, e):
         return lo64[s:e], hi64[s:e], cen64[s:e]
@@ -256,14 +257,14 @@ def _build_mesh(vertices, faces, max_leaf, bins, workers, pool) -> BVH:
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces)
     if v.ndim != 2 or v.shape[1] != 3:
-        raise ValueError(f"vertices must have shape (V, 3), got {v.shape}")
+        raise UserError(f"vertices must have shape (V, 3), got {v.shape}")
     if f.ndim != 2 or f.shape[1] != 3 or not (f.size == 0 or np.issubdtype(f.dtype, np.integer)):
-        raise ValueError(f"faces must be an integer (F, 3) array, got {f.dtype} {f.shape}")
+        raise UserError(f"faces must be an integer (F, 3) array, got {f.dtype} {f.shape}")
     if f.size and (f.min() < 0 or f.max() >= len(v)):
-        raise ValueError("faces reference vertices out of range")
+        raise UserError("faces reference vertices out of range")
     if v.size and not (v.max() <= MAX_COORD and v.min() >= -MAX_COORD):  # NaN fails both
         bad = int(np.argmax(~(np.abs(v) <= MAX_COORD).all(axis=1)))
-        raise ValueError(f"vertices are non-finite or beyond {MAX_COORD:g} at vertex {bad}")
+        raise UserError(f"vertices are non-finite or beyond {MAX_COORD:g} at vertex {bad}")
     f = f.astype(np.intp, copy=False)
 
     def boxes(s, e):
@@ -297,7 +298,7 @@ def _validate_params(max_leaf, bins, workers):
                                    ("workers", workers, 1, max(cpus, 64))):
         integer = isinstance(value, (int, np.integer)) and not isinstance(value, bool)
         if not integer or not low <= value <= high:
-            raise ValueError(f"{name} must be an integer in {low}..{high}, got {value!r}")
+            raise UserError(f"{name} must be an integer in {low}..{high}, got {value!r}")
     return int(workers)
 
 
@@ -305,10 +306,10 @@ def _as_rows(name, arr, count=None):
     a = np.asarray(arr, dtype=np.float64)
     if a.ndim != 2 or a.shape[1] != 3 or (count is not None and a.shape[0] != count):
         want = "(F, 3)" if count is None else f"({count}, 3)"
-        raise ValueError(f"{name} must have shape {want}, got {a.shape}")
+        raise UserError(f"{name} must have shape {want}, got {a.shape}")
     if a.size and not (a.max() <= MAX_COORD and a.min() >= -MAX_COORD):  # NaN fails both
         bad = int(np.argmax(~(np.abs(a) <= MAX_COORD).all(axis=1)))
-        raise ValueError(f"{name} is non-finite or beyond {MAX_COORD:g} at triangle {bad}")
+        raise UserError(f"{name} is non-finite or beyond {MAX_COORD:g} at triangle {bad}")
     return a
 
 

@@ -45,6 +45,7 @@ from ..core.layouts import CACHE_FLOATS, CACHE_GRID, CACHE_ROW_PAD
 from .grid import box_arrays, grid_box, unpack
 from .settings import PLANE_FRACTION, CacheSettings
 from .sort import sort_photons
+from ..core.errors import UserError
 
 #: device bytes a photon slot of the trace takes (float4 position and flux, uint key), and a
 #: stored photon of the sort (staged position and flux, its rank, the cache's words)
@@ -63,7 +64,7 @@ def check_memory(device: Device, photons: int, depth: int, stored: int | None = 
     slots = photons * depth
     per_slot = max(1, min(device.max_alloc // 16, 2**31 - 1, device.global_mem // SLOT_BYTES))
     if slots > per_slot:
-        raise ValueError(f"photons x photon_depth = {photons} x {depth} = {slots} photon "
+        raise UserError(f"photons x photon_depth = {photons} x {depth} = {slots} photon "
                          f"slots do not fit this device (at most {per_slot}: 16 bytes each "
                          f"within its largest allocation of {device.max_alloc} bytes, "
                          f"{SLOT_BYTES} within its global memory of {device.global_mem} "
@@ -72,7 +73,7 @@ def check_memory(device: Device, photons: int, depth: int, stored: int | None = 
     if stored is None:
         return
     if 8 * buckets > device.max_alloc:
-        raise ValueError(f"hash_buckets {buckets} needs {8 * buckets} bytes of bucket arrays, "
+        raise UserError(f"hash_buckets {buckets} needs {8 * buckets} bytes of bucket arrays, "
                          f"beyond the device's largest allocation ({device.max_alloc} bytes): "
                          f"use at most {device.max_alloc // 8}")
     need = SLOT_BYTES * slots + SORTED_BYTES * (stored + CACHE_ROW_PAD) + 8 * buckets
@@ -80,7 +81,7 @@ def check_memory(device: Device, photons: int, depth: int, stored: int | None = 
         fix = ("fewer photons or a smaller photon_depth" if buckets_set else
                "fewer photons or a smaller photon_depth (the default hash_buckets grows with "
                "the photons stored)")
-        raise ValueError(f"{stored} stored photons of photons x photon_depth = {photons} x "
+        raise UserError(f"{stored} stored photons of photons x photon_depth = {photons} x "
                          f"{depth} need {need} bytes to sort into {buckets} buckets, beyond "
                          f"this device (global memory {device.global_mem} bytes, largest "
                          f"allocation {device.max_alloc} bytes): use {fix}")
@@ -224,7 +225,7 @@ class PhotonCache:
         (M,3) float32."""
         points, normals = np.reshape(points, (-1, 3)), np.reshape(normals, (-1, 3))
         if len(normals) != len(points):  # the kernel would read past the normals' buffer
-            raise ValueError(f"lookup: {len(points)} points but {len(normals)} normals")
+            raise UserError(f"lookup: {len(points)} points but {len(normals)} normals")
         p = _float4(self.accel.to_device_units(points))
         k = len(p)
         out = np.empty((k, 4), np.float32)

@@ -13,12 +13,17 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from ..core.checks import check_int
+from ..core.checks import MAX_DEPTH, check_int
 from ..render.settings import reads_cache
+from ..core.errors import UserError
 
 PLANE_FRACTION = 0.1
 DEFAULT_VOXELS_PER_EXTENT = 16
 MAX_BUCKETS = 1 << 30
+#: Voxel widths, as multiples of the scene's extent, that the cache accepts: below, float32
+#: positions (24 bits) are far coarser than a voxel and its kernel's 1/h^2 leaves float64's
+#: range; above, one voxel holds the scene many times over.
+VOXEL_RANGE = (1e-12, 1e12)
 GATHERS = ("voxel", "neighbours")
 MODES = ("full", "indirect")
 
@@ -35,17 +40,17 @@ class CacheSettings:
     buckets: int | None = None        # None: power of two >= 2 * stored photons
 
     def validate(self) -> "CacheSettings":
-        check_int("cutoff", self.cutoff, 0)
+        check_int("cutoff", self.cutoff, 0, MAX_DEPTH)
         check_int("photons", self.photons, 0, 1 << 27)
         check_int("photon_depth", self.photon_depth, 1, 64)
         if self.voxel is not None and not (isinstance(self.voxel, (int, float)) and
                                            math.isfinite(self.voxel) and self.voxel > 0):
-            raise ValueError(f"voxel width must be a finite number > 0, got {self.voxel!r}")
+            raise UserError(f"voxel width must be a finite number > 0, got {self.voxel!r}")
         if self.gather not in GATHERS:
-            raise ValueError(f"cache gather must be one of {', '.join(GATHERS)}, "
+            raise UserError(f"cache gather must be one of {', '.join(GATHERS)}, "
                              f"got {self.gather!r}")
         if self.mode not in MODES:
-            raise ValueError(f"cache mode must be one of {', '.join(MODES)}, got {self.mode!r}")
+            raise UserError(f"cache mode must be one of {', '.join(MODES)}, got {self.mode!r}")
         if self.buckets is not None:
             check_int("hash_buckets", self.buckets, 1, MAX_BUCKETS)
         return self
@@ -55,7 +60,13 @@ class CacheSettings:
         return reads_cache(self.cutoff, max_depth)
 
     def voxel_width(self, extent: float) -> float:
+        """The voxel width for a scene of ``extent``; UserError outside VOXEL_RANGE."""
         if self.voxel is not None:
+            lo, hi = (f * max(extent, 1e-30) for f in VOXEL_RANGE)
+            if not lo <= self.voxel <= hi:
+                raise UserError(f"voxel width {self.voxel:g} is outside [{lo:.3g}, {hi:.3g}], "
+                                f"{VOXEL_RANGE[0]:g} to {VOXEL_RANGE[1]:g} times the scene's "
+                                f"extent {extent:.4g}, the widths the cache can resolve")
             return float(self.voxel)
         return max(extent, 1e-30) / DEFAULT_VOXELS_PER_EXTENT
 

@@ -9,12 +9,12 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import warnings
 from contextlib import contextmanager
 from pathlib import Path
 
 from .args import (add_cluster_arguments, nonneg_float, nonneg_int, parse_resolution,
                    positive_float, positive_int)
+from ..core.errors import UserError
 
 COMMANDS = ("reference", "compare", "sweep")
 DEPTH_HELP = "scattering events, pbrt's convention: 1 = direct light only (Mitsuba's " \
@@ -157,21 +157,14 @@ def register(sub) -> None:
 
 
 def run(args, argv: list | None = None) -> int:
-    """Dispatch a measurement subcommand; warnings print as one ``clcache: warning:`` line.
-    ``argv``: the command line (recorded in a sweep's results.json; default sys.argv)."""
+    """Dispatch a measurement subcommand. ``argv``: the command line (recorded in a sweep's
+    results.json; default sys.argv)."""
     args._argv = list(sys.argv[1:] if argv is None else argv)
-    def show(message, category, filename, lineno, file=None, line=None):
-        print(f"clcache: warning: {message}", file=sys.stderr)
-
-    with warnings.catch_warnings():
-        warnings.simplefilter("always")
-        warnings.showwarning = show
-        try:
-            return {"reference": cmd_reference, "compare": cmd_compare,
-                    "sweep": cmd_sweep}[args.command](args)
-        except OSError as e:
-            print(f"clcache: error: {e}", file=sys.stderr)
-            return 2
+    try:
+        return {"reference": cmd_reference, "compare": cmd_compare,
+                "sweep": cmd_sweep}[args.command](args)
+    except OSError as e:  # an input image or folder these commands were given
+        raise UserError(str(e)) from None
 
 
 @contextmanager
@@ -218,7 +211,7 @@ def cmd_compare(args) -> int:
     from ..measure.sweep import write_flip_map
     for p in (args.image, args.ref):
         if not Path(p).exists():
-            raise ValueError(f"{p}: no such image")
+            raise UserError(f"{p}: no such image")
     m, fmap = compare_files(args.image, args.ref)
     fm = Path(args.flip_map) if args.flip_map else \
         Path(args.image).with_name(Path(args.image).stem + ".flip.png")
@@ -238,7 +231,7 @@ def cmd_sweep(args) -> int:
     from ..core.device import get_device
     from ..measure.sweep import SweepConfig, format_table, run_sweep
     if not Path(args.reference).exists():
-        raise ValueError(f"--reference {args.reference}: no such image (make one with "
+        raise UserError(f"--reference {args.reference}: no such image (make one with "
                          f"`clcache reference`)")
     cfg = SweepConfig(cutoffs=args.cutoff, photons=args.photons, voxels=args.voxel,
                       photon_depths=args.photon_depth, gathers=args.cache_gather,

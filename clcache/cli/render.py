@@ -12,7 +12,9 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from ..cache.settings import DEFAULT_VOXELS_PER_EXTENT, GATHERS, MODES
+from ..core.errors import UserError
 from .args import add_cluster_arguments, nonneg_int, parse_resolution, positive_float, positive_int
+from .outputs import check_distinct, check_output
 
 
 def register(sub) -> None:
@@ -96,29 +98,52 @@ def _step(text: str):
         raise
 
 
+def _check_outputs(args) -> dict[str, Path]:
+    """Every file the render will write, checked before the scene loads (cli/outputs.py)."""
+    out = check_output(args.output, "-o", (".exr",),
+                       " (the HDR image; its PNG preview is written beside it)")
+    paths = {"-o": out, "its PNG preview": out.with_suffix(".png")}
+    if "cache" in args.aov:
+        paths["--aov cache"] = out.with_suffix(".cache.exr")
+        paths["--aov cache's preview"] = out.with_suffix(".cache.png")
+    if args.stats:
+        paths["--stats"] = check_output(args.stats, "--stats", (".json",))
+    if args.export_photons:
+        paths["--export-photons"] = check_output(args.export_photons, "--export-photons",
+                                                 (".ply",))
+    check_distinct(paths)
+    return paths
+
+
 def cmd_render(args) -> int:
     from ..cache.settings import CacheSettings
     from ..core.images import write_exr, write_png
-    from ..pipeline import Pipeline
+    from ..pipeline import Pipeline, memory_plan
     from ..render.film import Film
+    from ..render.integrator import DEFAULT_MAX_PATHS
     from ..render.settings import RenderSettings
     from ..scene import load_scene
 
     t_start = time.perf_counter()
+    outputs = _check_outputs(args)
     # outputs made from the cache itself: asked for, they are written, or the run fails here
     cache_outputs = [name for name, on in (("--aov cache", "cache" in args.aov),
                                            ("--export-photons", bool(args.export_photons)))
                      if on]
     if args.no_cache and cache_outputs:
         verb = "read" if len(cache_outputs) > 1 else "reads"
-        raise ValueError(f"{' and '.join(cache_outputs)} {verb} the photon cache, which "
-                         f"--no-cache turns off: drop one or the other")
+        raise UserError(f"{' and '.join(cache_outputs)} {verb} the photon cache, which "
+                        f"--no-cache turns off: drop one or the other")
+    device = None
     if args.scheduler:
         from ..cluster.connect import check_address
         check_address(args.scheduler)
         if cache_outputs:
-            raise ValueError(f"{' and '.join(cache_outputs)} are written by a local render: "
-                             f"drop --scheduler or them")
+            raise UserError(f"{' and '.join(cache_outputs)} are written by a local render: "
+                            f"drop --scheduler or them")
+    else:
+        from ..core.device import get_device
+        device = get_device(args.device)
     t0 = time.perf_counter()
     with _step(f"loading {args.scene or 'the default scene'}"):
         scene = load_scene(args.scene, skip_missing=args.skip_missing,
@@ -131,13 +156,13 @@ def cmd_render(args) -> int:
                               resolution=args.resolution or scene.resolution,
                               seed=args.seed).validate()
     w, h = settings.resolution
-    film = Film(w, h)  # before the long steps: a film too large for the host fails here
     cs = None
     if not args.no_cache:
         cs = CacheSettings(cutoff=args.cutoff, photons=args.photons,
                            photon_depth=args.photon_depth, voxel=args.voxel,
                            gather=args.cache_gather, mode=args.cache_mode,
                            buckets=args.hash_buckets).validate()
+        cs.voxel_width(scene.extent())
         if not Pipeline.cache_read(cs, settings.max_depth):
             if cache_outputs:
                 print(f"clcache: cut-off {cs.cutoff} >= max depth {settings.max_depth}: the "
@@ -147,13 +172,24 @@ def cmd_render(args) -> int:
                 print(f"clcache: cut-off {cs.cutoff} >= max depth {settings.max_depth}: the "
                       f"cache would never be read; rendering without it", file=sys.stderr)
                 cs = None
+    memory = None
+    if device is not None:  # a cluster's workers check their own
+        memory = memory_plan(scene, device, settings, cs, args.max_paths or DEFAULT_MAX_PATHS,
+                             films=2 if "cache" in args.aov else 1)
+        memory.check()
+    film = Film(w, h)
     for warning in scene.warnings:
         print(f"clcache: warning: {warning}", file=sys.stderr)
     head = (f"clcache: {scene.name}: {scene.num_triangles} triangles, {w}x{h}, "
             f"{settings.spp} spp, max depth {settings.max_depth} (scattering events, pbrt "
             f"convention)")
-    run = _render_on_cluster if args.scheduler else _render_here
-    r = run(args, scene, settings, cs, film, head)
+    if memory is not None:
+        head += f", memory {memory.summary()}"
+    signals = args.signals
+    if args.scheduler:
+        r = _render_on_cluster(args, scene, settings, cs, film, head, signals)
+    else:
+        r = _render_here(args, device, scene, settings, cs, film, head, signals)
     total = time.perf_counter() - t_start
     cache_stats = r["cache"] or {}
     stats = {
@@ -171,6 +207,7 @@ def cmd_render(args) -> int:
         "samples_per_s": film.samples / r["render"] if r["render"] > 0 else 0.0,
         "interrupted": r["interrupted"],
         "nan_report": r["nan_report"],
+        "memory": memory.stats() if memory is not None else None,
         "cache": cache_stats or None,
         "cache_read": Pipeline.cache_read(cs, settings.max_depth),
         "photons_traced": cache_stats.get("photons_traced", 0),
@@ -180,28 +217,46 @@ def cmd_render(args) -> int:
         "time_s": {"load": t_load, **r["time_s"], "render": r["render"], "total": total},
         **({"cluster": r["cluster"]} if "cluster" in r else {}),
     }
-    out = Path(args.output)
-    write_exr(out, film.image(), stats)
-    write_png(out.with_suffix(".png"), film.image())
-    if args.stats:
-        Path(args.stats).write_text(json.dumps(stats, indent=2) + "\n")
+    out = outputs["-o"]
     cache, pipe = r.get("cache_object"), r.get("pipeline")
+    aov = None
     if cache is not None and "cache" in args.aov and not r["interrupted"]:
-        aov = pipe.render(RenderSettings(settings.spp, max(settings.max_depth, 1),
-                                         settings.resolution, settings.seed),
-                          cache=cache.at_cutoff(0)).image()
-        write_exr(out.with_suffix(".cache.exr"), aov, {**stats, "aov": "cache"})
-        write_png(out.with_suffix(".cache.png"), aov)
-    if cache is not None and args.export_photons:
-        cache.export_ply(args.export_photons)
+        try:
+            aov = pipe.render(RenderSettings(settings.spp, max(settings.max_depth, 1),
+                                             settings.resolution, settings.seed),
+                              cache=cache.at_cutoff(0)).image()
+        except KeyboardInterrupt as e:
+            signals.note(e)
+            r["interrupted"] = stats["interrupted"] = True
+    written = []
+    with signals.deferred():  # a signal now waits until every output is complete
+        write_exr(out, film.image(), stats)
+        write_png(outputs["its PNG preview"], film.image())
+        written += [out, outputs["its PNG preview"]]
+        if args.stats:
+            Path(args.stats).parent.mkdir(parents=True, exist_ok=True)
+            Path(args.stats).write_text(json.dumps(stats, indent=2) + "\n")
+            written.append(args.stats)
+        if aov is not None:
+            write_exr(outputs["--aov cache"], aov, {**stats, "aov": "cache"})
+            write_png(outputs["--aov cache's preview"], aov)
+            written += [outputs["--aov cache"], outputs["--aov cache's preview"]]
+        if cache is not None and args.export_photons:
+            Path(args.export_photons).parent.mkdir(parents=True, exist_ok=True)
+            cache.export_ply(args.export_photons)
+            written.append(args.export_photons)
     if r["nan_report"]:
         print(f"clcache: debug-nan: {r['nan_report']}", file=sys.stderr)
-    msg = ("interrupted: wrote the samples accumulated so far to" if r["interrupted"]
-           else "wrote")
-    print(f"clcache: {msg} {out} and {out.with_suffix('.png')} "
-          f"({stats['samples_per_s'] / 1e6:.2f} M samples/s, render {r['render']:.2f} s)",
-          file=sys.stderr)
-    return 130 if r["interrupted"] else 0
+    files = ", ".join(str(p) for p in written[:-1]) + f" and {written[-1]}"
+    if r["interrupted"]:
+        msg = "interrupted: wrote the samples accumulated so far to"
+    elif signals.received is not None:
+        msg = "interrupted while writing: finished writing"
+    else:
+        msg = "wrote"
+    print(f"clcache: {msg} {files} ({stats['samples_per_s'] / 1e6:.2f} M samples/s, render "
+          f"{r['render']:.2f} s)", file=sys.stderr)
+    return signals.exit_status
 
 
 def _print_cache(stats: dict) -> None:
@@ -210,13 +265,11 @@ def _print_cache(stats: dict) -> None:
         for k, v in stats.items()), file=sys.stderr)
 
 
-def _render_here(args, scene, settings, cs, film, head) -> dict:
+def _render_here(args, device, scene, settings, cs, film, head, signals) -> dict:
     """The render in this process: the pipeline, its warm-up, the cache, the samples."""
-    from ..core.device import get_device
     from ..core.progress import Progress
     from ..pipeline import Pipeline
     from ..render.integrator import DEFAULT_MAX_PATHS
-    device = get_device(args.device)
     with _step(f"building the BVH of {scene.num_triangles:,} triangles and uploading the "
                f"scene"):
         pipe = Pipeline(scene, device, max_paths=args.max_paths or DEFAULT_MAX_PATHS,
@@ -239,7 +292,8 @@ def _render_here(args, scene, settings, cs, film, head) -> dict:
     t0 = time.perf_counter()
     try:
         pipe.render(settings, film, progress=bar, cache=cache)
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as e:
+        signals.note(e)
         interrupted = True
     t_render = time.perf_counter() - t0
     bar.close()
@@ -252,7 +306,7 @@ def _render_here(args, scene, settings, cs, film, head) -> dict:
                        "preprocess": sum(pre.values()), **pre}}
 
 
-def _render_on_cluster(args, scene, settings, cs, film, head) -> dict:
+def _render_on_cluster(args, scene, settings, cs, film, head, signals) -> dict:
     """The render as tasks on the Dask cluster of ``--scheduler`` (clcache/cluster)."""
     from ..cluster.connect import connect
     from ..cluster.render import render_on_cluster
@@ -273,7 +327,8 @@ def _render_on_cluster(args, scene, settings, cs, film, head) -> dict:
         t0 = time.perf_counter()
         try:
             info = render_on_cluster(client, job, settings, film, cs, bar, args.task_spp)
-        except KeyboardInterrupt:
+        except KeyboardInterrupt as e:
+            signals.note(e)
             interrupted = True
         t_render = time.perf_counter() - t0
         bar.close()

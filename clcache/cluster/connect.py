@@ -6,6 +6,7 @@ import logging
 import os
 import re
 from contextlib import contextmanager
+from ..core.errors import UserError
 
 LOCAL = re.compile(r"local:(\d+)")
 REMOTE = re.compile(r"(tcp|tls|ws|wss|inproc|ucx)://[^\s]+")
@@ -16,14 +17,14 @@ def check_address(text: str) -> str:
     missing)."""
     import importlib.util
     if importlib.util.find_spec("distributed") is None:
-        raise ValueError("--scheduler needs Dask's distributed package: "
+        raise UserError("--scheduler needs Dask's distributed package: "
                          "pip install \"clcache[cluster]\" (or distributed)")
     m = LOCAL.fullmatch(text)
     if m and 1 <= int(m.group(1)) <= 256:
         return text
     if not m and REMOTE.fullmatch(text):
         return text
-    raise ValueError(f"--scheduler {text!r}: expected a Dask scheduler address "
+    raise UserError(f"--scheduler {text!r}: expected a Dask scheduler address "
                      f"(tcp://host:8786) or local:N with N from 1 to 256")
 
 
@@ -54,7 +55,7 @@ def connect(address: str, timeout: float = 30.0):
             try:
                 client = Client(address, timeout=timeout)
             except OSError as e:
-                raise ValueError(f"--scheduler {address}: no Dask scheduler answered within "
+                raise UserError(f"--scheduler {address}: no Dask scheduler answered within "
                                  f"{timeout:g} s ({e})") from None
         try:
             yield client

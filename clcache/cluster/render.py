@@ -10,6 +10,7 @@ from dataclasses import replace
 import numpy as np
 
 from ..core.device import DeviceError, KernelBuildError
+from ..core.errors import UserError
 from ..render.film import Film
 from ..render.settings import RenderSettings
 from . import tasks
@@ -23,7 +24,7 @@ TASKS = 16
 BAND_BYTES = 8 << 20
 
 
-class ClusterError(ValueError):
+class ClusterError(UserError):
     """A job failed on the cluster (a worker could not build its kernels, a worker kept
     dying); the message names the cause once."""
 

@@ -25,6 +25,7 @@ import pyopencl as cl
 import pyopencl.tools as cltools
 
 from . import layouts
+from .errors import UserError
 
 ENV_DEVICE = "CLCACHE_DEVICE"
 #: Work-group size of every launch; kernels that compact queues per work-group size their
@@ -35,7 +36,7 @@ INSTALL_HINT = ("no OpenCL platform found: install PoCL's CPU driver with "
                 "`pip install \"pyopencl[pocl]\"` (or a vendor OpenCL driver)")
 
 
-class DeviceError(RuntimeError):
+class DeviceError(UserError):
     """A device could not be found or selected; the message says what to do."""
 
 
@@ -176,6 +177,13 @@ class Device:
     @property
     def global_mem(self) -> int:
         return int(self.device.global_mem_size)
+
+    @property
+    def host_memory(self) -> bool:
+        """Whether the device's memory is the host's (a CPU device), so both share one
+        budget."""
+        return bool(self.device.type & cl.device_type.CPU) or \
+            bool(getattr(self.device, "host_unified_memory", False))
 
     def program(self, source_name: str, defines: dict | None = None) -> cl.Program:
         """``cl/<source_name>`` built with ``defines``, once per device and option set."""

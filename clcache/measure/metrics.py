@@ -20,6 +20,7 @@ import warnings
 from pathlib import Path
 
 import numpy as np
+from ..core.errors import UserError
 
 REL_MSE_EPS = 1e-2
 LDR_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tga"}
@@ -31,18 +32,18 @@ def rgb(image) -> np.ndarray:
     if a.ndim == 2:
         a = a[:, :, None]
     if a.ndim != 3:
-        raise ValueError(f"expected an (H, W, C) image, got shape {a.shape}")
+        raise UserError(f"expected an (H, W, C) image, got shape {a.shape}")
     if a.shape[2] == 1:
         return np.repeat(a, 3, axis=2)
     if a.shape[2] < 3:
-        raise ValueError(f"expected 1, 3 or 4 channels, got {a.shape[2]}")
+        raise UserError(f"expected 1, 3 or 4 channels, got {a.shape[2]}")
     return a[:, :, :3]
 
 
 def _pair(test, ref) -> tuple[np.ndarray, np.ndarray]:
     a, b = rgb(test), rgb(ref)
     if a.shape != b.shape:
-        raise ValueError(f"image shapes differ: {a.shape[1]}x{a.shape[0]} vs reference "
+        raise UserError(f"image shapes differ: {a.shape[1]}x{a.shape[0]} vs reference "
                          f"{b.shape[1]}x{b.shape[0]} (resample first: box_resample)")
     return a, b
 
@@ -93,7 +94,7 @@ def box_resample(image, resolution: tuple[int, int]) -> np.ndarray:
         a = a[:, :, None]
     w, h = resolution
     if w < 1 or h < 1:
-        raise ValueError(f"resolution must be >= 1x1, got {w}x{h}")
+        raise UserError(f"resolution must be >= 1x1, got {w}x{h}")
     if (a.shape[1], a.shape[0]) == (w, h):
         out = a.copy()
     else:

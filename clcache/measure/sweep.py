@@ -53,6 +53,7 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
+from ..core.errors import UserError
 
 STUDIES = ("grid", "equal-time", "convergence")
 CACHE_PARAMS = ("photons", "voxel", "photon_depth", "gather", "mode")
@@ -165,21 +166,21 @@ class SweepConfig:
         from ..cache.settings import GATHERS, MODES
         for name in ("cutoffs", "photons", "voxels", "photon_depths", "gathers", "modes"):
             if not getattr(self, name):
-                raise ValueError(f"sweep: {name} must list at least one value")
+                raise UserError(f"sweep: {name} must list at least one value")
         for g in self.gathers:
             if g not in GATHERS:
-                raise ValueError(f"sweep: cache gather must be one of {', '.join(GATHERS)}, "
+                raise UserError(f"sweep: cache gather must be one of {', '.join(GATHERS)}, "
                                  f"got {g!r}")
         for m in self.modes:
             if m not in MODES:
-                raise ValueError(f"sweep: cache mode must be one of {', '.join(MODES)}, "
+                raise UserError(f"sweep: cache mode must be one of {', '.join(MODES)}, "
                                  f"got {m!r}")
         if self.design not in ("grid", "one-at-a-time"):
-            raise ValueError(f"sweep: design must be grid or one-at-a-time, got {self.design!r}")
+            raise UserError(f"sweep: design must be grid or one-at-a-time, got {self.design!r}")
         if self.equal_time is not None and not (self.equal_time > 0):
-            raise ValueError(f"sweep: equal-time seconds must be > 0, got {self.equal_time!r}")
+            raise UserError(f"sweep: equal-time seconds must be > 0, got {self.equal_time!r}")
         if not (self.time_budget >= 0):
-            raise ValueError(f"sweep: time budget must be >= 0, got {self.time_budget!r}")
+            raise UserError(f"sweep: time budget must be >= 0, got {self.time_budget!r}")
         return self
 
     def base_combo(self) -> dict:
@@ -221,7 +222,7 @@ def plan(cfg: SweepConfig, scene_max_depth: int, scene_spp: int) -> list[Run]:
     tcuts = list(dict.fromkeys(cfg.time_cutoffs or cutoffs)) if cfg.time_budget > 0 else []
     bad = sorted({c for c in cutoffs + tcuts if c >= md})
     if bad:
-        raise ValueError(f"sweep: the cache runs render with max depth {md} ({src}), which "
+        raise UserError(f"sweep: the cache runs render with max depth {md} ({src}), which "
                          f"must exceed every cut-off; cut-off {', '.join(map(str, bad))} "
                          f"would never read the cache: pass --max-depth {max(bad) + 1} or more")
     budgets = [(None, float(cfg.equal_time))] if cfg.equal_time else \
@@ -262,7 +263,7 @@ class ResultStore:
             try:
                 data = json.loads(self.json_path.read_text())
             except ValueError as e:
-                raise ValueError(f"{self.json_path}: unreadable ({e}); move it away to start "
+                raise UserError(f"{self.json_path}: unreadable ({e}); move it away to start "
                                  f"a new sweep there") from None
             for r in data.get("runs", []) + data.get("earlier_runs", []):
                 self.records[r["key"]] = r

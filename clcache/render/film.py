@@ -7,6 +7,7 @@ from __future__ import annotations
 import os
 
 import numpy as np
+from ..core.errors import UserError
 
 #: Host bytes a pixel takes from render to file: the float64 sums and int64 count here, the
 #: float64 image they give, and its float32 copy for the EXR.
@@ -25,7 +26,7 @@ class Film:
     def __init__(self, width: int, height: int):
         need, have = PIXEL_BYTES * width * height, host_memory()
         if have is not None and need > have:  # refused here, not killed by the OS later
-            raise ValueError(f"resolution {width}x{height}: the film needs about "
+            raise UserError(f"resolution {width}x{height}: the film needs about "
                              f"{need / 2**30:.1f} GiB of host memory (float64 sums, counts "
                              f"and the image), beyond this machine's {have / 2**30:.1f} GiB")
         self.width, self.height = width, height

@@ -20,6 +20,7 @@ from ..core.layouts import ARG_GROUPS
 from .device_scene import DeviceScene
 from .film import Film
 from .settings import MAX_SAMPLE, RenderSettings, reads_cache, screen_scale
+from ..core.errors import UserError
 
 DEFAULT_MAX_PATHS = 1 << 20
 SMALL_GRID = 1 << 16  # PoCL compiles a second work-group function from this launch size on
@@ -68,7 +69,7 @@ class Renderer:
         widest = max(PATH_BUFFERS.values())
         if PATH_BYTES * n > d.global_mem or widest * n > d.max_alloc:
             fit = max(1, min(d.global_mem // PATH_BYTES, d.max_alloc // widest))
-            raise ValueError(f"max_paths {self.max_paths}: a wave of {n} paths needs "
+            raise UserError(f"max_paths {self.max_paths}: a wave of {n} paths needs "
                              f"{PATH_BYTES * n} bytes of path state ({PATH_BYTES} a path, "
                              f"{widest} of them in one buffer), beyond this device (global "
                              f"memory {d.global_mem} bytes, largest allocation {d.max_alloc} "
@@ -170,12 +171,12 @@ class Renderer:
         w, h = s.resolution
         check_int("sample_offset", sample_offset, 0, MAX_SAMPLE - s.spp)
         if film is not None and (film.width, film.height) != (w, h):
-            raise ValueError(f"the film is {film.width}x{film.height}, the settings' "
+            raise UserError(f"the film is {film.width}x{film.height}, the settings' "
                              f"resolution {w}x{h}")
         film = film or Film(w, h)
         first, end = pixels or (0, w * h)
         if not 0 <= first < end <= w * h:
-            raise ValueError(f"pixels {pixels}: not a range of the {w * h} pixels")
+            raise UserError(f"pixels {pixels}: not a range of the {w * h} pixels")
         npix = end - first
         q = self.device.queue
         self._alloc(min(self.max_paths, npix * s.spp))
@@ -188,7 +189,7 @@ class Renderer:
         counts = np.zeros(3, np.int32)
         total, done = npix * s.spp, 0
         if cache is not None and cache.dscene is not self.dscene:  # its photons lie elsewhere
-            raise ValueError(f"the cache was built for another scene on the device, not this "
+            raise UserError(f"the cache was built for another scene on the device, not this "
                              f"renderer's ({self.scene.name!r}): build it from the same "
                              f"Pipeline (or DeviceScene)")
         if cache is not None and not reads_cache(cache.cutoff, s.max_depth):

@@ -34,6 +34,7 @@ from ..core.layouts import (MAT_FLAG_BECKMANN, MAT_FLAG_SMOOTH, MAT_FLAG_TWOSIDE
                             MAT_SLOT_A, MAT_SLOT_B, MAT_SLOT_C, MAT_SLOT_HEADER, MAT_STRIDE)
 from ..scene.model import Material, Scene, Texture
 from .textures import texture_indices, texture_key
+from ..core.errors import UserError
 
 KIND_IDS = {kind: i for i, kind in enumerate(MAT_KINDS)}
 
@@ -63,7 +64,7 @@ def material_defines(scene: Scene) -> dict[str, int]:
     kinds = scene.features()
     unknown = [k for k in kinds if k not in KIND_IDS]
     if unknown:
-        raise ValueError(f"{scene.source or scene.name}: unsupported material kind(s) "
+        raise UserError(f"{scene.source or scene.name}: unsupported material kind(s) "
                          f"{', '.join(unknown)} (supported: {', '.join(KIND_IDS)})")
     return {**{f"MAT_{k.upper()}": 1 for k in kinds},
             **({"MAT_ANISOTROPIC": 1} if anisotropic(scene) else {})}
@@ -74,7 +75,7 @@ def _rgb(v) -> tuple[float, float, float]:
         return (float(v),) * 3
     t = tuple(float(x) for x in v)
     if len(t) != 3:
-        raise ValueError(f"expected an RGB triple, got {v!r}")
+        raise UserError(f"expected an RGB triple, got {v!r}")
     return t
 
 
@@ -85,7 +86,7 @@ def _slot(value, tex_ids: dict, where: str, name: str,
     and at most ``most`` where more is meaningless."""
     if isinstance(value, Texture):
         if not value.scale >= 0:
-            raise ValueError(f"{where}: {name}: texture scale must be >= 0, got {value.scale}")
+            raise UserError(f"{where}: {name}: texture scale must be >= 0, got {value.scale}")
         if value.kind != "constant":
             idx = tex_ids.get(texture_key(value))
             if idx is None:  # a material no face uses: its textures are not loaded
@@ -96,11 +97,11 @@ def _slot(value, tex_ids: dict, where: str, name: str,
         try:
             rgb = _rgb(value)
         except (TypeError, ValueError):
-            raise ValueError(f"{where}: expected an RGB value or a texture, got {value!r}") \
+            raise UserError(f"{where}: expected an RGB value or a texture, got {value!r}") \
                 from None
     if not all(0 <= c <= most and c < math.inf for c in rgb):
         bound = "finite" if most == math.inf else f"<= {most:g}"
-        raise ValueError(f"{where}: {name} must be {bound} and >= 0, got {rgb}")
+        raise UserError(f"{where}: {name} must be {bound} and >= 0, got {rgb}")
     return (*rgb, -1.0)
 
 
@@ -110,7 +111,7 @@ def _distribution_flag(p: dict, where: str) -> int:
         return 0
     if dist == "beckmann":
         return MAT_FLAG_BECKMANN
-    raise ValueError(f"{where}: unsupported microfacet distribution {dist!r} "
+    raise UserError(f"{where}: unsupported microfacet distribution {dist!r} "
                      f"(ggx or beckmann)")
 
 
@@ -129,7 +130,7 @@ def material_record(m: Material, tex_ids: dict | None = None) -> np.ndarray:
     elif m.kind == "dielectric":
         eta = float(p.get("eta", 1.5))
         if not eta > 0:
-            raise ValueError(f"{where}: eta must be positive, got {eta}")
+            raise UserError(f"{where}: eta must be positive, got {eta}")
         rec[MAT_SLOT_B, :3] = (eta, eta, eta)
         flags |= MAT_FLAG_TWOSIDED  # a dielectric has two sides by nature (Mitsuba too)
     elif m.kind == "conductor":
@@ -137,7 +138,7 @@ def material_record(m: Material, tex_ids: dict | None = None) -> np.ndarray:
                             "reflectance")
         eta, k = _rgb(p.get("eta", CU_ETA)), _rgb(p.get("k", CU_K))
         if not all(0 <= c < math.inf for c in eta + k):  # (eta 0, k large: a perfect mirror)
-            raise ValueError(f"{where}: eta and k must be finite and >= 0, got {eta}, {k}")
+            raise UserError(f"{where}: eta and k must be finite and >= 0, got {eta}, {k}")
         rec[MAT_SLOT_B, :3] = eta
         rec[MAT_SLOT_C, :3] = k
         au = float(p.get("uroughness", 0.0))

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from ..core.checks import check_int
+from ..core.checks import MAX_DEPTH, check_int
 
 #: The kernels index a pixel's samples with a 32-bit int (generate's s0 and i / npix).
 MAX_SAMPLE = (1 << 31) - 1
@@ -22,7 +22,7 @@ class RenderSettings:
 
     def validate(self) -> "RenderSettings":
         check_int("spp", self.spp, 1, MAX_SAMPLE)
-        check_int("max_depth", self.max_depth, 0)
+        check_int("max_depth", self.max_depth, 0, MAX_DEPTH)
         w, h = self.resolution
         check_int("resolution width", w, 1, 1 << 15)
         check_int("resolution height", h, 1, 1 << 15)

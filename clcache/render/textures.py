@@ -36,7 +36,10 @@ import numpy as np
 
 from ..core.images import first_set
 from ..core.layouts import TEX_FLAG_SRGB, TEX_KIND_CHECKER, TEX_KIND_IMAGE, TEX_STRIDE
+from ..scene.errors import SceneError
+from ..scene.files import check_file
 from ..scene.model import Scene, Texture
+from ..core.errors import UserError
 
 
 # material params that may hold a texture, per kind, in slot order (see render/materials.py)
@@ -97,12 +100,10 @@ def read_image(path: Path) -> tuple[np.ndarray, bool]:
     """``(pixels (H, W, 3), is_float)``: uint8 for 8-bit files, else float32 as stored
     (linear for EXR/HDR). Grey images are replicated to RGB; alpha is dropped."""
     import OpenImageIO as oiio
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"texture image {path} not found")
+    path = check_file(path, "texture image")
     inp = oiio.ImageInput.open(str(path))
     if inp is None:
-        raise ValueError(f"texture image {path}: cannot be read ({oiio.geterror()})")
+        raise UserError(f"texture image {path}: cannot be read ({oiio.geterror()})")
     try:
         spec = inp.spec()
         eight_bit = spec.format.basetype in (oiio.UINT8, oiio.INT8)
@@ -110,7 +111,7 @@ def read_image(path: Path) -> tuple[np.ndarray, bool]:
     finally:
         inp.close()
     if px is None:
-        raise ValueError(f"texture image {path}: cannot be read ({oiio.geterror()})")
+        raise UserError(f"texture image {path}: cannot be read ({oiio.geterror()})")
     px = np.asarray(px)
     if px.ndim == 2:
         px = px[:, :, None]
@@ -120,14 +121,35 @@ def read_image(path: Path) -> tuple[np.ndarray, bool]:
     else:
         px = px[:, :, :3]
     if px.shape[0] == 0 or px.shape[1] == 0:
-        raise ValueError(f"texture image {path}: empty image")
+        raise UserError(f"texture image {path}: empty image")
     if not eight_bit:  # a reflectance: one NaN or Inf texel spread by filtering over pixels
         n, first = first_set(~((px >= 0) & (px < np.inf)).all(axis=2))
         if n:
-            raise ValueError(f"texture image {path}: {n} texel(s) NaN, infinite or negative "
+            raise UserError(f"texture image {path}: {n} texel(s) NaN, infinite or negative "
                              f"(the first at x={first[0]}, y={first[1]}): a reflectance must "
                              f"be finite and >= 0")
     return np.ascontiguousarray(px), not eight_bit
+
+
+def texel_bytes(scene: Scene, base_dir=None) -> int:
+    """Bytes the scene's image textures take on the device (16 a texel, float or not, is the
+    bound; read from the files' headers, not their pixels), for the memory plan."""
+    import OpenImageIO as oiio
+    total, seen = 0, set()
+    for t in used_textures(scene):
+        path = str(_resolve(t.filename, base_dir)) if t.kind == "image" else None
+        if path is None or path in seen:
+            continue
+        seen.add(path)
+        try:
+            check_file(path, "texture image")
+        except SceneError:
+            continue  # pack_textures names it
+        inp = oiio.ImageInput.open(path)
+        if inp is not None:  # an unreadable one fails later, in pack_textures, by name
+            total += 32 * inp.spec().width * inp.spec().height  # (RGB, sRGB) decoded twice
+            inp.close()
+    return total
 
 
 def _resolve(filename: str, base_dir) -> Path:
@@ -141,7 +163,7 @@ def _constant_rgb(t: Texture | None, what: str) -> tuple[float, float, float]:
     if t is None:
         return (0.0, 0.0, 0.0)
     if t.kind != "constant":
-        raise ValueError(f"checkerboard texture: {what} is a {t.kind!r} texture; only "
+        raise UserError(f"checkerboard texture: {what} is a {t.kind!r} texture; only "
                          f"constant checker values are supported")
     return tuple(float(c) * t.scale for c in t.value)
 
@@ -206,9 +228,9 @@ def pack_textures(scene: Scene, base_dir=None) -> tuple[np.ndarray, np.ndarray, 
             records[r + 2, :3] = [c * t.scale for c in _constant_rgb(t.tex1, "tex1")]
             records[r + 3, :3] = [c * t.scale for c in _constant_rgb(t.tex2, "tex2")]
         else:
-            raise ValueError(f"unsupported texture kind {t.kind!r}")
+            raise UserError(f"unsupported texture kind {t.kind!r}")
     if offset >= 2 ** 31:
-        raise ValueError(f"textures hold {offset} texels: more than a 32-bit index reaches")
+        raise UserError(f"textures hold {offset} texels: more than a 32-bit index reaches")
     dtype = np.float32 if use_float else np.uint8
     texels = np.concatenate(parts) if parts else np.zeros((0, 4), dtype)
     defines = texture_defines(scene)

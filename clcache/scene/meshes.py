@@ -24,7 +24,9 @@ from pathlib import Path
 import numpy as np
 
 from .errors import SceneError
+from .files import check_file
 from .model import Camera, Emitter, Material, Scene, Texture
+from ..core.errors import UserError
 
 IMAGE_EXTS = (".tga", ".png", ".jpg", ".jpeg", ".exr", ".hdr", ".pfm", ".tif", ".tiff", ".bmp",
               ".gif")
@@ -115,7 +117,7 @@ def rotate(angle_deg, axis) -> np.ndarray:
     a = np.asarray(axis, np.float64)
     n = np.linalg.norm(a)
     if n == 0:
-        raise ValueError("rotation axis is zero")
+        raise UserError("rotation axis is zero")
     x, y, z = a / n
     t = math.radians(float(angle_deg))
     s, c = math.sin(t), math.cos(t)
@@ -233,14 +235,15 @@ def load_mesh_file(path: Path) -> MeshData:
     compute them lazily)."""
     import trimesh
 
+    check_file(path, "mesh file")
     mesh = trimesh.load(str(path), process=False)
     if isinstance(mesh, trimesh.Scene):
         geoms = [g for g in mesh.dump() if isinstance(g, trimesh.Trimesh)]
         if not geoms:
-            raise ValueError("no triangle geometry in the file")
+            raise UserError("no triangle geometry in the file")
         mesh = trimesh.util.concatenate(geoms) if len(geoms) > 1 else geoms[0]
     if not isinstance(mesh, trimesh.Trimesh):
-        raise ValueError(f"not a triangle mesh ({type(mesh).__name__})")
+        raise UserError(f"not a triangle mesh ({type(mesh).__name__})")
     v = np.asarray(mesh.vertices, np.float64)
     f = np.asarray(mesh.faces, np.int64).reshape(-1, 3)
     uv = getattr(mesh.visual, "uv", None)
@@ -290,6 +293,7 @@ def image_mean(filename: str, srgb: bool) -> tuple[float, float, float] | None:
         return _image_means[key]
     try:
         import OpenImageIO as oiio
+        check_file(filename, "image")
         inp = oiio.ImageInput.open(filename)
         if inp is None:
             return None
@@ -505,7 +509,7 @@ class LoaderBase:
                 self.diag.skipped.append(f"{fname} ({where})")
                 return None
             raise SceneError(f"{where}: {what}: mesh file {fname!r} not found "
-                             f"(looked for {path}; skip_missing=True skips it)")
+                             f"(looked for {path}; --skip-missing skips it)")
         try:
             return self.meshes.get(real)
         except Exception as e:  # noqa: BLE001 - trimesh raises many kinds

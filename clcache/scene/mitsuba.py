@@ -29,11 +29,14 @@ from pathlib import Path
 
 import numpy as np
 
+from ..core.checks import MAX_DEPTH
 from .errors import SceneError
+from .files import read_scene_file
 from .meshes import (IMAGE_EXTS, LINEAR_IMAGE_EXTS, angle_weighted_normals, LoaderBase,
                      resolve_file, reverse_faces, rotate, scale, scene_name, swaps_handedness,
                      texture_mean, transform_normals, transform_points, translate)
 from .model import Camera, Emitter, Texture, emission_problem, fov_problem, look_at
+from ..core.errors import UserError
 
 BIG_DEPTH = 1000
 
@@ -54,17 +57,21 @@ class Node:
         return f"{self.file}:{self.line}"
 
 
-def parse_xml(path: Path, display: str) -> Node:
+#: Deepest element nesting read (Mitsuba's own scenes nest a few levels)
+MAX_NESTING = 64
+
+
+def parse_xml(path: Path, display: str, where: str = "") -> Node:
     """The document's root element as a Node tree (every node knows its file and line)."""
-    try:
-        data = path.read_bytes()
-    except OSError as e:
-        raise SceneError(f"{display}: cannot read ({e.strerror or e})") from None
+    data = read_scene_file(path, display, where)
     p = expat.ParserCreate()
     stack: list[Node] = []
     root: list[Node] = []
 
     def start(tag, attrs):
+        if len(stack) >= MAX_NESTING:  # the loader recurses into each element
+            raise SceneError(f"{display}:{p.CurrentLineNumber}: elements nested deeper than "
+                             f"{MAX_NESTING}")
         n = Node(tag, dict(attrs), p.CurrentLineNumber, display)
         (stack[-1].children if stack else root).append(n)
         stack.append(n)
@@ -79,6 +86,11 @@ def parse_xml(path: Path, display: str) -> Node:
     except expat.ExpatError as e:
         raise SceneError(f"{display}:{e.lineno}: XML error: {expat.ErrorString(e.code)}") \
             from None
+    except SceneError:
+        raise
+    except (LookupError, ValueError):  # an encoding declaration Python does not know
+        raise SceneError(f"{display}:1: XML error: unknown or unsupported encoding in the "
+                         f"XML declaration (UTF-8 is what Mitsuba writes)") from None
     if not root:
         raise SceneError(f"{display}: empty XML document")
     return root[0]
@@ -151,7 +163,7 @@ def _number(text: str) -> float:
     """float(text), finite only: "nan", "inf" or 1e999 is never a meaningful parameter."""
     v = float(text)
     if not math.isfinite(v):
-        raise ValueError(f"{text.strip()!r} is not a finite number")
+        raise UserError(f"{text.strip()!r} is not a finite number")
     return v
 
 
@@ -460,7 +472,7 @@ class MitsubaLoader(LoaderBase):
             if real is None:
                 if not self.skip_missing:
                     raise SceneError(f"{n.where}: texture \"bitmap\": image file {fname!r} not "
-                                     f"found (pass skip_missing=True to use a constant 0.5)")
+                                     f"found (--skip-missing uses a constant 0.5)")
                 self.diag.skipped.append(f"{fname} (texture, {n.where}; replaced by constant "
                                          f"0.5)")
                 tex = Texture("constant", value=(0.5, 0.5, 0.5))
@@ -814,9 +826,9 @@ class MitsubaLoader(LoaderBase):
         md = props.int("max_depth", None)
         if md is not None:
             self.depth_seen = True
-            if md < -1:  # as Mitsuba itself refuses it
+            if not -1 <= md <= MAX_DEPTH + 1:  # below -1: as Mitsuba itself refuses it
                 raise SceneError(f"{n.where}: integrator: max_depth must be -1 (infinite) or "
-                                 f">= 0, got {md}")
+                                 f"in [0, {MAX_DEPTH + 1}], got {md}")
             if md == -1:
                 self.max_depth = BIG_DEPTH
             elif md == 0:
@@ -881,7 +893,7 @@ class MitsubaLoader(LoaderBase):
         if self.include_depth > 32:
             raise SceneError(f"{n.where}: <include> nested too deeply")
         self.include_depth += 1
-        self.run(parse_xml(p, str(p)))
+        self.run(parse_xml(p, str(p), f"{n.where}: <include>"))
         self.include_depth -= 1
 
     def load(self):

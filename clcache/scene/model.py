@@ -10,6 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from ..core.errors import UserError
 
 
 @dataclass
@@ -106,12 +107,12 @@ def look_at(eye, target, up) -> np.ndarray:
     eye, target, up = (np.asarray(a, np.float64) for a in (eye, target, up))
     d = target - eye
     if np.linalg.norm(d) == 0:
-        raise ValueError("look_at: eye and target coincide")
+        raise UserError("look_at: eye and target coincide")
     d /= np.linalg.norm(d)
     right = np.cross(up / np.linalg.norm(up), d)
     n = np.linalg.norm(right)
     if n == 0:
-        raise ValueError("look_at: up vector is parallel to the viewing direction")
+        raise UserError("look_at: up vector is parallel to the viewing direction")
     right /= n
     new_up = np.cross(d, right)
     m = np.eye(4)
@@ -147,12 +148,12 @@ class Scene:
         for i, e in enumerate(self.emitters):
             problem = emission_problem(e.radiance)
             if problem:
-                raise ValueError(f"scene {self.name!r}: emitter {i}: {problem}")
+                raise UserError(f"scene {self.name!r}: emitter {i}: {problem}")
         problem = fov_problem(self.camera.fov)
         if problem:
-            raise ValueError(f"scene {self.name!r}: camera: {problem}")
+            raise UserError(f"scene {self.name!r}: camera: {problem}")
         if not np.isfinite(self.camera.to_world).all():
-            raise ValueError(f"scene {self.name!r}: camera: the transform is not finite")
+            raise UserError(f"scene {self.name!r}: camera: the transform is not finite")
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """(lo, hi) of the vertices the faces use (of all vertices where there is no face)."""

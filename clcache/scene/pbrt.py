@@ -25,6 +25,7 @@ on the side of the resulting winding normal, as in pbrt.
 """
 from __future__ import annotations
 
+import difflib
 import math
 import re
 from dataclasses import dataclass, field
@@ -32,7 +33,9 @@ from pathlib import Path
 
 import numpy as np
 
+from ..core.checks import MAX_DEPTH
 from .errors import SceneError
+from .files import read_scene_file
 from .meshes import (IMAGE_EXTS, LINEAR_IMAGE_EXTS, LoaderBase, MeshData,
                      orient_to_normals, resolve_file, reverse_faces, rotate, scale, scene_name,
                      swaps_handedness, transform_normals, transform_points, translate)
@@ -152,11 +155,8 @@ class PbrtLoader(LoaderBase):
 
     # -- token stream --------------------------------------------------------------------------
 
-    def parse_file(self, path: Path, display: str) -> None:
-        try:
-            text = path.read_text(encoding="utf-8", errors="replace")
-        except OSError as e:
-            raise SceneError(f"{display}: cannot read ({e.strerror or e})") from None
+    def parse_file(self, path: Path, display: str, where: str = "") -> None:
+        text = read_scene_file(path, display, where).decode("utf-8", errors="replace")
         toks = tokenize(text, display)
         self._run(toks, display)
 
@@ -165,10 +165,15 @@ class PbrtLoader(LoaderBase):
         while self.i < len(toks):
             t = toks[self.i]
             self.i += 1
-            if t.kind != "id":
-                raise SceneError(f"{t.where}: expected a directive, found {_show(t)}")
-            if t.value not in DIRECTIVES:
-                raise SceneError(f"{t.where}: unknown directive {t.value!r}")
+            if t.kind != "id" or t.value not in DIRECTIVES:
+                # no token is quoted: this may be a file that is no scene (an Include of
+                # /etc/passwd), whose content must not reach the terminal
+                near = difflib.get_close_matches(t.value, DIRECTIVES, 1) \
+                    if t.kind == "id" else []
+                hint = f" (did you mean {near[0]}?)" if near else \
+                    " (not a pbrt scene file?)" if self.i == 1 else ""
+                what = "an unknown directive" if t.kind == "id" else f"a {_kind(t)}"
+                raise SceneError(f"{t.where}: expected a directive, found {what}{hint}")
             if t.value in _V4_DIRECTIVES:
                 self.v4 = True
             getattr(self, "d_" + t.value)(t)
@@ -379,7 +384,7 @@ class PbrtLoader(LoaderBase):
             raise SceneError(f"{d.where}: {d.value}: includes nested too deeply")
         toks, i = self.toks, self.i
         self.include_depth += 1
-        self.parse_file(p, str(p))
+        self.parse_file(p, str(p), f"{d.where}: {d.value}")
         self.include_depth -= 1
         self.toks, self.i = toks, i
 
@@ -448,9 +453,9 @@ class PbrtLoader(LoaderBase):
         itype = self._string(d, "an integrator type")
         ps = self._params(d, f'Integrator "{itype}"')
         self.max_depth = ps.int("maxdepth", 5)
-        if self.max_depth < 0:
-            raise SceneError(f'{d.where}: Integrator "{itype}": "maxdepth" must be >= 0, got '
-                             f'{self.max_depth}')
+        if not 0 <= self.max_depth <= MAX_DEPTH:
+            raise SceneError(f'{d.where}: Integrator "{itype}": "maxdepth" must be in '
+                             f'[0, {MAX_DEPTH}], got {self.max_depth}')
         if itype not in ("path", "volpath"):
             self.warn(("Integrator", itype), d.where,
                       f'Integrator "{itype}" is rendered by the path tracer (maxdepth '
@@ -561,7 +566,7 @@ class PbrtLoader(LoaderBase):
             if real is None:
                 if not self.skip_missing:
                     raise SceneError(f"{d.where}: Texture {name!r}: image file {fname!r} not "
-                                     f"found (pass skip_missing=True to use a constant "
+                                     f"found (--skip-missing uses a constant "
                                      f"{self.textures_missing_fallback})")
                 self.diag.skipped.append(f"{fname} (texture {name!r}, {d.where}; replaced by "
                                          f"constant {self.textures_missing_fallback})")
@@ -995,6 +1000,10 @@ class PbrtLoader(LoaderBase):
                                   resolution=self.resolution, spp=self.spp,
                                   max_depth=self.max_depth, source=display,
                                   warnings=self.diag.lines())
+
+
+def _kind(t: Token) -> str:
+    return {"str": "string", "num": "number"}.get(t.kind, f"'{t.kind}'")
 
 
 def _show(t: Token) -> str:

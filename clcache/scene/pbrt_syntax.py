@@ -62,7 +62,7 @@ def tokenize(text: str, file: str) -> list[Token]:
         elif kind == "str":
             out.append(Token("str", _unescape(m.group()[1:-1]), file, line))
         elif kind == "badstr":
-            raise SceneError(f"{file}:{line}: unterminated string {m.group()[:40]!r}")
+            raise SceneError(f"{file}:{line}: unterminated string (a '\"' without its pair)")
         elif kind == "lbr":
             out.append(Token("[", "[", file, line))
         elif kind == "rbr":
@@ -75,7 +75,8 @@ def tokenize(text: str, file: str) -> list[Token]:
                 out.append(Token("id", w, file, line))
                 continue
             if not math.isfinite(v):  # "nan", "inf", 1e999: never a meaningful parameter
-                raise SceneError(f"{file}:{line}: {w!r} is not a finite number")
+                raise SceneError(f"{file}:{line}: a number that is not finite (NaN, Inf or "
+                                 f"beyond float64)")
             out.append(Token("num", v, file, line))
     return out
 
