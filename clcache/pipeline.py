@@ -83,6 +83,11 @@ class Pipeline:
     def nan_report(self) -> str | None:
         return self.renderer.nan_report
 
+    @property
+    def dropped_samples(self) -> int:
+        """Samples dropped so far as not finite (cl/render/wavefront.cl: accumulate)."""
+        return self.renderer.dropped_samples
+
     @staticmethod
     def cache_read(cache_settings: CacheSettings | None, max_depth: int) -> bool:
         """Whether a render of ``max_depth`` with these cache settings reads the cache."""

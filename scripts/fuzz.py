@@ -27,7 +27,8 @@ Each outcome is classified (``classify()``): ``ok-exit0-finite``, ``ok-exit2-one
 ``exit2-no-error-line``, ``nonfinite-pixels`` / ``nonfinite-metric``, ``timeout``,
 ``memory-kill``, ``crash-signal``, ``echo-file-content``, ``raw-library-message``,
 ``no-file-name`` (a scene-file problem whose message names no file), ``no-line-number``
-(names a file but no line), ``stray-stderr`` (a line that is not clcache's),
+(names a file but no line), ``stray-stderr`` / ``stray-stdout`` (a line that is not
+clcache's),
 ``overlong-line``, ``exit0-no-output``. The summary table lists each failure class with its
 distinct messages and one minimal repro each (the mutation, the command, the stderr tail);
 ``DIR/report.json`` has every case and ``DIR/repro/<case>/`` the files of each minimal repro.
@@ -85,6 +86,7 @@ RAW_PATTERNS = [
     r"out of bounds for", r"CL_[A-Z_]{4,}", r"pyopencl", r"clEnqueue|clCreate",
     r"OverflowError", r"int too large", r"Python int too large", r"dtype", r"ndarray",
     r"^clcache(?: \w+)?: error: '[^']*'$", r"^clcache(?: \w+)?: error: \S*$",
+    r": '[\w.-]*'$",  # a bare KeyError ("cannot load 'x.ply': 'quux'")
 ]
 _RAW = [re.compile(p) for p in RAW_PATTERNS]
 ERR_LINE = re.compile(r"^clcache(?: [\w-]+)?: error: ")
@@ -1127,6 +1129,34 @@ def mutate(source: str, op: str | None = None, seed="0", safe: bool = False,
     return m
 
 
+def variant(source: str, op: str, name: str | None = None, seed="0") -> Mutant:
+    """The unmutated scenes/``source`` with one operator applied: ``op`` "include" (``name``:
+    the include target), "mesh" or "texture" (``name``: a MESH_VARIANTS / TEXTURE_VARIANTS
+    key), or any other operator of its format (``name`` unused)."""
+    rng = random.Random(f"{seed}:{source}:{op}:{name}")
+    path = SCENES / source
+    m = Mutant(source, path.name, path.read_bytes())
+    if op == "include":
+        target, files, secrets, danger = next(
+            t for t in _include_targets(m.fmt, safe=False) if t[0] == name)
+        m.files.update(files)
+        m.secrets += secrets
+        m.dangerous |= danger
+        if m.fmt == "pbrt":
+            line = _insert_line(m, rng, f'Include "{target}"', where="world")
+        else:
+            line = _xml_insert_top(m, rng, f'<include filename="{target}"/>', end=True)
+        desc = f"insert line {line}: include {_short(target, 60)}"
+    elif op == "mesh":
+        desc = op_mesh(rng, m, variant=name)
+    elif op == "texture":
+        desc = op_texture(rng, m, variant=name)
+    else:
+        desc = ops_for(m.fmt)[op](rng, m)
+    m.ops.append(f"[{op}] {desc}")
+    return m
+
+
 # ---------------------------------------------------------------------------------------------
 # Checking a message (shared by the campaign and tests/test_fuzz.py)
 
@@ -1225,7 +1255,8 @@ class Case:
     argv: list                   # clcache arguments ({d}: the case folder)
     mutant: Mutant | None = None
     setup: object = None         # setup(folder) for targeted cases
-    scene_problem: bool = False  # an error should name a file (and line)
+    scene_problem: bool = False  # an error should name a file
+    needs_line: bool = False     # ... and a line (a problem inside a scene file)
     check: str = "image"         # "image" (-o), "metrics" (stdout), "sweep", "none"
     output: str = "{d}/out.exr"
     drop_dac: bool = False       # root: run without CAP_DAC_OVERRIDE (read-only folders)
@@ -1367,7 +1398,7 @@ def _output_check(case: Case, folder: Path, res: dict) -> dict | None:
 # Classification
 
 OK_CLASSES = ("ok-exit0-finite", "ok-exit2-one-line", "ok-exit130")
-MINOR = {"no-line-number", "high-memory"}
+MINOR: set = set()   # classes listed but not counted as failures
 
 
 def classify(case: Case, res: dict, mem_bytes: int) -> list[tuple[str, str]]:
@@ -1378,22 +1409,30 @@ def classify(case: Case, res: dict, mem_bytes: int) -> list[tuple[str, str]]:
     err, rc = res["stderr"], res["rc"]
     lines = [ln for ln in err.splitlines() if ln.strip()]
     tb = "Traceback (most recent call last)" in err
+    last = (lines[-1] if lines else "(no stderr)")[:200]
+    out_last = [ln for ln in res["stdout"].splitlines() if ln.strip()][-1:]
+    if not lines and out_last:
+        last = "(stdout) " + out_last[0][:190]
     if res["timed_out"]:
-        out.append(("timeout", f"killed after {res['wall_s']:.0f} s"))
+        out.append(("timeout", f"killed after {res['wall_s']:.0f} s; last: {last}"))
     elif rc < 0:
         sig = -rc
         name = signal.Signals(sig).name if sig in signal.Signals._value2member_map_ else str(sig)
-        out.append(("memory-kill" if sig == signal.SIGKILL else "crash-signal", name))
+        out.append(("memory-kill" if sig == signal.SIGKILL else "crash-signal",
+                    f"{name}: {last}"))
     mem = re.search(r"MemoryError|bad_alloc|Cannot allocate memory|OUT_OF_HOST_MEMORY|"
-                    r"MEM_OBJECT_ALLOCATION_FAILURE|out of memory", err)
+                    r"MEM_OBJECT_ALLOCATION_FAILURE", err)
     if mem and not any(c == "memory-kill" for c, _ in out):
         out.append(("memory-kill", mem.group(0)))
+    if res["maxrss_mib"] > 0.75 * mem_bytes / 2**20:
+        out.append(("runaway-memory", f"peak RSS {res['maxrss_mib']:.0f} MiB of the "
+                                      f"{mem_bytes / 2**30:g} GiB limit; last: {last}"))
     if tb:
         exc = [ln for ln in lines if re.match(r"^[\w.]+(Error|Exception|Exit|Interrupt|"
                                               r"Warning)\b.*", ln)]
         out.append(("traceback", exc[-1][:200] if exc else lines[-1][:200]))
     if not res["timed_out"] and rc >= 0 and rc not in (0, 2, 130):
-        out.append(("bad-exit-code", f"exit {rc}"))
+        out.append(("bad-exit-code", f"exit {rc}: {last}"))
     errs = [ln for ln in lines if ERR_LINE.match(ln)]
     if rc == 2 and not tb:
         if not errs:
@@ -1419,8 +1458,13 @@ def classify(case: Case, res: dict, mem_bytes: int) -> list[tuple[str, str]]:
     if case.scene_problem and rc == 2 and len(errs) == 1 and not tb:
         if not FILE_WORD.search(errs[0]):
             out.append(("no-file-name", errs[0][:200]))
-        elif not LINE_NO.search(errs[0]):
+        elif case.needs_line and not LINE_NO.search(errs[0]):
             out.append(("no-line-number", errs[0][:200]))
+    outs = [ln for ln in res["stdout"].splitlines() if ln.strip()]
+    if case.check == "metrics":
+        outs = [ln for ln in outs if not re.match(r"(MSE|relMSE|FLIP|FLIP map)\s", ln)]
+    if case.check in ("image", "metrics") and outs:
+        out.append(("stray-stdout", outs[-1][:200]))
     if any(len(ln) > 1000 for ln in errs):
         n = max(len(ln) for ln in errs)
         out.append(("overlong-line", f"an error line of {n} chars"))
@@ -1436,8 +1480,6 @@ def classify(case: Case, res: dict, mem_bytes: int) -> list[tuple[str, str]]:
             out.append(("nonfinite-pixels", f"{img['nonfinite']} non-finite values"))
         elif img.get("nonfinite_metrics"):
             out.append(("nonfinite-metric", str(img["nonfinite_metrics"])[:200]))
-    if res["maxrss_mib"] > 0.75 * mem_bytes / 2**20:
-        out.append(("high-memory", f"peak RSS {res['maxrss_mib']:.0f} MiB"))
     failures = [c for c in out if c[0] not in MINOR]
     if not failures:
         ok = {0: "ok-exit0-finite", 2: "ok-exit2-one-line", 130: "ok-exit130"}[rc]
@@ -1681,7 +1723,7 @@ def mutant_cases(seed: int, n: int, start: int = 0) -> list[Case]:
         if rng.random() < 0.15:
             argv += rng.choice(EXTRA_FLAGS)
         cases.append(Case(f"m{start + k:04d}", "mutant", m.describe(), argv, mutant=m,
-                          scene_problem=True))
+                          scene_problem=True, needs_line=True))
     return cases
 
 
@@ -1694,7 +1736,7 @@ def control_cases() -> list[Case]:
         if _needs_skip_missing(src):
             argv.append("--skip-missing")
         out.append(Case(f"c{k:02d}", "control", f"{src}: unmutated", argv, mutant=m,
-                        scene_problem=True))
+                        scene_problem=True, needs_line=True))
     return out
 
 

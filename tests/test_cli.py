@@ -143,10 +143,11 @@ def test_no_cache_and_cutoff_beyond_depth_render_the_same(tmp_path):
 @pytest.mark.parametrize("args,word", [(["--voxel", "0"], "voxel"), (["--voxel", "nan"], "voxel"),
                                        (["--cache-gather", "x"], "gather"),
                                        (["--hash-buckets", "0"], "hash-buckets"),
-                                       # 3.2e9 photon slots: past int32 on any device
+                                       # 3.2e9 photon slots: past int32 on any device,
+                                       # past this machine's memory before that
                                        (["--photons", "50000000", "--photon-depth", "64",
                                          "--spp", "1", "--resolution", "8x8"],
-                                        "photons x photon_depth")])
+                                        "--photons 50000000")])
 def test_invalid_cache_arguments_exit_2(args, word, capsys, tmp_path):
     assert exit_code(["render", "--quiet", "-o", str(tmp_path / "x.exr")] + args) == 2
     assert word in capsys.readouterr().err

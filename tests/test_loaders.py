@@ -139,7 +139,7 @@ def test_zero_pixelsamples_names_file_and_line(tmp_path):
 def test_negative_maxdepth_names_file_and_line(tmp_path):
     p = write(tmp_path, "d.pbrt", 'Integrator "path" "integer maxdepth" [ -3 ]\nWorldBegin\n'
                                   + QUAD + "\n")
-    with pytest.raises(SceneError, match=rf'^{p}:1: Integrator "path": "maxdepth" must be >= 0'):
+    with pytest.raises(SceneError, match=rf'^{p}:1: Integrator "path": "maxdepth" must be in \[0, '):
         load_scene(str(p))
 
 

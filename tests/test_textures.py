@@ -10,6 +10,7 @@ import pyopencl as cl
 import pytest
 
 from clcache.render.materials import material_defines, pack_materials
+from clcache.scene import SceneError
 from clcache.scene.model import Camera, Material, Scene, Texture
 from clcache.render.textures import (TEX_FLAG_SRGB, TEX_KIND_CHECKER, TEX_KIND_IMAGE, TEX_STRIDE,
                               pack_textures, srgb_to_linear, texture_defines)
@@ -209,7 +210,7 @@ def test_material_slots_are_textured(device, images):
 
 def test_missing_image_names_the_file(tmp_path):
     t = Texture("image", filename=str(tmp_path / "nope.jpg"))
-    with pytest.raises(FileNotFoundError, match="nope.jpg"):
+    with pytest.raises(SceneError, match="nope.jpg: cannot read"):
         pack_textures(scene_of([Material("m", "diffuse", params=dict(reflectance=t))]))
     (tmp_path / "bad.png").write_bytes(b"not an image")
     t = Texture("image", filename=str(tmp_path / "bad.png"))

@@ -398,22 +398,31 @@ __kernel FLAT_WG void shadow(__global const int *shadow_queue, int n, SHADOW_PAR
  * correction is fed back into every addition, so it stays below an ulp of the sum (kept
  * apart, as in Neumaier's variant, it grew on long constant runs and lost digits); both words
  * go to the host (out[2i] = sum, out[2i+1] = low part), which adds them in float64: 1e5
- * samples of one pixel in one wave sum exactly. A sum past float32's range stays Inf with no
- * correction (inf - inf would make the next addition, and the pixel, NaN: emission near
- * FLT_MAX did). */
+ * samples of one pixel in one wave sum exactly. out[2i].w counts the samples dropped as not
+ * finite. */
 __kernel void accumulate(int npix, int ns, __global const float4 *L, __global float4 *out)
 {
     int i = get_global_id(0);
     if (i >= npix)
         return;
     float4 sum = (float4)(0.0f), c = (float4)(0.0f);
+    int dropped = 0;
     for (int s = 0; s < ns; ++s) {
-        float4 y = L[s * npix + i] - c;
+        float4 v = L[s * npix + i];
+        v.w = 0.0f;
+        float4 y = v - c;
         float4 t = sum + y;
+        /* a sample that is not finite, or would take the sum past float32's range (a path
+           whose throughput grew past 1e38, emission near FLT_MAX), is dropped and counted:
+           the image stays finite and the host reports how many */
+        if (!(isfinite(t.x) && isfinite(t.y) && isfinite(t.z))) {
+            ++dropped;
+            continue;
+        }
         c = (t - sum) - y;
-        c = t - t == (float4)(0.0f) ? c : (float4)(0.0f); /* x - x is 0 only when finite */
         sum = t;
     }
+    sum.w = (float)dropped;
     out[2 * i] = sum;
     out[2 * i + 1] = -c;
 }

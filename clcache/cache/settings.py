@@ -20,10 +20,10 @@ from ..core.errors import UserError
 PLANE_FRACTION = 0.1
 DEFAULT_VOXELS_PER_EXTENT = 16
 MAX_BUCKETS = 1 << 30
-#: Voxel widths, as multiples of the scene's extent, that the cache accepts: below, float32
-#: positions (24 bits) are far coarser than a voxel and its kernel's 1/h^2 leaves float64's
-#: range; above, one voxel holds the scene many times over.
-VOXEL_RANGE = (1e-12, 1e12)
+#: Voxel widths, as multiples of the scene's extent, that the cache accepts: the kernels clamp
+#: whatever float32 cannot hold (tests/test_cache.py renders 1e-38), but the host's float64
+#: set-up squares and inverts the kernel width, which leaves float64's range past 1e+-150.
+VOXEL_RANGE = (1e-60, 1e60)
 GATHERS = ("voxel", "neighbours")
 MODES = ("full", "indirect")
 

@@ -42,7 +42,8 @@ def _one_line(text) -> str:
 
 
 def _show_warning(message, category, filename, lineno, file=None, line=None):
-    print(f"clcache: warning: {_one_line(message)}", file=sys.stderr)
+    from .console import warning
+    warning(message)
 
 
 def main(argv: list[str] | None = None) -> int:

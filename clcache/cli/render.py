@@ -8,12 +8,13 @@ from __future__ import annotations
 import json
 import sys
 import time
-from contextlib import contextmanager
+from contextlib import ExitStack
 from pathlib import Path
 
 from ..cache.settings import DEFAULT_VOXELS_PER_EXTENT, GATHERS, MODES
 from ..core.errors import UserError
 from .args import add_cluster_arguments, nonneg_int, parse_resolution, positive_float, positive_int
+from .console import end, step
 from .outputs import check_distinct, check_output
 
 
@@ -85,19 +86,6 @@ def cmd_devices(args) -> int:
     return 0
 
 
-@contextmanager
-def _step(text: str):
-    """Print ``text ...`` to stderr without ending the line, for a step that can take
-    seconds; the caller ends it with the result. A step that fails ends the line first, so
-    its error (or main's interrupt message) starts a line of its own."""
-    print(f"clcache: {text} ...", end="", file=sys.stderr, flush=True)
-    try:
-        yield
-    except BaseException:
-        print(file=sys.stderr)
-        raise
-
-
 def _check_outputs(args) -> dict[str, Path]:
     """Every file the render will write, checked before the scene loads (cli/outputs.py)."""
     out = check_output(args.output, "-o", (".exr",),
@@ -145,11 +133,11 @@ def cmd_render(args) -> int:
         from ..core.device import get_device
         device = get_device(args.device)
     t0 = time.perf_counter()
-    with _step(f"loading {args.scene or 'the default scene'}"):
+    with step(f"loading {args.scene or 'the default scene'}"):
         scene = load_scene(args.scene, skip_missing=args.skip_missing,
                            substitute_unsupported=args.substitute_unsupported)
     t_load = time.perf_counter() - t0
-    print(f" {t_load:.2f} s", file=sys.stderr)
+    end(f"{t_load:.2f} s")
     settings = RenderSettings(spp=args.spp or scene.spp,
                               max_depth=scene.max_depth if args.max_depth is None
                               else args.max_depth,
@@ -207,6 +195,7 @@ def cmd_render(args) -> int:
         "samples_per_s": film.samples / r["render"] if r["render"] > 0 else 0.0,
         "interrupted": r["interrupted"],
         "nan_report": r["nan_report"],
+        "dropped_samples": r["dropped_samples"],
         "memory": memory.stats() if memory is not None else None,
         "cache": cache_stats or None,
         "cache_read": Pipeline.cache_read(cs, settings.max_depth),
@@ -247,6 +236,10 @@ def cmd_render(args) -> int:
             written.append(args.export_photons)
     if r["nan_report"]:
         print(f"clcache: debug-nan: {r['nan_report']}", file=sys.stderr)
+    if r["dropped_samples"]:
+        print(f"clcache: warning: {r['dropped_samples']} of {film.samples} samples were not "
+              f"finite (a value past float32's range) and were dropped; --debug-nan finds the "
+              f"first", file=sys.stderr)
     files = ", ".join(str(p) for p in written[:-1]) + f" and {written[-1]}"
     if r["interrupted"]:
         msg = "interrupted: wrote the samples accumulated so far to"
@@ -270,21 +263,21 @@ def _render_here(args, device, scene, settings, cs, film, head, signals) -> dict
     from ..core.progress import Progress
     from ..pipeline import Pipeline
     from ..render.integrator import DEFAULT_MAX_PATHS
-    with _step(f"building the BVH of {scene.num_triangles:,} triangles and uploading the "
+    with step(f"building the BVH of {scene.num_triangles:,} triangles and uploading the "
                f"scene"):
         pipe = Pipeline(scene, device, max_paths=args.max_paths or DEFAULT_MAX_PATHS,
                         debug_nan=args.debug_nan)
-    print(f" {pipe.timings['bvh']:.2f} s", file=sys.stderr)
+    end(f"{pipe.timings['bvh']:.2f} s")
     print(f"{head}, device {device.name}, features {' '.join(pipe.features)}", file=sys.stderr)
-    with _step("compiling kernels (seconds on a feature set's first use, then cached by "
+    with step("compiling kernels (seconds on a feature set's first use, then cached by "
                "PoCL)"):
         t_compile = pipe.compile_kernels(settings, cs, seed=settings.seed)
-    print(f" ready in {t_compile:.2f} s (not in the times below)", file=sys.stderr)
+    end(f"ready in {t_compile:.2f} s (not in the times below)")
     cache = None
     if cs is not None:
-        with _step(f"tracing {cs.photons:,} photons into the cache"):
+        with step(f"tracing {cs.photons:,} photons into the cache"):
             cache = pipe.build_cache(cs, seed=settings.seed)
-        print(f" preprocessing {1e3 * sum(cache.timings.values()):.2f} ms", file=sys.stderr)
+        end(f"preprocessing {1e3 * sum(cache.timings.values()):.2f} ms")
         _print_cache(cache.stats())
     w, h = settings.resolution
     bar = Progress("rendering", w * h * settings.spp, enabled=not args.quiet)
@@ -299,6 +292,7 @@ def _render_here(args, device, scene, settings, cs, film, head, signals) -> dict
     bar.close()
     pre = cache.timings if cache else {"photon_trace": 0.0, "photon_sort": 0.0}
     return {"device": device.name, "features": pipe.features, "nan_report": pipe.nan_report,
+            "dropped_samples": pipe.dropped_samples,
             "cache": cache.stats() if cache else None, "interrupted": interrupted,
             "render": t_render, "cache_object": cache, "pipeline": pipe,
             "time_s": {"bvh": pipe.timings["bvh"],
@@ -317,10 +311,11 @@ def _render_on_cluster(args, scene, settings, cs, film, head, signals) -> dict:
                         args.device, args.max_paths, args.debug_nan)
     interrupted, info = False, {}
     t0 = time.perf_counter()
-    print(f"clcache: connecting to {args.scheduler} ...", end="", file=sys.stderr, flush=True)
-    with connect(args.scheduler) as client:
+    with ExitStack() as stack:
+        with step(f"connecting to {args.scheduler}"):
+            client = stack.enter_context(connect(args.scheduler))
         workers = len(client.scheduler_info()["workers"])
-        print(f" {workers} worker(s) in {time.perf_counter() - t0:.2f} s", file=sys.stderr)
+        end(f"{workers} worker(s) in {time.perf_counter() - t0:.2f} s")
         print(f"{head}, on {workers} Dask worker(s)", file=sys.stderr)
         w, h = settings.resolution
         bar = Progress("rendering", w * h * settings.spp, enabled=not args.quiet)
@@ -338,6 +333,7 @@ def _render_on_cluster(args, scene, settings, cs, film, head, signals) -> dict:
     timings = info.get("timings") or {}
     return {"device": info.get("device"), "features": info.get("features"),
             "nan_report": info.get("nan_report"), "cache": info.get("cache"),
+            "dropped_samples": info.get("dropped_samples", 0),
             "interrupted": interrupted, "render": t_render,
             "time_s": {"bvh": timings.get("bvh"), "build_kernels": timings.get("build_kernels"),
                        "preprocess": sum(pre.values()), **pre},

@@ -123,5 +123,6 @@ def render_on_cluster(client, job: tasks.SceneJob, settings: RenderSettings, fil
             "wall_s": time.perf_counter() - t0,
             "worker_render_s": float(np.sum([r["render_s"] for r in results if r])),
             "worker_setup_s": float(np.sum([r["setup_s"] for r in results if r])),
+            "dropped_samples": sum(r["dropped_samples"] for r in results if r),
             **{k: first[k] for k in ("features", "timings", "cache", "cache_timings",
                                      "device", "nan_report")}}

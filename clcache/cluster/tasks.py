@@ -92,10 +92,13 @@ def render_samples(job: SceneJob, settings: RenderSettings, sample_offset: int,
         p, setup = pipeline_for(job)
         cache = cache_for(job, p, cache_settings, settings.seed) if cache_settings else None
         t0 = time.perf_counter()
+        dropped = p.dropped_samples
         film = p.render(settings, sample_offset=sample_offset, cache=cache, pixels=pixels)
+        dropped = p.dropped_samples - dropped
     a, b = pixels
     return {"sum": film.sum[a:b], "pixels": pixels, "samples": settings.spp, "render_s": time.perf_counter() - t0,
             "setup_s": setup, "features": p.features, "nan_report": p.nan_report,
+            "dropped_samples": dropped,
             "timings": p.timings, "cache": cache.stats() if cache else None,
             "cache_timings": cache.timings if cache else None, "device": p.device.name}
 

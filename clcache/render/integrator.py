@@ -45,6 +45,7 @@ class Renderer:
         self.scene, self.device, self.accel = ds.scene, ds.device, ds.accel
         self.max_paths = check_int("max_paths", max_paths, 1, 1 << 26)
         self.nan_report: str | None = None  # DEBUG_NAN kernels: first non-finite path found
+        self.dropped_samples = 0  # samples whose radiance left float32's range (accumulate)
         self._buffers_for = 0
         self._kernels: dict = {}
         t0 = time.perf_counter()
@@ -220,6 +221,7 @@ class Renderer:
             out = np.empty((nw, 2, 4), np.float32)
             cl.enqueue_copy(q, out, self.wave_out)
             film.add(p0, out[:, 0].astype(np.float64) + out[:, 1], ns)
+            self.dropped_samples += int(out[:, 0, 3].sum())
             done += n
             if progress:
                 progress(done, total)

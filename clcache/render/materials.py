@@ -27,6 +27,7 @@ Constant textures are folded into the rgb here and never reach the device.
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 
@@ -102,6 +103,10 @@ def _slot(value, tex_ids: dict, where: str, name: str,
     if not all(0 <= c <= most and c < math.inf for c in rgb):
         bound = "finite" if most == math.inf else f"<= {most:g}"
         raise UserError(f"{where}: {name} must be {bound} and >= 0, got {rgb}")
+    if max(rgb) > 1.0:  # more light out than in: throughput would grow without bound
+        warnings.warn(f"{where}: {name} {tuple(round(c, 6) for c in rgb)} is above 1, clamped "
+                      f"to 1 as pbrt-v4 does (a surface reflects at most the light it gets)")
+        rgb = tuple(min(c, 1.0) for c in rgb)
     return (*rgb, -1.0)
 
 

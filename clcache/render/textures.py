@@ -37,7 +37,7 @@ import numpy as np
 from ..core.images import first_set
 from ..core.layouts import TEX_FLAG_SRGB, TEX_KIND_CHECKER, TEX_KIND_IMAGE, TEX_STRIDE
 from ..scene.errors import SceneError
-from ..scene.files import check_file
+from ..scene.reads import check_file
 from ..scene.model import Scene, Texture
 from ..core.errors import UserError
 

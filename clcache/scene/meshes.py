@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import SceneError
-from .files import check_file
+from .reads import check_file
 from .model import Camera, Emitter, Material, Scene, Texture
 from ..core.errors import UserError
 

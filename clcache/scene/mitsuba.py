@@ -31,7 +31,7 @@ import numpy as np
 
 from ..core.checks import MAX_DEPTH
 from .errors import SceneError
-from .files import read_scene_file
+from .reads import read_scene_file
 from .meshes import (IMAGE_EXTS, LINEAR_IMAGE_EXTS, angle_weighted_normals, LoaderBase,
                      resolve_file, reverse_faces, rotate, scale, scene_name, swaps_handedness,
                      texture_mean, transform_normals, transform_points, translate)

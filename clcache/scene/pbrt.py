@@ -35,7 +35,7 @@ import numpy as np
 
 from ..core.checks import MAX_DEPTH
 from .errors import SceneError
-from .files import read_scene_file
+from .reads import read_scene_file
 from .meshes import (IMAGE_EXTS, LINEAR_IMAGE_EXTS, LoaderBase, MeshData,
                      orient_to_normals, resolve_file, reverse_faces, rotate, scale, scene_name,
                      swaps_handedness, transform_normals, transform_points, translate)
@@ -166,14 +166,7 @@ class PbrtLoader(LoaderBase):
             t = toks[self.i]
             self.i += 1
             if t.kind != "id" or t.value not in DIRECTIVES:
-                # no token is quoted: this may be a file that is no scene (an Include of
-                # /etc/passwd), whose content must not reach the terminal
-                near = difflib.get_close_matches(t.value, DIRECTIVES, 1) \
-                    if t.kind == "id" else []
-                hint = f" (did you mean {near[0]}?)" if near else \
-                    " (not a pbrt scene file?)" if self.i == 1 else ""
-                what = "an unknown directive" if t.kind == "id" else f"a {_kind(t)}"
-                raise SceneError(f"{t.where}: expected a directive, found {what}{hint}")
+                raise SceneError(f"{t.where}: {_not_a_directive(t, self.i == 1)}")
             if t.value in _V4_DIRECTIVES:
                 self.v4 = True
             getattr(self, "d_" + t.value)(t)
@@ -1002,8 +995,23 @@ class PbrtLoader(LoaderBase):
                                   warnings=self.diag.lines())
 
 
-def _kind(t: Token) -> str:
-    return {"str": "string", "num": "number"}.get(t.kind, f"'{t.kind}'")
+_WORD = re.compile(r"[A-Za-z_][A-Za-z0-9_]{0,39}")
+
+
+def _not_a_directive(t: Token, first: bool) -> str:
+    """Why ``t`` cannot start a directive. The first token of a file is never quoted: the file
+    may be no scene at all (an Include of /etc/passwd), and its content must not reach the
+    terminal; later, a word is (a typo in a file that has read as pbrt so far)."""
+    if t.kind == "id":
+        near = difflib.get_close_matches(t.value, DIRECTIVES, 1)
+        hint = f" (did you mean {near[0]}?)" if near else ""
+        if first:
+            return f"expected a directive, found an unknown word{hint or ' (not a pbrt file?)'}"
+        if _WORD.fullmatch(t.value):
+            return f"unknown directive {t.value!r}{hint}"
+        return f"expected a directive, found an unknown word{hint}"
+    kind = {"str": "a string", "num": "a number"}.get(t.kind, f"'{t.kind}'")
+    return f"expected a directive, found {kind}" + (" (not a pbrt file?)" if first else "")
 
 
 def _show(t: Token) -> str:

@@ -74,9 +74,9 @@ def tokenize(text: str, file: str) -> list[Token]:
             except ValueError:
                 out.append(Token("id", w, file, line))
                 continue
-            if not math.isfinite(v):  # "nan", "inf", 1e999: never a meaningful parameter
-                raise SceneError(f"{file}:{line}: a number that is not finite (NaN, Inf or "
-                                 f"beyond float64)")
+            if not math.isfinite(v):  # "nan", "inf", 1e999: never a meaningful parameter (a
+                # word that parses as a number is safe to quote)
+                raise SceneError(f"{file}:{line}: {w!r} is not a finite number")
             out.append(Token("num", v, file, line))
     return out
 
