@@ -34,7 +34,8 @@ positive_int = _number("positive_int", int, lambda v: v >= 1, "an integer >= 1")
 nonneg_int = _number("nonneg_int", int, lambda v: v >= 0, "an integer >= 0")
 positive_float = _number("positive_float", float, lambda v: math.isfinite(v) and v > 0,
                          "a finite number > 0")
-nonneg_float = _number("nonneg_float", float, lambda v: v >= 0, "a number >= 0")
+nonneg_float = _number("nonneg_float", float, lambda v: math.isfinite(v) and v >= 0,
+                       "a finite number >= 0")
 
 
 class Parser(argparse.ArgumentParser):

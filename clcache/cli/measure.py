@@ -15,6 +15,7 @@ from pathlib import Path
 from .args import (add_cluster_arguments, nonneg_float, nonneg_int, parse_resolution,
                    positive_float, positive_int)
 from ..core.errors import UserError
+from .outputs import check_folder, check_output
 
 COMMANDS = ("reference", "compare", "sweep")
 DEPTH_HELP = "scattering events, pbrt's convention: 1 = direct light only (Mitsuba's " \
@@ -183,6 +184,9 @@ def cmd_reference(args) -> int:
     from ..core.device import get_device
     from ..measure.reference import ensure_reference, reference_from_image
     from ..scene.files import load_scene_with
+    out = check_output(args.output, "-o", (".exr",),
+                       " (the reference; its PNG preview is written beside it)")
+    check_output(out.with_suffix(".png"), "-o")
     if args.image:
         res = args.resolution
         if res is None and args.scene is not None:
@@ -212,9 +216,12 @@ def cmd_compare(args) -> int:
     for p in (args.image, args.ref):
         if not Path(p).exists():
             raise UserError(f"{p}: no such image")
-    m, fmap = compare_files(args.image, args.ref)
     fm = Path(args.flip_map) if args.flip_map else \
         Path(args.image).with_name(Path(args.image).stem + ".flip.png")
+    check_output(fm, "--flip-map", (".png",))
+    if args.json:
+        check_output(args.json, "--json", (".json",))
+    m, fmap = compare_files(args.image, args.ref)
     write_flip_map(fm, fmap)
     print(f"MSE      {m['mse']:.6g}")
     print(f"relMSE   {m['rel_mse']:.6g}   (mean((a-b)^2 / (b^2 + {REL_MSE_EPS:g})))")
@@ -233,6 +240,7 @@ def cmd_sweep(args) -> int:
     if not Path(args.reference).exists():
         raise UserError(f"--reference {args.reference}: no such image (make one with "
                          f"`clcache reference`)")
+    check_folder(args.out, "--out")
     cfg = SweepConfig(cutoffs=args.cutoff, photons=args.photons, voxels=args.voxel,
                       photon_depths=args.photon_depth, gathers=args.cache_gather,
                       modes=args.cache_mode, spps=args.spp, max_depth=args.max_depth,

@@ -90,10 +90,11 @@ def _check_outputs(args) -> dict[str, Path]:
     """Every file the render will write, checked before the scene loads (cli/outputs.py)."""
     out = check_output(args.output, "-o", (".exr",),
                        " (the HDR image; its PNG preview is written beside it)")
-    paths = {"-o": out, "its PNG preview": out.with_suffix(".png")}
+    paths = {"-o": out, "its PNG preview": check_output(out.with_suffix(".png"), "-o")}
     if "cache" in args.aov:
-        paths["--aov cache"] = out.with_suffix(".cache.exr")
-        paths["--aov cache's preview"] = out.with_suffix(".cache.png")
+        paths["--aov cache"] = check_output(out.with_suffix(".cache.exr"), "--aov cache")
+        paths["--aov cache's preview"] = check_output(out.with_suffix(".cache.png"),
+                                                      "--aov cache")
     if args.stats:
         paths["--stats"] = check_output(args.stats, "--stats", (".json",))
     if args.export_photons:

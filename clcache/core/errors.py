@@ -2,7 +2,19 @@
 device, a size. The CLI prints it as one line and exits 2; any other exception is a bug."""
 from __future__ import annotations
 
+import re
+
+#: A message quotes values from the user's files; a quoted run longer than this (a 100,000
+#: digit number, a megabyte string) is cut, so every message stays a readable line.
+MAX_RUN = 200
+_RUN = re.compile(r"\S{%d,}" % (MAX_RUN + 1))
+
 
 class UserError(ValueError):
     """A value or file the user gave cannot be used; the message says which and, for a file,
     where (``file:line:`` first)."""
+
+    def __init__(self, message="", *args):
+        text = _RUN.sub(lambda m: f"{m.group()[:80]}...({len(m.group())} characters)",
+                        str(message))
+        super().__init__(text, *args)

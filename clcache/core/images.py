@@ -3,12 +3,31 @@ sRGB 8-bit PNG preview. Used by the CLI, the measurement modules and the texture
 from __future__ import annotations
 
 import json
+import os
+import sys
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
 import OpenImageIO as oiio
 
 META_KEY = "clcache:settings"
+
+
+@contextmanager
+def quiet_stderr():
+    """Discard what C libraries write to stderr in the block (libpng prints "Not enough image
+    data" itself for a truncated file); the reader's error, taken from OpenImageIO, says it in
+    the caller's one line instead."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    try:
+        with open(os.devnull, "wb") as null:
+            os.dup2(null.fileno(), 2)
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
 
 
 def first_set(mask: np.ndarray) -> tuple[int, tuple[int, int] | None]:
@@ -63,11 +82,13 @@ def read_image(path) -> tuple[np.ndarray, dict]:
         raise OSError(f"{path}: cannot read ({oiio.geterror()})")
     try:
         spec = inp.spec()
-        px = inp.read_image(oiio.FLOAT)
+        with quiet_stderr():
+            px = inp.read_image(oiio.FLOAT)
+        why = inp.geterror() if px is None else ""  # taken, or OpenImageIO prints it at exit
         meta = spec.getattribute(META_KEY)
     finally:
         inp.close()
     if px is None:
-        raise OSError(f"{path}: cannot read pixels")
+        raise OSError(f"{path}: cannot read pixels ({why or 'truncated?'})")
     px = np.asarray(px, np.float32).reshape(spec.height, spec.width, spec.nchannels)
     return px, (json.loads(meta) if meta else {})

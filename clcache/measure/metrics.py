@@ -58,6 +58,25 @@ def rel_mse(test, ref, eps: float = REL_MSE_EPS) -> float:
     return float(np.mean((a - b) ** 2 / (b * b + eps)))
 
 
+#: HDR-FLIP's exposures run from log2(c / the reference's largest luminance) to log2(c / its
+#: median, at least float32's epsilon); below that luminance the range is empty and FLIP ends
+#: the process (exit 255)
+FLIP_MIN_LUMINANCE = float(np.finfo(np.float32).eps)
+
+
+def check_flip_reference(ref, name: str = "the reference") -> None:
+    """UserError where HDR-FLIP cannot use ``ref`` (linear RGB; NaN and negatives count as 0)
+    as its reference: no pixel reaches FLIP_MIN_LUMINANCE."""
+    x = np.maximum(np.nan_to_num(np.asarray(ref, np.float64)[..., :3], nan=0.0, posinf=0.0,
+                                 neginf=0.0), 0.0)
+    lum = x @ np.array([0.2126, 0.7152, 0.0722]) if x.shape[-1] == 3 else x[..., 0]
+    top = float(lum.max()) if lum.size else 0.0
+    if not top >= FLIP_MIN_LUMINANCE:
+        raise UserError(f"{name} is black for HDR-FLIP: its brightest pixel has luminance "
+                        f"{top:.3g} (negative values count as 0), below the "
+                        f"{FLIP_MIN_LUMINANCE:.3g} that FLIP's exposure range needs")
+
+
 def flip(test, ref, hdr: bool = True) -> tuple[float, np.ndarray]:
     """(mean FLIP error, magma error map (H, W, 3) float32 in [0, 1]).
 
@@ -72,7 +91,10 @@ def flip(test, ref, hdr: bool = True) -> tuple[float, np.ndarray]:
         x = np.maximum(x, 0.0) if hdr else np.clip(x, 0.0, 1.0)
         return np.ascontiguousarray(x, np.float32)
 
-    err, mean, _ = flip_evaluator.evaluate(prep(b), prep(a), "HDR" if hdr else "LDR")
+    b = prep(b)
+    if hdr:
+        check_flip_reference(b)
+    err, mean, _ = flip_evaluator.evaluate(b, prep(a), "HDR" if hdr else "LDR")
     return float(mean), np.asarray(err, np.float32)
 
 
@@ -177,4 +199,6 @@ def compare_files(image_path, ref_path) -> tuple[dict, np.ndarray]:
         if not is_ldr_path(ref_path):
             ref = srgb_encode(ref)
     ref = match_resolution(ref, (img.shape[1], img.shape[0]), f"reference {ref_path}")
+    if not ldr:
+        check_flip_reference(ref, f"reference {ref_path}")
     return compare(img, ref, ldr=ldr)

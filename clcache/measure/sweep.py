@@ -402,6 +402,8 @@ def run_sweep(scene_spec, reference, out_dir, cfg: SweepConfig, device=None,
     ref_px, _ = read_image(ref_path)
     ldr = is_ldr_path(ref_path)
     ref = match_resolution(rgb(ref_px), res, f"reference {ref_path}")
+    if not ldr:  # before any run: every run's FLIP would fail on it
+        check_flip_reference(ref, f"reference {ref_path}")
     # identifies what the metrics compare against: the pixels used, not the file's bytes
     ref_sha = hashlib.sha256(np.ascontiguousarray(ref, np.float64).tobytes()).hexdigest()
     write_png(out / "images" / "reference.png", srgb_decode(ref) if ldr else ref)

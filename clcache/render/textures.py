@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..core.images import first_set
+from ..core.images import first_set, quiet_stderr
 from ..core.layouts import TEX_FLAG_SRGB, TEX_KIND_CHECKER, TEX_KIND_IMAGE, TEX_STRIDE
 from ..scene.errors import SceneError
 from ..scene.reads import check_file
@@ -107,11 +107,13 @@ def read_image(path: Path) -> tuple[np.ndarray, bool]:
     try:
         spec = inp.spec()
         eight_bit = spec.format.basetype in (oiio.UINT8, oiio.INT8)
-        px = inp.read_image("uint8" if eight_bit else "float")
+        with quiet_stderr():
+            px = inp.read_image("uint8" if eight_bit else "float")
+        why = inp.geterror() if px is None else ""  # taken, or OpenImageIO prints it at exit
     finally:
         inp.close()
     if px is None:
-        raise UserError(f"texture image {path}: cannot be read ({oiio.geterror()})")
+        raise UserError(f"texture image {path}: cannot be read ({why or 'truncated?'})")
     px = np.asarray(px)
     if px.ndim == 2:
         px = px[:, :, None]
@@ -146,7 +148,9 @@ def texel_bytes(scene: Scene, base_dir=None) -> int:
         except SceneError:
             continue  # pack_textures names it
         inp = oiio.ImageInput.open(path)
-        if inp is not None:  # an unreadable one fails later, in pack_textures, by name
+        if inp is None:
+            oiio.geterror()  # taken, so OpenImageIO does not print it at exit
+        else:  # an unreadable one fails later, in pack_textures, by name
             total += 32 * inp.spec().width * inp.spec().height  # (RGB, sRGB) decoded twice
             inp.close()
     return total

@@ -1,7 +1,10 @@
 """Scenes: the model, the embedded default, and the loaders that fill the model."""
 from __future__ import annotations
 
+import os
 from pathlib import Path
+
+import numpy as np
 
 from .builtin import cornell_box
 from .errors import SceneError
@@ -22,17 +25,20 @@ def load_scene(spec: str | None = None, skip_missing: bool = False,
     if spec is None or spec in BUILTIN:
         return BUILTIN[spec or "cornell"]()
     path = Path(spec)
-    if not path.exists():
+    if not os.path.exists(path):
         raise SceneError(f"{spec}: no such scene file (builtin scenes: {', '.join(BUILTIN)})")
     suffix = path.suffix.lower()
-    if suffix == ".pbrt":
-        from .pbrt import load_pbrt
-        return load_pbrt(path, skip_missing=skip_missing,
-                         substitute_unsupported=substitute_unsupported)
-    if suffix == ".xml":
-        from .mitsuba import load_mitsuba
-        return load_mitsuba(path, skip_missing=skip_missing,
-                            substitute_unsupported=substitute_unsupported)
+    if suffix in (".pbrt", ".xml"):
+        if suffix == ".pbrt":
+            from .pbrt import load_pbrt as load
+        else:
+            from .mitsuba import load_mitsuba as load
+        # a file's overflowing values become Inf or NaN, which the loaders' checks of every
+        # vertex, transform and colour refuse by name: numpy's own warnings would only repeat
+        # them without a place
+        with np.errstate(all="ignore"):
+            return load(path, skip_missing=skip_missing,
+                        substitute_unsupported=substitute_unsupported)
     raise SceneError(f"{spec}: unsupported scene format {path.suffix!r} (.pbrt or .xml)")
 
 

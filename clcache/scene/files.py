@@ -10,6 +10,7 @@ import inspect
 import json
 import re
 import warnings
+import os
 from pathlib import Path
 
 ASSET_SUFFIXES = {".ply", ".obj", ".serialized", ".pbrt", ".xml", ".png", ".jpg", ".jpeg",
@@ -53,7 +54,7 @@ def referenced_files(scene_path) -> tuple[list[Path], list[Path]]:
             if not s or not Path(s).suffix or s.startswith("$"):
                 continue
             cands = [f.parent / s, top / s]
-            hit = next((c.resolve() for c in cands if c.is_file()), None)
+            hit = next((c.resolve() for c in cands if os.path.isfile(c)), None)
             if hit is not None:
                 if hit not in seen:
                     seen.add(hit)
@@ -80,7 +81,7 @@ def scene_fingerprint(spec: str | None, loader_options: dict | None = None) -> d
     if spec is None or spec in BUILTIN:
         return {"builtin": spec or "cornell", "loader": opts}
     path = Path(spec)
-    if not path.is_file():
+    if not os.path.isfile(path):
         return {"file": str(spec), "missing": True, "loader": opts}
     top = path.resolve().parent
     found, missing = referenced_files(path)
@@ -89,7 +90,7 @@ def scene_fingerprint(spec: str | None, loader_options: dict | None = None) -> d
         sub = {}
         if m.parent.is_dir():
             for sib in sorted(m.parent.glob(m.stem + ".*")):
-                if sib.is_file() and sib != m:
+                if os.path.isfile(sib) and sib != m:
                     sub[sib.name] = sha256_file(sib)
         files[rel_path(m, top)] = {"missing": True, "same_stem": sub}
     return {"file": path.name, "files": files, "loader": opts}

@@ -78,7 +78,7 @@ def find_sibling(path: Path, exts: tuple[str, ...]) -> Path | None:
         if ext == path.suffix.lower():
             continue
         for cand in (path.with_suffix(ext), path.with_suffix(ext.upper())):
-            if cand.exists():
+            if os.path.exists(cand):
                 return cand
     return None
 
@@ -87,7 +87,7 @@ def resolve_file(path: Path, exts: tuple[str, ...], where: str, diag: Diagnostic
                  what: str) -> Path | None:
     """``path`` if it exists, else a sibling with another extension of the same family (with a
     warning), else ``None`` (the caller decides: error or skip)."""
-    if path.exists():
+    if os.path.exists(path):
         return path
     if path.suffix.lower() in exts:
         sib = find_sibling(path, exts)
@@ -135,6 +135,20 @@ def transform_points(m: np.ndarray, p: np.ndarray) -> np.ndarray:
     if not np.allclose(w, 1.0):
         out = out / w[:, None]
     return out
+
+
+def transform_problem(m: np.ndarray) -> str | None:
+    """Why ``m`` cannot place geometry (None if it can): not finite, or its linear part
+    singular (a zero scale: normals, and the camera's inverse, are then undefined)."""
+    with np.errstate(all="ignore"):
+        if not np.isfinite(m).all():
+            return "the transform is not finite (a value overflowed float64)"
+        a = m[:3, :3]
+        size = float(np.abs(a).max())
+        det = float(np.linalg.det(a / size)) if size > 0 and np.isfinite(size) else 0.0
+    if not abs(det) > 1e-12:
+        return "the transform is singular (a zero scale collapses the geometry)"
+    return None
 
 
 def normal_matrix(m: np.ndarray) -> np.ndarray:
@@ -246,6 +260,9 @@ def load_mesh_file(path: Path) -> MeshData:
         raise UserError(f"not a triangle mesh ({type(mesh).__name__})")
     v = np.asarray(mesh.vertices, np.float64)
     f = np.asarray(mesh.faces, np.int64).reshape(-1, 3)
+    if f.size and (f.min() < 0 or f.max() >= len(v)):
+        raise UserError(f"faces index vertices outside [0, {len(v)}) (the largest index is "
+                        f"{int(f.max())}, the smallest {int(f.min())})")
     uv = getattr(mesh.visual, "uv", None)
     uv = None if uv is None or len(uv) != len(v) else np.asarray(uv, np.float64)[:, :2]
     ext = path.suffix.lower()
@@ -293,13 +310,21 @@ def image_mean(filename: str, srgb: bool) -> tuple[float, float, float] | None:
         return _image_means[key]
     try:
         import OpenImageIO as oiio
+
+        from ..core.images import quiet_stderr
         check_file(filename, "image")
         inp = oiio.ImageInput.open(filename)
         if inp is None:
+            oiio.geterror()  # taken, so OpenImageIO does not print it at exit
             return None
         try:
             eight = inp.spec().format == oiio.UINT8
-            px = np.asarray(inp.read_image(oiio.UINT8 if eight else oiio.FLOAT))
+            with quiet_stderr():
+                px = inp.read_image(oiio.UINT8 if eight else oiio.FLOAT)
+            if px is None:
+                inp.geterror()
+                return None
+            px = np.asarray(px)
         finally:
             inp.close()
     except Exception:  # noqa: BLE001 - any reader failure means "no mean"
@@ -512,5 +537,9 @@ class LoaderBase:
                              f"(looked for {path}; --skip-missing skips it)")
         try:
             return self.meshes.get(real)
+        except UserError as e:  # our own checks of what the reader returned
+            raise SceneError(f"{where}: {what}: {fname!r}: {e}") from None
         except Exception as e:  # noqa: BLE001 - trimesh raises many kinds
-            raise SceneError(f"{where}: {what}: cannot load {fname!r}: {e}") from None
+            raise SceneError(f"{where}: {what}: cannot load {fname!r}: not a readable "
+                             f"{real.suffix.lstrip('.').upper() or 'mesh'} file (the reader "
+                             f"stopped with {type(e).__name__})") from None

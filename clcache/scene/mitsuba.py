@@ -25,6 +25,7 @@ import math
 import re
 import xml.parsers.expat as expat
 from dataclasses import dataclass, field
+import os
 from pathlib import Path
 
 import numpy as np
@@ -34,7 +35,8 @@ from .errors import SceneError
 from .reads import read_scene_file
 from .meshes import (IMAGE_EXTS, LINEAR_IMAGE_EXTS, angle_weighted_normals, LoaderBase,
                      resolve_file, reverse_faces, rotate, scale, scene_name, swaps_handedness,
-                     texture_mean, transform_normals, transform_points, translate)
+                     texture_mean, transform_normals, transform_points, transform_problem,
+                     translate)
 from .model import Camera, Emitter, Texture, emission_problem, fov_problem, look_at
 from ..core.errors import UserError
 
@@ -387,7 +389,11 @@ class MitsubaLoader(LoaderBase):
                     raise SceneError(f"{op.where}: <lookat>: {e}") from None
             else:
                 raise SceneError(f"{op.where}: <transform>: unknown operation <{op.tag}>")
-            m = t @ m
+            with np.errstate(all="ignore"):
+                m = t @ m
+            problem = transform_problem(m)
+            if problem:
+                raise SceneError(f"{op.where}: <{op.tag}>: {problem}")
         return m
 
     def color(self, n: Node, owner: str, allow_texture=True):
@@ -888,7 +894,7 @@ class MitsubaLoader(LoaderBase):
     def include(self, n: Node) -> None:
         fname = self.attr(n, "filename")
         p = self._resolve(fname)
-        if not p.exists():
+        if not os.path.exists(p):
             raise SceneError(f"{n.where}: <include>: file {fname!r} not found")
         if self.include_depth > 32:
             raise SceneError(f"{n.where}: <include> nested too deeply")
@@ -898,7 +904,7 @@ class MitsubaLoader(LoaderBase):
 
     def load(self):
         display = str(self.path)
-        if not self.path.exists():
+        if not os.path.exists(self.path):
             raise SceneError(f"{display}: no such file")
         self.run(parse_xml(self.path, display))
         if self.camera is None:

@@ -29,6 +29,7 @@ import difflib
 import math
 import re
 from dataclasses import dataclass, field
+import os
 from pathlib import Path
 
 import numpy as np
@@ -38,7 +39,8 @@ from .errors import SceneError
 from .reads import read_scene_file
 from .meshes import (IMAGE_EXTS, LINEAR_IMAGE_EXTS, LoaderBase, MeshData,
                      orient_to_normals, resolve_file, reverse_faces, rotate, scale, scene_name,
-                     swaps_handedness, transform_normals, transform_points, translate)
+                     swaps_handedness, transform_normals, transform_points, transform_problem,
+                     translate)
 from .model import Camera, Emitter, Texture, emission_problem, fov_problem
 from .pbrt_syntax import (METALS, NAMED_GLASS, TYPE_ALIASES, V4_PARAM_TYPES, Param, ParamSet,
                           Token, tokenize)
@@ -261,7 +263,12 @@ class PbrtLoader(LoaderBase):
     def _apply(self, m: np.ndarray, d: Token, replace: bool = False) -> None:
         if self.active == "EndTime":
             return
-        self.gs.ctm = m if replace else self.gs.ctm @ m
+        with np.errstate(all="ignore"):
+            ctm = m if replace else self.gs.ctm @ m
+        problem = transform_problem(ctm)
+        if problem:
+            raise SceneError(f"{d.where}: {d.value}: {problem}")
+        self.gs.ctm = ctm
 
     def d_Identity(self, d):
         self._apply(np.eye(4), d, replace=True)
@@ -371,7 +378,7 @@ class PbrtLoader(LoaderBase):
     def d_Include(self, d):
         name = self._string(d, "a file name")
         p = Path(name) if Path(name).is_absolute() else self.base / name
-        if not p.exists():
+        if not os.path.exists(p):
             raise SceneError(f"{d.where}: {d.value}: file {name!r} not found")
         if self.include_depth > 32:
             raise SceneError(f"{d.where}: {d.value}: includes nested too deeply")
@@ -970,7 +977,7 @@ class PbrtLoader(LoaderBase):
 
     def load(self):
         display = str(self.path)
-        if not self.path.exists():
+        if not os.path.exists(self.path):
             raise SceneError(f"{display}: no such file")
         self.parse_file(self.path, display)
         if self.stack:
