@@ -23,7 +23,8 @@ address-space limit (``RLIMIT_AS``, set in ``preexec_fn``):
   that relative paths resolve, rendered tiny (8x8, 1 spp, 100 photons).
 
 Each outcome is classified (``classify()``): ``ok-exit0-finite``, ``ok-exit2-one-line`` (and
-``ok-exit130``), or failures: ``traceback``, ``bad-exit-code``, ``multiple-error-lines``,
+``ok-exit130``), or failures: ``traceback``, ``internal-error`` (clcache's own "internal error" line,
+exit 70), ``bad-exit-code``, ``multiple-error-lines``,
 ``exit2-no-error-line``, ``nonfinite-pixels`` / ``nonfinite-metric``, ``timeout``,
 ``memory-kill``, ``crash-signal``, ``echo-file-content``, ``raw-library-message``,
 ``no-file-name`` (a scene-file problem whose message names no file), ``no-line-number``
@@ -87,9 +88,14 @@ RAW_PATTERNS = [
     r"OverflowError", r"int too large", r"Python int too large", r"dtype", r"ndarray",
     r"^clcache(?: \w+)?: error: '[^']*'$", r"^clcache(?: \w+)?: error: \S*$",
     r": '[\w.-]*'$",  # a bare KeyError ("cannot load 'x.ply': 'quux'")
+    r"encountered in \w+",  # numpy's RuntimeWarning wording
 ]
 _RAW = [re.compile(p) for p in RAW_PATTERNS]
 ERR_LINE = re.compile(r"^clcache(?: [\w-]+)?: error: ")
+WARN_LINE = re.compile(r"^clcache(?: [\w-]+)?: warning: ")
+#: What libraries print on their own (also inside a clcache progress line).
+LIB_OUTPUT = re.compile(r"libpng (?:error|warning)|OpenImageIO exited|pending error message|"
+                        r"\w+Warning: |Assertion `|Fatal Python error|Segmentation fault")
 FILE_WORD = re.compile(r"[\w./~+-]*\.(?:pbrt|xml|ply|obj|png|jpe?g|tga|exr|hdr|pfm|txt|bmp|tiff?)"
                        r"\b|/etc/passwd|/dev/zero|/dev/urandom|/proc/\S+", re.I)
 LINE_NO = re.compile(r"\.(?:pbrt|xml|txt)['\"]?:\d+|passwd:\d+|:\d+:", re.I)
@@ -1414,7 +1420,8 @@ def classify(case: Case, res: dict, mem_bytes: int) -> list[tuple[str, str]]:
     if not lines and out_last:
         last = "(stdout) " + out_last[0][:190]
     if res["timed_out"]:
-        out.append(("timeout", f"killed after {res['wall_s']:.0f} s; last: {last}"))
+        out.append(("timeout", f"{(case.argv or ['?'])[0]} killed after {res['wall_s']:.0f} s; "
+                               f"last: {last}"))
     elif rc < 0:
         sig = -rc
         name = signal.Signals(sig).name if sig in signal.Signals._value2member_map_ else str(sig)
@@ -1431,7 +1438,10 @@ def classify(case: Case, res: dict, mem_bytes: int) -> list[tuple[str, str]]:
         exc = [ln for ln in lines if re.match(r"^[\w.]+(Error|Exception|Exit|Interrupt|"
                                               r"Warning)\b.*", ln)]
         out.append(("traceback", exc[-1][:200] if exc else lines[-1][:200]))
-    if not res["timed_out"] and rc >= 0 and rc not in (0, 2, 130):
+    internal = [ln for ln in lines if re.match(r"^clcache(?: \w+)?: internal error", ln)]
+    if internal:
+        out.append(("internal-error", f"exit {rc}: {internal[-1][:200]}"))
+    elif not res["timed_out"] and rc >= 0 and rc not in (0, 2, 130):
         out.append(("bad-exit-code", f"exit {rc}: {last}"))
     errs = [ln for ln in lines if ERR_LINE.match(ln)]
     if rc == 2 and not tb:
@@ -1442,11 +1452,14 @@ def classify(case: Case, res: dict, mem_bytes: int) -> list[tuple[str, str]]:
         elif lines[-1] != errs[0]:
             out.append(("output-after-error", lines[-1][:200]))
     if not tb:
-        stray = [ln for ln in lines if not ln.startswith("clcache")
-                 and not ln.startswith("Fatal Python error")]
-        if stray:
+        lib = [m.group(0) + ln[m.end():][:150] for ln in lines for m in [LIB_OUTPUT.search(ln)]
+               if m]
+        stray = [ln for ln in lines if not ln.startswith("clcache")]
+        if lib:
+            out.append(("stray-stderr", lib[0][:200]))
+        elif stray:
             out.append(("stray-stderr", stray[0][:200]))
-    for e in errs:
+    for e in errs + [ln for ln in lines if WARN_LINE.match(ln)]:
         r = raw_match(e)
         if r:
             out.append(("raw-library-message", f"{e[:200]}  [{r}]"))

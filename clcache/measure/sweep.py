@@ -377,7 +377,7 @@ def run_sweep(scene_spec, reference, out_dir, cfg: SweepConfig, device=None,
     from ..core.device import get_device
     from ..core.images import read_image, write_png
     from ..pipeline import Pipeline
-    from .metrics import is_ldr_path, match_resolution, rgb, srgb_decode
+    from .metrics import check_flip_reference, is_ldr_path, match_resolution, rgb, srgb_decode
     from ..core.progress import Progress
     from ..scene.files import digest, load_scene_with, scene_fingerprint
     from .reference import code_fingerprint, diff_components

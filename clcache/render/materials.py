@@ -126,7 +126,7 @@ def material_record(m: Material, tex_ids: dict | None = None) -> np.ndarray:
     rec = np.zeros((MAT_STRIDE, 4), np.float32)
     rec[MAT_SLOT_A, 3] = rec[MAT_SLOT_B, 3] = -1.0
     p = m.params
-    where = f"material {m.name!r} ({m.kind})"
+    where = f"{m.where + ': ' if m.where else ''}material {m.name!r} ({m.kind})"
     kind = KIND_IDS.get(m.kind, -1)
     flags = MAT_FLAG_TWOSIDED if m.twosided else 0
     au = av = 0.0

@@ -205,7 +205,10 @@ def pack_textures(scene: Scene, base_dir=None) -> tuple[np.ndarray, np.ndarray, 
         if t.kind == "image":
             path = str(_resolve(t.filename, base_dir))
             if path not in pixels:
-                pixels[path] = read_image(Path(path))
+                try:
+                    pixels[path] = read_image(Path(path))
+                except UserError as e:  # named where the scene declares it
+                    raise type(e)(f"{t.where}: {e}" if t.where else str(e)) from None
     use_float = any(f for _, f in pixels.values())
     # RGBA8 texels are decoded on the device per record, so an image is stored once; float
     # texels are decoded here, so once per (image, srgb)

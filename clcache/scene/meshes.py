@@ -389,9 +389,10 @@ def summary_reflectance(kind: str, params: dict) -> tuple[float, float, float]:
     return (0.5, 0.5, 0.5)
 
 
-def make_material(name: str, kind: str, params: dict, twosided: bool = True) -> Material:
+def make_material(name: str, kind: str, params: dict, twosided: bool = True,
+                  where: str = "") -> Material:
     return Material(name=name, kind=kind, reflectance=summary_reflectance(kind, params),
-                    params=params, twosided=twosided)
+                    params=params, twosided=twosided, where=where)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -429,14 +430,14 @@ class SceneBuilder:
         if d.kind is None:
             if not substitute:
                 raise SceneError(f"{where}: this shape uses {what} {d.name!r} (declared at "
-                                 f"{d.where}): {d.reason}; pass substitute_unsupported=True "
-                                 f"to render it as diffuse 0.5")
+                                 f"{d.where}): {d.reason}; --substitute-unsupported renders "
+                                 f"it as diffuse 0.5")
             warn(("substituted", d.name), where, f"{what} {d.name!r} ({d.reason}, declared at "
                                                  f"{d.where}) replaced by diffuse 0.5")
             return self.material_index(d, lambda: make_material(
-                d.name, "diffuse", {"reflectance": (0.5, 0.5, 0.5)}, twosided=twosided))
+                d.name, "diffuse", {"reflectance": (0.5, 0.5, 0.5)}, twosided, d.where))
         return self.material_index(
-            d, lambda: make_material(d.name, d.kind, d.params, twosided=twosided))
+            d, lambda: make_material(d.name, d.kind, d.params, twosided, d.where))
 
     def add_emitter(self, e: Emitter) -> int:
         self.emitters.append(e)

@@ -484,7 +484,8 @@ class MitsubaLoader(LoaderBase):
                 tex = Texture("constant", value=(0.5, 0.5, 0.5))
             else:
                 srgb = (not raw) and real.suffix.lower() not in LINEAR_IMAGE_EXTS
-                tex = Texture("image", filename=str(real.resolve()), srgb=srgb)
+                tex = Texture("image", filename=str(real.resolve()), srgb=srgb,
+                              where=n.where)
                 self._uv_transform(tex, to_uv, n, checker=False)
         elif ttype == "checkerboard":
             c0 = props.color("color0", (0.4, 0.4, 0.4))

@@ -29,6 +29,7 @@ class Texture:
     udelta: float = 0.0
     vdelta: float = 0.0
     scale: float = 1.0
+    where: str = ""  # file:line of its declaration, for messages
 
 
 @dataclass
@@ -50,6 +51,7 @@ class Material:
     reflectance: tuple[float, float, float] = (0.5, 0.5, 0.5)
     params: dict = field(default_factory=dict)
     twosided: bool = True
+    where: str = ""  # file:line of its declaration, for messages
 
 
 @dataclass

@@ -572,7 +572,8 @@ class PbrtLoader(LoaderBase):
                                          f"constant {self.textures_missing_fallback})")
                 tex = Texture("constant", value=self.textures_missing_fallback)
             else:
-                tex = Texture("image", filename=str(real.resolve()), srgb=srgb)
+                tex = Texture("image", filename=str(real.resolve()), srgb=srgb,
+                              where=d.where)
             self._uvmap(ps, tex, d)
             tex.scale = ps.float("scale", 1.0)
             return tex
