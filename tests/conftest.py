@@ -34,13 +34,18 @@ def limit_device(monkeypatch):
     return limit
 
 
-def interrupt_after(p, marker: str, delay: float = 0.0, timeout: float = 120) -> tuple[str, str]:
-    """Ctrl-C (SIGINT) to the process ``p`` once its stderr has shown ``marker`` and
-    ``delay`` seconds more have passed; returns (stderr until then, the rest) after it
-    ends."""
+def interrupt_after(p, marker: str, delay: float = 0.0, timeout: float = 120,
+                    sig: int = signal.SIGINT, again: float | None = None) -> tuple[str, str]:
+    """Ctrl-C (or ``sig``) to the process ``p`` once its stderr has shown ``marker`` and
+    ``delay`` seconds more have passed, and once more ``again`` seconds later if given;
+    returns (stderr until then, the rest) after it ends."""
     seen, deadline = "", time.time() + timeout
     while marker not in seen and time.time() < deadline:
         seen += p.stderr.read(1)
     time.sleep(delay)
-    p.send_signal(signal.SIGINT)
+    p.send_signal(sig)
+    if again is not None:
+        time.sleep(again)
+        if p.poll() is None:
+            p.send_signal(sig)
     return seen, p.communicate(timeout=60)[1]

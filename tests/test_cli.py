@@ -2,6 +2,7 @@
 import json
 import os
 import subprocess
+import signal
 import sys
 
 import numpy as np
@@ -10,6 +11,7 @@ import pytest
 from clcache import cli
 from clcache.core.device import KernelBuildError, assemble_source
 from clcache.core.images import read_image
+from clcache.render.film import PIXEL_BYTES
 from conftest import interrupt_after
 
 STATS_KEYS = {"scene", "resolution", "spp", "max_depth", "seed", "device", "triangles",
@@ -92,6 +94,64 @@ def test_ctrl_c_writes_what_was_accumulated(tmp_path):
     assert meta["interrupted"] is True and 0 < meta["samples"] < 16 * 16 * 1000000
     assert np.isfinite(px).all() and px.mean() > 0
     assert out.with_suffix(".png").exists()
+
+
+@pytest.mark.parametrize("sig,again,status", [(signal.SIGTERM, None, 143),
+                                              (signal.SIGINT, 0.05, 130)],
+                         ids=["sigterm", "ctrl-c twice"])
+def test_signals_write_every_output_once_stopped(tmp_path, sig, again, status):
+    """SIGTERM is Ctrl-C with status 143; a second signal 50 ms after the first waits until
+    the image, its preview and the stats are all written, and the last line says so."""
+    out, stats = tmp_path / "partial.exr", tmp_path / "s.json"
+    p = subprocess.Popen([sys.executable, "-m", "clcache.cli", "render", "--spp", "1000000",
+                          "--resolution", "16x16", "--max-paths", "256", "-o", str(out),
+                          "--stats", str(stats)], stderr=subprocess.PIPE, text=True)
+    seen, rest = interrupt_after(p, "rendering [", 0.5, sig=sig, again=again)
+    assert p.returncode == status, seen + rest
+    assert "Traceback" not in rest and "nothing written" not in rest, rest
+    assert f"{out.with_suffix('.png')} and {stats}" in rest.strip().splitlines()[-1], rest
+    meta = json.loads(stats.read_text())
+    assert meta["interrupted"] is True and read_image(out)[1]["samples"] == meta["samples"]
+
+
+def test_stats_state_the_memory_and_a_run_past_it_is_refused(tmp_path, capsys):
+    out, stats = tmp_path / "m.exr", tmp_path / "m.json"
+    base = ["render", "--spp", "1", "--resolution", "16x16", "--quiet", "-o", str(out)]
+    assert cli.main(base + ["--stats", str(stats)]) == 0
+    mem = json.loads(stats.read_text())["memory"]
+    assert mem["total_bytes"] == sum(mem["parts"].values()) > 0
+    assert mem["parts"]["film"] == 16 * 16 * PIXEL_BYTES
+    capsys.readouterr()
+    # 2^27 photons of 64 hits: 1.2 TiB, beyond any machine this runs on; refused by name
+    # before a photon is traced, and nothing is written
+    big = tmp_path / "big.exr"
+    assert cli.main(base[:-1] + [str(big), "--photons", str(1 << 27), "--photon-depth",
+                                 "64"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert "--photons 134217728 is the largest part: at most" in err[-1] and not big.exists()
+    assert "tracing" not in "".join(err)
+
+
+def test_a_sample_past_float32_is_dropped_and_counted(tmp_path, capsys):
+    """Emission just under float32's maximum overflows the path sums: those samples are
+    dropped (counted in the stats and a warning) and the image stays finite; a reflectance of
+    1e20 is clamped to 1 with a warning."""
+    scene = tmp_path / "hot.pbrt"
+    scene.write_text(
+        'LookAt 0 0 5 0 0 0 0 1 0\nCamera "perspective"\nWorldBegin\nAttributeBegin\n'
+        'AreaLightSource "diffuse" "rgb L" [3.4e38 3.4e38 3.4e38]\n'
+        'Shape "trianglemesh" "point3 P" [-1 -1 0 1 -1 0 1 1 0] "integer indices" [0 1 2]\n'
+        'AttributeEnd\nMaterial "diffuse" "rgb reflectance" [1e20 1e20 1e20]\n'
+        'Shape "trianglemesh" "point3 P" [-5 -5 -1 5 -5 -1 5 5 -1 -5 5 -1] '
+        '"integer indices" [0 1 2 0 2 3]\n')
+    out, stats = tmp_path / "hot.exr", tmp_path / "hot.json"
+    assert cli.main(["render", str(scene), "--spp", "4", "--resolution", "16x16", "--quiet",
+                     "-o", str(out), "--stats", str(stats)]) == 0
+    err = capsys.readouterr().err
+    assert "clamped to 1" in err and "were dropped" in err
+    px = read_image(out)[0]
+    assert np.isfinite(px).all() and px.max() > 1e37
+    assert 0 < json.loads(stats.read_text())["dropped_samples"] < 16 * 16 * 4
 
 
 def test_second_run_uses_pocl_kernel_cache(tmp_path):

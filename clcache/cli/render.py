@@ -106,7 +106,6 @@ def _check_outputs(args) -> dict[str, Path]:
 
 def cmd_render(args) -> int:
     from ..cache.settings import CacheSettings
-    from ..core.images import write_exr, write_png
     from ..pipeline import Pipeline, memory_plan
     from ..render.film import Film
     from ..render.integrator import DEFAULT_MAX_PATHS
@@ -179,6 +178,26 @@ def cmd_render(args) -> int:
         r = _render_on_cluster(args, scene, settings, cs, film, head, signals)
     else:
         r = _render_here(args, device, scene, settings, cs, film, head, signals)
+    cache, pipe, aov = r.get("cache_object"), r.get("pipeline"), None
+    if cache is not None and "cache" in args.aov and not r["interrupted"]:
+        try:
+            aov = pipe.render(RenderSettings(settings.spp, max(settings.max_depth, 1),
+                                             settings.resolution, settings.seed),
+                              cache=cache.at_cutoff(0)).image()
+        except KeyboardInterrupt as e:
+            signals.note(e)
+            r["interrupted"] = True
+    with signals.deferred():  # a signal from here on waits until every output is written
+        return _write_outputs(args, outputs, scene, settings, cs, film, r, memory, aov,
+                              t_load, t_start, signals)
+
+
+def _write_outputs(args, outputs, scene, settings, cs, film, r, memory, aov, t_load,
+                   t_start, signals) -> int:
+    """The EXR, its preview, the stats, the cache's outputs, and the closing line."""
+    from ..core.images import write_exr, write_png
+    from ..pipeline import Pipeline
+    w, h = settings.resolution
     total = time.perf_counter() - t_start
     cache_stats = r["cache"] or {}
     stats = {
@@ -208,33 +227,22 @@ def cmd_render(args) -> int:
         **({"cluster": r["cluster"]} if "cluster" in r else {}),
     }
     out = outputs["-o"]
-    cache, pipe = r.get("cache_object"), r.get("pipeline")
-    aov = None
-    if cache is not None and "cache" in args.aov and not r["interrupted"]:
-        try:
-            aov = pipe.render(RenderSettings(settings.spp, max(settings.max_depth, 1),
-                                             settings.resolution, settings.seed),
-                              cache=cache.at_cutoff(0)).image()
-        except KeyboardInterrupt as e:
-            signals.note(e)
-            r["interrupted"] = stats["interrupted"] = True
-    written = []
-    with signals.deferred():  # a signal now waits until every output is complete
-        write_exr(out, film.image(), stats)
-        write_png(outputs["its PNG preview"], film.image())
-        written += [out, outputs["its PNG preview"]]
-        if args.stats:
-            Path(args.stats).parent.mkdir(parents=True, exist_ok=True)
-            Path(args.stats).write_text(json.dumps(stats, indent=2) + "\n")
-            written.append(args.stats)
-        if aov is not None:
-            write_exr(outputs["--aov cache"], aov, {**stats, "aov": "cache"})
-            write_png(outputs["--aov cache's preview"], aov)
-            written += [outputs["--aov cache"], outputs["--aov cache's preview"]]
-        if cache is not None and args.export_photons:
-            Path(args.export_photons).parent.mkdir(parents=True, exist_ok=True)
-            cache.export_ply(args.export_photons)
-            written.append(args.export_photons)
+    cache = r.get("cache_object")
+    write_exr(out, film.image(), stats)
+    write_png(outputs["its PNG preview"], film.image())
+    written = [out, outputs["its PNG preview"]]
+    if args.stats:
+        Path(args.stats).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.stats).write_text(json.dumps(stats, indent=2) + "\n")
+        written.append(args.stats)
+    if aov is not None:
+        write_exr(outputs["--aov cache"], aov, {**stats, "aov": "cache"})
+        write_png(outputs["--aov cache's preview"], aov)
+        written += [outputs["--aov cache"], outputs["--aov cache's preview"]]
+    if cache is not None and args.export_photons:
+        Path(args.export_photons).parent.mkdir(parents=True, exist_ok=True)
+        cache.export_ply(args.export_photons)
+        written.append(args.export_photons)
     if r["nan_report"]:
         print(f"clcache: debug-nan: {r['nan_report']}", file=sys.stderr)
     if r["dropped_samples"]:

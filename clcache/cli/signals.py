@@ -22,8 +22,9 @@ class Signals:
         self._saved = {}
 
     def _handle(self, signum, frame):
+        first = self.received is None
         self.received = signum
-        if self._deferring:
+        if self._deferring or not first:  # the first already stops the work; then it saves
             return
         raise Terminated() if signum == signal.SIGTERM else KeyboardInterrupt()
 
@@ -39,8 +40,10 @@ class Signals:
         try:
             yield self
         finally:
+            # once stopped by a signal the command is over and its status says so: a further
+            # one (the second Ctrl-C) must not kill the process on its way out
             for s, h in self._saved.items():
-                signal.signal(s, h)
+                signal.signal(s, signal.SIG_IGN if self.received is not None else h)
 
     @contextmanager
     def deferred(self):
