@@ -77,6 +77,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import bvh_workers
+from ..core.checks import MAX_COORD
 from ..core.errors import UserError
 
 NODE_DTYPE = np.dtype([("lo", "<f4", 3), ("a", "<i4"), ("hi", "<f4", 3), ("b", "<i4")])
@@ -85,8 +86,6 @@ assert NODE_DTYPE.itemsize == 32
 #: Nodes with more triangles than this are always split, even when the SAH
 #: prefers a leaf (unless they already fit in ``max_leaf``).
 SAH_LEAF_CAP = 16
-#: Largest accepted coordinate magnitude (keeps centroid differences finite in float32).
-MAX_COORD = 1e38
 
 _CHUNK = 1 << 12  # triangles per chunk of the per-triangle set-up (_build_rows says why)
 _CLUSTER_SIZE = 16  # at most this many triangles per cluster

@@ -10,6 +10,9 @@ from .errors import UserError
 #: count bounces in int32 and the host launches one wave step per bounce; roulette ends every
 #: path long before this.
 MAX_DEPTH = 1 << 16
+#: Largest vertex coordinate: the device holds positions in float32 (max 3.4e38), and bounds
+#: and their sums need headroom.
+MAX_COORD = 1e38
 
 
 def check_int(name: str, value, lo: int, hi: int | None = None) -> int:

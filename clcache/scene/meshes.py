@@ -26,6 +26,7 @@ import numpy as np
 from .errors import SceneError
 from .reads import check_file
 from .model import Camera, Emitter, Material, Scene, Texture
+from ..core.checks import MAX_COORD
 from ..core.errors import UserError
 
 IMAGE_EXTS = (".tga", ".png", ".jpg", ".jpeg", ".exr", ".hdr", ".pfm", ".tif", ".tiff", ".bmp",
@@ -139,15 +140,17 @@ def transform_points(m: np.ndarray, p: np.ndarray) -> np.ndarray:
 
 def transform_problem(m: np.ndarray) -> str | None:
     """Why ``m`` cannot place geometry (None if it can): not finite, or its linear part
-    singular (a zero scale: normals, and the camera's inverse, are then undefined)."""
+    singular or nearly (a zero scale, or scales 1e12 apart: normals, and the camera's inverse,
+    are then undefined or beyond float32's 7 digits)."""
     with np.errstate(all="ignore"):
         if not np.isfinite(m).all():
             return "the transform is not finite (a value overflowed float64)"
-        a = m[:3, :3]
-        size = float(np.abs(a).max())
-        det = float(np.linalg.det(a / size)) if size > 0 and np.isfinite(size) else 0.0
-    if not abs(det) > 1e-12:
+        sv = np.linalg.svd(m[:3, :3], compute_uv=False)
+    if not sv[-1] > 0:
         return "the transform is singular (a zero scale collapses the geometry)"
+    if sv[0] / sv[-1] > 1e12:
+        return (f"the transform is degenerate: its scales differ by a factor of "
+                f"{sv[0] / sv[-1]:.3g}, beyond the 1e12 that float32 geometry resolves")
     return None
 
 
@@ -459,6 +462,11 @@ class SceneBuilder:
                 i = int(np.argmax(bad))
                 raise SceneError(f"{where or 'mesh'}: vertex {i} has a non-finite {what} "
                                  f"{rows[i].tolist()}")
+        far = np.abs(v).max(axis=1) > MAX_COORD
+        if far.any():
+            i = int(np.argmax(far))
+            raise SceneError(f"{where or 'mesh'}: vertex {i} at {v[i].tolist()} lies beyond "
+                             f"{MAX_COORD:g}, past what float32 positions hold")
         self._v.append(v)
         self._f.append(f + self._nv)
         self._uv.append(uv)
