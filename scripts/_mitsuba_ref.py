@@ -85,7 +85,7 @@ def scene_dict(mi, scene, resolution, spp, max_depth_pbrt):
         "sensor": {
             "type": "perspective",
             "fov": float(scene.camera.fov),
-            "fov_axis": "smaller",
+            "fov_axis": scene.camera.fov_axis,
             "to_world": mi.ScalarTransform4f(to_world.tolist()),
             "sampler": {"type": "independent", "sample_count": int(spp)},
             "film": {"type": "hdrfilm", "width": int(w), "height": int(h),

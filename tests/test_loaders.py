@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from clcache.render.settings import screen_scale
 from clcache.scene import SceneError, Texture, load_scene
 from clcache.scene.meshes import rotate, scale, translate
 from clcache.scene.model import look_at
@@ -451,9 +452,11 @@ def test_mitsuba_defaults_camera_flip_and_depth(tmp_path):
     np.testing.assert_allclose(s.camera.to_world, mts @ np.diag([-1, 1, 1, 1]))
     # camera +x (image right) is world +x when looking down -z with +y up
     np.testing.assert_allclose(s.camera.to_world[:3, 0], [1, 0, 0], atol=1e-12)
-    # fov 40 along x of a 2:1 film -> the shorter (y) axis
-    want = math.degrees(2 * math.atan(math.tan(math.radians(20)) / 2))
-    assert s.camera.fov == pytest.approx(want)
+    # fov 40 along x (Mitsuba's default axis), applied at whatever resolution is rendered
+    t = math.tan(math.radians(20))
+    assert (s.camera.fov, s.camera.fov_axis) == (40, "x")
+    assert screen_scale(s.camera.fov, 200, 100, s.camera.fov_axis) == pytest.approx((t, t / 2))
+    assert screen_scale(s.camera.fov, 100, 100, s.camera.fov_axis) == pytest.approx((t, t))
     s = mitsuba(tmp_path, body.replace('value="6"', 'value="-1"')
                 .replace('<float name="fov" value="$fov"/>',
                          '<float name="fov" value="$fov"/><string name="fov_axis" value="y"/>'))
@@ -705,6 +708,24 @@ def test_cornell_faces_match_in_orientation(cornell_pbrt, cornell_xml):
         assert np.any((nb @ n > 0.999) & (np.abs((cb - c) @ n) < 1e-4))
 
 
+@pytest.mark.parametrize("axis,w,h,want", [
+    ("x", 320, 320, (1.0, 1.0)), ("y", 320, 160, (2.0, 1.0)), ("smaller", 160, 320, (1.0, 2.0)),
+    ("smaller", 320, 160, (2.0, 1.0)), ("larger", 320, 160, (1.0, 0.5)),
+    ("diagonal", 300, 400, (0.6, 0.8))])
+def test_fov_axis_applies_at_the_rendered_resolution(axis, w, h, want):
+    """fov 90 (tan 45 = 1) along ``axis`` of a w x h render: the screen's half extents, as
+    Mitsuba's fov_axis defines them; pbrt's fov is "smaller"."""
+    assert screen_scale(90.0, w, h, axis) == pytest.approx(want)
+
+
+def test_mitsuba_fov_follows_the_render_not_the_file(ajar_xml):
+    """veach-ajar's file (1280x720, fov along x) rendered square keeps Mitsuba's horizontal
+    view: the file's own aspect must not turn it into a narrower vertical one."""
+    file_x, _ = screen_scale(ajar_xml.camera.fov, 1280, 720, ajar_xml.camera.fov_axis)
+    assert screen_scale(ajar_xml.camera.fov, 320, 320, ajar_xml.camera.fov_axis) == \
+        pytest.approx((file_x, file_x))
+
+
 def test_veach_ajar(ajar_pbrt, ajar_xml):
     for s in (ajar_pbrt, ajar_xml):
         print(s.source, s.camera.to_world.tolist())
@@ -712,7 +733,9 @@ def test_veach_ajar(ajar_pbrt, ajar_xml):
         assert s.resolution == (1280, 720) and s.spp == 64 and s.max_depth == 12 + (s is ajar_pbrt)
         assert s.features() == ["conductor", "dielectric", "diffuse"]
         assert s.emitters[0].radiance == (1000, 1000, 1000)
-        assert s.camera.fov == pytest.approx(35.983398, abs=1e-5)
+        # both files frame the same view at their 16:9 resolution: 35.98 degrees vertically
+        _, sy = screen_scale(s.camera.fov, 1280, 720, s.camera.fov_axis)
+        assert sy == pytest.approx(math.tan(math.radians(35.983398) / 2), rel=1e-6)
         assert int((s.face_emitter >= 0).sum()) == 2
         np.testing.assert_allclose(_emitter_normal(s), [[0, 0, -1]] * 2, atol=1e-6)
         assert any("replaced by an existing sibling" in w for w in s.warnings)

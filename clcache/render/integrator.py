@@ -19,7 +19,7 @@ from ..core.checks import check_int
 from ..core.layouts import ARG_GROUPS
 from .device_scene import DeviceScene
 from .film import Film
-from .settings import MAX_SAMPLE, RenderSettings, reads_cache, screen_scale
+from .settings import MAX_SAMPLE, RenderSettings, Roulette, reads_cache, screen_scale
 from ..core.errors import UserError
 
 DEFAULT_MAX_PATHS = 1 << 20
@@ -40,8 +40,11 @@ class Renderer:
     """The wavefront path tracer over one scene on a device, ready to render any number of
     times; it reads a photon cache (clcache/cache) at the cut-off where it is given one."""
 
-    def __init__(self, dscene: DeviceScene, max_paths: int = DEFAULT_MAX_PATHS):
+    def __init__(self, dscene: DeviceScene, max_paths: int = DEFAULT_MAX_PATHS,
+                 roulette: Roulette = Roulette()):
         self.dscene = ds = dscene
+        self.roulette = roulette
+        self._defines = {**ds.defines, **roulette.defines()}
         self.scene, self.device, self.accel = ds.scene, ds.device, ds.accel
         self.max_paths = check_int("max_paths", max_paths, 1, 1 << 26)
         self.nan_report: str | None = None  # DEBUG_NAN kernels: first non-finite path found
@@ -60,7 +63,7 @@ class Renderer:
         k = self._kernels.get((name, extra))
         if k is None:
             k = self._kernels[(name, extra)] = self.device.kernel(
-                "render/wavefront.cl", name, {**self.dscene.defines, **dict(extra)})
+                "render/wavefront.cl", name, {**self._defines, **dict(extra)})
         return k
 
     def _alloc(self, n: int) -> None:
@@ -184,7 +187,7 @@ class Renderer:
         cam = self.scene.camera.to_world.copy()
         cam[:3, 3] = self.accel.to_device_units(cam[:3, 3])
         cam = cam.astype(np.float32)
-        sx, sy = screen_scale(self.scene.camera.fov, w, h)
+        sx, sy = screen_scale(self.scene.camera.fov, w, h, self.scene.camera.fov_axis)
         cols = [clt.make_float4(*cam[:3, c], 0.0) for c in range(4)]
         screen = clt.make_float2(sx, sy)
         counts = np.zeros(3, np.int32)

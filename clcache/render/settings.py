@@ -6,9 +6,26 @@ import math
 from dataclasses import dataclass
 
 from ..core.checks import MAX_DEPTH, check_int
+from ..core.errors import UserError
 
 #: The kernels index a pixel's samples with a 32-bit int (generate's s0 and i / npix).
 MAX_SAMPLE = (1 << 31) - 1
+
+
+@dataclass(frozen=True)
+class Roulette:
+    """Russian roulette of camera paths (cl/render/wavefront.cl): from ``start`` scattering
+    events on, a path survives with probability min(``max_survival``, max(beta x eta^2)).
+    The defaults are measured (docs/PERF.md: Russian roulette)."""
+    start: int = 5
+    max_survival: float = 1.0
+
+    def defines(self) -> dict:
+        check_int("roulette start", self.start, 1, MAX_DEPTH)
+        if not 0.0 < self.max_survival <= 1.0:
+            raise UserError(f"roulette max_survival must be in (0, 1], got "
+                            f"{self.max_survival!r}")
+        return {"RR_START_DEPTH": self.start, "RR_MAX_SURVIVAL": f"{self.max_survival!r}f"}
 
 
 @dataclass
@@ -36,8 +53,17 @@ def reads_cache(cutoff: int, max_depth: int) -> bool:
     return cutoff < max_depth
 
 
-def screen_scale(fov_deg: float, width: int, height: int) -> tuple[float, float]:
-    """Half extents of the screen window at unit distance (pbrt: fov spans the shorter axis)."""
+def screen_scale(fov_deg: float, width: int, height: int,
+                 axis: str = "smaller") -> tuple[float, float]:
+    """Half extents of the screen window at unit distance, ``fov_deg`` spanning ``axis`` of a
+    ``width`` x ``height`` image (Mitsuba's fov_axis; pbrt's fov spans the smaller axis)."""
     t = math.tan(math.radians(fov_deg) / 2)
     aspect = width / height
-    return (t * aspect, t) if aspect >= 1 else (t, t / aspect)
+    if axis in ("smaller", "larger"):
+        axis = "x" if (width <= height) == (axis == "smaller") else "y"
+    if axis == "x":
+        return t, t / aspect
+    if axis == "y":
+        return t * aspect, t
+    d = math.hypot(width, height)  # diagonal
+    return t * width / d, t * height / d

@@ -37,7 +37,7 @@ from .meshes import (IMAGE_EXTS, LINEAR_IMAGE_EXTS, angle_weighted_normals, Load
                      resolve_file, reverse_faces, rotate, scale, scene_name, swaps_handedness,
                      texture_mean, transform_normals, transform_points, transform_problem,
                      translate)
-from .model import Camera, Emitter, Texture, emission_problem, fov_problem, look_at
+from .model import FOV_AXES, Camera, Emitter, Texture, emission_problem, fov_problem, look_at
 from ..core.errors import UserError
 
 BIG_DEPTH = 1000
@@ -776,25 +776,11 @@ class MitsubaLoader(LoaderBase):
             fov = math.degrees(2 * math.atan(math.hypot(36, 24) / (2 * f_mm)))
             axis = "diagonal"
         props.mark("near_clip", "far_clip")   # clipping planes: irrelevant for closed scenes
-        self.camera = (m @ np.diag([-1.0, 1.0, 1.0, 1.0]), self._shorter_fov(fov, axis, w, h, n))
+        if axis not in FOV_AXES:
+            raise SceneError(f"{n.where}: sensor: unknown fov_axis {axis!r} (one of "
+                             f"{', '.join(FOV_AXES)})")
+        self.camera = (m @ np.diag([-1.0, 1.0, 1.0, 1.0]), fov, axis)
         self.report_unused(props)
-
-    def _shorter_fov(self, fov, axis, w, h, n) -> float:
-        t = math.tan(math.radians(fov) / 2)
-        if axis == "x":
-            tx, ty = t, t * h / w
-        elif axis == "y":
-            tx, ty = t * w / h, t
-        elif axis == "diagonal":
-            d = math.hypot(w, h)
-            tx, ty = t * w / d, t * h / d
-        elif axis in ("smaller", "larger"):
-            short_is_x = w <= h
-            is_x = short_is_x if axis == "smaller" else not short_is_x
-            tx, ty = (t, t * h / w) if is_x else (t * w / h, t)
-        else:
-            raise SceneError(f"{n.where}: sensor: unknown fov_axis {axis!r}")
-        return math.degrees(2 * math.atan(min(tx, ty)))
 
     def film(self, n: Node) -> None:
         ftype = self.attr(n, "type")
@@ -911,12 +897,12 @@ class MitsubaLoader(LoaderBase):
         if self.camera is None:
             self.warn("nocamera", display, "no sensor: a camera at the origin looking along +z "
                                            "with fov 45 is used")
-            self.camera = (np.diag([-1.0, 1.0, 1.0, 1.0]), 45.0)
+            self.camera = (np.diag([-1.0, 1.0, 1.0, 1.0]), 45.0, "x")
         if not self.depth_seen:
             self.warn("nodepth", display, "no integrator max_depth: Mitsuba's default -1 "
                                           f"(unbounded) is used as {BIG_DEPTH}")
-        to_world, fov = self.camera
-        return self.builder.build(name=scene_name(self.path), camera=Camera(to_world, fov),
+        to_world, fov, axis = self.camera
+        return self.builder.build(name=scene_name(self.path), camera=Camera(to_world, fov, axis),
                                   resolution=self.resolution, spp=self.spp,
                                   max_depth=self.max_depth, source=display,
                                   warnings=self.diag.lines())

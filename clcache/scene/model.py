@@ -61,10 +61,17 @@ class Emitter:
     twosided: bool = False
 
 
+#: The axes a camera's field of view may span (Mitsuba's fov_axis values)
+FOV_AXES = ("x", "y", "diagonal", "smaller", "larger")
+
+
 @dataclass
 class Camera:
     to_world: np.ndarray  # 4x4 camera-to-world
-    fov: float            # degrees, along the shorter image axis
+    fov: float            # degrees, along fov_axis of the image rendered
+    #: the axis ``fov`` spans, as Mitsuba's fov_axis: x, y, diagonal, smaller (pbrt's rule),
+    #: larger; applied at the render's resolution, whichever it is
+    fov_axis: str = "smaller"
 
     @property
     def position(self) -> np.ndarray:
@@ -179,5 +186,5 @@ class Scene:
         cam = self.camera.to_world.copy()
         cam[:3, 3] *= scale
         return Scene(**{**self.__dict__, "vertices": self.vertices * scale,
-                        "camera": Camera(cam, self.camera.fov),
+                        "camera": Camera(cam, self.camera.fov, self.camera.fov_axis),
                         "warnings": list(self.warnings)})
