@@ -336,7 +336,8 @@ def run_extend(device, acc, o, d, coherent):
     o4[:, :3], d4[:, :3] = np.asarray(o) * acc.unit, d
     hit = device.empty(16 * n)
     name = "extend_coherent" if coherent else "extend"
-    k = device.kernel("render/wavefront.cl", name, acc.defines)
+    from clcache.render.settings import Roulette
+    k = device.kernel("render/wavefront.cl", name, {**acc.defines, **Roulette().defines()})
     device.run(k, acc.work_items(n, coherent), device.to_device(np.arange(n, dtype=np.int32)),
                np.int32(n),
                device.to_device(o4), device.to_device(d4), acc.nodes, acc.tris, hit)

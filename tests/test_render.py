@@ -192,3 +192,36 @@ def test_film_beyond_host_memory_is_refused(monkeypatch, capsys, tmp_path):
     assert cli.main(["render", "--resolution", "40x30", "--quiet",
                      "-o", str(tmp_path / "x.exr")]) == 2
     assert "resolution 40x30" in capsys.readouterr().err and not list(tmp_path.iterdir())
+
+
+GLASS_SLAB = """LookAt 0 0 5 0 0 0 0 1 0
+Camera "perspective" "float fov" [ 20 ]
+Film "rgb" "integer xresolution" [ 32 ] "integer yresolution" [ 32 ]
+WorldBegin
+AttributeBegin
+Material "diffuse" "rgb reflectance" [ 0 0 0 ]
+AreaLightSource "diffuse" "rgb L" [ 1 1 1 ]
+Shape "trianglemesh" "point3 P" [ -50 -50 -3  50 -50 -3  50 50 -3  -50 50 -3 ]
+    "integer indices" [ 0 1 2 0 2 3 ]
+AttributeEnd
+Material "dielectric" "float eta" [ 1.5 ]
+Shape "trianglemesh" "point3 P" [ -9 -9 -1  9 -9 -1  9 9 -1  -9 9 -1
+                                  -9 -9  1  9 -9  1  9 9  1  -9 9  1 ]
+    "integer indices" [ 0 2 1 0 3 2  4 5 6 4 6 7  0 1 5 0 5 4  1 2 6 1 6 5  2 3 7 2 7 6
+                        3 0 4 3 4 7 ]
+"""
+
+
+def test_roulette_inside_glass_never_brightens_a_sample(device, tmp_path):
+    """Through a glass slab onto a black light of radiance 1, every sample is 0 or 1 (the
+    two refractions' eta^2 cancel, and roulette inside the glass rolls on beta x eta^2 = 1).
+    Rolled on beta alone (pbrt's rule before etaScale) a surviving path left the glass with
+    2.25: the fireflies of veach-bidir's egg."""
+    from clcache.render.integrator import Renderer
+    from clcache.render.settings import Roulette
+    (tmp_path / "slab.pbrt").write_text(GLASS_SLAB)
+    p = Pipeline(load_scene(str(tmp_path / "slab.pbrt")), device)
+    r = Renderer(p.dscene, roulette=Roulette(start=1))
+    imgs = np.stack([r.render(RenderSettings(1, 20, (32, 32), s)).image() for s in range(8)])
+    assert imgs.max() <= 1.0 + 1e-4, imgs.max()
+    assert imgs.mean() > 0.5  # most samples do pass

@@ -23,10 +23,12 @@
 #include "cache/cache.h"
 #endif
 
-/* Russian roulette as pbrt does it: from depth RR_START_DEPTH a path survives with
- * probability min(1, max throughput component). A white furnace (beta stays 1) therefore runs
- * to max_depth and is exact; any absorbing path is cut short. */
-#define RR_START_DEPTH 3
+/* Russian roulette (-DRR_START_DEPTH, -DRR_MAX_SURVIVAL from clcache/render/settings.py:
+ * ROULETTE): from RR_START_DEPTH scattering events on, a path survives with probability
+ * min(RR_MAX_SURVIVAL, max component of beta x eta_scale). eta_scale (ray_d.w) undoes the
+ * (eta_i / eta_t)^2 that refraction divides radiance by, as pbrt-v4's etaScale and Mitsuba's
+ * eta do: rolled on beta alone, a path inside glass (beta / 2.25) was rescaled to 1 there and
+ * left with 2.25, so it reached a light carrying 2.25 x its emission. */
 
 #if DEBUG_NAN
 /* Debug builds (-DDEBUG_NAN=1): counters[2] keeps the smallest path id whose throughput,
@@ -55,7 +57,7 @@ __kernel void generate(int width, int height, int p0, int npix, int s0, int n, u
     float y = (1.0f - 2.0f * py / (float)height) * screen.y;
     float3 d = unit3(x * cam_x.xyz + y * cam_y.xyz + cam_z.xyz);
     ray_o[i] = (float4)(cam_p.xyz, 0.0f);
-    ray_d[i] = (float4)(d, 0.0f);
+    ray_d[i] = (float4)(d, 1.0f); /* w: the path's eta_scale */
     beta[i] = (float4)(1.0f, 1.0f, 1.0f, 0.0f); /* w: pdf of the last BSDF sample, 0 = no MIS */
     L[i] = (float4)(0.0f);
     rng[i] = st;
@@ -178,7 +180,9 @@ ALWAYS_INLINE int shade_path(int pid, int depth, int max_depth, float scene_eps,
     float3 e1, e2;
     if (!surface_geometry(sd, slot, h.yz, &sf, &e1, &e2))
         return 0; /* degenerate triangle: the watertight test cannot hit it, but be safe */
-    float3 wo = -ray_d[pid].xyz;
+    float4 d4 = ray_d[pid];
+    float3 wo = -d4.xyz;
+    float eta_scale = d4.w;
     float4 b4 = beta[pid];
     float3 b = b4.xyz;
     float3 p = sf.p, ng = sf.ng;
@@ -275,9 +279,15 @@ ALWAYS_INLINE int shade_path(int pid, int depth, int max_depth, float scene_eps,
     float3 wgt = bsdf_sample(m, wo_l, ub, &wi_l, &pdf, &flags, BSDF_RADIANCE);
     float3 wi = frame_to_world(sf.frame, wi_l);
     b *= wgt;
+#if MAT_DIELECTRIC
+    if (m.kind == MAT_KIND_DIELECTRIC && (flags & BSDF_TRANSMISSION)) {
+        float e = wo_l.z > 0.0f ? m.b.x : 1.0f / m.b.x; /* eta_t / eta_i */
+        eta_scale *= e * e;
+    }
+#endif
     float bmax = flags ? max3(b) : 0.0f;
     if (depth + 1 >= RR_START_DEPTH) {
-        float q = mn(1.0f, bmax);
+        float q = mn(RR_MAX_SURVIVAL, bmax * eta_scale);
         if (ur >= q)
             bmax = 0.0f;
         else
@@ -291,7 +301,7 @@ ALWAYS_INLINE int shade_path(int pid, int depth, int max_depth, float scene_eps,
         return out;
     float3 side = dot3(ng, wi) < 0.0f ? -ng : ng;
     ray_o[pid] = (float4)(offset_ray_origin(p, side, scene_eps), 0.0f);
-    ray_d[pid] = (float4)(wi, 0.0f);
+    ray_d[pid] = (float4)(wi, eta_scale);
     beta[pid] = (float4)(b, pdf);
     return out | 1;
 }
