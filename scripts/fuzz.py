@@ -23,14 +23,15 @@ address-space limit (``RLIMIT_AS``, set in ``preexec_fn``):
   that relative paths resolve, rendered tiny (8x8, 1 spp, 100 photons).
 
 Each outcome is classified (``classify()``): ``ok-exit0-finite``, ``ok-exit2-one-line`` (and
-``ok-exit130``), or failures: ``traceback``, ``internal-error`` (clcache's own "internal error" line,
-exit 70), ``bad-exit-code``, ``multiple-error-lines``,
-``exit2-no-error-line``, ``nonfinite-pixels`` / ``nonfinite-metric``, ``timeout``,
-``memory-kill``, ``crash-signal``, ``echo-file-content``, ``raw-library-message``,
+``ok-exit130``), or failures: ``traceback``, ``internal-error`` (clcache's own "internal
+error" line, exit 70), ``bad-exit-code``, ``multiple-error-lines``, ``exit2-no-error-line``,
+``output-after-error``, ``nonfinite-pixels`` / ``nonfinite-metric``, ``timeout``,
+``memory-kill``, ``runaway-memory`` (peak RSS over 3/4 of the limit), ``crash-signal``,
+``echo-file-content``, ``raw-library-message`` (in an error or warning line),
 ``no-file-name`` (a scene-file problem whose message names no file), ``no-line-number``
-(names a file but no line), ``stray-stderr`` / ``stray-stdout`` (a line that is not
-clcache's),
-``overlong-line``, ``exit0-no-output``. The summary table lists each failure class with its
+(a mutant's error names a file but no line), ``stray-stderr`` / ``stray-stdout`` (output
+that is not clcache's, e.g. libpng's), ``overlong-line``, ``stderr-flood``,
+``exit0-no-output``. The summary table lists each failure class with its
 distinct messages and one minimal repro each (the mutation, the command, the stderr tail);
 ``DIR/report.json`` has every case and ``DIR/repro/<case>/`` the files of each minimal repro.
 
@@ -95,7 +96,14 @@ ERR_LINE = re.compile(r"^clcache(?: [\w-]+)?: error: ")
 WARN_LINE = re.compile(r"^clcache(?: [\w-]+)?: warning: ")
 #: What libraries print on their own (also inside a clcache progress line).
 LIB_OUTPUT = re.compile(r"libpng (?:error|warning)|OpenImageIO exited|pending error message|"
-                        r"\w+Warning: |Assertion `|Fatal Python error|Segmentation fault")
+                        r"(?:Runtime|User|Deprecation|Future|Resource|Syntax)Warning: |"
+                        r"Assertion `|Fatal Python error|Segmentation fault")
+
+
+def clip(line: str, n: int = 4000) -> str:
+    """At most ``n`` characters of ``line`` (its head and tail): every regex here sees
+    clipped text, so that a megabyte-long line costs no quadratic backtracking."""
+    return line if len(line) <= n else line[:n - 1000] + " … " + line[-1000:]
 FILE_WORD = re.compile(r"[\w./~+-]*\.(?:pbrt|xml|ply|obj|png|jpe?g|tga|exr|hdr|pfm|txt|bmp|tiff?)"
                        r"\b|/etc/passwd|/dev/zero|/dev/urandom|/proc/\S+", re.I)
 LINE_NO = re.compile(r"\.(?:pbrt|xml|txt)['\"]?:\d+|passwd:\d+|:\d+:", re.I)
@@ -1167,6 +1175,7 @@ def variant(source: str, op: str, name: str | None = None, seed="0") -> Mutant:
 # Checking a message (shared by the campaign and tests/test_fuzz.py)
 
 def raw_match(line: str) -> str | None:
+    line = clip(line)
     for r in _RAW:
         if r.search(line):
             return r.pattern
@@ -1192,7 +1201,7 @@ def check_scene_error(msg: str, secrets=()) -> str | None:
     r = raw_match("clcache: error: " + msg)
     if r:
         return f"raw library message ({r})"
-    if not FILE_WORD.search(msg):
+    if not FILE_WORD.search(clip(msg)):
         return "names no file"
     if len(msg) > 1000:
         return f"overlong ({len(msg)} chars)"
@@ -1244,7 +1253,7 @@ def check_load(path, secrets=(), skip_missing=False, timeout: float = 10.0) -> s
 
 def signature(text: str) -> str:
     """A message with its particulars (paths, numbers, quoted text) blanked, for grouping."""
-    s = re.sub(r"(/[\w.+~-]+)+/?", "/…", text)
+    s = re.sub(r"/[\w.+~/-]+", "/…", clip(text, 1000))
     s = re.sub(r"'[^']*'|\"[^\"]*\"", "'…'", s)
     s = re.sub(r"\d+(\.\d+)?(e[-+]?\d+)?", "#", s)
     return s.strip()[:160]
@@ -1413,7 +1422,8 @@ def classify(case: Case, res: dict, mem_bytes: int) -> list[tuple[str, str]]:
         return [("skipped", res["skipped"])]
     out: list[tuple[str, str]] = []
     err, rc = res["stderr"], res["rc"]
-    lines = [ln for ln in err.splitlines() if ln.strip()]
+    longest = max((len(ln) for ln in err.splitlines()), default=0)
+    lines = [clip(ln) for ln in err.splitlines() if ln.strip()]
     tb = "Traceback (most recent call last)" in err
     last = (lines[-1] if lines else "(no stderr)")[:200]
     out_last = [ln for ln in res["stdout"].splitlines() if ln.strip()][-1:]
@@ -1473,14 +1483,13 @@ def classify(case: Case, res: dict, mem_bytes: int) -> list[tuple[str, str]]:
             out.append(("no-file-name", errs[0][:200]))
         elif case.needs_line and not LINE_NO.search(errs[0]):
             out.append(("no-line-number", errs[0][:200]))
-    outs = [ln for ln in res["stdout"].splitlines() if ln.strip()]
+    outs = [clip(ln) for ln in res["stdout"].splitlines() if ln.strip()]
     if case.check == "metrics":
         outs = [ln for ln in outs if not re.match(r"(MSE|relMSE|FLIP|FLIP map)\s", ln)]
     if case.check in ("image", "metrics") and outs:
         out.append(("stray-stdout", outs[-1][:200]))
     if any(len(ln) > 1000 for ln in errs):
-        n = max(len(ln) for ln in errs)
-        out.append(("overlong-line", f"an error line of {n} chars"))
+        out.append(("overlong-line", f"an error line of {longest} chars"))
     if res["stderr_bytes"] > 256 << 10:
         out.append(("stderr-flood", f"{res['stderr_bytes']} bytes of stderr"))
     img = res.get("image")

@@ -178,14 +178,14 @@ def test_unsupported_directive_and_parameter_listed_once(tmp_path):
     body = ('LightSource "point" "rgb I" [1 1 1]\nLightSource "point" "rgb I" [2 2 2]\n'
             'Material "matte" "float foo" 1\nMaterial "matte" "float foo" 2\n'
             'Shape "sphere" "float radius" 1\nShape "sphere"\n' + QUAD)
-    s = pbrt(tmp_path, body, header='PixelFilter "gaussian"\n')
+    s = pbrt(tmp_path, body, header='PixelFilter "sinc"\n')
     light = [w for w in s.warnings if "LightSource" in w]
     assert len(light) == 1 and "scene.pbrt:4:" in light[0] and "2 occurrences" in light[0]
     foo = [w for w in s.warnings if "foo" in w]
     assert len(foo) == 1 and "scene.pbrt:6:" in foo[0]
     sphere = [w for w in s.warnings if '"sphere"' in w]
     assert len(sphere) == 1 and "scene.pbrt:8:" in sphere[0]
-    assert any("PixelFilter" in w and "box filter" in w for w in s.warnings)
+    assert any('PixelFilter "sinc" is not supported: a box filter' in w for w in s.warnings)
     assert s.num_triangles == 2
 
 

@@ -19,6 +19,9 @@
 #include "core/rng.h"
 #include "render/surface.h"
 #include "render/lights.h"
+#if PIXEL_FILTER
+#include "render/filter.h"
+#endif
 #if CACHE
 #include "cache/cache.h"
 #endif
@@ -51,15 +54,22 @@ __kernel void generate(int width, int height, int p0, int npix, int s0, int n, u
     int pix = p0 + i % npix;
     int s = s0 + i / npix;
     ulong st = rng_seed(seed, (ulong)pix, (ulong)s);
+#if PIXEL_FILTER
+    float weight;
+    float2 f = filter_sample(&st, pix % width, pix / width, &weight);
+    float px = f.x, py = f.y;
+#else /* the unit box: uniform in the pixel */
+    const float weight = 1.0f;
     float2 j = rng_float2(&st);
     float px = (float)(pix % width) + j.x, py = (float)(pix / width) + j.y;
+#endif
     float x = (2.0f * px / (float)width - 1.0f) * screen.x;
     float y = (1.0f - 2.0f * py / (float)height) * screen.y;
     float3 d = unit3(x * cam_x.xyz + y * cam_y.xyz + cam_z.xyz);
     ray_o[i] = (float4)(cam_p.xyz, 0.0f);
     ray_d[i] = (float4)(d, 1.0f); /* w: the path's eta_scale */
     beta[i] = (float4)(1.0f, 1.0f, 1.0f, 0.0f); /* w: pdf of the last BSDF sample, 0 = no MIS */
-    L[i] = (float4)(0.0f);
+    L[i] = (float4)(0.0f, 0.0f, 0.0f, weight); /* w: the filter's sample weight */
     rng[i] = st;
     queue[i] = i;
 }
@@ -409,7 +419,7 @@ __kernel FLAT_WG void shadow(__global const int *shadow_queue, int n, SHADOW_PAR
  * apart, as in Neumaier's variant, it grew on long constant runs and lost digits); both words
  * go to the host (out[2i] = sum, out[2i+1] = low part), which adds them in float64: 1e5
  * samples of one pixel in one wave sum exactly. out[2i].w counts the samples dropped as not
- * finite. */
+ * finite. Each sample's L.w is its pixel-filter weight (generate). */
 __kernel void accumulate(int npix, int ns, __global const float4 *L, __global float4 *out)
 {
     int i = get_global_id(0);
@@ -419,6 +429,7 @@ __kernel void accumulate(int npix, int ns, __global const float4 *L, __global fl
     int dropped = 0;
     for (int s = 0; s < ns; ++s) {
         float4 v = L[s * npix + i];
+        v.xyz *= v.w; /* the pixel filter's weight (1 but for negative lobes) */
         v.w = 0.0f;
         float4 y = v - c;
         float4 t = sum + y;

@@ -19,6 +19,7 @@ from ..core.checks import check_int
 from ..core.layouts import ARG_GROUPS
 from .device_scene import DeviceScene
 from .film import Film
+from .filters import filter_defines
 from .settings import MAX_SAMPLE, RenderSettings, Roulette, reads_cache, screen_scale
 from ..core.errors import UserError
 
@@ -44,7 +45,8 @@ class Renderer:
                  roulette: Roulette = Roulette()):
         self.dscene = ds = dscene
         self.roulette = roulette
-        self._defines = {**ds.defines, **roulette.defines()}
+        self._defines = {**ds.defines, **roulette.defines(),
+                         **filter_defines(ds.scene.pixel_filter)}
         self.scene, self.device, self.accel = ds.scene, ds.device, ds.accel
         self.max_paths = check_int("max_paths", max_paths, 1, 1 << 26)
         self.nan_report: str | None = None  # DEBUG_NAN kernels: first non-finite path found

@@ -482,7 +482,7 @@ class SceneBuilder:
         return int(sum(len(f) for f in self._f))
 
     def build(self, *, name: str, camera: Camera, resolution, spp: int, max_depth: int,
-              source: str, warnings: list[str]) -> Scene:
+              source: str, warnings: list[str], pixel_filter=None) -> Scene:
         if self._v:
             verts = np.concatenate(self._v)
             faces = np.concatenate(self._f)
@@ -501,7 +501,7 @@ class SceneBuilder:
                      materials=self.materials, emitters=self.emitters, camera=camera,
                      resolution=(int(resolution[0]), int(resolution[1])), spp=int(spp),
                      max_depth=int(max_depth), source=source, warnings=warnings, uv=uv,
-                     normals=normals)
+                     normals=normals, **({"pixel_filter": pixel_filter} if pixel_filter else {}))
 
 
 def scene_name(path: Path) -> str:

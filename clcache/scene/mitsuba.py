@@ -37,7 +37,7 @@ from .meshes import (IMAGE_EXTS, LINEAR_IMAGE_EXTS, angle_weighted_normals, Load
                      resolve_file, reverse_faces, rotate, scale, scene_name, swaps_handedness,
                      texture_mean, transform_normals, transform_points, transform_problem,
                      translate)
-from .model import FOV_AXES, Camera, Emitter, Texture, emission_problem, fov_problem, look_at
+from .model import FOV_AXES, Camera, Emitter, PixelFilter, Texture, emission_problem, fov_problem, look_at
 from ..core.errors import UserError
 
 BIG_DEPTH = 1000
@@ -293,6 +293,7 @@ class MitsubaLoader(LoaderBase):
         self.params: dict[str, str] = {}
         self.ids: dict[str, tuple[str, object]] = {}
         self.camera = None
+        self.pixel_filter = PixelFilter("gaussian", (2.0, 2.0), 0.5)  # Mitsuba 3's default
         self.resolution = (768, 576)
         self.spp = 4
         self.max_depth = BIG_DEPTH
@@ -782,6 +783,36 @@ class MitsubaLoader(LoaderBase):
         self.camera = (m @ np.diag([-1.0, 1.0, 1.0, 1.0]), fov, axis)
         self.report_unused(props)
 
+    def rfilter(self, n: Node) -> None:
+        """Mitsuba 3's reconstruction filters, with its radii: box 0.5, tent 1, gaussian
+        4 stddev, mitchell and catmullrom 2."""
+        ftype = self.attr(n, "type")
+        props = Props(n, self, f'rfilter "{ftype}"')
+        if ftype == "box":
+            r = props.float("radius", 0.5)
+            pf = PixelFilter("box", (r, r))
+        elif ftype == "tent":
+            r = props.float("radius", 1.0)
+            pf = PixelFilter("tent", (r, r))
+        elif ftype == "gaussian":
+            s = props.float("stddev", 0.5)
+            pf = PixelFilter("gaussian", (4 * s, 4 * s), s)
+        elif ftype in ("mitchell", "catmullrom"):
+            b, c = (1 / 3, 1 / 3) if ftype == "mitchell" else (0.0, 0.5)
+            pf = PixelFilter("mitchell", (2.0, 2.0), b=props.float("B", b),
+                             c=props.float("C", c))
+        else:
+            props.used.update(props.items)
+            self.warn(("rfilter", ftype), n.where, f'rfilter "{ftype}" is not supported: a box '
+                                                   f'filter is used')
+            self.pixel_filter = PixelFilter()
+            return
+        problem = pf.problem()
+        if problem:
+            raise SceneError(f'{n.where}: rfilter "{ftype}": {problem}')
+        self.pixel_filter = pf
+        self.report_unused(props)
+
     def film(self, n: Node) -> None:
         ftype = self.attr(n, "type")
         props = Props(n, self, f'film "{ftype}"')
@@ -792,8 +823,7 @@ class MitsubaLoader(LoaderBase):
         props.mark("file_format", "pixel_format", "component_format")   # output encoding
         for c in props.objects:
             if c.tag == "rfilter":
-                self.warn("rfilter", c.where, f'rfilter "{self.attr(c, "type", "?")}" '
-                                              f'ignored: the renderer uses a box filter')
+                self.rfilter(c)
             else:
                 self.warn(("film-child", c.tag), c.where,
                           f"film: nested <{c.tag}> is not supported (ignored)")
@@ -905,7 +935,7 @@ class MitsubaLoader(LoaderBase):
         return self.builder.build(name=scene_name(self.path), camera=Camera(to_world, fov, axis),
                                   resolution=self.resolution, spp=self.spp,
                                   max_depth=self.max_depth, source=display,
-                                  warnings=self.diag.lines())
+                                  warnings=self.diag.lines(), pixel_filter=self.pixel_filter)
 
 
 def load_mitsuba(path, skip_missing: bool = False, substitute_unsupported: bool = False):

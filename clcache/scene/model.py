@@ -2,11 +2,12 @@
 
 Geometry is one triangle soup with per-face material and emitter indices; the camera follows
 pbrt's conventions (camera space: +x right in the image, +y up, +z forward; ``fov`` spans the
-shorter image axis). ``max_depth`` counts scattering events as pbrt does (1 = direct light
+axis ``fov_axis`` names, pbrt's shorter one by default). ``max_depth`` counts scattering events as pbrt does (1 = direct light
 only; Mitsuba's ``max_depth`` is one more).
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -59,6 +60,33 @@ class Emitter:
     """Diffuse area emitter: constant radiance on the side of the geometric normal, or both."""
     radiance: tuple[float, float, float]
     twosided: bool = False
+
+
+#: Reconstruction filters a scene may ask for (the kernels sample them: cl/render/filter.h)
+FILTER_KINDS = ("box", "tent", "gaussian", "mitchell")
+
+
+@dataclass(frozen=True)
+class PixelFilter:
+    """The pixel reconstruction filter, separable, in pixels: ``box`` and ``tent`` (pbrt's
+    triangle) of ``radius``; ``gaussian`` exp(-x^2 / 2 sigma^2) less its value at the radius
+    (pbrt-v3/v4 and Mitsuba alike); ``mitchell`` with ``b``, ``c`` (Catmull-Rom: b 0, c 0.5)."""
+    kind: str = "box"
+    radius: tuple[float, float] = (0.5, 0.5)
+    sigma: float = 0.5
+    b: float = 1 / 3
+    c: float = 1 / 3
+
+    def problem(self) -> str | None:
+        if self.kind not in FILTER_KINDS:
+            return f"unknown filter {self.kind!r} (one of {', '.join(FILTER_KINDS)})"
+        if not all(0.0 < r <= 16.0 for r in self.radius):
+            return f"filter radius must be in (0, 16] pixels, got {self.radius}"
+        if self.kind == "gaussian" and not 0.0 < self.sigma < math.inf:
+            return f"gaussian filter sigma must be > 0, got {self.sigma}"
+        if self.kind == "mitchell" and not all(math.isfinite(v) for v in (self.b, self.c)):
+            return f"mitchell filter B and C must be finite, got {self.b}, {self.c}"
+        return None
 
 
 #: The axes a camera's field of view may span (Mitsuba's fov_axis values)
@@ -146,6 +174,7 @@ class Scene:
     warnings: list[str] = field(default_factory=list)
     uv: np.ndarray | None = None        # (V,2) per-vertex texture coordinates, if any
     normals: np.ndarray | None = None   # (V,3) per-vertex shading normals, if any
+    pixel_filter: PixelFilter = PixelFilter()
 
     @property
     def num_triangles(self) -> int:

@@ -41,7 +41,7 @@ from .meshes import (IMAGE_EXTS, LINEAR_IMAGE_EXTS, LoaderBase, MeshData,
                      orient_to_normals, resolve_file, reverse_faces, rotate, scale, scene_name,
                      swaps_handedness, transform_normals, transform_points, transform_problem,
                      translate)
-from .model import Camera, Emitter, Texture, emission_problem, fov_problem
+from .model import Camera, Emitter, PixelFilter, Texture, emission_problem, fov_problem
 from .pbrt_syntax import (METALS, NAMED_GLASS, TYPE_ALIASES, V4_PARAM_TYPES, Param, ParamSet,
                           Token, tokenize)
 
@@ -141,6 +141,7 @@ class PbrtLoader(LoaderBase):
         self.camera: tuple | None = None   # (to_world, fov, where)
         self.resolution: tuple[int, int] | None = None
         self.spp = 16
+        self.pixel_filter = None  # None: the version's default (build)
         self.max_depth = 5
         self.objects: dict[str, list[ShapeRecord]] = {}
         self.current_object: list[ShapeRecord] | None = None
@@ -464,9 +465,29 @@ class PbrtLoader(LoaderBase):
 
     def d_PixelFilter(self, d):
         ftype = self._string(d, "a filter type")
-        self._params(d, f'PixelFilter "{ftype}"')
-        self.warn("PixelFilter", d.where,
-                  f'PixelFilter "{ftype}" ignored: the renderer uses a box filter')
+        ps = self._params(d, f'PixelFilter "{ftype}"')
+        kind = {"box": "box", "triangle": "tent", "gaussian": "gaussian",
+                "mitchell": "mitchell"}.get(ftype)
+        if kind is None:
+            self.warn("PixelFilter", d.where, f'PixelFilter "{ftype}" is not supported: a box '
+                                              f'filter is used')
+            return
+        # pbrt-v4 names radii "xradius"; pbrt-v3 "xwidth" (a radius too). Defaults: pbrt-v4's,
+        # but the gaussian's 2 (and alpha 2) in a pbrt-v3 file
+        v3 = ps.has("xwidth") or ps.has("ywidth") or ps.has("alpha") or not self.v4
+        default = {"box": 0.5, "tent": 2.0, "gaussian": 2.0 if v3 else 1.5, "mitchell": 2.0}
+        rx = ps.float("xradius", ps.float("xwidth", default[kind]))
+        ry = ps.float("yradius", ps.float("ywidth", default[kind]))
+        sigma = 0.5
+        if kind == "gaussian":
+            sigma = ps.float("sigma", 1.0 / math.sqrt(2.0 * ps.float("alpha", 2.0))
+                             if v3 else 0.5)
+        pf = PixelFilter(kind, (rx, ry), sigma, ps.float("B", 1 / 3), ps.float("C", 1 / 3))
+        problem = pf.problem()
+        if problem:
+            raise SceneError(f'{d.where}: PixelFilter "{ftype}": {problem}')
+        self.pixel_filter = pf
+        self.report_unused(ps)
 
     def _unsupported_directive(self, d, message):
         self._skip(d)
@@ -1000,7 +1021,10 @@ class PbrtLoader(LoaderBase):
         return self.builder.build(name=scene_name(self.path), camera=Camera(to_world, fov),
                                   resolution=self.resolution, spp=self.spp,
                                   max_depth=self.max_depth, source=display,
-                                  warnings=self.diag.lines())
+                                  warnings=self.diag.lines(),
+                                  pixel_filter=self.pixel_filter or (
+                                      PixelFilter("gaussian", (1.5, 1.5)) if self.v4 else
+                                      PixelFilter()))  # pbrt-v4's default, pbrt-v3's
 
 
 _WORD = re.compile(r"[A-Za-z_][A-Za-z0-9_]{0,39}")
