@@ -2,7 +2,8 @@
 ``load_scene`` calls it for ``.xml`` files.
 
 Supported: ``<default>`` and ``$name`` substitution, ``<include>``; ``sensor`` perspective
-(``fov``/``fov_axis``/``focal_length``, ``to_world``) with ``film`` (width, height) and
+(``fov``/``fov_axis``/``focal_length``, ``to_world``) with ``film`` (width, height; its
+``rfilter`` box, tent, gaussian, mitchell, catmullrom, default gaussian as in Mitsuba 3) and
 ``sampler`` (sample_count); ``integrator`` (max_depth; ours = Mitsuba's - 1, -1 -> 1000);
 shapes ``obj``, ``ply``, ``rectangle``, ``cube`` (``to_world``, ``face_normals``,
 ``flip_normals``, ``flip_tex_coords``) with a nested ``bsdf``/``<ref id>`` and an ``area``

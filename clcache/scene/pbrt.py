@@ -11,8 +11,9 @@ ObjectBegin/End ObjectInstance ReverseOrientation WorldBegin/End Include Import 
 AreaLightSource "diffuse" Shape "trianglemesh"/"plymesh"``; materials (v3) matte glass mirror
 metal substrate uber, (v4) diffuse dielectric conductor; textures imagemap checkerboard scale
 constant. Everything else (directives, shape/material/texture types, parameters) is listed
-once in ``Scene.warnings`` with the file:line where it first appears. ``PixelFilter`` is
-ignored with a warning: the renderer uses a box filter.
+once in ``Scene.warnings`` with the file:line where it first appears. ``PixelFilter`` box,
+triangle, gaussian and mitchell are read with each version's radii and defaults (no
+directive: pbrt-v3's box, pbrt-v4's gaussian).
 
 Orientation: the renderer's geometric normal is cross(v1 - v0, v2 - v0), so the loader sets
 each face's winding to the normal pbrt uses. Without per-vertex ``N``, pbrt flips the winding
