@@ -36,6 +36,12 @@ positive_float = _number("positive_float", float, lambda v: math.isfinite(v) and
                          "a finite number > 0")
 nonneg_float = _number("nonneg_float", float, lambda v: math.isfinite(v) and v >= 0,
                        "a finite number >= 0")
+#: Longest time budget a command takes (a run asked to last longer would never end in practice)
+MAX_SECONDS = 1e6
+seconds = _number("seconds", float, lambda v: 0 <= v <= MAX_SECONDS,
+                  f"seconds in [0, {MAX_SECONDS:g}]")
+positive_seconds = _number("positive_seconds", float, lambda v: 0 < v <= MAX_SECONDS,
+                           f"seconds in (0, {MAX_SECONDS:g}]")
 
 
 class Parser(argparse.ArgumentParser):

@@ -5,12 +5,14 @@ from __future__ import annotations
 import sys
 from contextlib import contextmanager
 
+from ..core.errors import shorten
+
 _held: list[str] = []
 _open = False
 
 
 def warning(message) -> None:
-    line = f"clcache: warning: {' '.join(str(message).split())}"
+    line = f"clcache: warning: {' '.join(shorten(message).split())}"
     if _open:
         _held.append(line)
     else:

@@ -12,8 +12,8 @@ import sys
 from contextlib import contextmanager
 from pathlib import Path
 
-from .args import (add_cluster_arguments, nonneg_float, nonneg_int, parse_resolution,
-                   positive_float, positive_int)
+from .args import (add_cluster_arguments, nonneg_int, parse_resolution, positive_float,
+                   positive_int, positive_seconds, seconds)
 from ..core.errors import UserError
 from .outputs import check_folder, check_output
 
@@ -138,13 +138,13 @@ def register(sub) -> None:
     s.add_argument("--resolution", type=parse_resolution, help="WxH (default: the scene's)")
     s.add_argument("--seed", type=nonneg_int, default=0, help="random seed (default 0)")
     s.add_argument("--device", help="OpenCL device (see `clcache devices`)")
-    s.add_argument("--time-budget", type=nonneg_float, default=10.0,
+    s.add_argument("--time-budget", type=seconds, default=10.0,
                    help="seconds per progressive render (1, 2, 4, ... spp) for the error-vs-"
                         "time plot: cache at c, path tracer at c and c+1 (default 10; 0: none)")
     s.add_argument("--time-cutoffs", metavar="LIST",
                    type=_list_of(nonneg_int, "depths"), default=None,
                    help="cut-offs that get error-vs-time curves (default: every --cutoff)")
-    s.add_argument("--equal-time", type=positive_float, default=None, metavar="S",
+    s.add_argument("--equal-time", type=positive_seconds, default=None, metavar="S",
                    help="every configuration renders progressively for S seconds "
                         "(preprocessing included) instead of a fixed spp; --spp is ignored")
     s.add_argument("--design", choices=("grid", "one-at-a-time"), default="grid",

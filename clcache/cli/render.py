@@ -14,7 +14,7 @@ from pathlib import Path
 from ..cache.settings import DEFAULT_VOXELS_PER_EXTENT, GATHERS, MODES
 from ..core.errors import UserError
 from .args import add_cluster_arguments, nonneg_int, parse_resolution, positive_float, positive_int
-from .console import end, step
+from .console import end, step, warning
 from .outputs import check_distinct, check_output
 
 
@@ -166,8 +166,8 @@ def cmd_render(args) -> int:
                              films=2 if "cache" in args.aov else 1)
         memory.check()
     film = Film(w, h)
-    for warning in scene.warnings:
-        print(f"clcache: warning: {warning}", file=sys.stderr)
+    for line in scene.warnings:
+        warning(line)
     head = (f"clcache: {scene.name}: {scene.num_triangles} triangles, {w}x{h}, "
             f"{settings.spp} spp, max depth {settings.max_depth} (scattering events, pbrt "
             f"convention)")

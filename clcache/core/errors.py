@@ -10,11 +10,14 @@ MAX_RUN = 200
 _RUN = re.compile(r"\S{%d,}" % (MAX_RUN + 1))
 
 
+def shorten(text) -> str:
+    """``text`` with every run of more than MAX_RUN non-blank characters cut to its first 80."""
+    return _RUN.sub(lambda m: f"{m.group()[:80]}...({len(m.group())} characters)", str(text))
+
+
 class UserError(ValueError):
     """A value or file the user gave cannot be used; the message says which and, for a file,
     where (``file:line:`` first)."""
 
     def __init__(self, message="", *args):
-        text = _RUN.sub(lambda m: f"{m.group()[:80]}...({len(m.group())} characters)",
-                        str(message))
-        super().__init__(text, *args)
+        super().__init__(shorten(message), *args)

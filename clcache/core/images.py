@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import stat
 import sys
 from contextlib import contextmanager
 from pathlib import Path
@@ -76,7 +77,10 @@ def _write(path, spec, pixels) -> None:
 
 
 def read_image(path) -> tuple[np.ndarray, dict]:
-    """(H, W, C) float32 pixels and the clcache metadata (empty if absent)."""
+    """(H, W, C) float32 pixels and the clcache metadata (empty if absent); only a regular
+    file is read (a FIFO would block, /dev/zero never end)."""
+    if not stat.S_ISREG(os.stat(path).st_mode):
+        raise OSError(f"{path}: not a regular file")
     inp = oiio.ImageInput.open(str(path))
     if inp is None:
         raise OSError(f"{path}: cannot read ({oiio.geterror()})")

@@ -164,6 +164,9 @@ def material_record(m: Material, tex_ids: dict | None = None) -> np.ndarray:
         rec[MAT_SLOT_B] = _slot(p.get("opacity", (1.0, 1.0, 1.0)), tex_ids, where, "opacity",
                             most=1.0)
     rec[MAT_SLOT_HEADER] = (kind, flags, au, av)
+    if not np.isfinite(rec).all():
+        raise UserError(f"{where}: a parameter (roughness, eta, k) is beyond float32's range, "
+                        f"which the kernels hold")
     return rec
 
 
@@ -172,7 +175,8 @@ def pack_materials(scene: Scene) -> np.ndarray:
     ``MAT_STRIDE * i ...``; texture indices agree with
     ``clcache.render.textures.pack_textures``."""
     tex_ids = texture_indices(scene)
-    recs = [material_record(m, tex_ids) for m in scene.materials]
+    with np.errstate(over="ignore"):  # a value past float32: refused by name in the record
+        recs = [material_record(m, tex_ids) for m in scene.materials]
     if not recs:
         recs = [material_record(Material("none"))]
     return np.concatenate(recs).astype(np.float32)

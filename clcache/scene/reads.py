@@ -39,4 +39,5 @@ def read_scene_file(path, display: str, where: str = "") -> bytes:
         with open(path, "rb") as f:
             return f.read(SCENE_TEXT_LIMIT + 1)[:SCENE_TEXT_LIMIT]
     except OSError as e:
-        raise SceneError(f"{display}: cannot read ({e.strerror or e})") from None
+        head = f"{where}: scene file " if where else ""
+        raise SceneError(f"{head}{display}: cannot read ({e.strerror or e})") from None
