@@ -240,3 +240,18 @@ def test_cache_outputs_written_where_the_render_does_not_read_the_cache(tmp_path
     assert ameta["aov"] == "cache" and np.isfinite(aov).all() and aov.mean() > 0
     import trimesh
     assert len(trimesh.load(ply).vertices) == stats["photons_stored"]
+
+
+def test_a_bug_is_one_line_exit_70_and_debug_shows_its_traceback(monkeypatch, capsys, tmp_path):
+    from clcache.cli import render
+
+    def broken(args):
+        raise RuntimeError("an exception no check anticipated")
+    monkeypatch.setattr(render, "cmd_render", broken)
+    assert cli.main(["render", "-o", str(tmp_path / "x.exr")]) == 70
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("clcache: internal error (RuntimeError: an "
+                                                "exception no check anticipated): a bug")
+    assert cli.main(["render", "--debug", "-o", str(tmp_path / "x.exr")]) == 70
+    err = capsys.readouterr().err
+    assert "Traceback" in err and "in broken" in err
