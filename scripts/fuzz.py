@@ -1143,10 +1143,13 @@ def mutate(source: str, op: str | None = None, seed="0", safe: bool = False,
     return m
 
 
-def variant(source: str, op: str, name: str | None = None, seed="0") -> Mutant:
-    """The unmutated scenes/``source`` with one operator applied: ``op`` "include" (``name``:
-    the include target), "mesh" or "texture" (``name``: a MESH_VARIANTS / TEXTURE_VARIANTS
-    key), or any other operator of its format (``name`` unused)."""
+def variant(source: str, op: str, name=None, seed="0") -> Mutant:
+    """The unmutated scenes/``source`` with one listed edit: ``op`` "include" (``name``: an
+    include target of ``_include_targets``), "mesh" / "texture" (a MESH_VARIANTS /
+    TEXTURE_VARIANTS key), "transform" (an item of PBRT_TRANSFORMS or XML_TRANSFORMS: after
+    WorldBegin / into the first shape's to_world), "scope" (PBRT_SCOPES, after WorldBegin),
+    "encoding" (XML_ENCODINGS), "entity" (an XML_DOCTYPES name); any other operator of the
+    format is applied as ``mutate`` would (``name`` unused)."""
     rng = random.Random(f"{seed}:{source}:{op}:{name}")
     path = SCENES / source
     m = Mutant(source, path.name, path.read_bytes())
@@ -1165,10 +1168,48 @@ def variant(source: str, op: str, name: str | None = None, seed="0") -> Mutant:
         desc = op_mesh(rng, m, variant=name)
     elif op == "texture":
         desc = op_texture(rng, m, variant=name)
+    elif op in ("transform", "scope") and m.fmt == "pbrt":
+        line = _insert_line(m, rng, name, where="world")
+        desc = f"insert line {line}: {_short(name, 90)}"
+    elif op == "transform":
+        text = m.text
+        t = re.search(r'<transform name="to_world">', text[text.index("<shape"):])
+        i = text.index("<shape") + t.end()
+        m.text = text[:i] + name + text[i:]
+        desc = f"line {_line_of(text, i)}: insert {name} into the first shape's <transform>"
+    elif op == "encoding":
+        text = m.text
+        if text.startswith("<?xml"):
+            text = text[text.index("?>") + 2:].lstrip("\n")
+        m.text = f'<?xml version="1.0" encoding="{name}"?>\n' + text
+        desc = f"XML declaration with encoding={name!r}"
+    elif op == "entity":
+        _, doctype, ref = next(d for d in XML_DOCTYPES if d[0] == name)
+        text = doctype + "\n" + m.text
+        if ref:
+            a = re.search(r'value="([^"]*)"', text)
+            text = text[:a.start(1)] + ref + text[a.end(1):]
+        m.text = text
+        m.secrets += _passwd_lines()
+        desc = f"DOCTYPE {name} ({ref or 'no reference'})"
     else:
         desc = ops_for(m.fmt)[op](rng, m)
     m.ops.append(f"[{op}] {desc}")
     return m
+
+
+def listed_edits(fmt: str, safe: bool = True) -> dict[str, list]:
+    """Every listed edit of a format, by operator (the names ``variant`` takes)."""
+    out = {"include": [t[0] for t in _include_targets(fmt, safe)],
+           "mesh": [k for k, v in MESH_VARIANTS.items() if not (safe and v[2])],
+           "texture": [k for k, v in TEXTURE_VARIANTS.items() if not (safe and v[2])]}
+    if fmt == "pbrt":
+        out.update(transform=list(PBRT_TRANSFORMS), scope=list(PBRT_SCOPES))
+    else:
+        out.update(transform=list(XML_TRANSFORMS), encoding=list(XML_ENCODINGS),
+                   entity=[d[0] for d in XML_DOCTYPES
+                           if not (safe and d[0] == "external-zero")])
+    return out
 
 
 # ---------------------------------------------------------------------------------------------
@@ -1189,8 +1230,9 @@ def echoed(text: str, secrets) -> str | None:
     return None
 
 
-def check_scene_error(msg: str, secrets=()) -> str | None:
-    """Why a SceneError's message breaks the rules (None if it is fine)."""
+def check_scene_error(msg: str, secrets=(), need_line: bool = False) -> str | None:
+    """Why a SceneError's message breaks the rules (None if it is fine); ``need_line``: it
+    must name a file's line too."""
     if not msg.strip():
         return "empty message"
     if "\n" in msg.strip():
@@ -1203,6 +1245,8 @@ def check_scene_error(msg: str, secrets=()) -> str | None:
         return f"raw library message ({r})"
     if not FILE_WORD.search(clip(msg)):
         return "names no file"
+    if need_line and not LINE_NO.search(clip(msg)):
+        return "names no line"
     if len(msg) > 1000:
         return f"overlong ({len(msg)} chars)"
     return None
@@ -1212,11 +1256,12 @@ class MutantTimeout(Exception):
     pass
 
 
-def check_load(path, secrets=(), skip_missing=False, timeout: float = 10.0) -> str | None:
+def check_load(path, secrets=(), skip_missing=False, timeout: float = 10.0,
+               need_line: bool = False) -> str | None:
     """Load ``path`` in-process with ``clcache.scene.load_scene``; None when it returns a
-    finite Scene or raises a SceneError whose message is fine (``check_scene_error``), else
-    what went wrong. ``timeout`` (seconds, SIGALRM, main thread only) turns a hang into a
-    failure."""
+    finite Scene (no warning over 10,000 characters) or raises a SceneError whose message is
+    fine (``check_scene_error``), else what went wrong. ``timeout`` (seconds, SIGALRM, main
+    thread only) turns a hang into a failure."""
     import numpy as np
     from clcache.scene import Scene, SceneError, load_scene
 
@@ -1229,7 +1274,7 @@ def check_load(path, secrets=(), skip_missing=False, timeout: float = 10.0) -> s
     try:
         scene = load_scene(str(path), skip_missing=skip_missing)
     except SceneError as e:
-        why = check_scene_error(str(e), secrets)
+        why = check_scene_error(str(e), secrets, need_line)
         return None if why is None else f"SceneError {why}: {str(e)[:300]}"
     except MutantTimeout as e:
         return f"hang: {e}"
@@ -1248,6 +1293,12 @@ def check_load(path, secrets=(), skip_missing=False, timeout: float = 10.0) -> s
         return "Scene with non-finite vertices"
     if not np.isfinite(scene.camera.to_world).all():
         return "Scene with a non-finite camera transform"
+    long = [w for w in scene.warnings if len(w) > 10_000]
+    if long:
+        return f"Scene with a warning of {len(long[0])} characters: {long[0][:120]}"
+    s = echoed("\n".join(scene.warnings), secrets)
+    if s:
+        return f"Scene warning echoes file content {s[:30]!r}"
     return None
 
 
@@ -1555,6 +1606,18 @@ def _scene_file(name, data):
     return lambda d: (d / name).write_bytes(data)
 
 
+def _uv_scene(d: Path) -> None:
+    """The Cornell box plus an image-textured triangle whose uv reach 1e300."""
+    src = (SCENES / "cornell-box/scene.pbrt").read_text()
+    w = src.index("WorldBegin") + len("WorldBegin")
+    (d / "tex.png").write_bytes(_png(2, 2))
+    (d / "x.pbrt").write_text(
+        src[:w] + '\nAttributeBegin\nTexture "t" "spectrum" "imagemap" "string filename" '
+        '[ "tex.png" ]\nMaterial "matte" "texture Kd" "t"\nShape "trianglemesh" "point P" '
+        '[ -1 0 -1 1 0 -1 1 2 -1 ] "integer indices" [ 0 1 2 ] "float uv" [ 0 0 1e300 0 0 '
+        '-1e300 ]\nAttributeEnd\n' + src[w:])
+
+
 def targeted_cases() -> list[Case]:
     """The command-line cases of the issue, each once."""
     import numpy as np
@@ -1640,6 +1703,8 @@ def targeted_cases() -> list[Case]:
                          os.chmod(d / "x.pbrt", 0)), drop_dac=True, scene_problem=True)
     add("scene: /etc/passwd", RENDER + o + ["/etc/passwd"], secrets=_passwd_lines())
     add("scene: ''", RENDER + o + [""])
+    add("scene: a textured triangle with uv 1e300", RENDER + o + ["{d}/x.pbrt"],
+        setup=_uv_scene, scene_problem=True)
     add("scene: no geometry (WorldBegin only)", RENDER + o + ["{d}/x.pbrt"],
         setup=_scene_file("x.pbrt", b"WorldBegin\nWorldEnd\n"), scene_problem=True)
     add("scene: no light", RENDER + o + ["{d}/x.pbrt"], setup=_scene_file(

@@ -24,9 +24,10 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
 import fuzz  # noqa: E402
 
-#: mutants per operator for each scene file: about 430 loads in all (a few seconds)
-PER_OP = {"cornell-box/scene.pbrt": 10, "cornell-box/scene.xml": 8,
-          "veach-bidir/scene.xml": 5}
+#: random mutants per operator for each scene file: about 360 loads (a few seconds); the
+#: listed edits (every include target, mesh and texture variant, transform, ...) add ~290
+PER_OP = {"cornell-box/scene.pbrt": 8, "cornell-box/scene.xml": 7,
+          "veach-bidir/scene.xml": 4}
 LOAD_CASES = [(src, op) for src in PER_OP for op in fuzz.ops_for(Path(src).suffix[1:])]
 MEM = 6 << 30
 
@@ -83,6 +84,33 @@ def test_mutant_loads_print_nothing(source, tmp_path, capfd):
                 w, d, c = failures.get(key, (line, m.describe(), 0))
                 failures[key] = (w, d, c + 1)
     assert not failures, _report(failures, total)
+
+
+LISTED = [(src, op) for src in ("cornell-box/scene.pbrt", "cornell-box/scene.xml")
+          for op in fuzz.listed_edits(_fmt(src))]
+
+
+@pytest.mark.parametrize("source,op", LISTED, ids=[f"{_fmt(s)}-{o}" for s, o in LISTED])
+def test_every_listed_edit_loads_or_fails_in_one_line(source, op, tmp_path, capfd):
+    """Each item of the fuzzer's lists, one at a time: a problem with an included file, a
+    mesh or a texture names a file and line; nothing is printed besides."""
+    items = fuzz.listed_edits(_fmt(source))[op]
+    failures = []
+    for k, item in enumerate(items):
+        m = fuzz.variant(source, op, item)
+        path = fuzz.materialize(m, tmp_path / f"e{k}")
+        capfd.readouterr()
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            why = fuzz.check_load(path, m.secrets,
+                                  need_line=op in ("include", "mesh", "texture"))
+        printed = [f"{w.category.__name__}: {w.message}" for w in caught]
+        printed += [ln for ln in capfd.readouterr().err.splitlines() if ln.strip()]
+        if printed:
+            why = (why + "; " if why else "") + "printed: " + " | ".join(printed[:3])
+        if why:
+            failures.append(f"{m.describe()}\n      -> {why[:400]}")
+    assert not failures, f"{len(failures)} of {len(items)} fail:\n  " + "\n  ".join(failures)
 
 
 # -- loads that must not run in this process ----------------------------------------------------
@@ -151,11 +179,13 @@ IN_PROCESS = ["-o under a regular file", "-o out.foo", "-o out.png", "-o naming 
               "--voxel 1e-300", "--voxel 1e300", "--max-depth 2147483648",
               "scene: a folder named x.pbrt", "scene: empty x.xml",
               "scene: binary garbage x.pbrt", "scene: UTF-16 x.xml",
+              "scene: a textured triangle with uv 1e300",
               "compare --json under a regular file", "reference --image garbage"]
 #: could allocate gigabytes, hang or exit() the interpreter: a subprocess each
 SUBPROCESS = ["--hash-buckets 1073741824", "--max-paths 67108864", "--resolution 16000x16000",
               "--photons 134217728", "compare against an all-black reference",
-              "compare against a negative reference", "sweep --time-budget inf",
+              "compare against a negative reference", "compare: the reference is a FIFO .exr",
+              "sweep --time-budget inf", "sweep --time-budget 1e300", "sweep --equal-time 1e300",
               "scene: a FIFO x.pbrt", "scene: a symlink x.pbrt -> /dev/zero"]
 
 
@@ -197,6 +227,6 @@ def test_command_exits_0_or_2_in_one_line(title, tmp_path, capsys):
 @pytest.mark.parametrize("title", SUBPROCESS)
 def test_command_in_a_subprocess_exits_0_or_2_in_one_line(title, tmp_path):
     case = TARGETED[title]
-    res = fuzz.run_case(case, tmp_path / "case", timeout=6.0, mem_bytes=MEM)
+    res = fuzz.run_case(case, tmp_path / "case", timeout=5.0, mem_bytes=MEM)
     why = _verdict(case, res)
     assert why is None, why

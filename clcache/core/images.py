@@ -81,7 +81,8 @@ def read_image(path) -> tuple[np.ndarray, dict]:
     file is read (a FIFO would block, /dev/zero never end)."""
     if not stat.S_ISREG(os.stat(path).st_mode):
         raise OSError(f"{path}: not a regular file")
-    inp = oiio.ImageInput.open(str(path))
+    with quiet_stderr():
+        inp = oiio.ImageInput.open(str(path))
     if inp is None:
         raise OSError(f"{path}: cannot read ({oiio.geterror()})")
     try:

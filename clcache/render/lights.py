@@ -49,7 +49,10 @@ def build_light_table(scene: Scene, slot_face: np.ndarray, slot_tris: np.ndarray
     slots, power = cand[keep].astype(np.int32), power[keep]
     total = float(power.sum())
     if total > 0:
-        emit[1::EMITTER_ROWS, 0][:ne] = lum * np.pi / total
+        # area pdf per unit luminance; past float32 (lights 1e-20 of the scene's size, below
+        # what its positions resolve) it is held at FLT_MAX, where such a light adds ~nothing
+        emit[1::EMITTER_ROWS, 0][:ne] = np.minimum(lum * np.pi / total,
+                                                    np.finfo(np.float32).max)
         cdf = np.concatenate([[0.0], np.cumsum(power) / total])
         cdf[-1] = 1.0
     else:

@@ -101,7 +101,8 @@ def read_image(path: Path) -> tuple[np.ndarray, bool]:
     (linear for EXR/HDR). Grey images are replicated to RGB; alpha is dropped."""
     import OpenImageIO as oiio
     path = check_file(path, "texture image")
-    inp = oiio.ImageInput.open(str(path))
+    with quiet_stderr():
+        inp = oiio.ImageInput.open(str(path))
     if inp is None:
         raise UserError(f"texture image {path}: cannot be read ({oiio.geterror()})")
     try:
@@ -147,7 +148,8 @@ def texel_bytes(scene: Scene, base_dir=None) -> int:
             check_file(path, "texture image")
         except SceneError:
             continue  # pack_textures names it
-        inp = oiio.ImageInput.open(path)
+        with quiet_stderr():
+            inp = oiio.ImageInput.open(path)
         if inp is None:
             oiio.geterror()  # taken, so OpenImageIO does not print it at exit
         else:  # an unreadable one fails later, in pack_textures, by name

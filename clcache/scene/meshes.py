@@ -316,7 +316,8 @@ def image_mean(filename: str, srgb: bool) -> tuple[float, float, float] | None:
 
         from ..core.images import quiet_stderr
         check_file(filename, "image")
-        inp = oiio.ImageInput.open(filename)
+        with quiet_stderr():
+            inp = oiio.ImageInput.open(filename)
         if inp is None:
             oiio.geterror()  # taken, so OpenImageIO does not print it at exit
             return None

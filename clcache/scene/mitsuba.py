@@ -340,7 +340,12 @@ class MitsubaLoader(LoaderBase):
 
     def _xyz(self, node: Node, default: float):
         if "value" in node.attrs:
-            v = _numbers(self.attr(node, "value"))
+            try:
+                v = _numbers(self.attr(node, "value"))
+            except SceneError:
+                raise
+            except ValueError as e:
+                raise SceneError(f"{node.where}: <{node.tag} value=...>: {e}") from None
             if len(v) == 1 and node.tag == "scale":
                 v = v * 3
             if len(v) != 3:
