@@ -33,7 +33,8 @@ error" line, exit 70), ``bad-exit-code``, ``multiple-error-lines``, ``exit2-no-e
 that is not clcache's, e.g. libpng's), ``overlong-line``, ``stderr-flood``,
 ``exit0-no-output``. The summary table lists each failure class with its
 distinct messages and one minimal repro each (the mutation, the command, the stderr tail);
-``DIR/report.json`` has every case and ``DIR/repro/<case>/`` the files of each minimal repro.
+``DIR/report.json`` (default DIR: out/fuzz) has every case and ``DIR/repro/<case>/`` the
+files of each minimal repro.
 
 The mutation engine (``mutate``, ``materialize``, ``check_load``) is also used in-process by
 tests/test_fuzz.py, which loads a few hundred "safe" mutants (no /dev/zero, FIFOs or huge
@@ -1872,7 +1873,8 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0, help="campaign seed (default 0)")
     ap.add_argument("--cases", type=int, default=300,
                     help="cases in all: the targeted ones, then scene mutants (default 300)")
-    ap.add_argument("--out", default="fuzz-report", help="report folder (default fuzz-report)")
+    ap.add_argument("--out", default=str(REPO / "out" / "fuzz"),
+                    help="report folder (default: out/fuzz in the repository, git-ignored)")
     ap.add_argument("--timeout", type=float, default=60.0, help="seconds per case (default 60)")
     ap.add_argument("--mem-gib", type=float, default=6.0,
                     help="address-space limit of each case in GiB (default 6)")

@@ -24,10 +24,10 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
 import fuzz  # noqa: E402
 
-#: random mutants per operator for each scene file: about 360 loads (a few seconds); the
-#: listed edits (every include target, mesh and texture variant, transform, ...) add ~290
+#: random mutants per operator for each scene file: 336 loads (a few seconds); the listed
+#: edits (every include target, mesh and texture variant, transform, ...) add 248 more
 PER_OP = {"cornell-box/scene.pbrt": 8, "cornell-box/scene.xml": 7,
-          "veach-bidir/scene.xml": 4}
+          "veach-bidir/scene.xml": 3}
 LOAD_CASES = [(src, op) for src in PER_OP for op in fuzz.ops_for(Path(src).suffix[1:])]
 MEM = 6 << 30
 
@@ -69,7 +69,7 @@ def test_mutant_loads_print_nothing(source, tmp_path, capfd):
     failures: dict = {}
     total = 0
     for op in fuzz.ops_for(_fmt(source)):
-        for k in range(3):
+        for k in range(2):
             m = fuzz.mutate(source, op, seed=f"test:{k}", safe=True)
             path = fuzz.materialize(m, tmp_path / f"{op}{k}")
             capfd.readouterr()

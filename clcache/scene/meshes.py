@@ -27,7 +27,7 @@ from .errors import SceneError
 from .reads import check_file
 from .model import Camera, Emitter, Material, Scene, Texture
 from ..core.checks import MAX_COORD
-from ..core.errors import UserError
+from ..core.errors import UserError, shorten
 
 IMAGE_EXTS = (".tga", ".png", ".jpg", ".jpeg", ".exr", ".hdr", ".pfm", ".tif", ".tiff", ".bmp",
               ".gif")
@@ -59,7 +59,7 @@ class Diagnostics:
         for where, message, count in self._items.values():
             prefix = f"{where}: " if where else ""
             more = f" ({count} occurrences, first here)" if count > 1 else ""
-            out.append(f"{prefix}{message}{more}")
+            out.append(shorten(f"{prefix}{message}{more}"))
         if self.substituted:
             items = []
             for (missing, used, what), (where, count) in self.substituted.items():
@@ -468,6 +468,10 @@ class SceneBuilder:
             i = int(np.argmax(far))
             raise SceneError(f"{where or 'mesh'}: vertex {i} at {v[i].tolist()} lies beyond "
                              f"{MAX_COORD:g}, past what float32 positions hold")
+        if uv is not None and (np.abs(uv) > MAX_COORD).any():
+            i = int(np.argmax((np.abs(uv) > MAX_COORD).any(axis=1)))
+            raise SceneError(f"{where or 'mesh'}: vertex {i} has texture coordinates "
+                             f"{uv[i].tolist()} beyond {MAX_COORD:g}, past what float32 holds")
         self._v.append(v)
         self._f.append(f + self._nv)
         self._uv.append(uv)
