@@ -17,7 +17,7 @@ class Roulette:
     """Russian roulette of camera paths (cl/render/wavefront.cl): from ``start`` scattering
     events on, a path survives with probability min(``max_survival``, max(beta x eta^2)).
     The defaults are measured (docs/PERF.md: Russian roulette)."""
-    start: int = 5
+    start: int = 3
     max_survival: float = 1.0
 
     def defines(self) -> dict:
