@@ -203,9 +203,10 @@ def cmd_reference(args) -> int:
                                  force=args.force, loader_options=_loader_options(args),
                                  progress=not args.quiet, client=client,
                                  worker_device=args.device)
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as e:  # Ctrl-C or SIGTERM (cli/signals.py)
+        args.signals.note(e)
         print("clcache: interrupted: no reference written", file=sys.stderr)
-        return 130
+        return args.signals.exit_status
     print(f"clcache: {r.message}", file=sys.stderr)
     return 0
 
@@ -255,10 +256,11 @@ def cmd_sweep(args) -> int:
                                 device=None if client else get_device(args.device),
                                 loader_options=_loader_options(args), progress=not args.quiet,
                                 argv=argv, client=client, worker_device=args.device)
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as e:  # Ctrl-C or SIGTERM (cli/signals.py)
+        args.signals.note(e)
         print(f"clcache: interrupted: finished runs are in {args.out}/results.csv; run the "
               f"same command again to resume", file=sys.stderr)
-        return 130
+        return args.signals.exit_status
     print(format_table(records))
     print(f"clcache: wrote {args.out}/results.csv, results.json, convergence.csv, images/ and "
           f"plots (error_vs_depth, error_vs_time, parameters, images, pareto .png)",
