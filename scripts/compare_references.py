@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -20,6 +21,7 @@ from clcache import Pipeline, RenderSettings
 from clcache.core.images import read_image, write_png
 from clcache.measure.metrics import compare, match_resolution
 from clcache.scene import load_scene
+from clcache.scene.model import PixelFilter
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENES = ROOT / "scenes"
@@ -41,7 +43,9 @@ def main() -> int:
         if not path.exists():
             print(f"{rel}: skipped ({path} is absent)")
             continue
-        scene = load_scene(str(path), skip_missing=True)
+        # the unit box: the reference is box-downsampled from its own resolution, where the
+        # file's filter (radius 1 there) is 1/downsample of a pixel here
+        scene = replace(load_scene(str(path), skip_missing=True), pixel_filter=PixelFilter())
         ref = read_image(path.parent / "TungstenRender.exr")[0][..., :3]
         w, h = scene.resolution[0] // args.downsample, scene.resolution[1] // args.downsample
         r = Pipeline(scene)
@@ -82,9 +86,12 @@ def main() -> int:
               "and is skipped (`--skip-missing`); the floor shows where it was.",
               "- **bedroom: LampGlass.** A rough dielectric (roughness 0.1) rendered as smooth glass "
               "(only smooth dielectrics are modelled; the loader warns).",
-              "- **Filter and sampler.** A box pixel filter and independent random samples, where "
-              "the scene files ask for triangle/tent filters and Sobol/independent samplers "
-              "(warned at load); this only changes noise and a sub-pixel blur.",
+              "- **Filter and sampler.** Rendered with the unit box filter: the reference is "
+              "box-downsampled from its own resolution, where the files' triangle/tent filter "
+              "(radius 1 pixel there) is a fraction of a pixel here; rendered with that filter at "
+              "this resolution, the light's edges blur over a whole pixel and relMSE rises "
+              "90-fold on the Cornell box. Samples are independent random numbers where the "
+              "files ask for Sobol or independent samplers (warned at load): only noise.",
               ""]
     (out / "REFERENCES.md").write_text("\n".join(lines) + "\n")
     print(f"wrote {out / 'REFERENCES.md'}")
