@@ -255,3 +255,20 @@ def test_a_bug_is_one_line_exit_70_and_debug_shows_its_traceback(monkeypatch, ca
     assert cli.main(["render", "--debug", "-o", str(tmp_path / "x.exr")]) == 70
     err = capsys.readouterr().err
     assert "Traceback" in err and "in broken" in err
+
+
+def test_a_pocl_that_cannot_compile_is_passed_over_then_named(monkeypatch):
+    """The default device is the first PoCL CPU device that compiles a kernel; when none does
+    (pyopencl's bundled PoCL on a CPU its LLVM does not know), one line says what to install."""
+    from clcache.core import device as dev
+    first = dev.select_device(None)
+    monkeypatch.setattr(dev, "_probed", {first.int_ptr: "error: unknown target CPU 'generic'"})
+    others = [d for _, _, d in dev._all_devices() if d.int_ptr != first.int_ptr and
+              "portable computing language" in d.platform.name.lower()]
+    if others:
+        assert dev.select_device(None).int_ptr != first.int_ptr
+    monkeypatch.setattr(dev, "_build_failure", lambda d: "error: unknown target CPU 'generic'")
+    with pytest.raises(dev.DeviceError) as e:
+        dev.select_device(None)
+    assert "\n" not in str(e.value) and "pocl-opencl-icd" in str(e.value)
+    assert "unknown target CPU 'generic'" in str(e.value)

@@ -79,9 +79,13 @@ def cmd_devices(args) -> int:
     lines = list_devices()
     if not lines:
         raise DeviceError(INSTALL_HINT)
-    default = select_device(None)
     for line in lines:
         print(line)
+    try:
+        default = select_device(None)
+    except DeviceError as e:
+        print(f"default: none ({e})")
+        return 2
     print(f"default: {default.platform.name} / {default.name}")
     return 0
 

@@ -67,6 +67,28 @@ def _all_devices() -> list[tuple[int, int, cl.Device]]:
     return out
 
 
+#: What a PoCL too old for the CPU says ("unknown target CPU 'generic'": its LLVM has no model
+#: of it, e.g. pyopencl's bundled PoCL 3.0 with LLVM 14 on AMD Zen 5), and what helps.
+CPU_HINT = ("install a PoCL that knows this CPU, e.g. Debian's `apt-get install "
+            "pocl-opencl-icd` (it is then found first), or name another device with --device "
+            "or $CLCACHE_DEVICE")
+_PROBE = "__kernel void probe(__global int *a) { a[get_global_id(0)] = 1; }"
+_probed: dict = {}
+
+
+def _build_failure(d: cl.Device) -> str | None:
+    """None if ``d`` builds a trivial kernel, else the first line of why not (memoised)."""
+    key = d.int_ptr
+    if key not in _probed:
+        try:
+            cl.Program(cl.Context([d]), _PROBE).build()
+            _probed[key] = None
+        except cl.Error as e:
+            lines = [ln.strip() for ln in str(e).splitlines() if "error" in ln.lower()]
+            _probed[key] = (lines[-1] if lines else str(e).splitlines()[0])[:200]
+    return _probed[key]
+
+
 def list_devices() -> list[str]:
     """One line per device: ``platform:device  platform name / device name``."""
     return [f"{pi}:{di}  {d.platform.name} / {d.name} ({cl.device_type.to_string(d.type)})"
@@ -84,10 +106,18 @@ def select_device(spec: str | None = None) -> cl.Device:
     if not devices:
         raise DeviceError(INSTALL_HINT)
     if spec is None:
-        for _, _, d in devices:
-            if "portable computing language" in d.platform.name.lower() and \
-                    d.type & cl.device_type.CPU:
+        pocl = [d for _, _, d in devices
+                if "portable computing language" in d.platform.name.lower() and
+                d.type & cl.device_type.CPU]
+        failures = []
+        for d in pocl:  # the first that compiles: a PoCL whose LLVM is older than the CPU fails
+            why = _build_failure(d)
+            if why is None:
                 return d
+            failures.append(f"{d.platform.name} / {d.name}: {why}")
+        if failures:
+            raise DeviceError(f"no PoCL CPU device here compiles a kernel ({'; '.join(failures)})"
+                              f": {CPU_HINT}")
         return devices[0][2]
     m = re.fullmatch(r"\s*(\d+)(?::(\d+))?\s*", spec)
     if m:
