@@ -262,11 +262,12 @@ def test_a_pocl_that_cannot_compile_is_passed_over_then_named(monkeypatch):
     (pyopencl's bundled PoCL on a CPU its LLVM does not know), one line says what to install."""
     from clcache.core import device as dev
     first = dev.select_device(None)
-    monkeypatch.setattr(dev, "_probed", {first.int_ptr: "error: unknown target CPU 'generic'"})
     others = [d for _, _, d in dev._all_devices() if d.int_ptr != first.int_ptr and
               "portable computing language" in d.platform.name.lower()]
-    if others:
-        assert dev.select_device(None).int_ptr != first.int_ptr
+    if others:  # the first fails, the next compiles: it is chosen
+        monkeypatch.setattr(dev, "_build_failure", lambda d: "error: unknown target CPU "
+                            "'generic'" if d.int_ptr == first.int_ptr else None)
+        assert dev.select_device(None).int_ptr == others[0].int_ptr
     monkeypatch.setattr(dev, "_build_failure", lambda d: "error: unknown target CPU 'generic'")
     with pytest.raises(dev.DeviceError) as e:
         dev.select_device(None)
