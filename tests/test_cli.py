@@ -273,3 +273,19 @@ def test_a_pocl_that_cannot_compile_is_passed_over_then_named(monkeypatch):
         dev.select_device(None)
     assert "\n" not in str(e.value) and "pocl-opencl-icd" in str(e.value)
     assert "unknown target CPU 'generic'" in str(e.value)
+
+
+@pytest.mark.parametrize("name,text", [
+    ("p.pbrt", 'Camera "perspective"\nWorldBegin\nLightSource "point" "rgb I" [1 1 1]\n'
+               'Shape "trianglemesh" "point P" [0 0 1 1 0 1 1 1 1] "integer indices" [0 1 2]\n'),
+    ("m.xml", '<scene version="3.0.0"><emitter type="constant"/><shape type="rectangle"/>'
+              '</scene>')])
+def test_a_scene_whose_every_light_is_unsupported_fails_unless_allowed(tmp_path, capsys, name,
+                                                                        text):
+    scene, out = tmp_path / name, tmp_path / "x.exr"
+    scene.write_text(text)
+    base = ["render", str(scene), "--resolution", "8x8", "--spp", "1", "--quiet", "-o", str(out)]
+    assert cli.main(base) == 2 and not out.exists()
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert f"{name}:" in err and "every light of the scene" in err and "--allow-no-light" in err
+    assert cli.main(base + ["--allow-no-light"]) == 0 and read_image(out)[0].max() == 0

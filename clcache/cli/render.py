@@ -40,6 +40,9 @@ def register(sub) -> None:
                    help="skip mesh files the scene names but that do not exist (warns)")
     r.add_argument("--substitute-unsupported", action="store_true",
                    help="render unsupported materials as diffuse 0.5 (warns) instead of failing")
+    r.add_argument("--allow-no-light", action="store_true",
+                   help="render even when every light the scene declares is of a kind not "
+                        "rendered (the image is then black)")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     r.add_argument("--debug-nan", action="store_true",
                    help="kernels check path throughput for NaN/Inf and report the first "
@@ -142,6 +145,11 @@ def cmd_render(args) -> int:
                            substitute_unsupported=args.substitute_unsupported)
     t_load = time.perf_counter() - t0
     end(f"{t_load:.2f} s")
+    if scene.dropped_lights and not scene.emitters and not args.allow_no_light:
+        raise UserError(f"{scene.dropped_lights[0].split(' (')[0]}: every light of the scene is "
+                        f"of a kind not rendered ({', '.join(scene.dropped_lights[:4])}"
+                        f"{', ...' if len(scene.dropped_lights) > 4 else ''}): the image would "
+                        f"be black; --allow-no-light renders it anyway")
     settings = RenderSettings(spp=args.spp or scene.spp,
                               max_depth=scene.max_depth if args.max_depth is None
                               else args.max_depth,

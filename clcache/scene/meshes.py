@@ -413,6 +413,7 @@ class SceneBuilder:
         self._any_n = False
         self.materials: list[Material] = []
         self.emitters: list[Emitter] = []
+        self.dropped_lights: list[str] = []  # "file:line (kind)" of lights not rendered
         self._material_index: dict[int, tuple[int, object]] = {}
 
     def material_index(self, key: object, make) -> int:
@@ -506,7 +507,8 @@ class SceneBuilder:
                      materials=self.materials, emitters=self.emitters, camera=camera,
                      resolution=(int(resolution[0]), int(resolution[1])), spp=int(spp),
                      max_depth=int(max_depth), source=source, warnings=warnings, uv=uv,
-                     normals=normals, **({"pixel_filter": pixel_filter} if pixel_filter else {}))
+                     normals=normals, dropped_lights=list(self.dropped_lights),
+                     **({"pixel_filter": pixel_filter} if pixel_filter else {}))
 
 
 def scene_name(path: Path) -> str:
@@ -531,6 +533,11 @@ class LoaderBase:
 
     def warn(self, key, where: str, message: str) -> None:
         self.diag.warn(key, where, message)
+
+    def drop_light(self, where: str, kind: str, message: str) -> None:
+        """A light of a kind not rendered: warned once, and listed in Scene.dropped_lights."""
+        self.builder.dropped_lights.append(f"{where} ({kind})")
+        self.warn(("light", kind), where, message)
 
     def _resolve(self, name: str) -> Path:
         """``name`` relative to the scene file's folder (absolute names unchanged)."""

@@ -661,9 +661,9 @@ class MitsubaLoader(LoaderBase):
                 etype = self.attr(c, "type")
                 ep = Props(c, self, f'emitter "{etype}"')
                 if etype != "area":
-                    self.warn(("shape-emitter", etype), c.where,
-                              f'emitter "{etype}" attached to a shape is not supported '
-                              f'(only "area"): ignored')
+                    self.drop_light(c.where, f'emitter "{etype}"',
+                                    f'emitter "{etype}" attached to a shape is not supported '
+                                    f'(only "area"): ignored')
                     ep.used.update(ep.items)
                 else:
                     L = ep.color("radiance", (1.0, 1.0, 1.0))
@@ -906,9 +906,9 @@ class MitsubaLoader(LoaderBase):
                 self.include(c)
             elif c.tag == "emitter":
                 etype = self.attr(c, "type", "?")
-                self.warn(("emitter", etype), c.where,
-                          f'emitter "{etype}" is not supported (only area emitters on '
-                          f'shapes): ignored')
+                self.drop_light(c.where, f'emitter "{etype}"',
+                                f'emitter "{etype}" is not supported (only area emitters on '
+                                f'shapes): ignored')
             elif c.tag in ("medium", "phase", "path", "alias"):
                 self.warn(("tag", c.tag), c.where, f"<{c.tag}> is not supported (ignored)")
             else:

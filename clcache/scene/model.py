@@ -175,6 +175,8 @@ class Scene:
     uv: np.ndarray | None = None        # (V,2) per-vertex texture coordinates, if any
     normals: np.ndarray | None = None   # (V,3) per-vertex shading normals, if any
     pixel_filter: PixelFilter = PixelFilter()
+    #: lights the file declares of kinds not rendered ("file:line (kind)")
+    dropped_lights: list[str] = field(default_factory=list)
 
     @property
     def num_triangles(self) -> int:

@@ -512,8 +512,8 @@ class PbrtLoader(LoaderBase):
     def d_LightSource(self, d):
         ltype = self._string(d, "a light type")
         self._params(d, f'LightSource "{ltype}"')
-        self.warn(("LightSource", ltype), d.where,
-                  f'LightSource "{ltype}" is not supported (only area lights): ignored')
+        self.drop_light(d.where, f'LightSource "{ltype}"',
+                        f'LightSource "{ltype}" is not supported (only area lights): ignored')
 
     # -- textures ------------------------------------------------------------------------------
 
