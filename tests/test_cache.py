@@ -430,3 +430,32 @@ def test_indirect_mode_matches_full_mode_in_the_furnace(device):
     full, exact, _ = furnace_cache_mean(device, 100000, 0.3 * 0.97, "neighbours")
     ind, _, _ = furnace_cache_mean(device, 100000, 0.3 * 0.97, "neighbours", mode="indirect")
     assert ind == pytest.approx(exact, rel=0.04) and full == pytest.approx(exact, rel=0.04)
+
+
+CONTACT = """LookAt 1 0.5 0.6  0 0.5 0  0 0 1
+Camera "perspective" "float fov" [ 40 ]
+WorldBegin
+Material "diffuse" "rgb reflectance" [ 0.8 0.8 0.8 ]
+Shape "trianglemesh" "point P" [ -5 -5 0  5 -5 0  5 5 0  -5 5 0 ] "integer indices" [ 0 1 2 0 2 3 ]
+AttributeBegin
+Material "diffuse" "rgb reflectance" [ 0 0 0 ]
+AreaLightSource "diffuse" "rgb L" [ 1 1 1 ] "bool twosided" true
+Shape "trianglemesh" "point P" [ 0 0 0  0 1 0  0 1 1  0 0 1 ] "integer indices" [ 0 2 1 0 3 2 ]
+AttributeEnd
+"""
+
+
+def test_indirect_mode_shares_direct_light_by_mis_at_the_cache(device, tmp_path):
+    """A light standing on a diffuse floor (rho 0.8, L 1): at the cache vertex of the indirect
+    mode, NEE carrying all the weight gave single samples of 41 beside the contact line (its
+    1/d^2); shared by MIS with an emission-only BSDF ray, a sample is at most about
+    1.5 rho L, and the image mean stays the path tracer's (no light counted twice)."""
+    (tmp_path / "contact.pbrt").write_text(CONTACT)
+    p = Pipeline(load_scene(str(tmp_path / "contact.pbrt")), device)
+    c = p.build_cache(CacheSettings(cutoff=0, photons=20000, gather="neighbours",
+                                    mode="indirect"), seed=3)
+    imgs = np.stack([p.render(RenderSettings(1, 4, (48, 48), s), cache=c).image()
+                     for s in range(16)])
+    pt = p.render(RenderSettings(256, 4, (48, 48), 99)).image()
+    assert imgs.max() <= 1.5 * 0.8 * 1.0 + 1e-3, imgs.max()
+    assert imgs.mean() == pytest.approx(pt.mean(), rel=0.01)

@@ -184,13 +184,17 @@ ALWAYS_INLINE int shade_path(int pid, int depth, int max_depth, float scene_eps,
         return 0; /* escaped: the scenes have no environment light */
     __global const int2 *tri_info = sd->tri_info;
     int emitter = tri_info[slot].y;
-    if (depth >= max_depth && emitter < 0)
-        return 0; /* a last vertex only collects emission: no surface to compute */
+    float4 d4 = ray_d[pid];
+    /* a last vertex only collects emission: at max_depth, and after a cache vertex of the
+     * indirect mode, whose BSDF-sampled ray (marked by a negative eta_scale) looks only for
+     * the direct light that its NEE shares by MIS */
+    bool last = depth >= max_depth || d4.w < 0.0f;
+    if (last && emitter < 0)
+        return 0; /* no surface to compute */
     Surface sf;
     float3 e1, e2;
     if (!surface_geometry(sd, slot, h.yz, &sf, &e1, &e2))
         return 0; /* degenerate triangle: the watertight test cannot hit it, but be safe */
-    float4 d4 = ray_d[pid];
     float3 wo = -d4.xyz;
     float eta_scale = d4.w;
     float4 b4 = beta[pid];
@@ -214,7 +218,7 @@ ALWAYS_INLINE int shade_path(int pid, int depth, int max_depth, float scene_eps,
         }
         acc.xyz += b * le * w;
     }
-    if (depth >= max_depth) {
+    if (last) {
         L[pid] = acc;
         return 0;
     }
@@ -255,9 +259,9 @@ ALWAYS_INLINE int shade_path(int pid, int depth, int max_depth, float scene_eps,
         float a = ls.pdf_area * d2; /* the light's solid-angle pdf is a / cos_l */
         if (lit && cos_l > 0.0f && pdf_b > 0.0f && a > 0.0f) {
             /* weight / pdf = 1 / (pdf (1 + r^2)) with r = pdf_b / pdf, the power heuristic
-             * folded into one division (two in all here, from four); no BSDF-sampled
-             * continuation at a cache vertex: NEE takes all the weight (r = 0) */
-            float r = at_cache ? 0.0f : pdf_b * cos_l / a;
+             * folded into one division (two in all here, from four); a cache vertex of the
+             * indirect mode shares it with its emission-only BSDF ray (below) */
+            float r = pdf_b * cos_l / a;
             float3 c = b * f * ls.le * (absf(wi_l.z) * cos_l / (a * (1.0f + r * r)));
             CHECK_FINITE(c)
             if (max3(c) > 0.0f) {
@@ -273,11 +277,8 @@ ALWAYS_INLINE int shade_path(int pid, int depth, int max_depth, float scene_eps,
     }
 
 #if CACHE_INDIRECT
-    if (at_cache) { /* after NEE at the cache vertex */
+    if (at_cache) /* after NEE: the cache's bounced light; the BSDF ray below ends the path */
         acc.xyz += b * cache_vertex(cache, &sf, wo);
-        L[pid] = acc;
-        return out;
-    }
 #endif
 
     /* BSDF sampling and Russian roulette */
@@ -311,7 +312,10 @@ ALWAYS_INLINE int shade_path(int pid, int depth, int max_depth, float scene_eps,
         return out;
     float3 side = dot3(ng, wi) < 0.0f ? -ng : ng;
     ray_o[pid] = (float4)(offset_ray_origin(p, side, scene_eps), 0.0f);
-    ray_d[pid] = (float4)(wi, eta_scale);
+    /* NEE alone at a cache vertex (all the MIS weight on the light) gave pixels six times a
+       light's radiance on surfaces beside it (its 1/d^2): the emission-only ray takes the
+       BSDF's share */
+    ray_d[pid] = (float4)(wi, at_cache ? -eta_scale : eta_scale);
     beta[pid] = (float4)(b, pdf);
     return out | 1;
 }
