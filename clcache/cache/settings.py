@@ -6,7 +6,8 @@ Gather modes: "voxel" (the seed paper) sums the photons of the query's voxel wit
 "neighbours" sums the 2x2x2 voxels nearest the query with h = w/2, the radius that block
 always covers, so no photon of positive weight is missed and voxel faces leave no seams.
 Cache modes: "full" stores every diffuse hit and replaces all light at the cut-off; "indirect"
-stores hits after at least one bounce and adds next-event estimation at the cut-off.
+stores hits after at least one bounce and adds the direct light at the cut-off, by NEE and an
+emission-only BSDF ray weighted by MIS.
 """
 from __future__ import annotations
 
