@@ -289,3 +289,16 @@ def test_a_scene_whose_every_light_is_unsupported_fails_unless_allowed(tmp_path,
     err = capsys.readouterr().err.strip().splitlines()[-1]
     assert f"{name}:" in err and "every light of the scene" in err and "--allow-no-light" in err
     assert cli.main(base + ["--allow-no-light"]) == 0 and read_image(out)[0].max() == 0
+
+
+@pytest.mark.parametrize("sig,status", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_a_signal_before_the_work_that_keeps_results_ends_at_once(sig, status):
+    """Until Signals.raising(), a signal ends the process with one line (raised as an
+    exception it could land inside numpy's import, or a driver's C code, and print a traceback
+    or abort); it is sent here while numpy imports."""
+    code = ("import os, signal, sys\nfrom clcache.cli.signals import Signals\n"
+            "s = Signals(); s.installed().__enter__()\n"
+            f"os.kill(os.getpid(), {int(sig)})\nimport numpy\nprint('not reached')\n")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert p.returncode == status and "not reached" not in p.stdout
+    assert p.stderr.strip() == "clcache: interrupted before rendering; nothing written"

@@ -194,6 +194,7 @@ def cmd_reference(args) -> int:
         r = reference_from_image(args.image, args.output, res)
         print(f"clcache: {r.message}", file=sys.stderr)
         return 0
+    args.signals.raising()  # what finished is kept (sweep), a cluster shuts down
     try:
         with _cluster(args) as client:
             r = ensure_reference(args.scene, args.output, spp=args.spp,
@@ -250,6 +251,7 @@ def cmd_sweep(args) -> int:
                       equal_time=args.equal_time, design=args.design,
                       buckets=args.hash_buckets)
     argv = ["clcache", *args._argv]
+    args.signals.raising()  # what finished is kept (sweep), a cluster shuts down
     try:
         with _cluster(args) as client:
             records = run_sweep(args.scene, args.reference, args.out, cfg,

@@ -304,6 +304,7 @@ def _render_here(args, device, scene, settings, cs, film, head, signals) -> dict
     bar = Progress("rendering", w * h * settings.spp, enabled=not args.quiet)
     interrupted = False
     t0 = time.perf_counter()
+    signals.raising()
     try:
         pipe.render(settings, film, progress=bar, cache=cache)
     except KeyboardInterrupt as e:
@@ -332,6 +333,7 @@ def _render_on_cluster(args, scene, settings, cs, film, head, signals) -> dict:
                         args.device, args.max_paths, args.debug_nan)
     interrupted, info = False, {}
     t0 = time.perf_counter()
+    signals.raising()  # a cluster (local:N's processes too) shuts down in order
     with ExitStack() as stack:
         with step(f"connecting to {args.scheduler}"):
             client = stack.enter_context(connect(args.scheduler))

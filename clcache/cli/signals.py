@@ -1,9 +1,13 @@
-"""Ctrl-C and SIGTERM for the CLI: both stop the work the same way (KeyboardInterrupt; the
-render loops keep what they accumulated), the exit status says which (128 + the signal), and
-while the outputs are being written a signal waits until they are complete, so no run ends
-with an image but no stats, or a message saying less was written than was."""
+"""Ctrl-C and SIGTERM for the CLI. Until the work that keeps partial results begins (imports,
+loading, the BVH, kernels, photons: nothing to save), a signal ends the process at once with
+one line; raised there as KeyboardInterrupt it could land inside numpy's import or a driver's
+C code (a traceback, even SIGABRT). From :meth:`Signals.raising` on, both stop the work as
+KeyboardInterrupt (the render loops keep what they accumulated); the exit status says which
+(128 + the signal); and while the outputs are written a signal waits until they are complete,
+so no run ends with an image but no stats, or a message saying less was written than was."""
 from __future__ import annotations
 
+import os
 import signal
 import threading
 from contextlib import contextmanager
@@ -19,6 +23,7 @@ class Signals:
     def __init__(self):
         self.received: int | None = None
         self._deferring = False
+        self._raising = False
         self._saved = {}
 
     def _handle(self, signum, frame):
@@ -26,7 +31,15 @@ class Signals:
         self.received = signum
         if self._deferring or not first:  # the first already stops the work; then it saves
             return
+        if not self._raising:
+            os.write(2, b"\nclcache: interrupted before rendering; nothing written\n")
+            os._exit(128 + signum)
         raise Terminated() if signum == signal.SIGTERM else KeyboardInterrupt()
+
+    def raising(self) -> None:
+        """From now on a signal raises KeyboardInterrupt (Terminated for SIGTERM), for work
+        that keeps what it did or must shut down in order (a render, a sweep, a cluster)."""
+        self._raising = True
 
     @contextmanager
     def installed(self):
