@@ -297,7 +297,7 @@ def test_a_signal_before_the_work_that_keeps_results_ends_at_once(sig, status):
     exception it could land inside numpy's import, or a driver's C code, and print a traceback
     or abort); it is sent here while numpy imports."""
     code = ("import os, signal, sys\nfrom clcache.cli.signals import Signals\n"
-            "s = Signals(); s.installed().__enter__()\n"
+            "s = Signals(); ctx = s.installed(); ctx.__enter__()\n"
             f"os.kill(os.getpid(), {int(sig)})\nimport numpy\nprint('not reached')\n")
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert p.returncode == status and "not reached" not in p.stdout
