@@ -9,16 +9,16 @@ from __future__ import annotations
 import time
 from dataclasses import replace
 
+from .accel.accel import planes_size
 from .cache.photon_cache import SLOT_BYTES, SORTED_BYTES, PhotonCache
 from .cache.settings import CacheSettings
 from .core.device import Device
 from .core.memory import MemoryPlan, Part
 from .render.device_scene import DeviceScene
-from .accel.accel import planes_size
 from .render.film import PIXEL_BYTES, Film
 from .render.integrator import DEFAULT_MAX_PATHS, PATH_BYTES, Renderer
-from .render.textures import texel_bytes
 from .render.settings import RenderSettings
+from .render.textures import texel_bytes
 from .scene.model import Scene
 
 # compile_kernels builds its cache with at most this many photons: by then the build's launches

@@ -162,7 +162,7 @@ def cmd_render(args) -> int:
                            photon_depth=args.photon_depth, voxel=args.voxel,
                            gather=args.cache_gather, mode=args.cache_mode,
                            buckets=args.hash_buckets).validate()
-        cs.voxel_width(scene.extent())
+        cs.voxel_width(scene.extent())  # a width out of range is refused now, not later
         if not Pipeline.cache_read(cs, settings.max_depth):
             if cache_outputs:
                 print(f"clcache: cut-off {cs.cutoff} >= max depth {settings.max_depth}: the "
@@ -173,7 +173,7 @@ def cmd_render(args) -> int:
                       f"cache would never be read; rendering without it", file=sys.stderr)
                 cs = None
     memory = None
-    if device is not None:  # a cluster's workers check their own
+    if device is not None:  # (on a cluster, each worker's own allocation checks apply)
         memory = memory_plan(scene, device, settings, cs, args.max_paths or DEFAULT_MAX_PATHS,
                              films=2 if "cache" in args.aov else 1)
         memory.check()
