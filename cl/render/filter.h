@@ -3,20 +3,17 @@
  * filter here is separable), so each sample carries weight FILTER_WEIGHT x its sign, which is
  * 1 wherever the filter is >= 0 (pbrt-v4's filter importance sampling; Mitsuba splats the same
  * filter, with the same expected image). Compiled only when the filter is not the unit box.
- * -D: PIXEL_FILTER (FILTER_TENT / FILTER_GAUSSIAN / FILTER_MITCHELL / FILTER_BOX),
+ * -D: PIXEL_FILTER (FILTER_BOX / FILTER_TENT / FILTER_GAUSSIAN / FILTER_MITCHELL, from
+ * core/layouts.h),
  * FILTER_RX, FILTER_RY (radii in pixels), FILTER_SIGMA, FILTER_B, FILTER_C, FILTER_MAX (the
  * largest |f| of one axis: rejection's bound), FILTER_WEIGHT (the product over both axes of
  * the integral of |f| over that of f). */
 #ifndef FILTER_H
 #define FILTER_H
 
+#include "core/layouts.h"
 #include "core/math.h"
 #include "core/rng.h"
-
-#define FILTER_BOX 1
-#define FILTER_TENT 2
-#define FILTER_GAUSSIAN 3
-#define FILTER_MITCHELL 4
 
 #if PIXEL_FILTER == FILTER_GAUSSIAN
 ALWAYS_INLINE float filter_1d(float x, float r)

@@ -16,6 +16,7 @@ import sys
 import warnings
 
 from .args import EXIT_USAGE
+from .console import one_line
 from .signals import Signals
 
 EXIT_FAILED = 1  # the environment failed: a driver's build, a full disk, host memory
@@ -35,10 +36,6 @@ def build_parser():
         command.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
                              help="on an error, print the Python traceback too")
     return p
-
-
-def _one_line(text) -> str:
-    return " ".join(str(text).split())
 
 
 def _show_warning(message, category, filename, lineno, file=None, line=None):
@@ -85,17 +82,17 @@ def _classify(e: BaseException) -> tuple[int, str]:
     from ..core.device import KernelBuildError
     from ..core.errors import UserError
     if isinstance(e, UserError):
-        return EXIT_USAGE, f"error: {_one_line(e)}"
+        return EXIT_USAGE, f"error: {one_line(e)}"
     if isinstance(e, KernelBuildError):
         first = str(e).splitlines()[0] if str(e) else ""
-        return EXIT_FAILED, f"error: {_one_line(first)} (--debug prints the build log)"
+        return EXIT_FAILED, f"error: {one_line(first)} (--debug prints the build log)"
     if isinstance(e, MemoryError):
         return EXIT_FAILED, ("error: the host ran out of memory (a smaller --resolution, "
                              "--max-paths or --photons needs less)")
     if isinstance(e, OSError):
-        return EXIT_FAILED, f"error: {_one_line(e)}"
+        return EXIT_FAILED, f"error: {one_line(e)}"
     import pyopencl as cl
     if isinstance(e, cl.Error):
-        return EXIT_FAILED, f"error: the OpenCL device failed: {_one_line(e)}"
-    return EXIT_BUG, (f"internal error ({type(e).__name__}: {_one_line(e)[:300]}): a bug in "
+        return EXIT_FAILED, f"error: the OpenCL device failed: {one_line(e)}"
+    return EXIT_BUG, (f"internal error ({type(e).__name__}: {one_line(e)[:300]}): a bug in "
                       f"clcache, please report it; --debug prints the traceback")

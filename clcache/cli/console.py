@@ -11,8 +11,13 @@ _held: list[str] = []
 _open = False
 
 
+def one_line(text) -> str:
+    """``text`` as one line: long runs cut (core/errors.py: shorten), whitespace collapsed."""
+    return " ".join(shorten(text).split())
+
+
 def warning(message) -> None:
-    line = f"clcache: warning: {' '.join(shorten(message).split())}"
+    line = f"clcache: warning: {one_line(message)}"
     if _open:
         _held.append(line)
     else:

@@ -6,6 +6,7 @@ import logging
 import os
 import re
 from contextlib import contextmanager
+
 from ..core.errors import UserError
 
 LOCAL = re.compile(r"local:(\d+)")

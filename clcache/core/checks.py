@@ -4,6 +4,7 @@ loader can check a file's value against them before anything downstream sees it.
 from __future__ import annotations
 
 import numpy as np
+
 from .errors import UserError
 
 #: Largest depth (scattering events) a render or a cache cut-off may ask for: the kernels

@@ -30,6 +30,10 @@ TEX_KIND_CHECKER = 2
 TEX_KIND_MASK = 255     # the kind's bits of a record's first word; flags above them
 TEX_FLAG_SRGB = 256
 
+# -- pixel filters (clcache/render/filters.py, cl/render/filter.h) ------------------------------
+#: Filter kinds in the order of their ids (FILTER_<NAME> = index + 1; 0: no filter code)
+FILTER_KINDS = ("box", "tent", "gaussian", "mitchell")
+
 # -- lights (clcache/render/lights.py, cl/render/lights.h) -------------------------------------
 EMITTER_ROWS = 2        # float4 an emitter: (L.rgb, twosided), (pdf_area, 0, 0, 0)
 LIGHT_ROWS = 5          # float4 a light triangle's sampling record
@@ -81,6 +85,7 @@ ARG_GROUPS = {
 #: Every scalar the header defines, by name (struct layouts and argument groups apart).
 CONSTANTS = {
     **{f"MAT_KIND_{k.upper()}": i for i, k in enumerate(MAT_KINDS)},
+    **{f"FILTER_{k.upper()}": i + 1 for i, k in enumerate(FILTER_KINDS)},
     **{k: v for k, v in globals().items() if k.startswith(("MAT_", "TEX_", "NODE_", "TRI_",
                                                            "CELL_", "CACHE_", "PART_"))
        and isinstance(v, int)},

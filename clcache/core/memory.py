@@ -47,16 +47,21 @@ def _rlimit_free() -> int | None:
     return soft - (_meminfo("/proc/self/status", "VmSize:") or 0)
 
 
+def host_memory() -> int | None:
+    """This machine's physical memory in bytes, or None where the OS does not say."""
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (AttributeError, ValueError, OSError):
+        return None
+
+
 def host_memory_available() -> int | None:
     """Bytes of host memory a new allocation can take: the least of Linux's MemAvailable (else
     the physical memory), a cgroup limit's headroom and RLIMIT_AS's; None where nothing
     says."""
     free = _meminfo("/proc/meminfo", "MemAvailable:")
     if free is None:
-        try:
-            free = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
-        except (AttributeError, ValueError, OSError):
-            free = None
+        free = host_memory()
     limits = [v for v in (free, _cgroup_free(), _rlimit_free()) if v is not None]
     return max(0, min(limits)) if limits else None
 

@@ -20,6 +20,7 @@ import warnings
 from pathlib import Path
 
 import numpy as np
+
 from ..core.errors import UserError
 
 REL_MSE_EPS = 1e-2

@@ -53,6 +53,7 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
+
 from ..core.errors import UserError
 
 STUDIES = ("grid", "equal-time", "convergence")

@@ -4,22 +4,14 @@ is divided by its own count). The renderer adds each wave to it; the CLI and the
 modules read its image."""
 from __future__ import annotations
 
-import os
-
 import numpy as np
+
 from ..core.errors import UserError
+from ..core.memory import host_memory
 
 #: Host bytes a pixel takes from render to file: the float64 sums and int64 count here, the
 #: float64 image they give, and its float32 copy for the EXR.
 PIXEL_BYTES = 24 + 8 + 24 + 12
-
-
-def host_memory() -> int | None:
-    """This machine's physical memory in bytes, or None where the OS does not say."""
-    try:
-        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
-    except (AttributeError, ValueError, OSError):
-        return None
 
 
 class Film:

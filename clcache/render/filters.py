@@ -8,9 +8,10 @@ import math
 import numpy as np
 
 from ..core.errors import UserError
+from ..core.layouts import FILTER_KINDS
 from ..scene.model import PixelFilter
 
-KIND_IDS = {"box": 1, "tent": 2, "gaussian": 3, "mitchell": 4}
+KIND_IDS = {k: i + 1 for i, k in enumerate(FILTER_KINDS)}  # as core/layouts.h defines them
 
 
 def filter_1d(pf: PixelFilter, x: np.ndarray, r: float) -> np.ndarray:

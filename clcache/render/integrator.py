@@ -44,7 +44,6 @@ class Renderer:
     def __init__(self, dscene: DeviceScene, max_paths: int = DEFAULT_MAX_PATHS,
                  roulette: Roulette = Roulette()):
         self.dscene = ds = dscene
-        self.roulette = roulette
         self._defines = {**ds.defines, **roulette.defines(),
                          **filter_defines(ds.scene.pixel_filter)}
         self.scene, self.device, self.accel = ds.scene, ds.device, ds.accel

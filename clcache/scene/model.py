@@ -11,7 +11,9 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+
 from ..core.errors import UserError
+from ..core.layouts import FILTER_KINDS
 
 
 @dataclass
@@ -60,10 +62,6 @@ class Emitter:
     """Diffuse area emitter: constant radiance on the side of the geometric normal, or both."""
     radiance: tuple[float, float, float]
     twosided: bool = False
-
-
-#: Reconstruction filters a scene may ask for (the kernels sample them: cl/render/filter.h)
-FILTER_KINDS = ("box", "tent", "gaussian", "mitchell")
 
 
 @dataclass(frozen=True)
