@@ -7,11 +7,12 @@ the warm-up before anything is timed are written once.
 from __future__ import annotations
 
 import time
-from dataclasses import replace
+from dataclasses import dataclass, field, replace
 
 from .accel.accel import planes_size
 from .cache.photon_cache import SLOT_BYTES, SORTED_BYTES, PhotonCache
-from .cache.settings import CacheSettings
+from .cache.progressive import ProgressiveCache
+from .cache.settings import CacheSettings, pass_spp
 from .core.device import Device
 from .core.memory import MemoryPlan, Part
 from .render.device_scene import DeviceScene
@@ -55,6 +56,40 @@ def memory_plan(scene: Scene, device: Device, settings: RenderSettings,
             parts.append(Part("hash buckets", 8 * cs.buckets, True, "--hash-buckets",
                               cs.buckets, 8))
     return MemoryPlan(parts, device.global_mem, device.host_memory)
+
+
+@dataclass
+class Passes:
+    """What a render in passes (:meth:`Pipeline.render_passes`) has done, kept current after
+    every pass so that an interrupted render reports what its film holds."""
+    pass_spp: int
+    budget_s: float | None = None
+    passes: int = 0
+    spp: int = 0
+    render_s: float = 0.0
+    timings: dict = field(default_factory=lambda: {"photon_trace": 0.0, "photon_sort": 0.0})
+    photons_traced: int = 0
+    cache: PhotonCache | None = None  # the latest pass's, or the fixed cache
+
+    @property
+    def rebuild_s(self) -> float:
+        """Photon trace and sort, every pass's."""
+        return sum(self.timings.values())
+
+    @property
+    def elapsed_s(self) -> float:
+        return self.render_s + self.rebuild_s
+
+    def add_cache(self, cache: PhotonCache) -> None:
+        self.cache = cache
+        self.photons_traced += cache.photons_traced
+        for k, v in cache.timings.items():
+            self.timings[k] += v
+
+    def stats(self) -> dict:
+        return {"passes": self.passes, "pass_spp": self.pass_spp, "spp": self.spp,
+                "budget_s": self.budget_s, "render_s": self.render_s,
+                "rebuild_s": self.rebuild_s, "photons_traced": self.photons_traced}
 
 
 class Pipeline:
@@ -113,6 +148,61 @@ class Pipeline:
                 cache_settings.photons, WARM_PHOTONS)), seed)
         self.renderer.compile_kernels(settings, cache)
         return time.perf_counter() - t0
+
+    def render_passes(self, settings: RenderSettings, cache_settings: CacheSettings | None,
+                      film: Film, budget_s: float | None = None, progress=None,
+                      on_pass=None, log: Passes | None = None, first_pass: int = 1,
+                      sample_offset: int = 0, pixels: tuple[int, int] | None = None
+                      ) -> Passes:
+        """Render up to ``settings.spp`` samples per pixel into ``film`` in passes, and with
+        ``budget_s`` only while the next pass is expected to end within that many seconds of
+        photon tracing, sorting and rendering (the first pass always runs).
+
+        A fixed cache (``cache_settings.schedule`` "fixed") is built once, first; a
+        progressive one is rebuilt for every pass (pass ``first_pass``, ``first_pass`` + 1,
+        ... of the schedule: clcache/cache/progressive.py); no cache settings: plain path
+        tracing. A pass renders ``pass_spp`` samples per pixel (the schedule's, which time
+        budgets use for every kind). ``on_pass(log)`` is called after every pass;
+        ``progress(done, total)`` as waves finish (seconds with a budget, else samples).
+        ``log`` (returned) is updated as passes finish, so it stays right when an interrupt
+        ends the render."""
+        s = settings.validate()
+        w, h = s.resolution
+        npix = (pixels[1] - pixels[0]) if pixels else w * h
+        cs = cache_settings
+        log = log or Passes(pass_spp(cs, w * h), budget_s)  # the image's passes, in any band
+        per = log.pass_spp
+        prog = ProgressiveCache(self.dscene, cs, s.seed) if cs and cs.progressive else None
+        if cs is not None and prog is None:
+            log.add_cache(self.build_cache(cs, s.seed))
+        k, last = first_pass, None
+        while log.spp < s.spp:
+            n = min(per, s.spp - log.spp)
+            if budget_s is not None and last is not None and \
+                    log.elapsed_s + last * n / per > budget_s:
+                break
+            t0 = log.elapsed_s
+            if prog is not None:
+                log.add_cache(prog.cache(k))
+            base = log.elapsed_s if budget_s is not None else log.spp * npix
+            t_start = time.perf_counter()
+
+            def wave(done, total, _b=base, _t=t_start):
+                if budget_s is not None:
+                    progress(_b + time.perf_counter() - _t, budget_s)
+                else:
+                    progress(_b + done, s.spp * npix)
+
+            self.renderer.render(replace(s, spp=n), film, wave if progress else None,
+                                 sample_offset + log.spp, log.cache, pixels)
+            log.render_s += time.perf_counter() - t_start
+            log.spp += n
+            log.passes += 1
+            last = log.elapsed_s - t0
+            k += 1
+            if on_pass:
+                on_pass(log)
+        return log
 
     def render(self, settings: RenderSettings, film: Film | None = None, progress=None,
                sample_offset: int = 0, cache: PhotonCache | None = None,

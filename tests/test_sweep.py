@@ -53,8 +53,9 @@ def test_sweep_2x2_writes_csv_json_images_and_plots(tmp_path, reference):
     assert sorted(int(r["max_depth"]) for r in pt) == [1, 2, 3]  # c and c+1, deduplicated
     assert {int(r["max_depth"]) for r in cache} == {7}       # the scene's max depth
     conv = [r for r in rows if r["study"] == "convergence"]
-    assert sorted((r["kind"], int(r["depth"])) for r in conv) == \
-        [("cache", 1), ("pt", 1), ("pt", 2)]
+    assert sorted((r["kind"], int(r["depth"]), r["schedule"]) for r in conv) == \
+        [("cache", 1, "fixed"), ("cache", 1, "progressive"), ("pt", 1, ""), ("pt", 2, ""),
+         ("pt", 7, "")]                                         # 7: the full-depth tracer
     for r in rows:
         assert float(r["mse"]) >= 0 and 0 <= float(r["flip"]) <= 1
         assert float(r["time_total_s"]) >= float(r["time_render_s"]) > 0
@@ -63,11 +64,12 @@ def test_sweep_2x2_writes_csv_json_images_and_plots(tmp_path, reference):
         assert is_png(out / "images" / f"{r['run_id']}.flip.png", 0)
     assert all(float(r["time_preprocess_s"]) > 0 for r in cache)
     data = json.loads((out / "results.json").read_text())
-    assert len(data["runs"]) == len(rows) == 10
+    assert len(data["runs"]) == len(rows) == 12
     assert "scattering events" in data["meta"]["depth_convention"]
     assert "scattering events" in data["columns"]["max_depth"]
     curve = next(r for r in data["runs"] if r["study"] == "convergence")["curve"]
-    assert [p["spp"] for p in curve][:2] == [1, 2][:len(curve)]
+    assert [p["passes"] for p in curve][:2] == [1, 2][:len(curve)]
+    assert [p["spp"] for p in curve][:2] == [512, 1024][:len(curve)]  # 2^17 samples a pass
     assert (out / "convergence.csv").exists()
     for name in PLOT_FILES:
         assert is_png(out / name), name

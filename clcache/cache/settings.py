@@ -8,6 +8,9 @@ always covers, so no photon of positive weight is missed and voxel faces leave n
 Cache modes: "full" stores every diffuse hit and replaces all light at the cut-off; "indirect"
 stores hits after at least one bounce and adds the direct light at the cut-off, by NEE and an
 emission-only BSDF ray weighted by MIS.
+Schedules: "fixed" traces one cache for the whole render (the seed paper); "progressive"
+renders in passes, each against a fresh cache whose kernel shrinks with the pass index
+(clcache/cache/progressive.py), so the image converges to the path tracer's of the same depth.
 """
 from __future__ import annotations
 
@@ -27,11 +30,52 @@ MAX_BUCKETS = 1 << 30
 VOXEL_RANGE = (1e-60, 1e60)
 GATHERS = ("voxel", "neighbours")
 MODES = ("full", "indirect")
+SCHEDULES = ("fixed", "progressive")
+#: Knaus & Zwicker's alpha: a pass's kernel radius^2 shrinks as k^(alpha - 1) (measured:
+#: docs/PERF.md: Progressive cache)
+DEFAULT_ALPHA = 2 / 3
+
+
+#: The cache ``clcache render`` uses without cache flags: the configuration best at equal
+#: time on the shared scenes (README: The default cache)
+RECOMMENDED = {"schedule": "progressive", "gather": "neighbours", "mode": "full", "cutoff": 3}
+#: The seed paper's method (``--paper-cache``): one fixed cache, the voxel gather
+PAPER = {"schedule": "fixed", "gather": "voxel", "mode": "full", "photons": 1000,
+         "photon_depth": 3}
+
+#: Camera samples a pass aims at: enough that a pass's cache rebuild (a few launches, ~2 ms
+#: even for few photons) stays a few percent of it, few enough that a 2-second budget holds
+#: several passes (docs/PERF.md: Progressive cache)
+PASS_SAMPLES = 1 << 17
+#: Photon paths a pass traces per camera sample it renders (docs/PERF.md: Progressive cache)
+PHOTONS_PER_SAMPLE = 1 / 16
+#: Most slots a photon path has (CacheSettings' photon_depth limit)
+MAX_PHOTON_DEPTH = 64
+
+
+def pass_spp(settings: CacheSettings | None, pixels: int) -> int:
+    """Samples per pixel of a pass: the settings' ``pass_spp``, else PASS_SAMPLES' worth."""
+    if settings is not None and settings.pass_spp:
+        return settings.pass_spp
+    return max(1, round(PASS_SAMPLES / max(pixels, 1)))
+
+
+def pass_photons(pixels: int, spp: int) -> int:
+    """Default photon paths of a pass that renders ``spp`` samples of ``pixels`` pixels."""
+    return max(64, round(PHOTONS_PER_SAMPLE * pixels * spp))
+
+
+def full_photon_depth(max_depth: int, cutoff: int) -> int:
+    """Photon slots that let a photon path complete any camera path of ``max_depth``
+    scattering events cut off at ``cutoff``."""
+    return min(MAX_PHOTON_DEPTH, max(1, max_depth - cutoff))
 
 
 @dataclass
 class CacheSettings:
-    """User-facing cache parameters (``--cutoff`` ... ``--hash-buckets`` of ``clcache render``)."""
+    """User-facing cache parameters (``--cutoff`` ... ``--hash-buckets`` of ``clcache render``);
+    the defaults are the seed paper's method (PAPER), the CLI's are RECOMMENDED. Progressive:
+    ``photons`` and ``photon_depth`` are a pass's."""
     cutoff: int = 3
     photons: int = 1000
     photon_depth: int = 3
@@ -39,11 +83,33 @@ class CacheSettings:
     gather: str = "voxel"
     mode: str = "full"
     buckets: int | None = None        # None: power of two >= 2 * stored photons
+    schedule: str = "fixed"
+    alpha: float = DEFAULT_ALPHA      # progressive: the radius schedule
+    pass_spp: int | None = None       # progressive: samples per pixel a pass; None: auto
+
+    @property
+    def progressive(self) -> bool:
+        return self.schedule == "progressive"
+
+    @classmethod
+    def chosen(cls, given: dict, max_depth: int, pixels: int,
+               paper: bool = False) -> "CacheSettings":
+        """The settings of the options a user gave (``given``: field -> value, None where
+        not given) over RECOMMENDED, or over PAPER with ``paper``. Progressive photons and
+        photon depth not given follow the pass (pass_photons) and the depth
+        (full_photon_depth); fixed ones are the dataclass's."""
+        base = PAPER if paper else RECOMMENDED
+        s = cls(**{**base, **{k: v for k, v in given.items() if v is not None}})
+        if s.progressive and given.get("photons") is None:
+            s.photons = pass_photons(pixels, pass_spp(s, pixels))
+        if s.progressive and given.get("photon_depth") is None:
+            s.photon_depth = full_photon_depth(max_depth, s.cutoff)
+        return s.validate()
 
     def validate(self) -> "CacheSettings":
         check_int("cutoff", self.cutoff, 0, MAX_DEPTH)
         check_int("photons", self.photons, 0, 1 << 27)
-        check_int("photon_depth", self.photon_depth, 1, 64)
+        check_int("photon_depth", self.photon_depth, 1, MAX_PHOTON_DEPTH)
         if self.voxel is not None and not (isinstance(self.voxel, (int, float)) and
                                            math.isfinite(self.voxel) and self.voxel > 0):
             raise UserError(f"voxel width must be a finite number > 0, got {self.voxel!r}")
@@ -54,6 +120,16 @@ class CacheSettings:
             raise UserError(f"cache mode must be one of {', '.join(MODES)}, got {self.mode!r}")
         if self.buckets is not None:
             check_int("hash_buckets", self.buckets, 1, MAX_BUCKETS)
+        if self.schedule not in SCHEDULES:
+            raise UserError(f"cache schedule must be one of {', '.join(SCHEDULES)}, got "
+                            f"{self.schedule!r}")
+        if not (isinstance(self.alpha, (int, float)) and 0 < self.alpha < 1):
+            raise UserError(f"alpha must be in (0, 1), got {self.alpha!r}")
+        if self.pass_spp is not None:
+            check_int("pass_spp", self.pass_spp, 1, 1 << 20)
+        if self.progressive and self.gather == "voxel":
+            raise UserError("the progressive cache needs the neighbours gather: the voxel "
+                            "gather truncates its kernel at the voxel, a bias no pass removes")
         return self
 
     def read_by(self, max_depth: int) -> bool:

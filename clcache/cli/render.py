@@ -11,9 +11,11 @@ import time
 from contextlib import ExitStack
 from pathlib import Path
 
-from ..cache.settings import DEFAULT_VOXELS_PER_EXTENT, GATHERS, MODES
+from ..cache.settings import (DEFAULT_ALPHA, DEFAULT_VOXELS_PER_EXTENT, GATHERS, MODES,
+                              PASS_SAMPLES, PHOTONS_PER_SAMPLE, RECOMMENDED, SCHEDULES)
 from ..core.errors import UserError
-from .args import add_cluster_arguments, nonneg_int, parse_resolution, positive_float, positive_int
+from .args import (add_cluster_arguments, nonneg_int, parse_resolution, positive_float,
+                   positive_int, positive_seconds)
 from .console import end, step, warning
 from .outputs import check_distinct, check_output
 
@@ -47,25 +49,47 @@ def register(sub) -> None:
     r.add_argument("--debug-nan", action="store_true",
                    help="kernels check path throughput for NaN/Inf and report the first "
                         "pixel and bounce where one appears (slower)")
-    c = r.add_argument_group("ambient light cache (on unless --no-cache)")
+    r.add_argument("--time-budget", type=positive_seconds, metavar="S",
+                   help="render passes while the next one ends within S seconds of photon "
+                        "passes and rendering (kernel builds, loading and the BVH not "
+                        "counted), at most --spp samples if given; the stats say how many "
+                        "passes and samples fitted")
+    c = r.add_argument_group("ambient light cache (on unless --no-cache; the default is "
+                             "README's \"The default cache\")")
     c.add_argument("--no-cache", action="store_true",
                    help="plain path tracing, the baseline")
-    c.add_argument("--cutoff", type=nonneg_int, default=3,
+    c.add_argument("--paper-cache", action="store_true",
+                   help="the seed paper's method: one fixed cache of 1000 photons, photon "
+                        "depth 3, voxel gather, full mode (flags given after it still apply)")
+    c.add_argument("--cutoff", type=nonneg_int, default=None,
                    help="depth (scattering events) at whose first diffuse hit the cache is "
-                        "read (default 3); >= --max-depth means never")
-    c.add_argument("--photons", type=nonneg_int, default=1000,
-                   help="photon paths traced from the lights (default 1000)")
-    c.add_argument("--photon-depth", type=positive_int, default=3,
-                   help="surface hits per photon path (default 3)")
+                        f"read (default {RECOMMENDED['cutoff']}); >= --max-depth means never")
+    c.add_argument("--cache-schedule", choices=SCHEDULES, default=None,
+                   help="progressive: passes, each against fresh photons in a grid whose "
+                        "kernel shrinks (consistent); fixed: one cache for the whole render "
+                        f"(default {RECOMMENDED['schedule']})")
+    c.add_argument("--alpha", type=positive_float, default=None,
+                   help=f"progressive: a pass's radius^2 shrinks as k^(alpha-1), alpha in "
+                        f"(0, 1) (default {DEFAULT_ALPHA:.3g})")
+    c.add_argument("--pass-spp", type=positive_int, default=None,
+                   help=f"samples per pixel a pass renders (default: about "
+                        f"{PASS_SAMPLES:,} samples a pass)")
+    c.add_argument("--photons", type=nonneg_int, default=None,
+                   help="photon paths traced (a pass's, progressive; default: 1000 fixed, "
+                        f"{PHOTONS_PER_SAMPLE:g} of a pass's camera samples progressive)")
+    c.add_argument("--photon-depth", type=positive_int, default=None,
+                   help="surface hits per photon path (default: 3 fixed; progressive: max "
+                        "depth - cut-off, so roulette alone ends photon paths)")
     c.add_argument("--voxel", type=positive_float, default=None,
-                   help="voxel width in scene units (default: scene extent / "
-                        f"{DEFAULT_VOXELS_PER_EXTENT})")
-    c.add_argument("--cache-gather", choices=GATHERS, default="voxel",
+                   help="voxel width in scene units, a progressive render's first pass's "
+                        f"(default: scene extent / {DEFAULT_VOXELS_PER_EXTENT})")
+    c.add_argument("--cache-gather", choices=GATHERS, default=None,
                    help="voxel: the query's voxel, h = sqrt(2) w (the seed paper); "
-                        "neighbours: the 2x2x2 nearest voxels, h = w/2 (no seams)")
-    c.add_argument("--cache-mode", choices=MODES, default="full",
+                        "neighbours: the 2x2x2 nearest voxels, h = w/2 (no seams; default)")
+    c.add_argument("--cache-mode", choices=MODES, default=None,
                    help="full: the cache replaces all light at the cut-off (the seed); "
-                        "indirect: NEE at the cut-off plus a cache of bounced photons")
+                        "indirect: NEE at the cut-off plus a cache of bounced photons "
+                        f"(default {RECOMMENDED['mode']})")
     c.add_argument("--hash-buckets", type=positive_int, default=None,
                    help="hash-grid buckets (default: a power of two >= 2 x stored photons)")
     c.add_argument("--aov", choices=["cache"], action="append", default=[],
@@ -116,7 +140,7 @@ def cmd_render(args) -> int:
     from ..pipeline import Pipeline, memory_plan
     from ..render.film import Film
     from ..render.integrator import DEFAULT_MAX_PATHS
-    from ..render.settings import RenderSettings
+    from ..render.settings import MAX_SAMPLE, RenderSettings
     from ..scene import load_scene
 
     t_start = time.perf_counter()
@@ -129,6 +153,9 @@ def cmd_render(args) -> int:
         verb = "read" if len(cache_outputs) > 1 else "reads"
         raise UserError(f"{' and '.join(cache_outputs)} {verb} the photon cache, which "
                         f"--no-cache turns off: drop one or the other")
+    if args.time_budget and args.scheduler:
+        raise UserError("--time-budget renders passes until the time is up, here: drop "
+                        "--scheduler or it (a cluster renders a given --spp)")
     device = None
     if args.scheduler:
         from ..cluster.connect import check_address
@@ -150,7 +177,9 @@ def cmd_render(args) -> int:
                         f"of a kind not rendered ({', '.join(scene.dropped_lights[:4])}"
                         f"{', ...' if len(scene.dropped_lights) > 4 else ''}): the image would "
                         f"be black; --allow-no-light renders it anyway")
-    settings = RenderSettings(spp=args.spp or scene.spp,
+    budget = args.time_budget
+    spp = args.spp or (MAX_SAMPLE if budget else scene.spp)  # a budget: as many as fit
+    settings = RenderSettings(spp=spp,
                               max_depth=scene.max_depth if args.max_depth is None
                               else args.max_depth,
                               resolution=args.resolution or scene.resolution,
@@ -158,10 +187,12 @@ def cmd_render(args) -> int:
     w, h = settings.resolution
     cs = None
     if not args.no_cache:
-        cs = CacheSettings(cutoff=args.cutoff, photons=args.photons,
-                           photon_depth=args.photon_depth, voxel=args.voxel,
-                           gather=args.cache_gather, mode=args.cache_mode,
-                           buckets=args.hash_buckets).validate()
+        cs = CacheSettings.chosen(
+            {"cutoff": args.cutoff, "photons": args.photons, "photon_depth": args.photon_depth,
+             "voxel": args.voxel, "gather": args.cache_gather, "mode": args.cache_mode,
+             "buckets": args.hash_buckets, "schedule": args.cache_schedule,
+             "alpha": args.alpha, "pass_spp": args.pass_spp},
+            settings.max_depth, w * h, paper=args.paper_cache)
         cs.voxel_width(scene.extent())  # a width out of range is refused now, not later
         if not Pipeline.cache_read(cs, settings.max_depth):
             if cache_outputs:
@@ -180,9 +211,10 @@ def cmd_render(args) -> int:
     film = Film(w, h)
     for line in scene.warnings:
         warning(line)
-    head = (f"clcache: {scene.name}: {scene.num_triangles} triangles, {w}x{h}, "
-            f"{settings.spp} spp, max depth {settings.max_depth} (scattering events, pbrt "
-            f"convention)")
+    amount = (f"{budget:g} s" + (f" or {args.spp} spp" if args.spp else "")) if budget else \
+        f"{settings.spp} spp"
+    head = (f"clcache: {scene.name}: {scene.num_triangles} triangles, {w}x{h}, {amount}, "
+            f"max depth {settings.max_depth} (scattering events, pbrt convention)")
     if memory is not None:
         head += f", memory {memory.summary()}"
     signals = args.signals
@@ -193,7 +225,8 @@ def cmd_render(args) -> int:
     cache, pipe, aov = r.get("cache_object"), r.get("pipeline"), None
     if cache is not None and "cache" in args.aov and not r["interrupted"]:
         try:
-            aov = pipe.render(RenderSettings(settings.spp, max(settings.max_depth, 1),
+            aov = pipe.render(RenderSettings(max(film.complete_spp, 1),
+                                             max(settings.max_depth, 1),
                                              settings.resolution, settings.seed),
                               cache=cache.at_cutoff(0)).image()
         except KeyboardInterrupt as e:
@@ -215,8 +248,10 @@ def _write_outputs(args, outputs, scene, settings, cs, film, r, memory, aov, t_l
     stats = {
         "scene": scene.source or scene.name,
         "resolution": [w, h],
-        "spp": settings.spp,
+        "spp": args.spp if args.time_budget else settings.spp,
         "spp_completed": film.complete_spp,
+        "time_budget_s": args.time_budget,
+        "passes": r.get("passes"),
         "max_depth": settings.max_depth,
         "depth_convention": "scattering events (pbrt); Mitsuba max_depth = this + 1",
         "seed": settings.seed,
@@ -231,7 +266,8 @@ def _write_outputs(args, outputs, scene, settings, cs, film, r, memory, aov, t_l
         "memory": memory.stats() if memory is not None else None,
         "cache": cache_stats or None,
         "cache_read": Pipeline.cache_read(cs, settings.max_depth),
-        "photons_traced": cache_stats.get("photons_traced", 0),
+        "photons_traced": (r.get("passes") or {}).get("photons_traced",
+                                                      cache_stats.get("photons_traced", 0)),
         "photons_stored": cache_stats.get("photons_stored", 0),
         "cache_buckets": cache_stats.get("cache_buckets", 0),
         "cache_bytes": cache_stats.get("cache_bytes", 0),
@@ -281,8 +317,9 @@ def _print_cache(stats: dict) -> None:
 
 def _render_here(args, device, scene, settings, cs, film, head, signals) -> dict:
     """The render in this process: the pipeline, its warm-up, the cache, the samples."""
+    from ..cache.settings import pass_spp
     from ..core.progress import Progress
-    from ..pipeline import Pipeline
+    from ..pipeline import Passes, Pipeline
     from ..render.integrator import DEFAULT_MAX_PATHS
     with step(f"building the BVH of {scene.num_triangles:,} triangles and uploading the "
                f"scene"):
@@ -294,32 +331,44 @@ def _render_here(args, device, scene, settings, cs, film, head, signals) -> dict
                "PoCL)"):
         t_compile = pipe.compile_kernels(settings, cs, seed=settings.seed)
     end(f"ready in {t_compile:.2f} s (not in the times below)")
-    cache = None
-    if cs is not None:
-        with step(f"tracing {cs.photons:,} photons into the cache"):
-            cache = pipe.build_cache(cs, seed=settings.seed)
-        end(f"preprocessing {1e3 * sum(cache.timings.values()):.2f} ms")
-        _print_cache(cache.stats())
     w, h = settings.resolution
-    bar = Progress("rendering", w * h * settings.spp, enabled=not args.quiet)
+    budget = args.time_budget
+    log = Passes(pass_spp(cs, w * h), budget)
+    if cs is not None:
+        _print_cache_plan(cs, log.pass_spp)
+    bar = Progress("rendering", budget or w * h * settings.spp, enabled=not args.quiet)
     interrupted = False
     t0 = time.perf_counter()
     signals.raising()
     try:
-        pipe.render(settings, film, progress=bar, cache=cache)
+        pipe.render_passes(settings, cs, film, budget, bar, log=log)
     except KeyboardInterrupt as e:
         signals.note(e)
         interrupted = True
     t_render = time.perf_counter() - t0
     bar.close()
-    pre = cache.timings if cache else {"photon_trace": 0.0, "photon_sort": 0.0}
+    cache = log.cache
+    if cache is not None:
+        _print_cache(cache.stats())
     return {"device": device.name, "features": pipe.features, "nan_report": pipe.nan_report,
             "dropped_samples": pipe.dropped_samples,
             "cache": cache.stats() if cache else None, "interrupted": interrupted,
-            "render": t_render, "cache_object": cache, "pipeline": pipe,
+            "render": log.render_s, "cache_object": cache, "pipeline": pipe,
+            "passes": log.stats(),
             "time_s": {"bvh": pipe.timings["bvh"],
                        "build_kernels": pipe.timings["build_kernels"], "compile": t_compile,
-                       "preprocess": sum(pre.values()), **pre}}
+                       "preprocess": log.rebuild_s, **log.timings, "passes": t_render}}
+
+
+def _print_cache_plan(cs, per: int) -> None:
+    """One line on what the cache will do, before the render."""
+    if cs.progressive:
+        what = (f"progressive: each pass of {per} spp traces {cs.photons:,} photons (up to "
+                f"{cs.photon_depth} hits) into a fresh grid, radius^2 ~ k^({cs.alpha:.3g} - 1)")
+    else:
+        what = f"fixed: {cs.photons:,} photons (up to {cs.photon_depth} hits), traced once"
+    print(f"clcache: cache {what}, {cs.gather} gather, {cs.mode} mode, read from cut-off "
+          f"{cs.cutoff}", file=sys.stderr)
 
 
 def _render_on_cluster(args, scene, settings, cs, film, head, signals) -> dict:

@@ -11,6 +11,7 @@ import numpy as np
 
 from ..core.device import DeviceError, KernelBuildError
 from ..core.errors import UserError
+from ..cache.settings import pass_spp
 from ..render.film import Film
 from ..render.settings import RenderSettings
 from . import tasks
@@ -95,6 +96,9 @@ def render_on_cluster(client, job: tasks.SceneJob, settings: RenderSettings, fil
     workers = max(1, len(client.scheduler_info()["workers"]))
     task_spp = task_spp or max(1, -(-s.spp // TASKS))
     npix = s.resolution[0] * s.resolution[1]
+    if cache_settings is not None and cache_settings.progressive:
+        per = pass_spp(cache_settings, npix)  # whole passes a task: one pass, one cache
+        task_spp = -(-task_spp // per) * per
     ranges = [(s0, n, band) for s0, n in sample_ranges(s.spp, task_spp)
               for band in pixel_bands(npix)]
     ts = TaskSet(client)

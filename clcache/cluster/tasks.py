@@ -1,7 +1,8 @@
 """What a worker runs. Every worker process keeps the pipelines (scene, BVH, kernels) and photon
 caches it built, keyed by the scene's content and settings, so later tasks of the same job
 reuse them; a cache is rebuilt from the job's seed, which gives every worker the same photons
-(the photon pass writes fixed slots and the sort is stable). Called through the client side,
+(the photon pass writes fixed slots and the sort is stable); a progressive cache's passes
+from their pass indices, likewise. Called through the client side,
 clcache/cluster/render.py, and by the sweep for its runs."""
 from __future__ import annotations
 
@@ -10,9 +11,10 @@ import time
 from dataclasses import astuple, dataclass
 from pathlib import Path
 
-from ..cache.settings import CacheSettings
+from ..cache.settings import CacheSettings, pass_spp
 from ..core.device import get_device
 from ..pipeline import Pipeline
+from ..render.film import Film
 from ..render.integrator import DEFAULT_MAX_PATHS
 from ..render.settings import RenderSettings
 from ..scene.files import digest, load_scene_with, scene_fingerprint
@@ -90,17 +92,29 @@ def render_samples(job: SceneJob, settings: RenderSettings, sample_offset: int,
     log_start(task)
     with _device_lock:
         p, setup = pipeline_for(job)
-        cache = cache_for(job, p, cache_settings, settings.seed) if cache_settings else None
         t0 = time.perf_counter()
         dropped = p.dropped_samples
-        film = p.render(settings, sample_offset=sample_offset, cache=cache, pixels=pixels)
+        if cache_settings is not None and cache_settings.progressive:
+            # the passes of these samples (render_on_cluster aligns tasks to passes), each
+            # against its own photons, as one process renders them
+            film = Film(*settings.resolution)
+            per = pass_spp(cache_settings, settings.resolution[0] * settings.resolution[1])
+            log = p.render_passes(settings, cache_settings, film,
+                                  first_pass=sample_offset // per + 1,
+                                  sample_offset=sample_offset, pixels=pixels)
+            cache, cache_timings = log.cache, log.timings
+        else:
+            cache = cache_for(job, p, cache_settings, settings.seed) if cache_settings else None
+            film = p.render(settings, sample_offset=sample_offset, cache=cache, pixels=pixels)
+            cache_timings = cache.timings if cache else None
         dropped = p.dropped_samples - dropped
     a, b = pixels
-    return {"sum": film.sum[a:b], "pixels": pixels, "samples": settings.spp, "render_s": time.perf_counter() - t0,
+    return {"sum": film.sum[a:b], "pixels": pixels, "samples": settings.spp,
+            "render_s": time.perf_counter() - t0,
             "setup_s": setup, "features": p.features, "nan_report": p.nan_report,
             "dropped_samples": dropped,
             "timings": p.timings, "cache": cache.stats() if cache else None,
-            "cache_timings": cache.timings if cache else None, "device": p.device.name}
+            "cache_timings": cache_timings, "device": p.device.name}
 
 
 def on_pipeline(job: SceneJob, fn, args: tuple, task: str):

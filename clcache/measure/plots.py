@@ -27,7 +27,8 @@ import numpy as np
 DEPTH_LABEL = "depth (scattering events, pbrt: 1 = direct only; Mitsuba max_depth = +1)"
 PLOTS = ("error_vs_depth.png", "error_vs_time.png", "parameters.png", "images.png",
          "pareto.png")
-COLORS = {"cache": "tab:blue", "pt": "tab:orange", "pt+1": "tab:red"}
+COLORS = {"cache": "tab:blue", "pt": "tab:orange", "pt+1": "tab:red",
+          "progressive": "tab:green", "pt full": "black"}
 
 
 def _figure(w: float, h: float):
@@ -86,6 +87,13 @@ def plot_error_vs_depth(records: list[dict], path) -> Path:
     return _save(fig, path)
 
 
+def curve_kind(r: dict) -> str:
+    """pt, fixed (a fixed cache) or progressive, of a sweep record."""
+    if r["kind"] != "cache":
+        return r["kind"]
+    return "progressive" if r.get("schedule") == "progressive" else "fixed"
+
+
 def plot_error_vs_time(records: list[dict], path) -> Path:
     fig = _figure(10, 4)
     axes = fig.subplots(1, 2)
@@ -98,11 +106,15 @@ def plot_error_vs_time(records: list[dict], path) -> Path:
             continue
         for i, c in enumerate(cuts):
             ls = styles[i % len(styles)]
-            sel = [("cache", c, f"cache, cut-off {c}", "cache"),
+            full = max((r["max_depth"] for r in conv if r["kind"] == "cache"), default=None)
+            sel = [("fixed", c, f"fixed cache, cut-off {c}", "cache"),
+                   ("progressive", c, f"progressive cache, cut-off {c}", "progressive"),
                    ("pt", c, f"path tracer, max depth {c}", "pt"),
                    ("pt", c + 1, f"path tracer, max depth {c + 1}", "pt+1")]
+            if i == 0 and full not in (c, c + 1):
+                sel.append(("pt", full, f"path tracer, max depth {full} (full)", "pt full"))
             for kind, d, lab, col in sel:
-                r = next((r for r in conv if r["kind"] == kind and r["depth"] == d), None)
+                r = next((r for r in conv if curve_kind(r) == kind and r["depth"] == d), None)
                 if r is None:
                     continue
                 t = [p["time_s"] for p in r["curve"]]
@@ -110,7 +122,7 @@ def plot_error_vs_time(records: list[dict], path) -> Path:
                 ax.plot(t, y, ls, marker=".", color=COLORS[col], label=lab)
         ax.set_xscale("log")
         ax.set_yscale("log")
-        ax.set_xlabel("total time (s), preprocessing included; points: 1, 2, 4, ... spp")
+        ax.set_xlabel("total time (s), photon passes included; points: 1, 2, 4, ... passes")
         ax.set_ylabel(name)
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=7)

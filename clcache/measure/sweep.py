@@ -18,9 +18,11 @@ What runs (``plan``):
   every configuration above renders progressively until S seconds (preprocessing included)
   and is compared at equal time.
 - study ``convergence`` (``time_budget > 0``): for every cut-off c (or ``time_cutoffs``), the
-  baseline cache configuration at c and the path tracer at c and c + 1 render progressively
-  with 1, 2, 4, ... spp until the next doubling would pass ``time_budget`` seconds; the error
-  after every doubling is the error-vs-time curve.
+  baseline cache configuration at c (a fixed cache), the progressive cache at c (README's
+  default cache, clcache/cache/progressive.py), and the path tracer at c, c + 1 and the cache
+  runs' max depth (the full-depth path tracer) render in passes (Pipeline.render_passes:
+  ~2^17 samples each) until the next pass would pass ``time_budget`` seconds; the error after
+  1, 2, 4, ... passes and after the last is the error-vs-time curve.
 
 The baseline configuration is the first value of every list (photons, voxel, photon depth,
 gather, mode, spp): the parameter panel varies one parameter from it.
@@ -65,7 +67,7 @@ DEPTH_DOC = ("scattering events, pbrt convention: 1 = direct light only; Mitsuba
 COLUMNS = [
     ("run_id", "file-name-safe run name; images are images/<run_id>.exr/.png/.flip.png"),
     ("label", "short human-readable name"),
-    ("study", "grid (fixed spp), equal-time (fixed seconds) or convergence (doubling spp "
+    ("study", "grid (fixed spp), equal-time (fixed seconds) or convergence (passes "
               "until the time budget; the curve is in results.json and convergence.csv)"),
     ("kind", "cache, or pt (the plain path tracer, no cache)"),
     ("depth", f"cut-off for cache runs, max depth for pt runs ({DEPTH_DOC})"),
@@ -79,6 +81,8 @@ COLUMNS = [
     ("voxel_width", "voxel width used, scene units"),
     ("gather", "cache gather: voxel or neighbours"),
     ("mode", "cache mode: full or indirect"),
+    ("schedule", "cache schedule: fixed (one cache) or progressive (a fresh, narrower cache "
+                 "a pass; voxel_width is then the last pass's)"),
     ("photons_stored", "photons stored in the cache"),
     ("base", "1 if this cache run is the baseline configuration (first value of each list)"),
     ("time_total_s", "preprocessing + render seconds"),
@@ -96,8 +100,8 @@ COLUMNS = [
     ("session", "id of the sweep invocation that rendered it"),
     ("key", "configuration key (resume skips runs whose key is present)"),
 ]
-CURVE_COLUMNS = ["run_id", "label", "kind", "depth", "spp", "time_s", "time_render_s",
-                 "mse", "rel_mse", "flip"]
+CURVE_COLUMNS = ["run_id", "label", "kind", "depth", "spp", "passes", "time_s",
+                 "time_render_s", "mse", "rel_mse", "flip"]
 
 
 @dataclass(frozen=True)
@@ -115,6 +119,7 @@ class Run:
     gather: str | None = None
     mode: str | None = None
     buckets: int | None = None
+    schedule: str | None = None   # cache runs: fixed or progressive
 
     @property
     def depth(self) -> int:
@@ -129,7 +134,8 @@ class Run:
             v = "auto" if self.voxel is None else f"{self.voxel:g}"
             parts.append(f"c{self.cutoff}-n{self.photons}-pd{self.photon_depth}-w{v}-"
                          f"{self.gather}-{self.mode}" + (f"-b{self.buckets}" if self.buckets
-                                                         else ""))
+                                                         else "")
+                         + ("-progressive" if self.schedule == "progressive" else ""))
         parts.append(f"d{self.max_depth}")
         parts.append(f"{self.spp}spp" if self.spp else f"t{self.time_s:g}s")
         return "_".join(parts)
@@ -137,7 +143,8 @@ class Run:
     def label(self) -> str:
         if self.kind == "cache":
             v = "auto" if self.voxel is None else f"{self.voxel:g}"
-            s = (f"cache c{self.cutoff} N{self.photons} pd{self.photon_depth} w{v} "
+            s = (f"{'progressive' if self.schedule == 'progressive' else 'cache'} "
+                 f"c{self.cutoff} N{self.photons} pd{self.photon_depth} w{v} "
                  f"{self.gather}/{self.mode}")
         else:
             s = f"PT d{self.max_depth}"
@@ -214,8 +221,11 @@ def _unique(items: list) -> list:
     return out
 
 
-def plan(cfg: SweepConfig, scene_max_depth: int, scene_spp: int) -> list[Run]:
-    """Every run of the sweep, in the order they render (grid first, convergence last)."""
+def plan(cfg: SweepConfig, scene_max_depth: int, scene_spp: int,
+         pixels: int = 1 << 16) -> list[Run]:
+    """Every run of the sweep, in the order they render (grid first, convergence last);
+    ``pixels`` of the render sizes the progressive cache's passes."""
+    from ..cache.settings import CacheSettings
     cfg.validate()
     md = scene_max_depth if cfg.max_depth is None else cfg.max_depth
     src = "--max-depth" if cfg.max_depth is not None else "the scene's max depth"
@@ -237,16 +247,22 @@ def plan(cfg: SweepConfig, scene_max_depth: int, scene_spp: int) -> list[Run]:
                                 **combo))
             for d in (c, c + 1):
                 runs.append(Run("pt", study, d, spp, t))
+    t = float(cfg.time_budget)
     for c in tcuts:
-        runs.append(Run("cache", "convergence", md, None, float(cfg.time_budget), cutoff=c,
-                        buckets=cfg.buckets, **cfg.base_combo()))
-        for d in (c, c + 1):
-            runs.append(Run("pt", "convergence", d, None, float(cfg.time_budget)))
+        runs.append(Run("cache", "convergence", md, None, t, cutoff=c, buckets=cfg.buckets,
+                        **cfg.base_combo()))
+        pc = CacheSettings.chosen({"cutoff": c, "schedule": "progressive",
+                                   "buckets": cfg.buckets}, md, pixels)
+        runs.append(Run("cache", "convergence", md, None, t, cutoff=c, photons=pc.photons,
+                        photon_depth=pc.photon_depth, voxel=pc.voxel, gather=pc.gather,
+                        mode=pc.mode, buckets=pc.buckets, schedule="progressive"))
+        for d in (c, c + 1, md):
+            runs.append(Run("pt", "convergence", d, None, t))
     return list(dict.fromkeys(runs))
 
 
 def is_base(run: Run, cfg: SweepConfig) -> bool:
-    return run.kind == "cache" and all(getattr(run, k) == v
+    return run.kind == "cache" and run.schedule != "progressive" and all(getattr(run, k) == v
                                        for k, v in cfg.base_combo().items())
 
 
@@ -397,7 +413,7 @@ def run_sweep(scene_spec, reference, out_dir, cfg: SweepConfig, device=None,
         log(f"warning: --equal-time {cfg.equal_time:g}: every run renders for that long; "
             f"--spp is ignored")
     res = tuple(cfg.resolution or scene.resolution)
-    runs = plan(cfg, scene.max_depth, scene.spp)
+    runs = plan(cfg, scene.max_depth, scene.spp, res[0] * res[1])
 
     ref_path = Path(reference)
     ref_px, _ = read_image(ref_path)
@@ -554,7 +570,7 @@ def _cache_settings(run: Run):
     from ..cache.settings import CacheSettings
     return CacheSettings(cutoff=run.cutoff, photons=run.photons, photon_depth=run.photon_depth,
                          voxel=run.voxel, gather=run.gather, mode=run.mode,
-                         buckets=run.buckets).validate()
+                         buckets=run.buckets, schedule=run.schedule or "fixed").validate()
 
 
 def _pipeline_info(pipeline) -> dict:
@@ -624,45 +640,39 @@ def _warm_up(renderer, runs: list, res, seed: int) -> None:
 
 def _execute(renderer, run: Run, res, seed: int, measure: _Measure,
              tick) -> tuple[dict, np.ndarray]:
-    """Render one run; its record (timings, metrics; image paths are added by save)."""
+    """Render one run in passes (Pipeline.render_passes: one pass of ``run.spp``, or passes
+    of the schedule's size within ``run.time_s``); its record (timings, metrics; image paths
+    are added by save)."""
+    from ..cache.settings import pass_spp
+    from ..pipeline import Passes
     from ..render.film import Film
-    from ..render.settings import RenderSettings
-    cache, pre, stats = None, {"photon_trace": 0.0, "photon_sort": 0.0}, {}
-    if run.kind == "cache":
-        cache = renderer.build_cache(_cache_settings(run), seed)
-        pre, stats = dict(cache.timings), cache.stats()
-    t_pre = sum(pre.values())
+    from ..render.settings import MAX_SAMPLE, RenderSettings
+    cs = _cache_settings(run) if run.kind == "cache" else None
     film = Film(*res)
     curve = []
-    if run.time_s is None:
-        settings = RenderSettings(run.spp, run.max_depth, res, seed)
-        t0 = time.perf_counter()
-        renderer.render(settings, film, cache=cache, progress=lambda d, n: tick(d / n))
-        t_render = time.perf_counter() - t0
-        spp = run.spp
-    else:
-        spp, t_render, batch = 0, 0.0, 1
-        while True:
-            settings = RenderSettings(batch, run.max_depth, res, seed)
-            t0 = time.perf_counter()
-            renderer.render(settings, film, sample_offset=spp, cache=cache)
-            t_render += time.perf_counter() - t0
-            spp += batch
-            elapsed = t_pre + t_render
-            tick(elapsed / run.time_s)
-            if run.study == "convergence":
-                m, _ = measure(film.image())
-                curve.append({"spp": spp, "time_s": elapsed, "time_render_s": t_render,
-                              "mse": m["mse"], "rel_mse": m["rel_mse"], "flip": m["flip"]})
-            per_spp, left = t_render / spp, run.time_s - elapsed
-            if run.study == "convergence":
-                batch = spp                       # 1, 2, 4, ... spp in all
-                if per_spp * batch > left:
-                    break
-            else:                                 # equal time: fill the budget, at most
-                batch = min(spp, int(left / per_spp) if per_spp > 0 else spp)  # doubling
-                if batch < 1:
-                    break
+    spp = run.spp or MAX_SAMPLE
+    log = Passes(run.spp if run.time_s is None and not (cs and cs.progressive)
+                 else pass_spp(cs, res[0] * res[1]), run.time_s)
+
+    def point(log):
+        m, _ = measure(film.image())
+        curve.append({"spp": log.spp, "passes": log.passes, "time_s": log.elapsed_s,
+                      "time_render_s": log.render_s, "mse": m["mse"],
+                      "rel_mse": m["rel_mse"], "flip": m["flip"]})
+
+    def on_pass(log):  # the convergence curve: the error after 1, 2, 4, ... passes and last
+        if run.study == "convergence" and log.passes & (log.passes - 1) == 0:
+            point(log)
+
+    renderer.render_passes(RenderSettings(spp, run.max_depth, res, seed), cs, film,
+                           run.time_s, lambda d, n: tick(d / n), on_pass, log)
+    if run.study == "convergence" and curve[-1]["passes"] != log.passes:
+        point(log)
+    spp, t_render, pre = log.spp, log.render_s, log.timings
+    stats = log.cache.stats() if log.cache else {}
+    if cs is not None and cs.progressive:
+        stats = {**stats, **log.stats()}
+    t_pre = log.rebuild_s
     img = film.image()
     metrics, fmap = measure(img)
     rec = {"study": run.study, "kind": run.kind, "depth": run.depth, "cutoff": run.cutoff,
@@ -671,6 +681,7 @@ def _execute(renderer, run: Run, res, seed: int, measure: _Measure,
            "voxel": ("auto" if run.voxel is None else run.voxel) if run.kind == "cache"
            else None,
            "voxel_width": stats.get("voxel"), "gather": run.gather, "mode": run.mode,
+           "schedule": (run.schedule or "fixed") if run.kind == "cache" else None,
            "photons_stored": stats.get("photons_stored"),
            "time_total_s": t_pre + t_render, "time_preprocess_s": t_pre,
            "time_photon_trace_s": pre["photon_trace"], "time_photon_sort_s": pre["photon_sort"],
