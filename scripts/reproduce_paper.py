@@ -17,6 +17,12 @@ Studies (as in the paper, section 5):
 - veach-ajar, bedroom: cut-off = path tracer max depth in 1, 3, 5, 7 with the evaluation
   configuration (voxel width 1, photons 1000, photon depth 3), plus error-vs-time curves for
   cut-off 3 against the path tracer at depth 3 and 4.
+- every scene, equal time (beyond the paper): error-vs-time curves at 1/8 of the scene's
+  resolution, from about 1 s to 128 s each (``--curve-budget``), against a deep path-traced
+  reference (depth 64, 8192 spp; its own noise subtracted from the MSE) for the full-depth
+  path tracer, the path tracers of depth c and c + 1, the seed's fixed cache and the
+  progressive cache, c the default cut-off; the full-depth methods render to depth 64, the
+  reference's depth (``--no-curves`` skips them).
 Depths count scattering events as pbrt does (1 = direct light only; Mitsuba's max_depth is
 one more); the paper's renderer is pbrt-v3, so its depths are in the same convention.
 
@@ -98,6 +104,11 @@ SCENES = {
 DEFAULT_SCENES = ["veach-bidir", "veach-ajar", "bedroom"]
 # (resolution scale of the scene's, spp, time budget s per convergence curve)
 MODES = {"quick": (1 / 20, 2, 1.0), "small": (3 / 20, 16, 15.0), "full": (1.0, 64, 150.0)}
+# The equal-time curves (docs/RESULTS.md: Equal time): (resolution scale, deep reference spp,
+# seconds per curve); the reference is path traced to depth 64 (`clcache reference`)
+CURVE_MODES = {"quick": (1 / 20, 64, 2.0), "small": (1 / 8, 8192, 128.0),
+               "full": (1 / 8, 32768, 256.0)}
+BUDGETS = (1, 2, 4, 8, 16, 32, 64, 128, 256)
 
 
 def scaled(res, scale):
@@ -112,6 +123,27 @@ def sweep_args(study: str, spp: int, budget: float) -> list[str]:
                 "--time-budget", f"{budget:g}", "--time-cutoffs", "3"]
     return ["--cutoff", "1,3,5,7", "--photons", "1000", "--photon-depth", "3", "--voxel", "1",
             "--spp", str(spp), "--time-budget", f"{budget:g}", "--time-cutoffs", "3"]
+
+
+def equal_time_curves(name, path, spec, opts, curve_mode, out: Path, commands) -> int:
+    """The five equal-time curves of one scene (sweep --curves-only) at the default cut-off,
+    against a deep path-traced reference of depth 64: every full-depth method renders to
+    depth 64 too, so that all converge to the reference (a scene's own max depth, 13 for
+    veach-ajar, truncates 8 % of its light)."""
+    from clcache.cache.settings import RECOMMENDED
+    from clcache.scene.files import load_scene_with
+    scale, ref_spp, seconds = curve_mode
+    res = scaled(load_scene_with(str(path), opts).resolution, scale)
+    rs, c = f"{res[0]}x{res[1]}", RECOMMENDED["cutoff"]
+    ref = out / "deep_reference.exr"
+    rc = run_cli(["reference", rel(path), *spec["loader"], "--resolution", rs, "--spp",
+                  str(ref_spp), "--max-depth", "64", "-o", rel(ref), "--quiet"], commands)
+    if rc == 0:
+        rc = run_cli(["sweep", rel(path), *spec["loader"], "--reference", rel(ref), "--out",
+                      rel(out), "--resolution", rs, "--cutoff", str(c), "--time-cutoffs",
+                      str(c), "--time-budget", f"{seconds:g}", "--max-depth", "64",
+                      "--curves-only", "--quiet"], commands)
+    return rc
 
 
 def rel(p) -> str:
@@ -168,7 +200,8 @@ def find(runs, **kw):
 
 def interp_loglog(curve: list[dict], t: float, key: str = "mse") -> float | None:
     """The curve's ``key`` at time ``t``, interpolated in log-log (None outside it)."""
-    pts = [(p["time_s"], p[key]) for p in curve if p["time_s"] > 0 and p[key] > 0]
+    pts = [(p["time_s"], p[key]) for p in curve
+           if p["time_s"] > 0 and p.get(key) is not None and p[key] > 0]
     for t0, y0 in pts:
         if t0 == t:
             return y0
@@ -181,7 +214,7 @@ def interp_loglog(curve: list[dict], t: float, key: str = "mse") -> float | None
 
 def convergence_section(runs: list[dict], c: int = 3) -> list[str]:
     conv = [r for r in runs if r["study"] == "convergence"]
-    cache = find(conv, kind="cache", cutoff=c)
+    cache = find(conv, kind="cache", cutoff=c, schedule="fixed")
     pts = [("cache, cut-off %d" % c, cache), ("path tracer, max depth %d" % c,
                                              find(conv, kind="pt", max_depth=c)),
            ("path tracer, max depth %d" % (c + 1), find(conv, kind="pt", max_depth=c + 1))]
@@ -213,6 +246,82 @@ def convergence_section(runs: list[dict], c: int = 3) -> list[str]:
         lines += ["", f"At {t_eq:.2f} s (both curves log-log interpolated) the cache at "
                       f"cut-off {c} has MSE {fmt(mine)}, {verdict} than the path tracer at "
                       f"depth {c + 1} ({fmt(theirs)}). The paper: {PAPER_CLAIMS}."]
+    return lines + [""]
+
+
+def value_at(curve: list[dict], t: float, key: str) -> float | None:
+    """interp_loglog, and past the curve's end (a run stops before a pass that would not
+    fit its budget) along its last segment up to 1.3 x its last time."""
+    v = interp_loglog(curve, t, key)
+    pts = [(p["time_s"], p[key]) for p in curve if p.get(key) is not None and p[key] > 0]
+    if v is None and len(pts) >= 2 and pts[-1][0] < t <= 1.3 * pts[-1][0]:
+        (t0, y0), (t1, y1) = pts[-2], pts[-1]
+        v = y1 * (t / t1) ** (math.log(y1 / y0) / math.log(t1 / t0))
+    return v
+
+
+def curves_of(runs: list[dict], c: int) -> list[tuple[str, dict | None]]:
+    """The equal-time curves, named, in the order they are tabled."""
+    conv = [r for r in runs if r["study"] == "convergence"]
+    full = max((r["max_depth"] for r in conv), default=None)
+    return [(f"path tracer, full depth {full}", find(conv, kind="pt", max_depth=full)),
+            (f"path tracer, depth {c}", find(conv, kind="pt", max_depth=c)),
+            (f"path tracer, depth {c + 1}", find(conv, kind="pt", max_depth=c + 1)),
+            (f"seed's fixed cache, cut-off {c}", find(conv, kind="cache", schedule="fixed")),
+            (f"progressive cache, cut-off {c}",
+             find(conv, kind="cache", schedule="progressive"))]
+
+
+def equal_time_section(name: str, runs: list[dict], meta: dict, c: int) -> list[str]:
+    """MSE against the deep reference at every budget for the five curves, and the issue's
+    targets computed from them."""
+    curves = curves_of(runs, c)
+    longest = max((r["curve"][-1]["time_s"] for _, r in curves if r and r.get("curve")),
+                  default=0)
+    budgets = [b for b in BUDGETS if b <= 1.3 * longest]
+    key = "mse_corrected" if any(p.get("mse_corrected") is not None for _, r in curves if r
+                                 for p in r.get("curve") or []) else "mse"
+    res = meta.get("resolution")
+    lines = [f"### {name}: equal time", "",
+             f"{res[0]}x{res[1]}, against a deep path-traced reference (depth 64, "
+             f"`{rel(meta['reference'])}`); MSE "
+             + ("less the reference's own noise (`mse_corrected`, docs/MEASURE.md: "
+                "References)" if key == "mse_corrected" else "(the reference gives no noise)")
+             + "; each curve's value at a budget is log-log interpolated between its points "
+               "(after 1, 2, 4, ... passes), past its last point along its last segment.", "",
+             "| curve | " + " | ".join(f"{b} s" for b in budgets)
+             + " | FLIP (last) | spp (last) | photon passes |",
+             "|---|" + "---|" * (len(budgets) + 3)]
+    for label, r in curves:
+        if not r or not r.get("curve"):
+            lines.append(f"| {label} | " + " | ".join("–" for _ in budgets) + " | – | – | – |")
+            continue
+        vals = [value_at(r["curve"], b, key) for b in budgets]
+        share = r["time_preprocess_s"] / r["time_total_s"] if r["time_total_s"] else 0
+        lines.append(f"| {label} | " + " | ".join(fmt(v) for v in vals)
+                     + f" | {fmt(r['curve'][-1]['flip'], '.4f')} | {r['spp']} | "
+                     + (f"{share:.1%} of the time |" if r["kind"] == "cache" else "– |"))
+    full, prog = curves[0][1], curves[4][1]
+    if full and prog and full.get("curve") and prog.get("curve"):
+        ratios, flips = [], []
+        for b in budgets:
+            a, f = value_at(prog["curve"], b, key), value_at(full["curve"], b, key)
+            fa, ff = value_at(prog["curve"], b, "flip"), value_at(full["curve"], b, "flip")
+            if a is not None and f:
+                ratios.append((b, a / f))
+            if fa is not None and ff is not None:
+                flips.append(fa < ff)
+        pts = prog["curve"]
+        slope = (math.log(max(pts[-1][key], 1e-12) / max(pts[-2][key], 1e-12))
+                 / math.log(pts[-1]["time_s"] / pts[-2]["time_s"])) if len(pts) >= 2 and \
+            pts[-1].get(key) is not None and pts[-2].get(key) is not None else None
+        met = [b for b, q in ratios if q <= 0.5]
+        falls = f"t^{slope:.2f}" if slope is not None else "–"
+        lines += ["", "Progressive cache against the full-depth path tracer: MSE ratio "
+                  + ", ".join(f"{q:.2f} at {b} s" for b, q in ratios)
+                  + f" (target <= 0.5: met at {len(met)} of {len(ratios)} budgets); FLIP "
+                  f"lower at {sum(flips)} of {len(flips)}; between its last two points its "
+                  f"MSE falls as {falls} (target: t^-0.5 or steeper)."]
     return lines + [""]
 
 
@@ -331,7 +440,8 @@ def agreement_section(done: list[tuple[str, Path]]) -> list[str]:
                                f"of the same depth at {ours} of {n} depths; in the paper at "
                                f"{theirs} of {n} ({'agrees' if ours == theirs else 'differs'}).")
         conv = [r for r in runs if r["study"] == "convergence"]
-        cache, pt1 = find(conv, kind="cache", cutoff=3), find(conv, kind="pt", max_depth=4)
+        cache = find(conv, kind="cache", cutoff=3, schedule="fixed")
+        pt1 = find(conv, kind="pt", max_depth=4)
         if cache and pt1 and cache.get("curve") and pt1.get("curve"):
             t = min(cache["curve"][-1]["time_s"], pt1["curve"][-1]["time_s"])
             a, b = interp_loglog(cache["curve"], t), interp_loglog(pt1["curve"], t)
@@ -409,6 +519,13 @@ def write_results(path: Path, mode: str, done: list[tuple[str, Path]],
             if (path.parent / plot_dir / p).exists():
                 lines.append(f"![{name} {p[:-4]}]({(plot_dir / p).as_posix()})")
         lines.append("")
+        if (out / "curves" / "results.json").exists():
+            from clcache.cache.settings import RECOMMENDED
+            cruns, cmeta = load_runs(out / "curves")
+            lines += equal_time_section(name, cruns, cmeta, RECOMMENDED["cutoff"])
+            if (path.parent / plot_dir / "equal_time.png").exists():
+                lines += [f"![{name} equal time]({(plot_dir / 'equal_time.png').as_posix()})",
+                          ""]
     lines += agreement_section(done)
     lines += ["## Commands", "", "Run in the repository root, in this order:", "", "```",
               *commands, "```", ""]
@@ -432,12 +549,19 @@ def main(argv=None) -> int:
     ap.add_argument("--spp", type=int, help="override the mode's spp")
     ap.add_argument("--time-budget", type=float, help="override the mode's seconds per curve")
     ap.add_argument("--scale", type=float, help="override the mode's resolution scale")
+    ap.add_argument("--curve-budget", type=float,
+                    help="override the mode's seconds per equal-time curve")
+    ap.add_argument("--no-curves", action="store_true",
+                    help="skip the equal-time curves against the deep reference")
     args = ap.parse_args(argv)
     argv = list(sys.argv[1:] if argv is None else argv)
     mode = "full" if args.full else "quick" if args.quick else "small"
     scale, spp, budget = MODES[mode]
     scale, spp = args.scale or scale, args.spp or spp
     budget = budget if args.time_budget is None else args.time_budget
+    curve_mode = CURVE_MODES[mode]
+    if args.curve_budget is not None:
+        curve_mode = (*curve_mode[:2], args.curve_budget)
     names = [n.strip() for n in args.scenes.split(",") if n.strip()]
     unknown = [n for n in names if n not in SCENES]
     if unknown:
@@ -480,11 +604,23 @@ def main(argv=None) -> int:
             skipped.append((name, f"failed while running: {why}"))
             if not (out / "results.json").exists():
                 continue
+        if rc == 0 and not args.no_curves:
+            try:
+                rc = equal_time_curves(name, path, spec, opts, curve_mode, out / "curves",
+                                       commands)
+            except KeyboardInterrupt:
+                print("reproduce_paper: interrupted; rerun to resume", file=sys.stderr)
+                return 130
+            if rc != 0:
+                print(f"reproduce_paper: {name}: the equal-time curves failed (status {rc})",
+                      flush=True)
         dest = args.results.resolve().parent / "results" / name
         dest.mkdir(parents=True, exist_ok=True)
         for p in PLOTS:
             if (out / p).exists():
                 shutil.copyfile(out / p, dest / p)
+        if (out / "curves" / "error_vs_time.png").exists():
+            shutil.copyfile(out / "curves" / "error_vs_time.png", dest / "equal_time.png")
         done.append((name, out))
     write_results(args.results, mode, done, skipped, commands, argv, started)
     print(f"\nreproduce_paper: wrote {args.results} ({len(done)} scene(s) measured, "

@@ -52,6 +52,19 @@ def test_cluster_render_is_the_in_process_render_of_its_samples(client):
     assert info["cache"]["photons_stored"] > 0 and info["bytes_received"] == 3 * film.sum.nbytes
 
 
+def test_a_progressive_render_on_the_cluster_is_its_passes(client):
+    """Tasks are whole passes (task_spp 3 rounds up to 4 = two passes of 2 spp), each pass
+    against the photons of its own index: the image is the in-process render in passes."""
+    cs = CacheSettings(cutoff=2, photons=2000, photon_depth=2, gather="neighbours",
+                       schedule="progressive", pass_spp=2)
+    film = Film(*S.resolution)
+    info = render_on_cluster(client, SceneJob.make(None), S, film, cs, task_spp=3)
+    here = Film(*S.resolution)
+    Pipeline(load_scene(None)).render_passes(S, cs, here)
+    assert info["tasks"] == 3 and info["task_spp"] == 4 and film.complete_spp == S.spp
+    np.testing.assert_allclose(film.image(), here.image(), rtol=1e-5, atol=1e-7)
+
+
 def test_a_worker_that_cannot_build_kernels_fails_the_job_once(client):
     def break_builds():
         from clcache.core import device
@@ -117,7 +130,8 @@ def test_cli_render_on_local_cluster_and_its_stats(tmp_path):
     out, st = tmp_path / "c.exr", tmp_path / "s.json"
     r = subprocess.run([sys.executable, "-m", "clcache.cli", "render", "--scheduler", "local:2",
                         "--spp", "8", "--resolution", "16x16", "--quiet", "-o", str(out),
-                        "--stats", str(st)], capture_output=True, text=True, timeout=120)
+                        "--stats", str(st), "--pass-spp", "1"],  # tasks are whole passes
+                       capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     stats = json.loads(st.read_text())
     assert stats["cluster"]["workers"] == 2 and stats["cluster"]["tasks"] == 8

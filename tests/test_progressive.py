@@ -1,6 +1,7 @@
 """The progressive cache (clcache/cache/progressive.py) is consistent: against analytic answers
 its bias and its variance both fall as passes grow while a fixed cache's bias stays, and on a
 small scene its image converges to the full-depth path tracer's."""
+import json
 import math
 
 import numpy as np
@@ -66,7 +67,7 @@ def test_radius_schedule_is_knaus_zwicker():
 def test_defaults_follow_the_pass_and_the_depth():
     s = CacheSettings.chosen({"cutoff": 2}, max_depth=9, pixels=160 * 90)
     assert s.progressive and s.gather == "neighbours"
-    assert s.photon_depth == full_photon_depth(9, 2) == 7
+    assert s.photon_depth == full_photon_depth(9, 2) == 7 and s.alpha == 0.5
     assert s.photons == pass_photons(160 * 90, pass_spp(s, 160 * 90))
     paper = CacheSettings.chosen({}, max_depth=9, pixels=100, paper=True)
     assert (paper.schedule, paper.gather, paper.photons, paper.photon_depth) == \
@@ -80,7 +81,7 @@ def test_defaults_follow_the_pass_and_the_depth():
 def progressive_lookups(floor, passes, seed, photons=20000):
     pc = ProgressiveCache(floor.dscene, CacheSettings(
         cutoff=0, photons=photons, photon_depth=2, voxel=1.0, gather="neighbours",
-        schedule="progressive"), seed)
+        schedule="progressive", alpha=2 / 3), seed)
     normals = np.tile([0.0, 0.0, 1.0], (len(POINTS), 1))
     out, total = {}, 0.0
     for k in range(1, max(passes) + 1):
@@ -112,7 +113,7 @@ def test_progressive_bias_and_variance_fall_on_an_analytic_floor(floor):
 def furnace_passes(pipe, passes, seed):
     """The furnace box's image mean after each of ``passes``, one spp a pass."""
     cs = CacheSettings(cutoff=1, photons=2000, photon_depth=40, voxel=1.6, gather="neighbours",
-                       schedule="progressive", pass_spp=1)
+                       schedule="progressive", pass_spp=1, alpha=2 / 3)
     film, means = Film(16, 16), {}
     pipe.render_passes(RenderSettings(max(passes), 50, (16, 16), seed), cs, film,
                        on_pass=lambda log: means.__setitem__(log.passes, film.image().mean()))
@@ -146,7 +147,7 @@ def test_progressive_image_converges_to_the_full_depth_path_tracer(floor):
     fixed = floor.render(RenderSettings(48, 5, res, 1), cache=floor.build_cache(CacheSettings(
         cutoff=0, photons=8 * 8000, photon_depth=5, voxel=1.0, gather="neighbours"), 1))
     cs = CacheSettings(cutoff=0, photons=8000, photon_depth=5, voxel=1.0, gather="neighbours",
-                       schedule="progressive", pass_spp=1)
+                       schedule="progressive", pass_spp=1, alpha=2 / 3)
     film, mse = Film(*res), {}
     floor.render_passes(RenderSettings(48, 5, res, 1), cs, film, on_pass=lambda log:
                         mse.__setitem__(log.passes, np.mean((film.image() - pt) ** 2)))
@@ -164,3 +165,53 @@ def test_time_budget_ends_between_passes(device):
     assert log.passes >= 2 and log.spp == log.passes == film.complete_spp
     assert 0.5 * 0.5 < log.elapsed_s <= 0.5 + 0.2  # within the last pass's length
     assert log.photons_traced == 2000 * log.passes and log.rebuild_s > 0
+
+
+def render_stats(tmp_path, *flags) -> tuple[int, dict]:
+    from clcache import cli
+    out = tmp_path / "r.exr"
+    rc = cli.main(["render", "--resolution", "24x16", "--max-depth", "4", "--quiet", "-o",
+                   str(out), "--stats", str(tmp_path / "s.json"), *flags])
+    return rc, (json.loads((tmp_path / "s.json").read_text()) if rc == 0 else {})
+
+
+def test_cli_time_budget_reports_the_passes_that_fitted(tmp_path):
+    rc, s = render_stats(tmp_path, "--time-budget", "0.6", "--pass-spp", "2")
+    assert rc == 0 and s["time_budget_s"] == 0.6 and s["spp"] is None
+    p = s["passes"]
+    assert p["passes"] >= 2 and p["spp"] == 2 * p["passes"] == s["spp_completed"]
+    assert p["render_s"] + p["rebuild_s"] <= 0.6 + 0.3 and s["cache"]["schedule"] == \
+        "progressive"
+    assert s["photons_traced"] == p["photons_traced"] == p["passes"] * s["cache"]["photons"]
+    rc, s = render_stats(tmp_path, "--time-budget", "5", "--spp", "6", "--no-cache")
+    assert rc == 0 and s["spp_completed"] == 6 and s["passes"]["spp"] == 6  # --spp caps it
+
+
+def test_cli_default_cache_and_the_papers(tmp_path):
+    rc, s = render_stats(tmp_path, "--spp", "4")
+    assert rc == 0 and (s["cache"]["schedule"], s["cache"]["gather"]) == \
+        ("progressive", "neighbours")
+    assert s["cache"]["photon_depth"] == 4 - s["cache"]["cutoff"]
+    rc, s = render_stats(tmp_path, "--spp", "4", "--paper-cache", "--photons", "500")
+    c = s["cache"]
+    assert rc == 0 and (c["schedule"], c["gather"], c["mode"], c["photons"],
+                        c["photon_depth"]) == ("fixed", "voxel", "full", 500, 3)
+    assert s["passes"]["passes"] == 1
+
+
+@pytest.mark.parametrize("flags, message", [
+    (["--cache-gather", "voxel"], "neighbours gather"),
+    (["--alpha", "1"], "alpha must be in (0, 1)"),
+    (["--time-budget", "1", "--scheduler", "local:1"], "--time-budget"),
+])
+def test_cli_refuses_a_progressive_cache_it_cannot_render(tmp_path, capsys, flags, message):
+    rc, _ = render_stats(tmp_path, *flags)
+    err = capsys.readouterr().err
+    assert rc == 2 and message in err and len(err.strip().splitlines()) <= 2, err
+
+
+def test_cli_refuses_a_negative_budget(capsys):
+    from clcache import cli
+    with pytest.raises(SystemExit) as e:
+        cli.main(["render", "--time-budget", "-1"])
+    assert e.value.code == 2 and "--time-budget: must be seconds" in capsys.readouterr().err

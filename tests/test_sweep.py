@@ -69,7 +69,7 @@ def test_sweep_2x2_writes_csv_json_images_and_plots(tmp_path, reference):
     assert "scattering events" in data["columns"]["max_depth"]
     curve = next(r for r in data["runs"] if r["study"] == "convergence")["curve"]
     assert [p["passes"] for p in curve][:2] == [1, 2][:len(curve)]
-    assert [p["spp"] for p in curve][:2] == [512, 1024][:len(curve)]  # 2^17 samples a pass
+    assert [p["spp"] for p in curve][:2] == [1024, 2048][:len(curve)]  # 2^18 samples a pass
     assert (out / "convergence.csv").exists()
     for name in PLOT_FILES:
         assert is_png(out / name), name
@@ -186,7 +186,9 @@ def test_reference_samples_are_not_the_runs_samples(tmp_path):
     run = r.render(RenderSettings(4, 3, RES, 0)).image()
     assert not np.allclose(run, ref)
     same = r.render(RenderSettings(4, 3, RES, REFERENCE_STREAM)).image()
-    np.testing.assert_array_equal(same.astype(np.float32), ref)  # the EXR holds float32
+    # the same samples (the reference sums its two halves: the last bits may differ)
+    np.testing.assert_allclose(same.astype(np.float32), ref, rtol=1e-6, atol=1e-9)
+    assert meta["noise_mse"] > 0  # the halves' estimate of the reference's own noise
 
 
 def test_reference_command_reuses(tmp_path, capsys):

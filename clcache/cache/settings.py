@@ -23,6 +23,9 @@ from ..core.errors import UserError
 
 PLANE_FRACTION = 0.1
 DEFAULT_VOXELS_PER_EXTENT = 16
+#: A progressive cache's first voxel: half the fixed cache's, as its radius shrinks from there
+#: (docs/PERF.md: Progressive cache)
+PROGRESSIVE_VOXELS_PER_EXTENT = 32
 MAX_BUCKETS = 1 << 30
 #: Voxel widths, as multiples of the scene's extent, that the cache accepts: the kernels clamp
 #: whatever float32 cannot hold (tests/test_cache.py renders 1e-38), but the host's float64
@@ -33,22 +36,23 @@ MODES = ("full", "indirect")
 SCHEDULES = ("fixed", "progressive")
 #: Knaus & Zwicker's alpha: a pass's kernel radius^2 shrinks as k^(alpha - 1) (measured:
 #: docs/PERF.md: Progressive cache)
-DEFAULT_ALPHA = 2 / 3
+DEFAULT_ALPHA = 0.5
 
 
 #: The cache ``clcache render`` uses without cache flags: the configuration best at equal
 #: time on the shared scenes (README: The default cache)
-RECOMMENDED = {"schedule": "progressive", "gather": "neighbours", "mode": "full", "cutoff": 3}
+RECOMMENDED = {"schedule": "progressive", "gather": "neighbours", "mode": "full", "cutoff": 1}
 #: The seed paper's method (``--paper-cache``): one fixed cache, the voxel gather
 PAPER = {"schedule": "fixed", "gather": "voxel", "mode": "full", "photons": 1000,
          "photon_depth": 3}
 
-#: Camera samples a pass aims at: enough that a pass's cache rebuild (a few launches, ~2 ms
+#: Camera samples a pass aims at: enough that a pass's cache rebuild (a few launches, ~1 ms
 #: even for few photons) stays a few percent of it, few enough that a 2-second budget holds
 #: several passes (docs/PERF.md: Progressive cache)
-PASS_SAMPLES = 1 << 17
-#: Photon paths a pass traces per camera sample it renders (docs/PERF.md: Progressive cache)
-PHOTONS_PER_SAMPLE = 1 / 16
+PASS_SAMPLES = 1 << 18
+#: Photon paths a pass traces per camera sample it renders: its rebuild then costs about 5 %
+#: of the pass (docs/PERF.md: Progressive cache)
+PHOTONS_PER_SAMPLE = 1 / 80
 #: Most slots a photon path has (CacheSettings' photon_depth limit)
 MAX_PHOTON_DEPTH = 64
 
@@ -138,14 +142,15 @@ class CacheSettings:
 
     def voxel_width(self, extent: float) -> float:
         """The voxel width for a scene of ``extent``; UserError outside VOXEL_RANGE."""
-        if self.voxel is not None:
-            lo, hi = (f * max(extent, 1e-30) for f in VOXEL_RANGE)
-            if not lo <= self.voxel <= hi:
-                raise UserError(f"voxel width {self.voxel:g} is outside [{lo:.3g}, {hi:.3g}], "
-                                f"{VOXEL_RANGE[0]:g} to {VOXEL_RANGE[1]:g} times the scene's "
-                                f"extent {extent:.4g}, the widths the cache can resolve")
-            return float(self.voxel)
-        return max(extent, 1e-30) / DEFAULT_VOXELS_PER_EXTENT
+        if self.voxel is None:
+            per = PROGRESSIVE_VOXELS_PER_EXTENT if self.progressive else DEFAULT_VOXELS_PER_EXTENT
+            return max(extent, 1e-30) / per
+        lo, hi = (f * max(extent, 1e-30) for f in VOXEL_RANGE)
+        if not lo <= self.voxel <= hi:
+            raise UserError(f"voxel width {self.voxel:g} is outside [{lo:.3g}, {hi:.3g}], "
+                            f"{VOXEL_RANGE[0]:g} to {VOXEL_RANGE[1]:g} times the scene's "
+                            f"extent {extent:.4g}, the widths the cache can resolve")
+        return float(self.voxel)
 
     def defines(self) -> dict[str, int]:
         return {"CACHE": 1, "CACHE_GATHER_NEIGHBOURS": int(self.gather == "neighbours"),

@@ -144,6 +144,8 @@ def register(sub) -> None:
     s.add_argument("--time-cutoffs", metavar="LIST",
                    type=_list_of(nonneg_int, "depths"), default=None,
                    help="cut-offs that get error-vs-time curves (default: every --cutoff)")
+    s.add_argument("--curves-only", action="store_true",
+                   help="render the convergence curves alone (no grid of fixed-spp runs)")
     s.add_argument("--equal-time", type=positive_seconds, default=None, metavar="S",
                    help="every configuration renders progressively for S seconds "
                         "(preprocessing included) instead of a fixed spp; --spp is ignored")
@@ -248,6 +250,7 @@ def cmd_sweep(args) -> int:
                       modes=args.cache_mode, spps=args.spp, max_depth=args.max_depth,
                       resolution=args.resolution, seed=args.seed,
                       time_budget=args.time_budget, time_cutoffs=args.time_cutoffs,
+                      grid=not args.curves_only,
                       equal_time=args.equal_time, design=args.design,
                       buckets=args.hash_buckets)
     argv = ["clcache", *args._argv]

@@ -12,7 +12,8 @@ from contextlib import ExitStack
 from pathlib import Path
 
 from ..cache.settings import (DEFAULT_ALPHA, DEFAULT_VOXELS_PER_EXTENT, GATHERS, MODES,
-                              PASS_SAMPLES, PHOTONS_PER_SAMPLE, RECOMMENDED, SCHEDULES)
+                              PASS_SAMPLES, PHOTONS_PER_SAMPLE, PROGRESSIVE_VOXELS_PER_EXTENT,
+                              RECOMMENDED, SCHEDULES)
 from ..core.errors import UserError
 from .args import (add_cluster_arguments, nonneg_int, parse_resolution, positive_float,
                    positive_int, positive_seconds)
@@ -60,7 +61,7 @@ def register(sub) -> None:
                    help="plain path tracing, the baseline")
     c.add_argument("--paper-cache", action="store_true",
                    help="the seed paper's method: one fixed cache of 1000 photons, photon "
-                        "depth 3, voxel gather, full mode (flags given after it still apply)")
+                        "depth 3, voxel gather, full mode (other cache flags still apply)")
     c.add_argument("--cutoff", type=nonneg_int, default=None,
                    help="depth (scattering events) at whose first diffuse hit the cache is "
                         f"read (default {RECOMMENDED['cutoff']}); >= --max-depth means never")
@@ -76,13 +77,15 @@ def register(sub) -> None:
                         f"{PASS_SAMPLES:,} samples a pass)")
     c.add_argument("--photons", type=nonneg_int, default=None,
                    help="photon paths traced (a pass's, progressive; default: 1000 fixed, "
-                        f"{PHOTONS_PER_SAMPLE:g} of a pass's camera samples progressive)")
+                        f"1/{round(1 / PHOTONS_PER_SAMPLE)} of a pass's camera samples "
+                        f"progressive)")
     c.add_argument("--photon-depth", type=positive_int, default=None,
                    help="surface hits per photon path (default: 3 fixed; progressive: max "
                         "depth - cut-off, so roulette alone ends photon paths)")
     c.add_argument("--voxel", type=positive_float, default=None,
                    help="voxel width in scene units, a progressive render's first pass's "
-                        f"(default: scene extent / {DEFAULT_VOXELS_PER_EXTENT})")
+                        f"(default: scene extent / {PROGRESSIVE_VOXELS_PER_EXTENT} progressive, "
+                        f"/ {DEFAULT_VOXELS_PER_EXTENT} fixed)")
     c.add_argument("--cache-gather", choices=GATHERS, default=None,
                    help="voxel: the query's voxel, h = sqrt(2) w (the seed paper); "
                         "neighbours: the 2x2x2 nearest voxels, h = w/2 (no seams; default)")

@@ -87,8 +87,10 @@ def pixel_bands(npix: int) -> list[tuple[int, int]]:
 
 
 def render_on_cluster(client, job: tasks.SceneJob, settings: RenderSettings, film: Film,
-                      cache_settings=None, progress=None, task_spp: int | None = None) -> dict:
-    """Render ``settings.spp`` samples per pixel into ``film`` on the cluster; returns the
+                      cache_settings=None, progress=None, task_spp: int | None = None,
+                      sample_offset: int = 0) -> dict:
+    """Render ``settings.spp`` samples per pixel (from sample ``sample_offset`` on: a pass-
+    aligned one for a progressive cache) into ``film`` on the cluster; returns the
     job's figures (tasks, retried, workers, bytes received, the first result's worker-side
     timings). KeyboardInterrupt propagates after the finished tasks' samples are merged, so
     the film holds what was rendered."""
@@ -103,7 +105,8 @@ def render_on_cluster(client, job: tasks.SceneJob, settings: RenderSettings, fil
               for band in pixel_bands(npix)]
     ts = TaskSet(client)
     for s0, n, band in ranges:
-        ts.submit(tasks.render_samples, job, replace(s, spp=n), s0, band, cache_settings)
+        ts.submit(tasks.render_samples, job, replace(s, spp=n), sample_offset + s0, band,
+                  cache_settings)
     results: list = [None] * len(ranges)
     done, t0 = 0, time.perf_counter()
     try:

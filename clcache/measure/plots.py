@@ -94,6 +94,13 @@ def curve_kind(r: dict) -> str:
     return "progressive" if r.get("schedule") == "progressive" else "fixed"
 
 
+def curve_value(point: dict, metric: str) -> float:
+    """A curve point's metric: the MSE less the reference's noise where it is known."""
+    if metric == "mse" and point.get("mse_corrected") is not None:
+        return point["mse_corrected"]
+    return point[metric]
+
+
 def plot_error_vs_time(records: list[dict], path) -> Path:
     fig = _figure(10, 4)
     axes = fig.subplots(1, 2)
@@ -118,12 +125,14 @@ def plot_error_vs_time(records: list[dict], path) -> Path:
                 if r is None:
                     continue
                 t = [p["time_s"] for p in r["curve"]]
-                y = [max(p[metric], 1e-12) for p in r["curve"]]
+                y = [max(curve_value(p, metric), 1e-12) for p in r["curve"]]
                 ax.plot(t, y, ls, marker=".", color=COLORS[col], label=lab)
         ax.set_xscale("log")
         ax.set_yscale("log")
         ax.set_xlabel("total time (s), photon passes included; points: 1, 2, 4, ... passes")
-        ax.set_ylabel(name)
+        corrected = metric == "mse" and any(p.get("mse_corrected") is not None
+                                            for r in conv for p in r["curve"])
+        ax.set_ylabel(name + (" less the reference's noise" if corrected else ""))
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=7)
         ax.set_title(f"{name} vs time (log-log)")

@@ -33,7 +33,7 @@ import shutil
 import sys
 import time
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -214,26 +214,43 @@ def ensure_reference(spec, out, spp: int | None = None, max_depth: int | None = 
         t_compile, where = renderer.compile_kernels(settings), renderer.device.name
     bar = Progress("reference", w * h * spp, enabled=progress)
     t0 = time.perf_counter()
+    # two halves of the samples (the same samples as one render): how far they differ
+    # estimates the reference's own noise, which measurements against it can subtract
+    halves, films = ((0, spp // 2), (spp // 2, spp - spp // 2)), []
     try:
-        if client is None:
-            film = renderer.render(settings, progress=bar)
-        else:
-            from ..cluster.render import render_on_cluster
-            from ..cluster.tasks import SceneJob
-            film = Film(w, h)
-            info = render_on_cluster(client, SceneJob.make(spec, loader_options, worker_device),
-                                     settings, film, None, bar)
-            t_compile, where = 0.0, f"{info['device']} on {info['workers']} Dask worker(s)"
+        for s0, n in (h_ for h_ in halves if h_[1]):
+            part = replace(settings, spp=n)
+            done = sum(f.samples for f in films)
+            tick = (lambda d, t, _d=done: bar(_d + d, w * h * spp))
+            if client is None:
+                films.append(renderer.render(part, progress=tick, sample_offset=s0))
+            else:
+                from ..cluster.render import render_on_cluster
+                from ..cluster.tasks import SceneJob
+                films.append(Film(w, h))
+                info = render_on_cluster(client, SceneJob.make(spec, loader_options,
+                                                               worker_device),
+                                         part, films[-1], None, tick, sample_offset=s0)
+                t_compile = 0.0
+                where = f"{info['device']} on {info['workers']} Dask worker(s)"
     finally:
         bar.close()
     t_render = time.perf_counter() - t0
+    film = Film(w, h)
+    for f in films:
+        film.sum += f.sum
+        film.count += f.count
     img = film.image()
+    noise = None
+    if len(films) == 2:
+        na, nb = halves[0][1], halves[1][1]
+        noise = float(np.mean((films[0].image() - films[1].image()) ** 2)) * na * nb / spp ** 2
     meta = {"reference_key": key, "reference_components": comps,
             "scene": scene.source or scene.name, "resolution": [w, h], "spp": spp,
             "max_depth": max_depth,
             "depth_convention": "scattering events (pbrt); Mitsuba max_depth = this + 1",
             "seed": seed, "sample_seed": seed ^ REFERENCE_STREAM,
-            "device": where,
+            "device": where, "noise_mse": noise,
             "time_s": {"compile": t_compile, "render": t_render}}
     write_exr(out, img, meta)
     write_png(out.with_suffix(".png"), img)

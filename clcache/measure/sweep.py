@@ -92,6 +92,9 @@ COLUMNS = [
     ("time_render_s", "render seconds"),
     ("samples_per_s", "camera samples per render second"),
     ("mse", "mean squared error vs the reference, over pixels and RGB channels"),
+    ("mse_corrected", "mse less the reference's own noise (noise_mse in its metadata, which "
+                      "clcache reference writes): an unbiased estimate of the MSE against the "
+                      "truth; empty where the reference gives none"),
     ("rel_mse", "relative MSE, mean((a-b)^2 / (b^2 + 1e-2)), b = reference"),
     ("flip", "mean FLIP error (HDR-FLIP against an EXR reference, LDR-FLIP against PNG)"),
     ("flip_mode", "HDR or LDR"),
@@ -101,7 +104,7 @@ COLUMNS = [
     ("key", "configuration key (resume skips runs whose key is present)"),
 ]
 CURVE_COLUMNS = ["run_id", "label", "kind", "depth", "spp", "passes", "time_s",
-                 "time_render_s", "mse", "rel_mse", "flip"]
+                 "time_render_s", "mse", "mse_corrected", "rel_mse", "flip"]
 
 
 @dataclass(frozen=True)
@@ -169,6 +172,7 @@ class SweepConfig:
     equal_time: float | None = None
     design: str = "grid"                                     # grid | one-at-a-time
     buckets: int | None = None
+    grid: bool = True                                        # False: the curves alone
 
     def validate(self) -> "SweepConfig":
         from ..cache.settings import GATHERS, MODES
@@ -189,6 +193,9 @@ class SweepConfig:
             raise UserError(f"sweep: equal-time seconds must be > 0, got {self.equal_time!r}")
         if not (self.time_budget >= 0):
             raise UserError(f"sweep: time budget must be >= 0, got {self.time_budget!r}")
+        if not self.grid and not self.time_budget > 0:
+            raise UserError("sweep: --curves-only renders the convergence curves alone, which "
+                            "need --time-budget > 0")
         return self
 
     def base_combo(self) -> dict:
@@ -239,7 +246,7 @@ def plan(cfg: SweepConfig, scene_max_depth: int, scene_spp: int,
     budgets = [(None, float(cfg.equal_time))] if cfg.equal_time else \
         [(int(s), None) for s in dict.fromkeys(cfg.spps or [scene_spp])]
     runs = []
-    for c in cutoffs:
+    for c in cutoffs if cfg.grid else []:
         for spp, t in budgets:
             study = "equal-time" if t else "grid"
             for combo in cfg.combos():
@@ -416,7 +423,7 @@ def run_sweep(scene_spec, reference, out_dir, cfg: SweepConfig, device=None,
     runs = plan(cfg, scene.max_depth, scene.spp, res[0] * res[1])
 
     ref_path = Path(reference)
-    ref_px, _ = read_image(ref_path)
+    ref_px, ref_meta = read_image(ref_path)
     ldr = is_ldr_path(ref_path)
     ref = match_resolution(rgb(ref_px), res, f"reference {ref_path}")
     if not ldr:  # before any run: every run's FLIP would fail on it
@@ -446,7 +453,10 @@ def run_sweep(scene_spec, reference, out_dir, cfg: SweepConfig, device=None,
         log(f"the last sweep in {out} ran with a different {', '.join(what)} (see "
             f"clcache/measure/reference.py): its runs do not match this one's keys and are kept in "
             f"results.json as earlier_runs")
-    measure = _Measure(ref, ldr, ref_sha, out)
+    # the reference's own noise, where it says (clcache reference) and is used as rendered
+    noise = ref_meta.get("noise_mse") if not ldr and \
+        tuple(ref_meta.get("resolution") or ()) == res else None
+    measure = _Measure(ref, ldr, ref_sha, out, noise)
 
     todo = []
     for run, key in zip(runs, keys):
@@ -528,13 +538,16 @@ def run_sweep(scene_spec, reference, out_dir, cfg: SweepConfig, device=None,
 class _Measure:
     """Metrics against the sweep's reference and the image files of a run."""
 
-    def __init__(self, ref, ldr: bool, ref_sha: str, out: Path):
+    def __init__(self, ref, ldr: bool, ref_sha: str, out: Path, noise: float | None = None):
         self.ref, self.ldr, self.ref_sha, self.out = ref, ldr, ref_sha, out
+        self.noise = noise
 
     def __call__(self, img) -> tuple[dict, np.ndarray]:
         from .metrics import compare, srgb_encode
         test = srgb_encode(img) if self.ldr else img
-        return compare(test, self.ref, ldr=self.ldr)
+        m, fmap = compare(test, self.ref, ldr=self.ldr)
+        m["mse_corrected"] = None if self.noise is None else m["mse"] - self.noise
+        return m, fmap
 
     def save(self, rec: dict, img) -> None:
         from ..core.images import write_exr, write_png
@@ -658,7 +671,8 @@ def _execute(renderer, run: Run, res, seed: int, measure: _Measure,
         m, _ = measure(film.image())
         curve.append({"spp": log.spp, "passes": log.passes, "time_s": log.elapsed_s,
                       "time_render_s": log.render_s, "mse": m["mse"],
-                      "rel_mse": m["rel_mse"], "flip": m["flip"]})
+                      "mse_corrected": m["mse_corrected"], "rel_mse": m["rel_mse"],
+                      "flip": m["flip"]})
 
     def on_pass(log):  # the convergence curve: the error after 1, 2, 4, ... passes and last
         if run.study == "convergence" and log.passes & (log.passes - 1) == 0:
