@@ -149,8 +149,9 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=1)
     ap.add_argument("--scale", type=int, default=8, help="1/SCALE of the scene's resolution")
     ap.add_argument("--ref-spp", type=int, default=4096)
-    ap.add_argument("--max-depth", type=int, default=64,
-                    help="the full depth (pt, fixed, prog), as the reference's (default 64)")
+    ap.add_argument("--max-depth", default="64",
+                    help="the full depth (pt, fixed, prog): as the reference's (default 64), "
+                         "or 'scene' for each scene's own")
     ap.add_argument("--json", help="write every curve to this file")
     ap.add_argument("--refs", help="folder of the two reference halves as NAME_SEED.exr "
                                    "(seeds 101, 102; e.g. from `clcache reference`) instead of "
@@ -164,9 +165,10 @@ def main() -> None:
         res = (scene.resolution[0] // args.scale, scene.resolution[1] // args.scale)
         ref, ref_var = references(name, spec, opts, res, args.ref_spp, args.refs)
         pipe = Pipeline(scene)
+        depth = scene.max_depth if args.max_depth == "scene" else int(args.max_depth)
         mask = emitter_pixels(pipe, *res)[:, :, None].repeat(3, 2)
         budgets = [b for b in BUDGETS if b <= args.budget]
-        print(f"\n{name} {res[0]}x{res[1]}, max depth {args.max_depth} (pbrt's count), "
+        print(f"\n{name} {res[0]}x{res[1]}, max depth {depth} (pbrt's count), "
               f"reference {2 * args.ref_spp} spp depth 64, ref noise {ref_var:.3g} "
               f"(subtracted); emitter pixels {mask[:, :, 0].mean():.2%}")
         head = f"{'config':<26}" + "".join(f"{f'{b}s':>10}" for b in budgets) + \
@@ -174,7 +176,7 @@ def main() -> None:
         print(head)
         print("-" * len(head))
         for cfg in args.configs.split(","):
-            md, cs = parse_config(cfg, scene, res[0] * res[1], args.max_depth)
+            md, cs = parse_config(cfg, scene, res[0] * res[1], depth)
             # warm-up: every kernel this run launches, compiled before the clock starts
             pipe.compile_kernels(RenderSettings(pass_spp(cs, res[0] * res[1]), md, res), cs)
             runs = []

@@ -66,7 +66,16 @@ __kernel void generate(int width, int height, int p0, int npix, int s0, int n, u
     float x = (2.0f * px / (float)width - 1.0f) * screen.x;
     float y = (1.0f - 2.0f * py / (float)height) * screen.y;
     float3 d = unit3(x * cam_x.xyz + y * cam_y.xyz + cam_z.xyz);
+#if THIN_LENS
+    /* from a uniform point of the lens (radius cam_x.w) to where the pinhole ray meets the
+     * plane in focus (cam_y.w along the view axis): that plane stays sharp */
+    float2 l = cam_x.w * sample_disk_concentric(rng_float2(&st));
+    float3 o = cam_p.xyz + l.x * cam_x.xyz + l.y * cam_y.xyz;
+    d = unit3(cam_p.xyz + cam_y.w * (x * cam_x.xyz + y * cam_y.xyz + cam_z.xyz) - o);
+    ray_o[i] = (float4)(o, 0.0f);
+#else
     ray_o[i] = (float4)(cam_p.xyz, 0.0f);
+#endif
     ray_d[i] = (float4)(d, 1.0f); /* w: the path's eta_scale */
     beta[i] = (float4)(1.0f, 1.0f, 1.0f, 0.0f); /* w: pdf of the last BSDF sample, 0 = no MIS */
     L[i] = (float4)(0.0f, 0.0f, 0.0f, weight); /* w: the filter's sample weight */

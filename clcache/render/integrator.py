@@ -45,7 +45,8 @@ class Renderer:
                  roulette: Roulette = Roulette()):
         self.dscene = ds = dscene
         self._defines = {**ds.defines, **roulette.defines(),
-                         **filter_defines(ds.scene.pixel_filter)}
+                         **filter_defines(ds.scene.pixel_filter),
+                         **({"THIN_LENS": 1} if ds.scene.camera.lens_radius > 0 else {})}
         self.scene, self.device, self.accel = ds.scene, ds.device, ds.accel
         self.max_paths = check_int("max_paths", max_paths, 1, 1 << 26)
         self.nan_report: str | None = None  # DEBUG_NAN kernels: first non-finite path found
@@ -189,7 +190,10 @@ class Renderer:
         cam[:3, 3] = self.accel.to_device_units(cam[:3, 3])
         cam = cam.astype(np.float32)
         sx, sy = screen_scale(self.scene.camera.fov, w, h, self.scene.camera.fov_axis)
-        cols = [clt.make_float4(*cam[:3, c], 0.0) for c in range(4)]
+        # w: the thin lens's radius and focal distance, in device units (0: a pinhole)
+        lens = self.scene.camera
+        ws = [lens.lens_radius * self.accel.unit, lens.focal_distance * self.accel.unit, 0, 0]
+        cols = [clt.make_float4(*cam[:3, c], ws[c]) for c in range(4)]
         screen = clt.make_float2(sx, sy)
         counts = np.zeros(3, np.int32)
         total, done = npix * s.spp, 0

@@ -38,7 +38,8 @@ from .meshes import (IMAGE_EXTS, LINEAR_IMAGE_EXTS, angle_weighted_normals, Load
                      resolve_file, reverse_faces, rotate, scale, scene_name, swaps_handedness,
                      texture_mean, transform_normals, transform_points, transform_problem,
                      translate)
-from .model import FOV_AXES, Camera, Emitter, PixelFilter, Texture, emission_problem, fov_problem, look_at
+from .model import (FOV_AXES, Camera, Emitter, PixelFilter, Texture, emission_problem,
+                    fov_problem, lens_problem, look_at)
 from ..core.errors import UserError
 
 BIG_DEPTH = 1000
@@ -749,10 +750,15 @@ class MitsubaLoader(LoaderBase):
         if stype not in ("perspective", "thinlens"):
             raise SceneError(f"{n.where}: sensor {stype!r} is not supported (only "
                              f"\"perspective\")")
-        if stype == "thinlens":
-            self.warn("thinlens", n.where, "sensor \"thinlens\": depth of field is not "
-                                           "modelled: a pinhole camera is used")
-            props.mark("aperture_radius", "focus_distance")
+        lens, focal = 0.0, 1e6
+        if stype == "thinlens":  # Mitsuba requires the radius; the focus defaults to far_clip
+            if not props.has("aperture_radius"):
+                raise SceneError(f'{n.where}: sensor "thinlens": aperture_radius is required')
+            lens = props.float("aperture_radius", 0.0)
+            focal = props.float("focus_distance", props.float("far_clip", 1e4))
+            problem = lens_problem(lens, focal)
+            if problem:
+                raise SceneError(f'{n.where}: sensor "thinlens": {problem}')
         for c in props.objects:
             if c.tag == "film":
                 self.film(c)
@@ -786,7 +792,7 @@ class MitsubaLoader(LoaderBase):
         if axis not in FOV_AXES:
             raise SceneError(f"{n.where}: sensor: unknown fov_axis {axis!r} (one of "
                              f"{', '.join(FOV_AXES)})")
-        self.camera = (m @ np.diag([-1.0, 1.0, 1.0, 1.0]), fov, axis)
+        self.camera = (m @ np.diag([-1.0, 1.0, 1.0, 1.0]), fov, axis, lens, focal)
         self.report_unused(props)
 
     def rfilter(self, n: Node) -> None:
@@ -933,12 +939,13 @@ class MitsubaLoader(LoaderBase):
         if self.camera is None:
             self.warn("nocamera", display, "no sensor: a camera at the origin looking along +z "
                                            "with fov 45 is used")
-            self.camera = (np.diag([-1.0, 1.0, 1.0, 1.0]), 45.0, "x")
+            self.camera = (np.diag([-1.0, 1.0, 1.0, 1.0]), 45.0, "x", 0.0, 1e6)
         if not self.depth_seen:
             self.warn("nodepth", display, "no integrator max_depth: Mitsuba's default -1 "
                                           f"(unbounded) is used as {BIG_DEPTH}")
-        to_world, fov, axis = self.camera
-        return self.builder.build(name=scene_name(self.path), camera=Camera(to_world, fov, axis),
+        to_world, fov, axis, lens, focal = self.camera
+        return self.builder.build(name=scene_name(self.path),
+                                  camera=Camera(to_world, fov, axis, lens, focal),
                                   resolution=self.resolution, spp=self.spp,
                                   max_depth=self.max_depth, source=display,
                                   warnings=self.diag.lines(), pixel_filter=self.pixel_filter)

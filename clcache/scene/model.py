@@ -8,10 +8,11 @@ only; Mitsuba's ``max_depth`` is one more).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from ..core.checks import MAX_COORD
 from ..core.errors import UserError
 from ..core.layouts import FILTER_KINDS
 
@@ -98,6 +99,10 @@ class Camera:
     #: the axis ``fov`` spans, as Mitsuba's fov_axis: x, y, diagonal, smaller (pbrt's rule),
     #: larger; applied at the render's resolution, whichever it is
     fov_axis: str = "smaller"
+    #: thin lens (pbrt lensradius / focaldistance, Mitsuba thinlens): the lens's radius (0: a
+    #: pinhole) and the distance of the plane in focus along the view axis, camera units
+    lens_radius: float = 0.0
+    focal_distance: float = 1e6
 
     @property
     def position(self) -> np.ndarray:
@@ -134,6 +139,16 @@ def fov_problem(fov) -> str | None:
     """Why ``fov`` (degrees) cannot be a perspective camera's (None if it can)."""
     if not (isinstance(fov, (int, float, np.floating)) and 0 < fov < 180):
         return f"fov must be in (0, 180) degrees, got {fov!r}"
+    return None
+
+
+def lens_problem(radius, focal) -> str | None:
+    """Why a thin lens of ``radius`` focused at ``focal`` cannot be rendered (None if it can):
+    the kernels hold both in float32, scaled to the scene."""
+    if not (math.isfinite(radius) and 0 <= radius <= MAX_COORD):
+        return f"the lens radius must be a finite number >= 0, got {radius!r}"
+    if not (math.isfinite(focal) and 0 < focal <= MAX_COORD):
+        return f"the focal distance must be a finite number > 0, got {focal!r}"
     return None
 
 
@@ -215,5 +230,7 @@ class Scene:
         cam = self.camera.to_world.copy()
         cam[:3, 3] *= scale
         return Scene(**{**self.__dict__, "vertices": self.vertices * scale,
-                        "camera": Camera(cam, self.camera.fov, self.camera.fov_axis),
+                        "camera": replace(self.camera, to_world=cam,
+                                          lens_radius=self.camera.lens_radius * scale,
+                                          focal_distance=self.camera.focal_distance * scale),
                         "warnings": list(self.warnings)})

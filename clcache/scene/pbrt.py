@@ -42,7 +42,8 @@ from .meshes import (IMAGE_EXTS, LINEAR_IMAGE_EXTS, LoaderBase, MeshData,
                      orient_to_normals, resolve_file, reverse_faces, rotate, scale, scene_name,
                      swaps_handedness, transform_normals, transform_points, transform_problem,
                      translate)
-from .model import Camera, Emitter, PixelFilter, Texture, emission_problem, fov_problem
+from .model import (Camera, Emitter, PixelFilter, Texture, emission_problem, fov_problem,
+                    lens_problem)
 from .pbrt_syntax import (METALS, NAMED_GLASS, TYPE_ALIASES, V4_PARAM_TYPES, Param, ParamSet,
                           Token, tokenize)
 
@@ -139,7 +140,7 @@ class PbrtLoader(LoaderBase):
         self.stack: list[tuple[str, object, str]] = []   # (kind, saved state, where)
         self.named_coords: dict[str, np.ndarray] = {}
         self.active = "All"
-        self.camera: tuple | None = None   # (to_world, fov, where)
+        self.camera: tuple | None = None   # (to_world, fov, where, lens radius, focal distance)
         self.resolution: tuple[int, int] | None = None
         self.spp = 16
         self.pixel_filter = None  # None: the version's default (build)
@@ -408,11 +409,10 @@ class PbrtLoader(LoaderBase):
         if problem:
             raise SceneError(f'{d.where}: Camera "perspective": {problem}')
         lens = ps.float("lensradius", 0.0)
-        ps.mark("focaldistance")   # only meaningful with a lens
-        if lens > 0:
-            self.warn("lens", d.where, "Camera: depth of field (lensradius > 0) is not "
-                                       "modelled: a pinhole camera is used")
-            ps.mark("focaldistance")
+        focal = ps.float("focaldistance", 1e6)
+        problem = lens_problem(lens, focal)
+        if problem:
+            raise SceneError(f'{d.where}: Camera "perspective": {problem}')
         for name in ("shutteropen", "shutterclose"):
             ps.mark(name)   # no motion blur: shutter times are irrelevant
         self.report_unused(ps)
@@ -420,7 +420,7 @@ class PbrtLoader(LoaderBase):
             to_world = np.linalg.inv(self.gs.ctm)
         except np.linalg.LinAlgError:
             raise SceneError(f"{d.where}: Camera: the camera transform is singular") from None
-        self.camera = (to_world, fov, d.where)
+        self.camera = (to_world, fov, d.where, lens, focal)
         self.named_coords["camera"] = to_world.copy()
 
     def d_Film(self, d):
@@ -1009,7 +1009,7 @@ class PbrtLoader(LoaderBase):
         if self.camera is None:
             self.warn("nocamera", display, "no Camera: pbrt's default perspective camera "
                                            "(fov 90, at the origin looking along +z) is used")
-            self.camera = (np.eye(4), 90.0, display)
+            self.camera = (np.eye(4), 90.0, display, 0.0, 1e6)
         if self.resolution is None:
             self.resolution = (1280, 720) if self.v4 else (640, 480)
         if self.reoriented[0]:
@@ -1018,8 +1018,10 @@ class PbrtLoader(LoaderBase):
                       f"first here) have a "
                       f"winding that disagrees with their vertex normals N: reversed to follow "
                       f"N, as pbrt orients the geometric normal by the shading normal")
-        to_world, fov, _ = self.camera
-        return self.builder.build(name=scene_name(self.path), camera=Camera(to_world, fov),
+        to_world, fov, _, lens, focal = self.camera
+        return self.builder.build(name=scene_name(self.path),
+                                  camera=Camera(to_world, fov, lens_radius=lens,
+                                                focal_distance=focal),
                                   resolution=self.resolution, spp=self.spp,
                                   max_depth=self.max_depth, source=display,
                                   warnings=self.diag.lines(),
