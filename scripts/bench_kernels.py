@@ -201,7 +201,7 @@ def bedroom_camera():
 
 
 def camera_rays(to_world, fov, w, h):
-    from clcache.render.settings import screen_scale
+    from clcache.scene.model import screen_scale
     sx, sy = screen_scale(fov, w, h)
     px, py = np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5)
     x = (2 * px / w - 1) * sx

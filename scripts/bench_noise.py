@@ -35,7 +35,8 @@ sys.path.insert(0, str(ROOT))
 
 from clcache.pipeline import Pipeline  # noqa: E402
 from clcache.render.integrator import Renderer  # noqa: E402
-from clcache.render.settings import RenderSettings, screen_scale  # noqa: E402
+from clcache.render.settings import RenderSettings  # noqa: E402
+from clcache.scene.model import screen_scale  # noqa: E402
 from clcache.scene import load_scene  # noqa: E402
 
 SCENES = {"cornell-box": "scene.pbrt", "veach-bidir": "scene.xml", "veach-ajar": "scene.pbrt",

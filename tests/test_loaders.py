@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from clcache.render.settings import screen_scale
+from clcache.scene.model import screen_scale
 from clcache.scene import SceneError, Texture, load_scene
 from clcache.scene.meshes import rotate, scale, translate
 from clcache.scene.model import look_at
@@ -177,14 +177,14 @@ def test_missing_mesh_is_an_error_unless_skipped(tmp_path):
 def test_unsupported_directive_and_parameter_listed_once(tmp_path):
     body = ('LightSource "point" "rgb I" [1 1 1]\nLightSource "point" "rgb I" [2 2 2]\n'
             'Material "matte" "float foo" 1\nMaterial "matte" "float foo" 2\n'
-            'Shape "sphere" "float radius" 1\nShape "sphere"\n' + QUAD)
+            'Shape "curve" "float width" 1\nShape "curve"\n' + QUAD)
     s = pbrt(tmp_path, body, header='PixelFilter "sinc"\n')
     light = [w for w in s.warnings if "LightSource" in w]
     assert len(light) == 1 and "scene.pbrt:4:" in light[0] and "2 occurrences" in light[0]
     foo = [w for w in s.warnings if "foo" in w]
     assert len(foo) == 1 and "scene.pbrt:6:" in foo[0]
-    sphere = [w for w in s.warnings if '"sphere"' in w]
-    assert len(sphere) == 1 and "scene.pbrt:8:" in sphere[0]
+    curve = [w for w in s.warnings if '"curve"' in w]
+    assert len(curve) == 1 and "scene.pbrt:8:" in curve[0]
     assert any('PixelFilter "sinc" is not supported: a box filter' in w for w in s.warnings)
     assert s.num_triangles == 2
 
@@ -614,12 +614,12 @@ def test_mitsuba_meshes_sibling_missing_and_unsupported(tmp_path):
 <shape type="ply"><string name="filename" value="m.ply"/>
   <transform name="to_world"><translate z="1"/></transform></shape>
 <shape type="obj"><string name="filename" value="o.obj"/></shape>
-<shape type="sphere"/>'''
+<shape type="cylinder"/>'''
     s = mitsuba(tmp_path, body)
     assert s.num_triangles == 3
     sub = [w for w in s.warnings if "replaced by an existing sibling" in w]
     assert len(sub) == 1 and "m.obj -> m.ply" in sub[0] and "scene.xml:2" in sub[0]
-    assert any('shape "sphere"' in w for w in s.warnings)
+    assert any('shape "cylinder"' in w for w in s.warnings)
     # uv: the .obj request keeps the obj rule (Mitsuba flips v, ours flips it back); ply flips
     np.testing.assert_allclose(s.uv[0:3], [[0, 0.25], [1, 0.25], [0, 1]])
     np.testing.assert_allclose(s.uv[3:6], [[0, 0.75], [1, 0.75], [0, 0]])

@@ -20,7 +20,8 @@ from ..core.layouts import ARG_GROUPS
 from .device_scene import DeviceScene
 from .film import Film
 from .filters import filter_defines
-from .settings import MAX_SAMPLE, RenderSettings, Roulette, reads_cache, screen_scale
+from ..scene.model import screen_scale
+from .settings import MAX_SAMPLE, RenderSettings, Roulette, reads_cache
 from ..core.errors import UserError
 
 DEFAULT_MAX_PATHS = 1 << 20

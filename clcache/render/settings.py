@@ -1,8 +1,7 @@
-"""What one render is asked for (``RenderSettings``), the camera's screen window, and the one
-rule for whether a render reads a cache. Used by the integrator, the pipeline and the CLI."""
+"""What one render is asked for (``RenderSettings``) and the one rule for whether a render
+reads a cache. Used by the integrator, the pipeline and the CLI."""
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 from ..core.checks import MAX_DEPTH, check_int
@@ -51,19 +50,3 @@ def reads_cache(cutoff: int, max_depth: int) -> bool:
     """Whether a render of ``max_depth`` reads a cache at ``cutoff``: only paths of depth
     >= cutoff reach it, and one at max_depth only collects emission."""
     return cutoff < max_depth
-
-
-def screen_scale(fov_deg: float, width: int, height: int,
-                 axis: str = "smaller") -> tuple[float, float]:
-    """Half extents of the screen window at unit distance, ``fov_deg`` spanning ``axis`` of a
-    ``width`` x ``height`` image (Mitsuba's fov_axis; pbrt's fov spans the smaller axis)."""
-    t = math.tan(math.radians(fov_deg) / 2)
-    aspect = width / height
-    if axis in ("smaller", "larger"):
-        axis = "x" if (width <= height) == (axis == "smaller") else "y"
-    if axis == "x":
-        return t, t / aspect
-    if axis == "y":
-        return t * aspect, t
-    d = math.hypot(width, height)  # diagonal
-    return t * width / d, t * height / d

@@ -33,6 +33,7 @@ import numpy as np
 
 from ..core.checks import MAX_DEPTH
 from .errors import SceneError
+from . import shapes
 from .reads import read_scene_file
 from .meshes import (IMAGE_EXTS, LINEAR_IMAGE_EXTS, angle_weighted_normals, LoaderBase,
                      resolve_file, reverse_faces, rotate, scale, scene_name, swaps_handedness,
@@ -279,6 +280,20 @@ class Props:
             self._err(n, f"should be a <transform>, not <{n.tag}>")
         return self.loader.transform(n)
 
+    def point(self, name: str, default):
+        """A <point> (x, y, z attributes, or value="x, y, z")."""
+        n = self.node_of(name)
+        if n is None:
+            return default
+        try:
+            v = _numbers(n.attrs["value"]) if "value" in n.attrs else \
+                [float(self.loader.attr(n, k, "0")) for k in ("x", "y", "z")]
+        except ValueError:
+            self._err(n, "is not three finite numbers")
+        if len(v) != 3 or not all(math.isfinite(x) for x in v):
+            self._err(n, "expects three finite numbers")
+        return np.array(v, np.float64)
+
     def color(self, name: str, default, allow_texture=True):
         n = self.node_of(name)
         if n is None:
@@ -295,6 +310,7 @@ class MitsubaLoader(LoaderBase):
         self.params: dict[str, str] = {}
         self.ids: dict[str, tuple[str, object]] = {}
         self.camera = None
+        self.analytic: list = []  # (tessellate, material, emitter, where) until the sensor
         self.pixel_filter = PixelFilter("gaussian", (2.0, 2.0), 0.5)  # Mitsuba 3's default
         self.resolution = (768, 576)
         self.spp = 4
@@ -699,18 +715,62 @@ class MitsubaLoader(LoaderBase):
             if flip:
                 F, N = reverse_faces(F), -N
             mesh = (V, F, _flip_v(_CUBE_UV), N)
+        elif stype in ("sphere", "disk"):
+            mesh = self._analytic(stype, props, n, m, flip)
         else:
             props.used.update(props.items)
             self.warn(("shape", stype), n.where, f'shape "{stype}" is not supported (only obj, '
-                                                 f'ply, rectangle, cube): skipped')
+                                                 f'ply, rectangle, cube, sphere, disk): skipped')
         self.report_unused(props)
         if mesh is None:
             return
-        V, F, uv, N = mesh
         bd = bsdf or DEFAULT_BSDF
         mat = self._material_index(bd, n.where)
+        where = f'{n.where}: shape "{stype}"'
+        if callable(mesh):  # tessellated once the sensor is known (_add_analytic)
+            emit = self.builder.add_emitter(emitter) if emitter is not None else -1
+            self.analytic.append((mesh, mat, emit, where))
+            return
+        V, F, uv, N = mesh
         emit = self.builder.add_emitter(emitter) if (emitter is not None and len(F)) else -1
-        self.builder.add(V, F, uv, N, mat, emit, where=f'{n.where}: shape "{stype}"')
+        self.builder.add(V, F, uv, N, mat, emit, where=where)
+
+    def _analytic(self, stype: str, props: Props, n: Node, m, flip):
+        """Mitsuba's sphere (``center``, ``radius``) and disk (the unit disk facing +z), in
+        ``to_world``: a function of the silhouette tolerance's camera giving the mesh."""
+        centre, radius = props.point("center", np.zeros(3)), props.float("radius", 1.0)
+        if stype == "sphere" and not (math.isfinite(radius) and 0 < radius <= 1e30):
+            raise SceneError(f'{n.where}: shape "sphere": radius must be a finite number > 0, '
+                             f'got {radius!r}')
+        if stype == "disk":
+            centre, radius = np.zeros(3), 1.0
+        scale = float(np.linalg.norm(m[:3, :3], 2))
+        if not scale > 0:
+            raise SceneError(f'{n.where}: shape "{stype}": to_world is singular')
+
+        def tessellate(camera, fov, axis, resolution):
+            c = transform_points(m, centre[None])[0]
+            tol = shapes.tolerance(camera, fov, axis, resolution, c, scale * radius) / scale
+            if stype == "sphere":
+                md = shapes.sphere(radius, -radius, radius, 360.0, tol, uv_rule="mitsuba")
+                md.vertices += centre
+            else:
+                md = shapes.disk(0.0, 1.0, 0.0, 360.0, tol)
+            V, N, F = transform_points(m, md.vertices), transform_normals(m, md.normals), \
+                md.faces
+            if swaps_handedness(m):
+                F = reverse_faces(F)
+            if flip:
+                F, N = reverse_faces(F), -N
+            return V, F, _flip_v(md.uv), N
+        return tessellate
+
+    def _add_analytic(self) -> None:
+        """The analytic shapes, tessellated for the sensor (clcache/scene/shapes.py)."""
+        to_world, fov, axis = self.camera[:3]
+        for tessellate, mat, emit, where in self.analytic:
+            V, F, uv, N = tessellate(to_world, fov, axis, self.resolution)
+            self.builder.add(V, F, uv, N, mat, emit, where=where)
 
     def _mesh_shape(self, stype, props: Props, n: Node, m, flip):
         fname = props.string("filename", None)
@@ -943,6 +1003,7 @@ class MitsubaLoader(LoaderBase):
         if not self.depth_seen:
             self.warn("nodepth", display, "no integrator max_depth: Mitsuba's default -1 "
                                           f"(unbounded) is used as {BIG_DEPTH}")
+        self._add_analytic()
         to_world, fov, axis, lens, focal = self.camera
         return self.builder.build(name=scene_name(self.path),
                                   camera=Camera(to_world, fov, axis, lens, focal),

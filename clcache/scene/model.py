@@ -142,6 +142,22 @@ def fov_problem(fov) -> str | None:
     return None
 
 
+def screen_scale(fov_deg: float, width: int, height: int,
+                 axis: str = "smaller") -> tuple[float, float]:
+    """Half extents of the screen window at unit distance, ``fov_deg`` spanning ``axis`` of a
+    ``width`` x ``height`` image (Mitsuba's fov_axis; pbrt's fov spans the smaller axis)."""
+    t = math.tan(math.radians(fov_deg) / 2)
+    aspect = width / height
+    if axis in ("smaller", "larger"):
+        axis = "x" if (width <= height) == (axis == "smaller") else "y"
+    if axis == "x":
+        return t, t / aspect
+    if axis == "y":
+        return t * aspect, t
+    d = math.hypot(width, height)  # diagonal
+    return t * width / d, t * height / d
+
+
 def lens_problem(radius, focal) -> str | None:
     """Why a thin lens of ``radius`` focused at ``focal`` cannot be rendered (None if it can):
     the kernels hold both in float32, scaled to the scene."""

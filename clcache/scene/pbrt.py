@@ -37,6 +37,7 @@ import numpy as np
 
 from ..core.checks import MAX_DEPTH
 from .errors import SceneError
+from . import shapes
 from .reads import read_scene_file
 from .meshes import (IMAGE_EXTS, LINEAR_IMAGE_EXTS, LoaderBase, MeshData,
                      orient_to_normals, resolve_file, reverse_faces, rotate, scale, scene_name,
@@ -127,7 +128,8 @@ _V4_MATERIALS = {"diffuse", "dielectric", "conductor", "coateddiffuse", "coatedc
 _NONE_MATERIALS = {"", "none", "interface"}
 _SUPPORTED_MATERIALS = {"matte", "diffuse", "glass", "dielectric", "mirror", "metal",
                         "conductor", "substrate", "uber"}
-_UNSUPPORTED_SHAPES_NOTE = "not supported (only trianglemesh and plymesh): skipped"
+_UNSUPPORTED_SHAPES_NOTE = ("not supported (only trianglemesh, plymesh, sphere, disk and "
+                            "cylinder): skipped")
 
 
 class PbrtLoader(LoaderBase):
@@ -852,6 +854,8 @@ class PbrtLoader(LoaderBase):
             mesh = self._trianglemesh(ps, d)
         elif stype == "plymesh":
             mesh = self._plymesh(ps, d)
+        elif stype in ("sphere", "disk", "cylinder"):
+            mesh = self._analytic(stype, ps, d)
         else:
             for p in ps.params.values():
                 p.used = True
@@ -907,6 +911,41 @@ class PbrtLoader(LoaderBase):
             self.warn("tangents", d.where, 'Shape "trianglemesh": per-vertex tangents "S" '
                                            'are not supported (ignored)')
         return MeshData(P, idx.reshape(-1, 3), uv, N)
+
+    def _analytic(self, stype: str, ps: ParamSet, d) -> MeshData:
+        """pbrt's sphere, disk and cylinder with pbrt's defaults, tessellated for the camera
+        and resolution declared so far (clcache/scene/shapes.py)."""
+        what = f'Shape "{stype}"'
+        r = ps.float("radius", 1.0)
+        phimax = ps.float("phimax", 360.0)
+        if not (math.isfinite(r) and 0 < r <= 1e30):
+            raise SceneError(f"{d.where}: {what}: radius must be a finite number > 0, got {r!r}")
+        if not (math.isfinite(phimax) and 0 < phimax <= 360):
+            raise SceneError(f"{d.where}: {what}: phimax must be in (0, 360], got {phimax!r}")
+        if stype == "sphere":
+            z0, z1, bound = ps.float("zmin", -r), ps.float("zmax", r), r
+        elif stype == "cylinder":
+            z0, z1 = ps.float("zmin", -1.0), ps.float("zmax", 1.0)
+            bound = math.hypot(r, max(abs(z0), abs(z1)))
+        else:
+            z0 = z1 = ps.float("height", 0.0)
+            inner = ps.float("innerradius", 0.0)
+            bound = math.hypot(r, z0)
+            if not (math.isfinite(inner) and 0 <= inner < r):
+                raise SceneError(f"{d.where}: {what}: innerradius must be in [0, radius), got "
+                                 f"{inner!r}")
+        if not (math.isfinite(z0) and math.isfinite(z1) and abs(z0) <= 1e30 >= abs(z1)):
+            raise SceneError(f"{d.where}: {what}: z limits must be finite, got {z0!r}, {z1!r}")
+        m = self.gs.ctm
+        scale = float(np.linalg.norm(m[:3, :3], 2))
+        cam, fov = (self.camera[0], self.camera[1]) if self.camera else (np.eye(4), 90.0)
+        res = self.resolution or ((1280, 720) if self.v4 else (640, 480))
+        tol = shapes.tolerance(cam, fov, "smaller", res, m[:3, 3], scale * bound) / scale
+        if stype == "sphere":
+            return shapes.sphere(r, z0, z1, phimax, tol)
+        if stype == "cylinder":
+            return shapes.cylinder(r, z0, z1, phimax, tol)
+        return shapes.disk(z0, r, inner, phimax, tol)
 
     def _plymesh(self, ps: ParamSet, d) -> MeshData | None:
         fname = ps.string("filename", None)
