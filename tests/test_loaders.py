@@ -175,7 +175,7 @@ def test_missing_mesh_is_an_error_unless_skipped(tmp_path):
 
 
 def test_unsupported_directive_and_parameter_listed_once(tmp_path):
-    body = ('LightSource "point" "rgb I" [1 1 1]\nLightSource "point" "rgb I" [2 2 2]\n'
+    body = ('LightSource "goniometric" "rgb I" [1 1 1]\nLightSource "goniometric" "rgb I" [2 2 2]\n'
             'Material "matte" "float foo" 1\nMaterial "matte" "float foo" 2\n'
             'Shape "curve" "float width" 1\nShape "curve"\n' + QUAD)
     s = pbrt(tmp_path, body, header='PixelFilter "sinc"\n')

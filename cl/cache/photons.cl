@@ -43,6 +43,19 @@ ALWAYS_INLINE void photon_emit(PhotonPath *p, int i, int depth, ulong seed, floa
     LightSample ls;
     if (!sample_light(light_rec, light_cdf, num_lights, ul, ut, &ls))
         return;
+#if LIGHT_POINTS
+    if (ls.point) { /* uniform in a spot's cone (a point light's sphere), flux I f / pdfs */
+        float pdf_dir;
+        bool spot = ls.cone.z != 0.0f;
+        p->d = sample_cone(spot ? ls.axis : (float3)(0.0f, 0.0f, 1.0f),
+                           spot ? ls.cone.x : -1.0f, rng_float2(&st), &pdf_dir);
+        p->flux = ls.le * (spot_falloff(&ls, p->d) / (ls.pdf_area * pdf_dir));
+        p->o = ls.p;
+        p->st = st;
+        p->live = true;
+        return;
+    }
+#endif
     float sides = ls.twosided ? 2.0f : 1.0f;
     float3 nl = (ls.twosided && rng_float(&st) < 0.5f) ? -ls.n : ls.n;
     float pdf_dir;

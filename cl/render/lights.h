@@ -23,8 +23,13 @@ ALWAYS_INLINE float3 emitted(__global const float4 *emitters, int e, float3 ng, 
 
 typedef struct {
     float3 p, n, le;
-    float pdf_area;
+    float pdf_area; /* a point light's: the probability it was chosen */
     bool twosided;
+#if LIGHT_POINTS
+    bool point;     /* a point or spot light: n is set towards the receiver by the caller */
+    float3 axis;    /* a spot's */
+    float4 cone;    /* a spot's cos_total, cos_start, falloff (clcache/scene/model.py) */
+#endif
 } LightSample;
 
 /* Samples a point on an emissive triangle chosen by power; false when the scene has no
@@ -44,7 +49,49 @@ ALWAYS_INLINE bool sample_light(__global const float4 *light_rec, __global const
     ls->le = r[4].xyz;
     ls->pdf_area = v0.w;
     ls->twosided = e1.w != 0.0f;
+#if LIGHT_POINTS
+    ls->point = r[3].w == (float)LIGHT_POINT;
+    ls->axis = e1.xyz;
+    ls->cone = e2;
+    if (ls->point)
+        ls->p = v0.xyz;
+#endif
     return true;
 }
+
+#if LIGHT_POINTS
+/* A point light's share of its intensity towards unit w (from the light): 1 for a point
+ * light, a spot's falloff between cos_start and cos_total (pbrt-v3: the 4th power of the
+ * cosines' fraction; pbrt-v4: its smoothstep; Mitsuba: linear in the angle). */
+ALWAYS_INLINE float spot_falloff(const LightSample *ls, float3 w)
+{
+    float c = dot3(ls->axis, w), ct = ls->cone.x, cs = ls->cone.y;
+    int kind = (int)ls->cone.z;
+    if (kind == 0 || c >= cs)
+        return 1.0f;
+    if (c <= ct)
+        return 0.0f;
+    float t = (c - ct) / (cs - ct);
+    if (kind == 1)
+        return (t * t) * (t * t);
+    if (kind == 2)
+        return t * t * (3.0f - 2.0f * t);
+    float at = acos(ct);
+    return (at - acos(c)) / (at - acos(cs));
+}
+
+/* A direction uniform in the cone of cosine cos_max about axis (-1: the sphere) and its
+ * solid-angle pdf. */
+ALWAYS_INLINE float3 sample_cone(float3 axis, float cos_max, float2 u, float *pdf)
+{
+    float ct = 1.0f - u.x * (1.0f - cos_max);
+    float st = SQRT(mx(0.0f, 1.0f - ct * ct));
+    float2 cs = cos_sin_2pi(u.y);
+    float3 s, t;
+    onb(axis, &s, &t);
+    *pdf = 1.0f / (2.0f * PI_F * (1.0f - cos_max));
+    return st * cs.x * s + st * cs.y * t + ct * axis;
+}
+#endif
 
 #endif

@@ -259,6 +259,12 @@ ALWAYS_INLINE int shade_path(int pid, int depth, int max_depth, float scene_eps,
         float3 to = ls.p - p;
         float d2 = dot3(to, to);
         float3 wi = to * (1.0f / SQRT(d2 > 0.0f ? d2 : 1.0f));
+#if LIGHT_POINTS
+        if (ls.point) { /* facing the receiver, so that cos_l is 1 and no offset misses */
+            ls.n = -wi;
+            ls.le *= spot_falloff(&ls, -wi);
+        }
+#endif
         float cos_l = -dot3(ls.n, wi);
         bool lit = d2 > 0.0f && (cos_l > 0.0f || ls.twosided);
         cos_l = absf(cos_l);
@@ -271,6 +277,9 @@ ALWAYS_INLINE int shade_path(int pid, int depth, int max_depth, float scene_eps,
              * folded into one division (two in all here, from four); a cache vertex of the
              * indirect mode shares it with its emission-only BSDF ray (below) */
             float r = pdf_b * cos_l / a;
+#if LIGHT_POINTS
+            r = ls.point ? 0.0f : r; /* no BSDF sample finds a point: NEE takes it all */
+#endif
             float3 c = b * f * ls.le * (absf(wi_l.z) * cos_l / (a * (1.0f + r * r)));
             CHECK_FINITE(c)
             if (max3(c) > 0.0f) {

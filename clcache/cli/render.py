@@ -175,7 +175,7 @@ def cmd_render(args) -> int:
                            substitute_unsupported=args.substitute_unsupported)
     t_load = time.perf_counter() - t0
     end(f"{t_load:.2f} s")
-    if scene.dropped_lights and not scene.emitters and not args.allow_no_light:
+    if scene.dropped_lights and not scene.has_light and not args.allow_no_light:
         raise UserError(f"{scene.dropped_lights[0].split(' (')[0]}: every light of the scene is "
                         f"of a kind not rendered ({', '.join(scene.dropped_lights[:4])}"
                         f"{', ...' if len(scene.dropped_lights) > 4 else ''}): the image would "

@@ -37,6 +37,7 @@ FILTER_KINDS = ("box", "tent", "gaussian", "mitchell")
 # -- lights (clcache/render/lights.py, cl/render/lights.h) -------------------------------------
 EMITTER_ROWS = 2        # float4 an emitter: (L.rgb, twosided), (pdf_area, 0, 0, 0)
 LIGHT_ROWS = 5          # float4 a light triangle's sampling record
+LIGHT_POINT = 1         # a record's row 3 w: 0 a triangle, 1 a point or spot light
 
 # -- BVH (clcache/accel/bvh8.py, clcache/accel/accel.py; cl/accel/traverse.h, geometry.h) ------
 NODE_ROWS = 8           # float8 rows an 8-wide node: lo x y z, hi x y z, refs, counts
@@ -89,7 +90,8 @@ CONSTANTS = {
     **{k: v for k, v in globals().items() if k.startswith(("MAT_", "TEX_", "NODE_", "TRI_",
                                                            "CELL_", "CACHE_", "PART_"))
        and isinstance(v, int)},
-    "EMITTER_ROWS": EMITTER_ROWS, "LIGHT_ROWS": LIGHT_ROWS, "GRID_EMPTY": GRID_EMPTY,
+    "EMITTER_ROWS": EMITTER_ROWS, "LIGHT_ROWS": LIGHT_ROWS, "LIGHT_POINT": LIGHT_POINT,
+    "GRID_EMPTY": GRID_EMPTY,
 }
 
 _C_TYPES = {np.dtype(np.float32): "float", np.dtype(np.int32): "int",

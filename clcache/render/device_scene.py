@@ -37,7 +37,10 @@ class DeviceScene:
         mat_defines = material_defines(scene)
         attr_defines = self._upload_vertex_attributes(
             order, bool(tex_defines) or "MAT_ANISOTROPIC" in mat_defines)
-        self.lights = build_light_table(scene, order, self.accel.tris_host[:, :, :3])
+        positions = self.accel.to_device_units(
+            np.array([p.position for p in scene.point_lights], np.float64).reshape(-1, 3))
+        self.lights = build_light_table(scene, order, self.accel.tris_host[:, :, :3],
+                                        positions, self.accel.unit)
         self.emitters = d.to_device(self.lights.emitters)
         self.light_rec = d.to_device(self.lights.records)
         self.light_cdf = d.to_device(self.lights.cdf)
@@ -50,7 +53,8 @@ class DeviceScene:
             scene.warnings.append("the scene has no emitter with positive power: "
                                   "the image will be black")
         self.defines = {**self.accel.defines, **mat_defines, **tex_defines,
-                        **attr_defines, "DEBUG_NAN": int(debug_nan)}
+                        **attr_defines, "DEBUG_NAN": int(debug_nan),
+                        **({"LIGHT_POINTS": 1} if self.lights.points else {})}
         # the device's coordinates are the scene's less accel.origin times accel.unit (a
         # power of two, see clcache/accel/accel.py): bounds, extent and scene_eps are in them
         self.bounds = tuple(self.accel.to_device_units(b) for b in scene.bounds())
@@ -91,4 +95,4 @@ class DeviceScene:
         """Scene features compiled into the kernels (material kinds, textures, vertex
         attributes, BVH_FLAT for a mesh traced without its BVH)."""
         return sorted(k for k, v in self.defines.items()
-                      if k.startswith(("MAT_", "TEX_", "HAS_", "BVH_FLAT")) and v)
+                      if k.startswith(("MAT_", "TEX_", "HAS_", "BVH_FLAT", "LIGHT_")) and v)

@@ -1,13 +1,14 @@
 """Emitter packing and the power-proportional light-selection cdf (see ``cl/render/lights.h``),
-built by render/device_scene.py."""
+built by render/device_scene.py. Point and spot lights follow the emissive triangles in the
+records and the cdf (kind LIGHT_POINT in a record's row 3)."""
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
 
-from ..core.layouts import EMITTER_ROWS, LIGHT_ROWS
-from ..scene.model import Scene
+from ..core.layouts import EMITTER_ROWS, LIGHT_POINT, LIGHT_ROWS
+from ..scene.model import FALLOFFS, Scene
 
 LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
 
@@ -24,16 +25,29 @@ class LightTable:
     slots: np.ndarray        # (N,) int32 BVH slots of emissive triangles with power > 0
     records: np.ndarray      # (LIGHT_ROWS N, 4) float32: a light sample's data, light_records
     cdf: np.ndarray          # (N+1,) float32, cdf[0] = 0, cdf[N] = 1
-    power: np.ndarray        # (N,) float64 power (luminance x area x sides x pi) per triangle
-    total_power: float
+    power: np.ndarray        # (N + P,) float64 power (luminance x area x sides x pi) per
+    total_power: float       # triangle, then per point light
+    points: int = 0          # point and spot lights after the triangles
 
     @property
     def count(self) -> int:
-        return len(self.slots)
+        return len(self.slots) + self.points
 
 
-def build_light_table(scene: Scene, slot_face: np.ndarray, slot_tris: np.ndarray) -> LightTable:
-    """Lights from the faces in BVH slot order (``slot_face[s]`` is the scene face of slot s)."""
+def point_power(intensity: np.ndarray, cos_total: np.ndarray, cos_start: np.ndarray
+                ) -> np.ndarray:
+    """Luminous power of point lights (4 pi I) and spots (pbrt-v4's estimate: 2 pi I (1 -
+    (cos_start + cos_total) / 2)), for choosing among lights."""
+    lum = intensity @ LUMINANCE
+    return np.where(cos_total <= -1.0, 4 * np.pi * lum,
+                    2 * np.pi * lum * (1 - 0.5 * (cos_start + cos_total)))
+
+
+def build_light_table(scene: Scene, slot_face: np.ndarray, slot_tris: np.ndarray,
+                      positions: np.ndarray | None = None, unit: float = 1.0) -> LightTable:
+    """Lights from the faces in BVH slot order (``slot_face[s]`` is the scene face of slot s),
+    then the point lights at ``positions`` (device units; their intensities x ``unit``^2,
+    as the irradiance I / d^2 is in device units)."""
     ne = len(scene.emitters)
     emit = np.zeros((max(EMITTER_ROWS * ne, EMITTER_ROWS), 4), np.float32)
     radiance = np.array([e.radiance for e in scene.emitters], np.float64).reshape(-1, 3)
@@ -47,18 +61,37 @@ def build_light_table(scene: Scene, slot_face: np.ndarray, slot_tris: np.ndarray
     power = lum[fe[cand]] * triangle_areas(slot_tris[cand]) * np.pi if len(cand) else np.zeros(0)
     keep = power > 0
     slots, power = cand[keep].astype(np.int32), power[keep]
-    total = float(power.sum())
+    pl = scene.point_lights
+    inten = np.array([p.intensity for p in pl], np.float64).reshape(-1, 3) * unit ** 2
+    ct = np.array([p.cos_total for p in pl], np.float64)
+    cs = np.array([p.cos_start for p in pl], np.float64)
+    ppow = point_power(inten, ct, cs) if pl else np.zeros(0)
+    pkeep = np.flatnonzero(ppow > 0)
+    total = float(power.sum() + ppow[pkeep].sum())
     if total > 0:
         # area pdf per unit luminance; past float32 (lights 1e-20 of the scene's size, below
         # what its positions resolve) it is held at FLT_MAX, where such a light adds ~nothing
         emit[1::EMITTER_ROWS, 0][:ne] = np.minimum(lum * np.pi / total,
                                                     np.finfo(np.float32).max)
-        cdf = np.concatenate([[0.0], np.cumsum(power) / total])
+        cdf = np.concatenate([[0.0], np.cumsum(np.concatenate([power, ppow[pkeep]])) / total])
         cdf[-1] = 1.0
     else:
         cdf = np.zeros(1)
     records = light_records(slot_tris[slots], emit, fe[slots])
-    return LightTable(emit, slots, records, cdf.astype(np.float32), power, total)
+    if len(pkeep):
+        pos = np.asarray(positions, np.float64).reshape(-1, 3)
+        points = np.zeros((len(pkeep), LIGHT_ROWS, 4), np.float32)
+        for row, i in enumerate(pkeep):
+            p = pl[i]
+            points[row, 0] = (*pos[i], ppow[i] / total)  # position, selection probability
+            points[row, 1] = (*p.direction, 1.0)
+            points[row, 2] = (ct[i], cs[i], FALLOFFS.index(p.falloff), 0.0)
+            points[row, 3, 3] = LIGHT_POINT
+            points[row, 4, :3] = inten[i]
+        records = np.concatenate([records, points.reshape(-1, 4)])
+        power = np.concatenate([power, ppow[pkeep]])
+    return LightTable(emit, slots, records, cdf.astype(np.float32), power, total,
+                      len(pkeep))
 
 
 def light_records(tris: np.ndarray, emit: np.ndarray, emitter: np.ndarray) -> np.ndarray:

@@ -414,6 +414,7 @@ class SceneBuilder:
         self.materials: list[Material] = []
         self.emitters: list[Emitter] = []
         self.dropped_lights: list[str] = []  # "file:line (kind)" of lights not rendered
+        self.point_lights: list = []  # PointLight, point and spot lights
         self._material_index: dict[int, tuple[int, object]] = {}
 
     def material_index(self, key: object, make) -> int:
@@ -508,6 +509,7 @@ class SceneBuilder:
                      resolution=(int(resolution[0]), int(resolution[1])), spp=int(spp),
                      max_depth=int(max_depth), source=source, warnings=warnings, uv=uv,
                      normals=normals, dropped_lights=list(self.dropped_lights),
+                     point_lights=list(self.point_lights),
                      **({"pixel_filter": pixel_filter} if pixel_filter else {}))
 
 

@@ -39,8 +39,8 @@ from .meshes import (IMAGE_EXTS, LINEAR_IMAGE_EXTS, angle_weighted_normals, Load
                      resolve_file, reverse_faces, rotate, scale, scene_name, swaps_handedness,
                      texture_mean, transform_normals, transform_points, transform_problem,
                      translate)
-from .model import (FOV_AXES, Camera, Emitter, PixelFilter, Texture, emission_problem,
-                    fov_problem, lens_problem, look_at)
+from .model import (FOV_AXES, Camera, Emitter, PixelFilter, PointLight, Texture,
+                    emission_problem, fov_problem, lens_problem, look_at)
 from ..core.errors import UserError
 
 BIG_DEPTH = 1000
@@ -970,15 +970,50 @@ class MitsubaLoader(LoaderBase):
                 self.shape(c)
             elif c.tag == "include":
                 self.include(c)
+            elif c.tag == "emitter" and self.attr(c, "type", "?") in ("point", "spot"):
+                self.point_emitter(c)
             elif c.tag == "emitter":
                 etype = self.attr(c, "type", "?")
                 self.drop_light(c.where, f'emitter "{etype}"',
                                 f'emitter "{etype}" is not supported (only area emitters on '
-                                f'shapes): ignored')
+                                f'shapes, point and spot): ignored')
             elif c.tag in ("medium", "phase", "path", "alias"):
                 self.warn(("tag", c.tag), c.where, f"<{c.tag}> is not supported (ignored)")
             else:
                 raise SceneError(f"{c.where}: unknown element <{c.tag}> in <scene>")
+
+    def point_emitter(self, n: Node) -> None:
+        """Mitsuba's point (``position`` or ``to_world``) and spot (``to_world`` looking
+        along +z, ``cutoff_angle`` 20, ``beam_width`` 3/4 of it, falloff linear in the
+        angle between them) emitters."""
+        etype = self.attr(n, "type")
+        props = Props(n, self, f'emitter "{etype}"')
+        intensity = props.color("intensity", (1.0, 1.0, 1.0), allow_texture=False)
+        m = props.transform("to_world")
+        m = np.eye(4) if m is None else m
+        pos = props.point("position", None)
+        if pos is not None and props.has("to_world"):
+            raise SceneError(f'{n.where}: emitter "{etype}": both position and to_world')
+        pos = transform_points(m, np.zeros((1, 3)))[0] if pos is None else pos
+        light = {"position": tuple(float(x) for x in pos)}
+        if etype == "spot":
+            cutoff = props.float("cutoff_angle", 20.0)
+            beam = props.float("beam_width", 0.75 * cutoff)
+            axis = m[:3, :3] @ np.array([0.0, 0.0, 1.0])
+            if not (np.linalg.norm(axis) > 0 and 0 < cutoff <= 180 and 0 <= beam < cutoff):
+                raise SceneError(f'{n.where}: emitter "spot": needs cutoff_angle in (0, 180] '
+                                 f'and beam_width in [0, cutoff_angle), got {cutoff!r}, '
+                                 f'{beam!r}')
+            light.update(direction=tuple(float(x) for x in axis / np.linalg.norm(axis)),
+                         cos_total=math.cos(math.radians(cutoff)),
+                         cos_start=math.cos(math.radians(beam)), falloff="mitsuba")
+        self.report_unused(props)
+        problem = emission_problem(intensity)
+        if problem:
+            raise SceneError(f'{n.where}: emitter "{etype}": '
+                             f'{problem.replace("radiance", "intensity")}')
+        self.builder.point_lights.append(PointLight(
+            intensity=tuple(float(x) for x in intensity), where=n.where, **light))
 
     def include(self, n: Node) -> None:
         fname = self.attr(n, "filename")

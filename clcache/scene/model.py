@@ -186,6 +186,25 @@ def look_at(eye, target, up) -> np.ndarray:
     return m
 
 
+#: Spot falloffs: none (a point light), pbrt-v3's ((cos - cos_total) / (cos_start -
+#: cos_total))^4, pbrt-v4's smoothstep between the two cosines, Mitsuba's linear in the angle
+FALLOFFS = ("none", "pbrt3", "pbrt4", "mitsuba")
+
+
+@dataclass
+class PointLight:
+    """A point light (``falloff`` "none", all directions) or a spot light (its cone about
+    ``direction``: full intensity within ``cos_start``, none past ``cos_total``). Intensity is
+    radiant intensity (W/sr per channel), the file's scale applied."""
+    position: tuple[float, float, float]
+    intensity: tuple[float, float, float]
+    direction: tuple[float, float, float] = (0.0, 0.0, 1.0)
+    cos_total: float = -1.0
+    cos_start: float = -1.0
+    falloff: str = "none"
+    where: str = ""
+
+
 @dataclass
 class Scene:
     name: str
@@ -206,6 +225,12 @@ class Scene:
     pixel_filter: PixelFilter = PixelFilter()
     #: lights the file declares of kinds not rendered ("file:line (kind)")
     dropped_lights: list[str] = field(default_factory=list)
+    point_lights: list[PointLight] = field(default_factory=list)
+
+    @property
+    def has_light(self) -> bool:
+        """Whether any light is rendered (an area emitter or a point or spot light)."""
+        return bool(self.emitters or self.point_lights)
 
     @property
     def num_triangles(self) -> int:
@@ -245,7 +270,12 @@ class Scene:
         """This scene uniformly scaled about the origin (geometry and camera alike)."""
         cam = self.camera.to_world.copy()
         cam[:3, 3] *= scale
+        # a point light's irradiance falls as 1/d^2: intensity x scale^2 keeps the image
+        lights = [replace(p, position=tuple(np.asarray(p.position) * scale),
+                          intensity=tuple(np.asarray(p.intensity) * scale ** 2))
+                  for p in self.point_lights]
         return Scene(**{**self.__dict__, "vertices": self.vertices * scale,
+                        "point_lights": lights,
                         "camera": replace(self.camera, to_world=cam,
                                           lens_radius=self.camera.lens_radius * scale,
                                           focal_distance=self.camera.focal_distance * scale),

@@ -43,8 +43,8 @@ from .meshes import (IMAGE_EXTS, LINEAR_IMAGE_EXTS, LoaderBase, MeshData,
                      orient_to_normals, resolve_file, reverse_faces, rotate, scale, scene_name,
                      swaps_handedness, transform_normals, transform_points, transform_problem,
                      translate)
-from .model import (Camera, Emitter, PixelFilter, Texture, emission_problem, fov_problem,
-                    lens_problem)
+from .model import (Camera, Emitter, PixelFilter, PointLight, Texture, emission_problem,
+                    fov_problem, lens_problem)
 from .pbrt_syntax import (METALS, NAMED_GLASS, TYPE_ALIASES, V4_PARAM_TYPES, Param, ParamSet,
                           Token, tokenize)
 
@@ -513,9 +513,45 @@ class PbrtLoader(LoaderBase):
 
     def d_LightSource(self, d):
         ltype = self._string(d, "a light type")
-        self._params(d, f'LightSource "{ltype}"')
-        self.drop_light(d.where, f'LightSource "{ltype}"',
-                        f'LightSource "{ltype}" is not supported (only area lights): ignored')
+        ps = self._params(d, f'LightSource "{ltype}"')
+        if ltype not in ("point", "spot"):
+            self.drop_light(d.where, f'LightSource "{ltype}"',
+                            f'LightSource "{ltype}" is not supported (only area, point and '
+                            f'spot lights): ignored')
+            return
+        what = f'LightSource "{ltype}"'
+        intensity = ps.rgb("I", (1.0, 1.0, 1.0), allow_texture=False)
+        sc = ps.float("scale", 1.0)
+        if ps.has("power"):
+            self.warn("light-power", d.where, f'{what}: "power" is not supported (ignored; '
+                                              f'"I" is used)')
+            ps.mark("power")
+        m = self.gs.ctm
+        frm = ps.floats("from")
+        frm = np.zeros(3) if frm is None else frm
+        pos = transform_points(m, frm.reshape(1, 3))[0]
+        light = {"position": tuple(float(x) for x in pos)}
+        if ltype == "spot":
+            to = ps.floats("to")
+            to = np.array([0.0, 0.0, 1.0]) if to is None else to
+            axis = m[:3, :3] @ (to - frm)
+            cone, delta = ps.float("coneangle", 30.0), ps.float("conedelta", 5.0)
+            if not (np.linalg.norm(axis) > 0 and 0 < cone <= 180 and 0 <= delta <= cone):
+                raise SceneError(f"{d.where}: {what}: needs from != to, coneangle in (0, "
+                                 f"180] and conedelta in [0, coneangle], got coneangle "
+                                 f"{cone!r}, conedelta {delta!r}")
+            light.update(direction=tuple(float(x) for x in axis / np.linalg.norm(axis)),
+                         cos_total=math.cos(math.radians(cone)),
+                         cos_start=math.cos(math.radians(cone - delta)),
+                         falloff="pbrt4" if self.v4 else "pbrt3")
+        self.report_unused(ps)
+        intensity = tuple(float(x * sc) for x in intensity)
+        problem = emission_problem(intensity)
+        if problem:
+            raise SceneError(f'{d.where}: {what}: "I" x "scale": '
+                             f'{problem.replace("radiance", "intensity")}')
+        self.builder.point_lights.append(PointLight(intensity=intensity, where=d.where,
+                                                    **light))
 
     # -- textures ------------------------------------------------------------------------------
 

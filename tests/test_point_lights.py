@@ -1,0 +1,139 @@
+"""Point and spot lights (pbrt LightSource "point"/"spot", Mitsuba point/spot emitters):
+next-event estimation and the photons they emit, against the analytic irradiance
+E = I f(theta) cos / d^2 on a diffuse floor, for every falloff the formats define."""
+import math
+
+import numpy as np
+import pytest
+
+from clcache import CacheSettings, Pipeline, RenderSettings, load_scene
+from clcache.scene.errors import SceneError
+
+RHO, HEIGHT, I = 0.5, 2.0, 3.0
+# a camera straight down at the floor; the light between them, facing down
+FLOOR = """LookAt 0 0 6  0 0 0  0 1 0
+Camera "perspective" "float fov" [ 60 ]
+{head}WorldBegin
+{light}
+Material "diffuse" "rgb reflectance" [ {rho} {rho} {rho} ]
+Shape "trianglemesh" "point P" [ -20 -20 0  20 -20 0  20 20 0  -20 20 0 ]
+    "integer indices" [ 0 1 2 0 2 3 ]
+"""
+RES = 33
+
+
+def floor_scene(tmp_path, light, head=""):
+    path = tmp_path / "f.pbrt"
+    path.write_text(FLOOR.format(light=light, rho=RHO, head=head))
+    return load_scene(str(path))
+
+
+def pixel_means(fn, sub=8):
+    """fn averaged over each pixel's floor footprint (a box filter; the camera looks straight
+    down from z 6)."""
+    t = math.tan(math.radians(30))
+    c = (np.arange(RES * sub) + 0.5) / (RES * sub) * 2 - 1
+    x, y = np.meshgrid(c * t * 6, -c * t * 6)
+    return fn(x, y).reshape(RES, sub, RES, sub).mean(axis=(1, 3))
+
+
+def analytic(x, y, falloff):
+    d2 = x ** 2 + y ** 2 + HEIGHT ** 2
+    cos = HEIGHT / np.sqrt(d2)  # at the floor, and from the light's downward axis
+    return RHO / math.pi * I * falloff(cos) * cos / d2
+
+
+SPOT = 'AttributeBegin\nLightSource "spot" "rgb I" [ {i} {i} {i} ] "point from" [ 0 0 {h} ] ' \
+       '"point to" [ 0 0 0 ] "float coneangle" [ 30 ] "float conedelta" [ 10 ]\nAttributeEnd'
+
+
+def spot_falloff(v4):
+    ct, cs = math.cos(math.radians(30)), math.cos(math.radians(20))
+
+    def f(c):
+        t = np.clip((c - ct) / (cs - ct), 0, 1)
+        return t * t * (3 - 2 * t) if v4 else t ** 4
+    return f
+
+
+@pytest.mark.parametrize("kind", ["point", "spot-v3", "spot-v4"])
+def test_point_and_spot_light_nee_matches_the_analytic_floor(tmp_path, kind):
+    if kind == "point":
+        light = f'LightSource "point" "rgb I" [ {I} {I} {I} ] "point from" [ 0 0 {HEIGHT} ]'
+        f = lambda c: np.ones_like(c)  # noqa: E731
+    else:
+        light = SPOT.format(i=I, h=HEIGHT)
+        if kind == "spot-v4":  # pbrt-v4's point3 marks the file as v4: its smoothstep falloff
+            light = light.replace('"point from"', '"point3 from"').replace('"point to"',
+                                                                           '"point3 to"')
+        f = spot_falloff(kind == "spot-v4")
+    scene = floor_scene(tmp_path, light, 'PixelFilter "box"\n')
+    assert len(scene.point_lights) == 1 and scene.has_light
+    p = Pipeline(scene)
+    assert "LIGHT_POINTS" in p.features
+    img = p.render(RenderSettings(1024, 1, (RES, RES), 1)).image()[:, :, 0]
+    want = pixel_means(lambda x, y: analytic(x, y, f))
+    # (pixels across the cone's edge vary steeply within: 1,024 jittered samples, 2 % noise)
+    np.testing.assert_allclose(img, want, rtol=0.06, atol=3e-3 * want.max())
+    assert img.sum() == pytest.approx(want.sum(), rel=0.005)
+
+
+def test_photons_from_a_point_light_give_its_irradiance(tmp_path):
+    scene = floor_scene(tmp_path, f'LightSource "point" "rgb I" [ {I} {I} {I} ] '
+                                  f'"point from" [ 0 0 {HEIGHT} ]')
+    p = Pipeline(scene)
+    # h = 0.3: ~1,500 photons in a kernel at the peak (2.5 % noise), its blur ~1 % there
+    c = p.build_cache(CacheSettings(cutoff=0, photons=1000000, photon_depth=1, voxel=0.6,
+                                    gather="neighbours"), seed=2)
+    pts = np.array([[0.0, 0, 0], [1.0, 0, 0], [0, 2.0, 0]])
+    got = c.lookup(pts, np.tile([0.0, 0, 1], (3, 1)), (RHO,) * 3)[:, 0]
+    want = analytic(pts[:, 0], pts[:, 1], lambda c: 1.0)
+    np.testing.assert_allclose(got, want, rtol=0.06)
+    spot = Pipeline(floor_scene(tmp_path, SPOT.format(i=I, h=HEIGHT)))
+    cs = spot.build_cache(CacheSettings(cutoff=0, photons=300000, photon_depth=1, voxel=0.4,
+                                        gather="neighbours"), seed=2)
+    inner = np.array([[0.0, 0, 0], [0.5, 0, 0]])  # within the spot's full-intensity cone
+    got = cs.lookup(inner, np.tile([0.0, 0, 1], (2, 1)), (RHO,) * 3)[:, 0]
+    np.testing.assert_allclose(got, analytic(inner[:, 0], inner[:, 1], lambda c: 1.0),
+                               rtol=0.06)
+    # the photons whose direction meets the 40 x 40 floor: its solid angle from the light,
+    # 4 asin(a^2 / (a^2 + d^2)) for half-side a at distance d, over the sphere's 4 pi
+    omega = 4 * math.asin(20 ** 2 / (20 ** 2 + HEIGHT ** 2))
+    assert c.photons_stored == pytest.approx(1000000 * omega / (4 * math.pi), rel=0.01)
+
+
+def test_mitsuba_point_and_spot(tmp_path):
+    path = tmp_path / "m.xml"
+    path.write_text(f"""<scene version="3.0.0">
+<emitter type="point"><point name="position" x="0" y="0" z="{HEIGHT}"/>
+<rgb name="intensity" value="{I}"/></emitter>
+<emitter type="spot"><transform name="to_world"><lookat origin="1,0,2" target="1,0,0"/>
+</transform><float name="cutoff_angle" value="30"/><float name="beam_width" value="20"/></emitter>
+<shape type="rectangle"><transform name="to_world"><scale value="20"/></transform></shape>
+</scene>""")
+    s = load_scene(str(path))
+    pt, spot = s.point_lights
+    assert pt.position == (0.0, 0.0, HEIGHT) and pt.intensity == (I, I, I)
+    assert spot.falloff == "mitsuba" and np.allclose(spot.direction, (0, 0, -1))
+    assert spot.cos_total == pytest.approx(math.cos(math.radians(30)))
+    assert "LIGHT_POINTS" in Pipeline(s).features
+
+
+def test_mitsuba_spot_falloff_is_linear_in_the_angle(tmp_path):
+    from dataclasses import replace
+    scene = floor_scene(tmp_path, SPOT.format(i=I, h=HEIGHT), 'PixelFilter "box"\n')
+    scene.point_lights = [replace(scene.point_lights[0], falloff="mitsuba")]
+    img = Pipeline(scene).render(RenderSettings(1024, 1, (RES, RES), 1)).image()[:, :, 0]
+    at, a0 = math.radians(30), math.radians(20)
+    want = pixel_means(lambda x, y: analytic(
+        x, y, lambda c: np.clip((at - np.arccos(np.clip(c, -1, 1))) / (at - a0), 0, 1)))
+    np.testing.assert_allclose(img, want, rtol=0.06, atol=3e-3 * want.max())
+
+
+@pytest.mark.parametrize("light, message", [
+    ('LightSource "point" "rgb I" [ -1 1 1 ]', "intensity must be"),
+    ('LightSource "spot" "float coneangle" [ 30 ] "float conedelta" [ 40 ]', "conedelta"),
+])
+def test_bad_lights_name_file_and_line(tmp_path, light, message):
+    with pytest.raises(SceneError, match=rf"f.pbrt:4: .*{message}"):
+        floor_scene(tmp_path, light)
