@@ -30,10 +30,10 @@ def floor_scene(tmp_path, light, head=""):
 
 def pixel_means(fn, sub=8):
     """fn averaged over each pixel's floor footprint (a box filter; the camera looks straight
-    down from z 6)."""
+    down from z 6 with pbrt's LookAt, whose image x runs along world -x here)."""
     t = math.tan(math.radians(30))
     c = (np.arange(RES * sub) + 0.5) / (RES * sub) * 2 - 1
-    x, y = np.meshgrid(c * t * 6, -c * t * 6)
+    x, y = np.meshgrid(-c * t * 6, -c * t * 6)
     return fn(x, y).reshape(RES, sub, RES, sub).mean(axis=(1, 3))
 
 
@@ -137,3 +137,45 @@ def test_mitsuba_spot_falloff_is_linear_in_the_angle(tmp_path):
 def test_bad_lights_name_file_and_line(tmp_path, light, message):
     with pytest.raises(SceneError, match=rf"f.pbrt:4: .*{message}"):
         floor_scene(tmp_path, light)
+
+
+SUN = 'LightSource "distant" "rgb L" [ 2 2 2 ] "point from" [ 0 0 0 ] "point to" [ -1.7320508 0 -1 ]'
+BLOCK = ('AttributeBegin\nMaterial "diffuse" "rgb reflectance" [ 0 0 0 ]\n'
+         'Shape "trianglemesh" "point P" [ -0.5 -0.5 1  0.5 -0.5 1  0.5 0.5 1  -0.5 0.5 1 ]\n'
+         '    "integer indices" [ 0 1 2 0 2 3 ]\nAttributeEnd')
+
+
+def test_distant_light_lights_the_floor_at_its_angle_and_casts_shadows(tmp_path):
+    """The sun at 60 degrees from the zenith (irradiance 2 facing it: 2 cos 60 = 1 on the
+    floor): rho/pi everywhere but in the shadow of a 1 x 1 square at height 1, which falls
+    tan 60 = 1.73 beyond it, away from the sun (-x is towards where the light travels)."""
+    scene = floor_scene(tmp_path, SUN + "\n" + BLOCK, 'PixelFilter "box"\n')
+    assert len(scene.distant_lights) == 1
+    p = Pipeline(scene)
+    assert "LIGHT_DISTANT" in p.features and "LIGHT_POINTS" not in p.features
+    img = p.render(RenderSettings(256, 1, (RES, RES), 1)).image()[:, :, 0]
+    lit = pixel_means(lambda x, y: np.where((np.abs(x + math.sqrt(3)) < 0.5) &
+                                            (np.abs(y) < 0.5), 0.0, RHO / math.pi * 1.0))
+    block = pixel_means(lambda x, y: ((np.abs(x) < 0.5 * 6 / 5) &  # the block, seen from z 6
+                                      (np.abs(y) < 0.5 * 6 / 5)).astype(float))
+    clear = block == 0
+    # (pixels the shadow's edge crosses: 256 jittered samples, noise <= 0.005)
+    np.testing.assert_allclose(img[clear], lit[clear], rtol=0.03, atol=0.02)
+    assert img[(lit == 0) & clear].max() == 0  # the shadow: the shadow rays reach the sun
+    # the photons leave a disk of the scene's bounding radius (28.6 here): 2M of them put ~600
+    # in a kernel of radius 0.5 on the floor (4 % noise)
+    c = p.build_cache(CacheSettings(cutoff=0, photons=2000000, photon_depth=1, voxel=1.0,
+                                    gather="neighbours"), seed=1)
+    pts = np.array([[2.0, 1.0, 0.0], [-4.0, 3.0, 0.0]])  # lit floor, clear of the shadow
+    got = c.lookup(pts, np.tile([0.0, 0, 1], (2, 1)), (RHO,) * 3)[:, 0]
+    np.testing.assert_allclose(got, RHO / math.pi, rtol=0.08)  # photons carry E cos 60 too
+
+
+def test_mitsuba_directional(tmp_path):
+    path = tmp_path / "d.xml"
+    path.write_text("""<scene version="3.0.0">
+<emitter type="directional"><vector name="direction" x="0" y="0" z="-2"/>
+<rgb name="irradiance" value="3"/></emitter>
+<shape type="rectangle"/></scene>""")
+    (d,) = load_scene(str(path)).distant_lights
+    assert d.direction == (0.0, 0.0, -1.0) and d.irradiance == (3.0, 3.0, 3.0)

@@ -56,6 +56,16 @@ ALWAYS_INLINE void photon_emit(PhotonPath *p, int i, int depth, ulong seed, floa
         return;
     }
 #endif
+#if LIGHT_DISTANT
+    if (ls.distant) { /* from the disk facing the light, its pdf 1 / (pi R^2) */
+        p->d = -ls.axis;
+        p->flux = ls.le * (PI_F * ls.cone.x * ls.cone.x / ls.pdf_area);
+        p->o = ls.p;
+        p->st = st;
+        p->live = true;
+        return;
+    }
+#endif
     float sides = ls.twosided ? 2.0f : 1.0f;
     float3 nl = (ls.twosided && rng_float(&st) < 0.5f) ? -ls.n : ls.n;
     float pdf_dir;

@@ -12,6 +12,9 @@
 #include "core/sampling.h"
 #include "core/layouts.h" /* EMITTER_ROWS, LIGHT_ROWS (clcache/core/layouts.py) */
 
+/* point, spot or distant lights: delta lights, which no BSDF sample can find */
+#define LIGHT_DELTA (LIGHT_POINTS || LIGHT_DISTANT)
+
 /* Radiance leaving the emitter towards wo from a surface with unit geometric normal ng. */
 ALWAYS_INLINE float3 emitted(__global const float4 *emitters, int e, float3 ng, float3 wo)
 {
@@ -25,10 +28,12 @@ typedef struct {
     float3 p, n, le;
     float pdf_area; /* a point light's: the probability it was chosen */
     bool twosided;
-#if LIGHT_POINTS
+#if LIGHT_DELTA
     bool point;     /* a point or spot light: n is set towards the receiver by the caller */
-    float3 axis;    /* a spot's */
-    float4 cone;    /* a spot's cos_total, cos_start, falloff (clcache/scene/model.py) */
+    bool distant;   /* a distant light: p is on a disk beyond the scene, facing the light */
+    float3 axis;    /* a spot's; a distant light's direction towards it */
+    float4 cone;    /* a spot's cos_total, cos_start, falloff (clcache/scene/model.py); a
+                     * distant light's x: the scene's bounding radius */
 #endif
 } LightSample;
 
@@ -49,12 +54,19 @@ ALWAYS_INLINE bool sample_light(__global const float4 *light_rec, __global const
     ls->le = r[4].xyz;
     ls->pdf_area = v0.w;
     ls->twosided = e1.w != 0.0f;
-#if LIGHT_POINTS
-    ls->point = r[3].w == (float)LIGHT_POINT;
+#if LIGHT_DELTA
+    ls->point = r[3].w == (float)LIGHT_KIND_POINT;
+    ls->distant = r[3].w == (float)LIGHT_KIND_DISTANT;
     ls->axis = e1.xyz;
     ls->cone = e2;
     if (ls->point)
         ls->p = v0.xyz;
+    if (ls->distant) { /* uniform on the disk of the bounding sphere that faces the light */
+        float3 s, t;
+        onb(ls->axis, &s, &t);
+        float2 k = e2.x * sample_disk_concentric(ut);
+        ls->p = v0.xyz + k.x * s + k.y * t + e2.x * ls->axis;
+    }
 #endif
     return true;
 }

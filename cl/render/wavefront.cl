@@ -257,13 +257,21 @@ ALWAYS_INLINE int shade_path(int pid, int depth, int max_depth, float scene_eps,
     if (nee &&
         sample_light(light_rec, light_cdf, num_lights, ul, ut, &ls)) {
         float3 to = ls.p - p;
+#if LIGHT_DISTANT
+        if (ls.distant) { /* the shadow ray leaves the scene's bounding sphere */
+            to = (2.0f * ls.cone.x) * ls.axis;
+            ls.p = p + to;
+        }
+#endif
         float d2 = dot3(to, to);
         float3 wi = to * (1.0f / SQRT(d2 > 0.0f ? d2 : 1.0f));
-#if LIGHT_POINTS
-        if (ls.point) { /* facing the receiver, so that cos_l is 1 and no offset misses */
+#if LIGHT_DELTA
+        if (ls.point || ls.distant) /* facing the receiver: cos_l is 1, no offset misses */
             ls.n = -wi;
+#endif
+#if LIGHT_POINTS
+        if (ls.point)
             ls.le *= spot_falloff(&ls, -wi);
-        }
 #endif
         float cos_l = -dot3(ls.n, wi);
         bool lit = d2 > 0.0f && (cos_l > 0.0f || ls.twosided);
@@ -272,13 +280,16 @@ ALWAYS_INLINE int shade_path(int pid, int depth, int max_depth, float scene_eps,
         float3 wi_l = frame_to_local(sf.frame, wi);
         float3 f = bsdf_eval(m, wo_l, wi_l, &pdf_b);
         float a = ls.pdf_area * d2; /* the light's solid-angle pdf is a / cos_l */
+#if LIGHT_DISTANT
+        a = ls.distant ? ls.pdf_area : a; /* irradiance: no falloff with distance */
+#endif
         if (lit && cos_l > 0.0f && pdf_b > 0.0f && a > 0.0f) {
             /* weight / pdf = 1 / (pdf (1 + r^2)) with r = pdf_b / pdf, the power heuristic
              * folded into one division (two in all here, from four); a cache vertex of the
              * indirect mode shares it with its emission-only BSDF ray (below) */
             float r = pdf_b * cos_l / a;
-#if LIGHT_POINTS
-            r = ls.point ? 0.0f : r; /* no BSDF sample finds a point: NEE takes it all */
+#if LIGHT_DELTA
+            r = ls.point || ls.distant ? 0.0f : r; /* no BSDF sample finds them: NEE alone */
 #endif
             float3 c = b * f * ls.le * (absf(wi_l.z) * cos_l / (a * (1.0f + r * r)));
             CHECK_FINITE(c)

@@ -37,7 +37,8 @@ FILTER_KINDS = ("box", "tent", "gaussian", "mitchell")
 # -- lights (clcache/render/lights.py, cl/render/lights.h) -------------------------------------
 EMITTER_ROWS = 2        # float4 an emitter: (L.rgb, twosided), (pdf_area, 0, 0, 0)
 LIGHT_ROWS = 5          # float4 a light triangle's sampling record
-LIGHT_POINT = 1         # a record's row 3 w: 0 a triangle, 1 a point or spot light
+LIGHT_KIND_POINT = 1    # a record's row 3 w: 0 a triangle, 1 a point or spot light,
+LIGHT_KIND_DISTANT = 2  # 2 a distant light
 
 # -- BVH (clcache/accel/bvh8.py, clcache/accel/accel.py; cl/accel/traverse.h, geometry.h) ------
 NODE_ROWS = 8           # float8 rows an 8-wide node: lo x y z, hi x y z, refs, counts
@@ -90,7 +91,8 @@ CONSTANTS = {
     **{k: v for k, v in globals().items() if k.startswith(("MAT_", "TEX_", "NODE_", "TRI_",
                                                            "CELL_", "CACHE_", "PART_"))
        and isinstance(v, int)},
-    "EMITTER_ROWS": EMITTER_ROWS, "LIGHT_ROWS": LIGHT_ROWS, "LIGHT_POINT": LIGHT_POINT,
+    "EMITTER_ROWS": EMITTER_ROWS, "LIGHT_ROWS": LIGHT_ROWS, "LIGHT_KIND_POINT": LIGHT_KIND_POINT,
+    "LIGHT_KIND_DISTANT": LIGHT_KIND_DISTANT,
     "GRID_EMPTY": GRID_EMPTY,
 }
 

@@ -39,8 +39,10 @@ class DeviceScene:
             order, bool(tex_defines) or "MAT_ANISOTROPIC" in mat_defines)
         positions = self.accel.to_device_units(
             np.array([p.position for p in scene.point_lights], np.float64).reshape(-1, 3))
+        lo, hi = (self.accel.to_device_units(b) for b in scene.bounds())
+        sphere = ((lo + hi) / 2, max(float(np.linalg.norm(hi - lo)) / 2 * 1.01, 1e-30))
         self.lights = build_light_table(scene, order, self.accel.tris_host[:, :, :3],
-                                        positions, self.accel.unit)
+                                        positions, self.accel.unit, sphere)
         self.emitters = d.to_device(self.lights.emitters)
         self.light_rec = d.to_device(self.lights.records)
         self.light_cdf = d.to_device(self.lights.cdf)
@@ -54,7 +56,8 @@ class DeviceScene:
                                   "the image will be black")
         self.defines = {**self.accel.defines, **mat_defines, **tex_defines,
                         **attr_defines, "DEBUG_NAN": int(debug_nan),
-                        **({"LIGHT_POINTS": 1} if self.lights.points else {})}
+                        **({"LIGHT_POINTS": 1} if self.lights.points else {}),
+                        **({"LIGHT_DISTANT": 1} if self.lights.distant else {})}
         # the device's coordinates are the scene's less accel.origin times accel.unit (a
         # power of two, see clcache/accel/accel.py): bounds, extent and scene_eps are in them
         self.bounds = tuple(self.accel.to_device_units(b) for b in scene.bounds())

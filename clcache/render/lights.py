@@ -1,13 +1,15 @@
 """Emitter packing and the power-proportional light-selection cdf (see ``cl/render/lights.h``),
-built by render/device_scene.py. Point and spot lights follow the emissive triangles in the
-records and the cdf (kind LIGHT_POINT in a record's row 3)."""
+built by render/device_scene.py. Point and spot lights, then distant lights, follow the
+emissive triangles in the records and the cdf (kind LIGHT_KIND_POINT or LIGHT_KIND_DISTANT in a
+record's row 3). A distant light's photons leave a disk as wide as the scene's bounding
+sphere, so its power is its irradiance times that disk's area."""
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
 
-from ..core.layouts import EMITTER_ROWS, LIGHT_POINT, LIGHT_ROWS
+from ..core.layouts import EMITTER_ROWS, LIGHT_KIND_DISTANT, LIGHT_KIND_POINT, LIGHT_ROWS
 from ..scene.model import FALLOFFS, Scene
 
 LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
@@ -28,10 +30,11 @@ class LightTable:
     power: np.ndarray        # (N + P,) float64 power (luminance x area x sides x pi) per
     total_power: float       # triangle, then per point light
     points: int = 0          # point and spot lights after the triangles
+    distant: int = 0         # distant lights after those
 
     @property
     def count(self) -> int:
-        return len(self.slots) + self.points
+        return len(self.slots) + self.points + self.distant
 
 
 def point_power(intensity: np.ndarray, cos_total: np.ndarray, cos_start: np.ndarray
@@ -44,10 +47,12 @@ def point_power(intensity: np.ndarray, cos_total: np.ndarray, cos_start: np.ndar
 
 
 def build_light_table(scene: Scene, slot_face: np.ndarray, slot_tris: np.ndarray,
-                      positions: np.ndarray | None = None, unit: float = 1.0) -> LightTable:
+                      positions: np.ndarray | None = None, unit: float = 1.0,
+                      sphere: tuple = ((0.0, 0.0, 0.0), 1.0)) -> LightTable:
     """Lights from the faces in BVH slot order (``slot_face[s]`` is the scene face of slot s),
     then the point lights at ``positions`` (device units; their intensities x ``unit``^2,
-    as the irradiance I / d^2 is in device units)."""
+    as the irradiance I / d^2 is in device units), then the distant lights, whose photons
+    leave a disk of the bounding ``sphere`` (centre, radius: device units)."""
     ne = len(scene.emitters)
     emit = np.zeros((max(EMITTER_ROWS * ne, EMITTER_ROWS), 4), np.float32)
     radiance = np.array([e.radiance for e in scene.emitters], np.float64).reshape(-1, 3)
@@ -67,13 +72,18 @@ def build_light_table(scene: Scene, slot_face: np.ndarray, slot_tris: np.ndarray
     cs = np.array([p.cos_start for p in pl], np.float64)
     ppow = point_power(inten, ct, cs) if pl else np.zeros(0)
     pkeep = np.flatnonzero(ppow > 0)
-    total = float(power.sum() + ppow[pkeep].sum())
+    dl = scene.distant_lights
+    centre, radius = np.asarray(sphere[0], np.float64), float(sphere[1])
+    dpow = np.array([np.dot(d.irradiance, LUMINANCE) * np.pi * radius ** 2 for d in dl])
+    dkeep = np.flatnonzero(dpow > 0)
+    total = float(power.sum() + ppow[pkeep].sum() + dpow[dkeep].sum())
     if total > 0:
         # area pdf per unit luminance; past float32 (lights 1e-20 of the scene's size, below
         # what its positions resolve) it is held at FLT_MAX, where such a light adds ~nothing
         emit[1::EMITTER_ROWS, 0][:ne] = np.minimum(lum * np.pi / total,
                                                     np.finfo(np.float32).max)
-        cdf = np.concatenate([[0.0], np.cumsum(np.concatenate([power, ppow[pkeep]])) / total])
+        cdf = np.concatenate([[0.0], np.cumsum(np.concatenate(
+            [power, ppow[pkeep], dpow[dkeep]])) / total])
         cdf[-1] = 1.0
     else:
         cdf = np.zeros(1)
@@ -86,12 +96,23 @@ def build_light_table(scene: Scene, slot_face: np.ndarray, slot_tris: np.ndarray
             points[row, 0] = (*pos[i], ppow[i] / total)  # position, selection probability
             points[row, 1] = (*p.direction, 1.0)
             points[row, 2] = (ct[i], cs[i], FALLOFFS.index(p.falloff), 0.0)
-            points[row, 3, 3] = LIGHT_POINT
+            points[row, 3, 3] = LIGHT_KIND_POINT
             points[row, 4, :3] = inten[i]
         records = np.concatenate([records, points.reshape(-1, 4)])
         power = np.concatenate([power, ppow[pkeep]])
+    if len(dkeep):
+        dist = np.zeros((len(dkeep), LIGHT_ROWS, 4), np.float32)
+        for row, i in enumerate(dkeep):
+            d = dl[i]
+            dist[row, 0] = (*centre, dpow[i] / total)      # sphere centre, selection probability
+            dist[row, 1] = (*(-np.asarray(d.direction)), 1.0)   # towards the light
+            dist[row, 2, 0] = radius
+            dist[row, 3, 3] = LIGHT_KIND_DISTANT
+            dist[row, 4, :3] = d.irradiance
+        records = np.concatenate([records, dist.reshape(-1, 4)])
+        power = np.concatenate([power, dpow[dkeep]])
     return LightTable(emit, slots, records, cdf.astype(np.float32), power, total,
-                      len(pkeep))
+                      len(pkeep), len(dkeep))
 
 
 def light_records(tris: np.ndarray, emit: np.ndarray, emitter: np.ndarray) -> np.ndarray:

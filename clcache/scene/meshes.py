@@ -415,6 +415,7 @@ class SceneBuilder:
         self.emitters: list[Emitter] = []
         self.dropped_lights: list[str] = []  # "file:line (kind)" of lights not rendered
         self.point_lights: list = []  # PointLight, point and spot lights
+        self.distant_lights: list = []  # DistantLight
         self._material_index: dict[int, tuple[int, object]] = {}
 
     def material_index(self, key: object, make) -> int:
@@ -510,6 +511,7 @@ class SceneBuilder:
                      max_depth=int(max_depth), source=source, warnings=warnings, uv=uv,
                      normals=normals, dropped_lights=list(self.dropped_lights),
                      point_lights=list(self.point_lights),
+                     distant_lights=list(self.distant_lights),
                      **({"pixel_filter": pixel_filter} if pixel_filter else {}))
 
 

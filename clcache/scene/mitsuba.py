@@ -39,8 +39,8 @@ from .meshes import (IMAGE_EXTS, LINEAR_IMAGE_EXTS, angle_weighted_normals, Load
                      resolve_file, reverse_faces, rotate, scale, scene_name, swaps_handedness,
                      texture_mean, transform_normals, transform_points, transform_problem,
                      translate)
-from .model import (FOV_AXES, Camera, Emitter, PixelFilter, PointLight, Texture,
-                    emission_problem, fov_problem, lens_problem, look_at)
+from .model import (FOV_AXES, Camera, DistantLight, Emitter, PixelFilter, PointLight,
+                    Texture, emission_problem, fov_problem, lens_problem, look_at)
 from ..core.errors import UserError
 
 BIG_DEPTH = 1000
@@ -972,11 +972,13 @@ class MitsubaLoader(LoaderBase):
                 self.include(c)
             elif c.tag == "emitter" and self.attr(c, "type", "?") in ("point", "spot"):
                 self.point_emitter(c)
+            elif c.tag == "emitter" and self.attr(c, "type", "?") == "directional":
+                self.directional(c)
             elif c.tag == "emitter":
                 etype = self.attr(c, "type", "?")
                 self.drop_light(c.where, f'emitter "{etype}"',
                                 f'emitter "{etype}" is not supported (only area emitters on '
-                                f'shapes, point and spot): ignored')
+                                f'shapes, point, spot and directional): ignored')
             elif c.tag in ("medium", "phase", "path", "alias"):
                 self.warn(("tag", c.tag), c.where, f"<{c.tag}> is not supported (ignored)")
             else:
@@ -1014,6 +1016,24 @@ class MitsubaLoader(LoaderBase):
                              f'{problem.replace("radiance", "intensity")}')
         self.builder.point_lights.append(PointLight(
             intensity=tuple(float(x) for x in intensity), where=n.where, **light))
+
+    def directional(self, n: Node) -> None:
+        """Mitsuba's directional emitter: ``irradiance`` travelling along ``direction`` (or
+        to_world's +z)."""
+        props = Props(n, self, 'emitter "directional"')
+        e = props.color("irradiance", (1.0, 1.0, 1.0), allow_texture=False)
+        m = props.transform("to_world")
+        travel = props.point("direction", None)
+        if travel is None:
+            travel = (np.eye(4) if m is None else m)[:3, :3] @ np.array([0.0, 0.0, 1.0])
+        self.report_unused(props)
+        problem = emission_problem(e)
+        if not np.linalg.norm(travel) > 0 or problem:
+            raise SceneError(f'{n.where}: emitter "directional": ' + (
+                problem.replace("radiance", "irradiance") if problem else "no direction"))
+        self.builder.distant_lights.append(DistantLight(
+            tuple(float(x) for x in travel / np.linalg.norm(travel)),
+            tuple(float(x) for x in e), n.where))
 
     def include(self, n: Node) -> None:
         fname = self.attr(n, "filename")

@@ -206,6 +206,15 @@ class PointLight:
 
 
 @dataclass
+class DistantLight:
+    """A distant (sun) light: parallel light travelling along unit ``direction``, of
+    ``irradiance`` (W/m^2 per channel) on a surface facing it, the file's scale applied."""
+    direction: tuple[float, float, float]
+    irradiance: tuple[float, float, float]
+    where: str = ""
+
+
+@dataclass
 class Scene:
     name: str
     vertices: np.ndarray          # (V,3) float64
@@ -226,11 +235,12 @@ class Scene:
     #: lights the file declares of kinds not rendered ("file:line (kind)")
     dropped_lights: list[str] = field(default_factory=list)
     point_lights: list[PointLight] = field(default_factory=list)
+    distant_lights: list[DistantLight] = field(default_factory=list)
 
     @property
     def has_light(self) -> bool:
-        """Whether any light is rendered (an area emitter or a point or spot light)."""
-        return bool(self.emitters or self.point_lights)
+        """Whether any light is rendered (area, point, spot or distant)."""
+        return bool(self.emitters or self.point_lights or self.distant_lights)
 
     @property
     def num_triangles(self) -> int:

@@ -43,8 +43,8 @@ from .meshes import (IMAGE_EXTS, LINEAR_IMAGE_EXTS, LoaderBase, MeshData,
                      orient_to_normals, resolve_file, reverse_faces, rotate, scale, scene_name,
                      swaps_handedness, transform_normals, transform_points, transform_problem,
                      translate)
-from .model import (Camera, Emitter, PixelFilter, PointLight, Texture, emission_problem,
-                    fov_problem, lens_problem)
+from .model import (Camera, DistantLight, Emitter, PixelFilter, PointLight, Texture,
+                    emission_problem, fov_problem, lens_problem)
 from .pbrt_syntax import (METALS, NAMED_GLASS, TYPE_ALIASES, V4_PARAM_TYPES, Param, ParamSet,
                           Token, tokenize)
 
@@ -514,10 +514,13 @@ class PbrtLoader(LoaderBase):
     def d_LightSource(self, d):
         ltype = self._string(d, "a light type")
         ps = self._params(d, f'LightSource "{ltype}"')
+        if ltype == "distant":
+            self._distant(ps, d)
+            return
         if ltype not in ("point", "spot"):
             self.drop_light(d.where, f'LightSource "{ltype}"',
-                            f'LightSource "{ltype}" is not supported (only area, point and '
-                            f'spot lights): ignored')
+                            f'LightSource "{ltype}" is not supported (only area, point, spot '
+                            f'and distant lights): ignored')
             return
         what = f'LightSource "{ltype}"'
         intensity = ps.rgb("I", (1.0, 1.0, 1.0), allow_texture=False)
@@ -552,6 +555,27 @@ class PbrtLoader(LoaderBase):
                              f'{problem.replace("radiance", "intensity")}')
         self.builder.point_lights.append(PointLight(intensity=intensity, where=d.where,
                                                     **light))
+
+    def _distant(self, ps: ParamSet, d) -> None:
+        """pbrt's distant light: "L" x "scale" arriving along to - from."""
+        L = ps.rgb("L", (1.0, 1.0, 1.0), allow_texture=False)
+        sc = ps.float("scale", 1.0)
+        if ps.has("illuminance"):
+            self.warn("light-illuminance", d.where, 'LightSource "distant": "illuminance" is '
+                                                    'not supported (ignored; "L" is used)')
+            ps.mark("illuminance")
+        frm, to = ps.floats("from"), ps.floats("to")
+        frm = np.zeros(3) if frm is None else frm
+        to = np.array([0.0, 0.0, 1.0]) if to is None else to
+        self.report_unused(ps)
+        travel = self.gs.ctm[:3, :3] @ (to - frm)
+        e = tuple(float(x * sc) for x in L)
+        problem = emission_problem(e)
+        if not np.linalg.norm(travel) > 0 or problem:
+            raise SceneError(f'{d.where}: LightSource "distant": ' + (
+                problem.replace("radiance", "L x scale") if problem else "from and to coincide"))
+        self.builder.distant_lights.append(DistantLight(
+            tuple(float(x) for x in travel / np.linalg.norm(travel)), e, d.where))
 
     # -- textures ------------------------------------------------------------------------------
 
