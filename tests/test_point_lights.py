@@ -176,6 +176,44 @@ def test_mitsuba_directional(tmp_path):
     path.write_text("""<scene version="3.0.0">
 <emitter type="directional"><vector name="direction" x="0" y="0" z="-2"/>
 <rgb name="irradiance" value="3"/></emitter>
+<emitter type="constant"><rgb name="radiance" value="0.5"/></emitter>
 <shape type="rectangle"/></scene>""")
-    (d,) = load_scene(str(path)).distant_lights
+    s = load_scene(str(path))
+    (d,), (e,) = s.distant_lights, s.infinite_lights
     assert d.direction == (0.0, 0.0, -1.0) and d.irradiance == (3.0, 3.0, 3.0)
+    assert e.radiance == (0.5, 0.5, 0.5)
+
+
+def test_constant_environment_on_a_convex_object_is_rho_l(tmp_path):
+    """A diffuse sphere (rho 0.5) under a constant environment L = 2: convex, so it sees only
+    the environment: its irradiance is pi L and it leaves rho L = 1 everywhere; the background
+    is L. NEE and the escaped BSDF rays share the light by MIS: both strategies are in play."""
+    path = tmp_path / "env.pbrt"
+    path.write_text("""LookAt 0 0 -4  0 0 0  0 1 0
+Camera "perspective" "float fov" [ 40 ]
+WorldBegin
+LightSource "infinite" "rgb L" [ 2 2 2 ]
+Material "diffuse" "rgb reflectance" [ 0.5 0.5 0.5 ]
+Shape "sphere" "float radius" [ 1 ]
+""")
+    scene = load_scene(str(path))
+    p = Pipeline(scene)
+    assert "LIGHT_INFINITE" in p.features and len(scene.infinite_lights) == 1
+    img = p.render(RenderSettings(64, 3, (32, 32), 1)).image()[:, :, 0]
+    assert img[0, 0] == pytest.approx(2.0) and img[16, 16] == pytest.approx(1.0, rel=0.1)
+    y, x = np.mgrid[0:32, 0:32] + 0.5
+    inner = np.hypot(x - 16, y - 16) < 9  # the sphere's disk is ~11 pixels in radius
+    assert img[inner].mean() == pytest.approx(1.0, rel=0.01)
+    c = p.build_cache(CacheSettings(cutoff=0, photons=400000, photon_depth=1, voxel=0.5,
+                                    gather="neighbours"), seed=3)
+    pts = np.array([[0.0, 0, -1], [1.0, 0, 0], [0, 1.0, 0]])  # on the sphere
+    got = c.lookup(pts, pts, (0.5,) * 3)[:, 0]  # (the kernel blurs the curved surface a bit)
+    np.testing.assert_allclose(got, 1.0, rtol=0.08)
+
+
+def test_an_image_environment_is_dropped(tmp_path):
+    path = tmp_path / "e.pbrt"
+    path.write_text('WorldBegin\nLightSource "infinite" "string mapname" [ "sky.exr" ]\n'
+                    'Shape "sphere"\n')
+    s = load_scene(str(path))
+    assert not s.has_light and "(image)" in s.dropped_lights[0]

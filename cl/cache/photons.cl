@@ -56,7 +56,16 @@ ALWAYS_INLINE void photon_emit(PhotonPath *p, int i, int depth, ulong seed, floa
         return;
     }
 #endif
-#if LIGHT_DISTANT
+#if LIGHT_INFINITE
+    if (ls.infinite) { /* through the disk of the bounding sphere facing its direction */
+        float3 s, t;
+        onb(ls.axis, &s, &t);
+        float2 k = ls.cone.x * sample_disk_concentric(rng_float2(&st));
+        ls.p += k.x * s + k.y * t + ls.cone.x * ls.axis;
+        ls.distant = true; /* from here on, the same as a distant light's */
+    }
+#endif
+#if LIGHT_DISTANT || LIGHT_INFINITE
     if (ls.distant) { /* from the disk facing the light, its pdf 1 / (pi R^2) */
         p->d = -ls.axis;
         p->flux = ls.le * (PI_F * ls.cone.x * ls.cone.x / ls.pdf_area);

@@ -12,8 +12,9 @@
 #include "core/sampling.h"
 #include "core/layouts.h" /* EMITTER_ROWS, LIGHT_ROWS (clcache/core/layouts.py) */
 
-/* point, spot or distant lights: delta lights, which no BSDF sample can find */
-#define LIGHT_DELTA (LIGHT_POINTS || LIGHT_DISTANT)
+/* point, spot, distant lights and the environment: lights without triangles (the first three
+ * delta lights, which no BSDF sample can find) */
+#define LIGHT_DELTA (LIGHT_POINTS || LIGHT_DISTANT || LIGHT_INFINITE)
 
 /* Radiance leaving the emitter towards wo from a surface with unit geometric normal ng. */
 ALWAYS_INLINE float3 emitted(__global const float4 *emitters, int e, float3 ng, float3 wo)
@@ -31,6 +32,8 @@ typedef struct {
 #if LIGHT_DELTA
     bool point;     /* a point or spot light: n is set towards the receiver by the caller */
     bool distant;   /* a distant light: p is on a disk beyond the scene, facing the light */
+    bool infinite;  /* the environment: axis is a uniform direction towards it, pdf_area
+                     * the solid-angle pdf of choosing it and that direction */
     float3 axis;    /* a spot's; a distant light's direction towards it */
     float4 cone;    /* a spot's cos_total, cos_start, falloff (clcache/scene/model.py); a
                      * distant light's x: the scene's bounding radius */
@@ -57,8 +60,17 @@ ALWAYS_INLINE bool sample_light(__global const float4 *light_rec, __global const
 #if LIGHT_DELTA
     ls->point = r[3].w == (float)LIGHT_KIND_POINT;
     ls->distant = r[3].w == (float)LIGHT_KIND_DISTANT;
+    ls->infinite = r[3].w == (float)LIGHT_KIND_INFINITE;
     ls->axis = e1.xyz;
     ls->cone = e2;
+#if LIGHT_INFINITE
+    if (ls->infinite) {
+        float z = 1.0f - 2.0f * ut.x, rr = SQRT(mx(0.0f, 1.0f - z * z));
+        float2 cs = cos_sin_2pi(ut.y);
+        ls->axis = (float3)(rr * cs.x, rr * cs.y, z);
+        ls->pdf_area = v0.w * (0.25f * INV_PI_F);
+    }
+#endif
     if (ls->point)
         ls->p = v0.xyz;
     if (ls->distant) { /* uniform on the disk of the bounding sphere that faces the light */
@@ -67,9 +79,22 @@ ALWAYS_INLINE bool sample_light(__global const float4 *light_rec, __global const
         float2 k = e2.x * sample_disk_concentric(ut);
         ls->p = v0.xyz + k.x * s + k.y * t + e2.x * ls->axis;
     }
+    if (ls->infinite)
+        ls->p = v0.xyz; /* the scene's centre: a photon pass picks its disk point */
 #endif
     return true;
 }
+
+#if LIGHT_INFINITE
+/* The environment's radiance and the solid-angle pdf with which NEE picks a direction
+ * towards it (its record is the last: clcache/render/lights.py). */
+ALWAYS_INLINE float3 environment(__global const float4 *light_rec, int num_lights, float *pdf)
+{
+    __global const float4 *r = light_rec + LIGHT_ROWS * (num_lights - 1);
+    *pdf = r[0].w * (0.25f * INV_PI_F);
+    return r[4].xyz;
+}
+#endif
 
 #if LIGHT_POINTS
 /* A point light's share of its intensity towards unit w (from the light): 1 for a point

@@ -189,8 +189,18 @@ ALWAYS_INLINE int shade_path(int pid, int depth, int max_depth, float scene_eps,
     float4 h = hit[pid];
     int slot = as_int(h.w);
     int out = 0;
-    if (slot < 0)
-        return 0; /* escaped: the scenes have no environment light */
+    if (slot < 0) {
+#if LIGHT_INFINITE
+        /* escaped: the environment's radiance, MIS-weighted against its NEE (beta.w: the
+         * last BSDF sample's pdf, 0 for a camera ray) */
+        float pdf_l;
+        float3 le = environment(light_rec, num_lights, &pdf_l);
+        float4 b4 = beta[pid], acc = L[pid];
+        acc.xyz += b4.xyz * le * (b4.w > 0.0f ? power_heuristic_ratio(pdf_l / b4.w) : 1.0f);
+        L[pid] = acc;
+#endif
+        return 0; /* escaped */
+    }
     __global const int2 *tri_info = sd->tri_info;
     int emitter = tri_info[slot].y;
     float4 d4 = ray_d[pid];
@@ -257,8 +267,8 @@ ALWAYS_INLINE int shade_path(int pid, int depth, int max_depth, float scene_eps,
     if (nee &&
         sample_light(light_rec, light_cdf, num_lights, ul, ut, &ls)) {
         float3 to = ls.p - p;
-#if LIGHT_DISTANT
-        if (ls.distant) { /* the shadow ray leaves the scene's bounding sphere */
+#if LIGHT_DISTANT || LIGHT_INFINITE
+        if (ls.distant || ls.infinite) { /* the shadow ray leaves the scene's bounding sphere */
             to = (2.0f * ls.cone.x) * ls.axis;
             ls.p = p + to;
         }
@@ -266,7 +276,7 @@ ALWAYS_INLINE int shade_path(int pid, int depth, int max_depth, float scene_eps,
         float d2 = dot3(to, to);
         float3 wi = to * (1.0f / SQRT(d2 > 0.0f ? d2 : 1.0f));
 #if LIGHT_DELTA
-        if (ls.point || ls.distant) /* facing the receiver: cos_l is 1, no offset misses */
+        if (ls.point || ls.distant || ls.infinite) /* facing the receiver: cos_l is 1 */
             ls.n = -wi;
 #endif
 #if LIGHT_POINTS
@@ -280,8 +290,9 @@ ALWAYS_INLINE int shade_path(int pid, int depth, int max_depth, float scene_eps,
         float3 wi_l = frame_to_local(sf.frame, wi);
         float3 f = bsdf_eval(m, wo_l, wi_l, &pdf_b);
         float a = ls.pdf_area * d2; /* the light's solid-angle pdf is a / cos_l */
-#if LIGHT_DISTANT
-        a = ls.distant ? ls.pdf_area : a; /* irradiance: no falloff with distance */
+#if LIGHT_DISTANT || LIGHT_INFINITE
+        /* no falloff with distance: irradiance; the environment's pdf is per solid angle */
+        a = ls.distant || ls.infinite ? ls.pdf_area : a;
 #endif
         if (lit && cos_l > 0.0f && pdf_b > 0.0f && a > 0.0f) {
             /* weight / pdf = 1 / (pdf (1 + r^2)) with r = pdf_b / pdf, the power heuristic

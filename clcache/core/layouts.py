@@ -38,7 +38,8 @@ FILTER_KINDS = ("box", "tent", "gaussian", "mitchell")
 EMITTER_ROWS = 2        # float4 an emitter: (L.rgb, twosided), (pdf_area, 0, 0, 0)
 LIGHT_ROWS = 5          # float4 a light triangle's sampling record
 LIGHT_KIND_POINT = 1    # a record's row 3 w: 0 a triangle, 1 a point or spot light,
-LIGHT_KIND_DISTANT = 2  # 2 a distant light
+LIGHT_KIND_DISTANT = 2  # 2 a distant light, 3 the environment (always the last record)
+LIGHT_KIND_INFINITE = 3
 
 # -- BVH (clcache/accel/bvh8.py, clcache/accel/accel.py; cl/accel/traverse.h, geometry.h) ------
 NODE_ROWS = 8           # float8 rows an 8-wide node: lo x y z, hi x y z, refs, counts
@@ -92,7 +93,7 @@ CONSTANTS = {
                                                            "CELL_", "CACHE_", "PART_"))
        and isinstance(v, int)},
     "EMITTER_ROWS": EMITTER_ROWS, "LIGHT_ROWS": LIGHT_ROWS, "LIGHT_KIND_POINT": LIGHT_KIND_POINT,
-    "LIGHT_KIND_DISTANT": LIGHT_KIND_DISTANT,
+    "LIGHT_KIND_DISTANT": LIGHT_KIND_DISTANT, "LIGHT_KIND_INFINITE": LIGHT_KIND_INFINITE,
     "GRID_EMPTY": GRID_EMPTY,
 }
 

@@ -57,7 +57,8 @@ class DeviceScene:
         self.defines = {**self.accel.defines, **mat_defines, **tex_defines,
                         **attr_defines, "DEBUG_NAN": int(debug_nan),
                         **({"LIGHT_POINTS": 1} if self.lights.points else {}),
-                        **({"LIGHT_DISTANT": 1} if self.lights.distant else {})}
+                        **({"LIGHT_DISTANT": 1} if self.lights.distant else {}),
+                        **({"LIGHT_INFINITE": 1} if self.lights.infinite else {})}
         # the device's coordinates are the scene's less accel.origin times accel.unit (a
         # power of two, see clcache/accel/accel.py): bounds, extent and scene_eps are in them
         self.bounds = tuple(self.accel.to_device_units(b) for b in scene.bounds())

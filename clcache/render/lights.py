@@ -1,15 +1,18 @@
 """Emitter packing and the power-proportional light-selection cdf (see ``cl/render/lights.h``),
 built by render/device_scene.py. Point and spot lights, then distant lights, follow the
 emissive triangles in the records and the cdf (kind LIGHT_KIND_POINT or LIGHT_KIND_DISTANT in a
-record's row 3). A distant light's photons leave a disk as wide as the scene's bounding
-sphere, so its power is its irradiance times that disk's area."""
+record's row 3), then the environment (the constant infinite lights, summed: the last
+record). A distant light's photons leave a disk as wide as the scene's bounding sphere, so
+its power is its irradiance times that disk's area; the environment's enter through such a
+disk from every direction: 4 pi^2 R^2 L."""
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
 
-from ..core.layouts import EMITTER_ROWS, LIGHT_KIND_DISTANT, LIGHT_KIND_POINT, LIGHT_ROWS
+from ..core.layouts import (EMITTER_ROWS, LIGHT_KIND_DISTANT, LIGHT_KIND_INFINITE,
+                            LIGHT_KIND_POINT, LIGHT_ROWS)
 from ..scene.model import FALLOFFS, Scene
 
 LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
@@ -31,10 +34,11 @@ class LightTable:
     total_power: float       # triangle, then per point light
     points: int = 0          # point and spot lights after the triangles
     distant: int = 0         # distant lights after those
+    infinite: int = 0        # 1 where the environment is the last record
 
     @property
     def count(self) -> int:
-        return len(self.slots) + self.points + self.distant
+        return len(self.slots) + self.points + self.distant + self.infinite
 
 
 def point_power(intensity: np.ndarray, cos_total: np.ndarray, cos_start: np.ndarray
@@ -76,14 +80,18 @@ def build_light_table(scene: Scene, slot_face: np.ndarray, slot_tris: np.ndarray
     centre, radius = np.asarray(sphere[0], np.float64), float(sphere[1])
     dpow = np.array([np.dot(d.irradiance, LUMINANCE) * np.pi * radius ** 2 for d in dl])
     dkeep = np.flatnonzero(dpow > 0)
-    total = float(power.sum() + ppow[pkeep].sum() + dpow[dkeep].sum())
+    env = np.sum([i.radiance for i in scene.infinite_lights], axis=0) \
+        if scene.infinite_lights else np.zeros(3)
+    epow = float(np.dot(env, LUMINANCE)) * 4 * np.pi ** 2 * radius ** 2
+    ekeep = [epow] if epow > 0 else []
+    total = float(power.sum() + ppow[pkeep].sum() + dpow[dkeep].sum() + sum(ekeep))
     if total > 0:
         # area pdf per unit luminance; past float32 (lights 1e-20 of the scene's size, below
         # what its positions resolve) it is held at FLT_MAX, where such a light adds ~nothing
         emit[1::EMITTER_ROWS, 0][:ne] = np.minimum(lum * np.pi / total,
                                                     np.finfo(np.float32).max)
         cdf = np.concatenate([[0.0], np.cumsum(np.concatenate(
-            [power, ppow[pkeep], dpow[dkeep]])) / total])
+            [power, ppow[pkeep], dpow[dkeep], ekeep])) / total])
         cdf[-1] = 1.0
     else:
         cdf = np.zeros(1)
@@ -111,8 +119,17 @@ def build_light_table(scene: Scene, slot_face: np.ndarray, slot_tris: np.ndarray
             dist[row, 4, :3] = d.irradiance
         records = np.concatenate([records, dist.reshape(-1, 4)])
         power = np.concatenate([power, dpow[dkeep]])
+    if ekeep:
+        rec = np.zeros((LIGHT_ROWS, 4), np.float32)
+        rec[0] = (*centre, epow / total)
+        rec[1, 3] = 1.0
+        rec[2, 0] = radius
+        rec[3, 3] = LIGHT_KIND_INFINITE
+        rec[4, :3] = env
+        records = np.concatenate([records, rec])
+        power = np.concatenate([power, ekeep])
     return LightTable(emit, slots, records, cdf.astype(np.float32), power, total,
-                      len(pkeep), len(dkeep))
+                      len(pkeep), len(dkeep), len(ekeep))
 
 
 def light_records(tris: np.ndarray, emit: np.ndarray, emitter: np.ndarray) -> np.ndarray:

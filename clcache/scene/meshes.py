@@ -416,6 +416,7 @@ class SceneBuilder:
         self.dropped_lights: list[str] = []  # "file:line (kind)" of lights not rendered
         self.point_lights: list = []  # PointLight, point and spot lights
         self.distant_lights: list = []  # DistantLight
+        self.infinite_lights: list = []  # InfiniteLight
         self._material_index: dict[int, tuple[int, object]] = {}
 
     def material_index(self, key: object, make) -> int:
@@ -512,6 +513,7 @@ class SceneBuilder:
                      normals=normals, dropped_lights=list(self.dropped_lights),
                      point_lights=list(self.point_lights),
                      distant_lights=list(self.distant_lights),
+                     infinite_lights=list(self.infinite_lights),
                      **({"pixel_filter": pixel_filter} if pixel_filter else {}))
 
 

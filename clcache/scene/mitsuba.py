@@ -39,8 +39,9 @@ from .meshes import (IMAGE_EXTS, LINEAR_IMAGE_EXTS, angle_weighted_normals, Load
                      resolve_file, reverse_faces, rotate, scale, scene_name, swaps_handedness,
                      texture_mean, transform_normals, transform_points, transform_problem,
                      translate)
-from .model import (FOV_AXES, Camera, DistantLight, Emitter, PixelFilter, PointLight,
-                    Texture, emission_problem, fov_problem, lens_problem, look_at)
+from .model import (FOV_AXES, Camera, DistantLight, Emitter, InfiniteLight, PixelFilter,
+                    PointLight, Texture, emission_problem, fov_problem, lens_problem,
+                    look_at)
 from ..core.errors import UserError
 
 BIG_DEPTH = 1000
@@ -974,11 +975,20 @@ class MitsubaLoader(LoaderBase):
                 self.point_emitter(c)
             elif c.tag == "emitter" and self.attr(c, "type", "?") == "directional":
                 self.directional(c)
+            elif c.tag == "emitter" and self.attr(c, "type", "?") == "constant":
+                props = Props(c, self, 'emitter "constant"')
+                L = props.color("radiance", (1.0, 1.0, 1.0), allow_texture=False)
+                self.report_unused(props)
+                problem = emission_problem(L)
+                if problem:
+                    raise SceneError(f'{c.where}: emitter "constant": {problem}')
+                self.builder.infinite_lights.append(
+                    InfiniteLight(tuple(float(x) for x in L), c.where))
             elif c.tag == "emitter":
                 etype = self.attr(c, "type", "?")
                 self.drop_light(c.where, f'emitter "{etype}"',
                                 f'emitter "{etype}" is not supported (only area emitters on '
-                                f'shapes, point, spot and directional): ignored')
+                                f'shapes, point, spot, directional and constant): ignored')
             elif c.tag in ("medium", "phase", "path", "alias"):
                 self.warn(("tag", c.tag), c.where, f"<{c.tag}> is not supported (ignored)")
             else:

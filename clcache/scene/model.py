@@ -215,6 +215,14 @@ class DistantLight:
 
 
 @dataclass
+class InfiniteLight:
+    """A constant environment: ``radiance`` arriving from every direction (pbrt's infinite
+    light without a map, Mitsuba's constant emitter), the file's scale applied."""
+    radiance: tuple[float, float, float]
+    where: str = ""
+
+
+@dataclass
 class Scene:
     name: str
     vertices: np.ndarray          # (V,3) float64
@@ -236,11 +244,13 @@ class Scene:
     dropped_lights: list[str] = field(default_factory=list)
     point_lights: list[PointLight] = field(default_factory=list)
     distant_lights: list[DistantLight] = field(default_factory=list)
+    infinite_lights: list[InfiniteLight] = field(default_factory=list)
 
     @property
     def has_light(self) -> bool:
-        """Whether any light is rendered (area, point, spot or distant)."""
-        return bool(self.emitters or self.point_lights or self.distant_lights)
+        """Whether any light is rendered (area, point, spot, distant or infinite)."""
+        return bool(self.emitters or self.point_lights or self.distant_lights or
+                    self.infinite_lights)
 
     @property
     def num_triangles(self) -> int:

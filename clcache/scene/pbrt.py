@@ -43,8 +43,8 @@ from .meshes import (IMAGE_EXTS, LINEAR_IMAGE_EXTS, LoaderBase, MeshData,
                      orient_to_normals, resolve_file, reverse_faces, rotate, scale, scene_name,
                      swaps_handedness, transform_normals, transform_points, transform_problem,
                      translate)
-from .model import (Camera, DistantLight, Emitter, PixelFilter, PointLight, Texture,
-                    emission_problem, fov_problem, lens_problem)
+from .model import (Camera, DistantLight, Emitter, InfiniteLight, PixelFilter, PointLight,
+                    Texture, emission_problem, fov_problem, lens_problem)
 from .pbrt_syntax import (METALS, NAMED_GLASS, TYPE_ALIASES, V4_PARAM_TYPES, Param, ParamSet,
                           Token, tokenize)
 
@@ -516,6 +516,28 @@ class PbrtLoader(LoaderBase):
         ps = self._params(d, f'LightSource "{ltype}"')
         if ltype == "distant":
             self._distant(ps, d)
+            return
+        if ltype == "infinite" and not ps.has("mapname") and not ps.has("filename"):
+            L = ps.rgb("L", (1.0, 1.0, 1.0), allow_texture=False)
+            sc = ps.float("scale", 1.0)
+            ps.mark("samples", "nsamples")
+            if ps.has("illuminance"):
+                self.warn("light-illuminance", d.where, 'LightSource "infinite": '
+                          '"illuminance" is not supported (ignored; "L" is used)')
+                ps.mark("illuminance")
+            self.report_unused(ps)
+            radiance = tuple(float(x * sc) for x in L)
+            problem = emission_problem(radiance)
+            if problem:
+                raise SceneError(f'{d.where}: LightSource "infinite": "L" x "scale": {problem}')
+            self.builder.infinite_lights.append(InfiniteLight(radiance, d.where))
+            return
+        if ltype == "infinite":
+            for p in ps.params.values():
+                p.used = True
+            self.drop_light(d.where, 'LightSource "infinite" (image)',
+                            'LightSource "infinite" with an image map is not supported (only '
+                            'a constant one): ignored')
             return
         if ltype not in ("point", "spot"):
             self.drop_light(d.where, f'LightSource "{ltype}"',
