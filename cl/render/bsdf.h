@@ -407,6 +407,15 @@ ALWAYS_INLINE float3 bsdf_sample(Material m, float3 wo, float3 u, float3 *wi, fl
         float eta = entering ? m.b.x : 1.0f / m.b.x;
         float cos_t;
         float fr = fresnel_dielectric(absf(wo.z), eta, &cos_t);
+#if MAT_THIN_DIELECTRIC
+        if (m.flags & MAT_FLAG_THIN) { /* a sheet: reflections inside it sum to R + T^2 R /
+                                        * (1 - R^2); the rest leaves it parallel to wo */
+            fr = fr < 1.0f ? fr + (1.0f - fr) * (1.0f - fr) * fr / (1.0f - fr * fr) : 1.0f;
+            *wi = u.z < fr ? reflect_z(wo) : -wo;
+            *flags = BSDF_SPECULAR | (u.z < fr ? BSDF_REFLECTION : BSDF_TRANSMISSION);
+            return (float3)(1.0f);
+        }
+#endif
         if (u.z < fr) {
             *wi = reflect_z(wo);
             *flags = BSDF_SPECULAR | BSDF_REFLECTION;

@@ -331,7 +331,11 @@ ALWAYS_INLINE int shade_path(int pid, int depth, int max_depth, float scene_eps,
     float3 wi = frame_to_world(sf.frame, wi_l);
     b *= wgt;
 #if MAT_DIELECTRIC
-    if (m.kind == MAT_KIND_DIELECTRIC && (flags & BSDF_TRANSMISSION)) {
+    if (m.kind == MAT_KIND_DIELECTRIC && (flags & BSDF_TRANSMISSION)
+#if MAT_THIN_DIELECTRIC
+        && !(m.flags & MAT_FLAG_THIN) /* a sheet: the light leaves into the same medium */
+#endif
+        ) {
         float e = wo_l.z > 0.0f ? m.b.x : 1.0f / m.b.x; /* eta_t / eta_i */
         eta_scale *= e * e;
     }

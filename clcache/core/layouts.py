@@ -22,6 +22,7 @@ MAT_SLOT_C = 3          # (rgb, unused)
 MAT_FLAG_TWOSIDED = 1
 MAT_FLAG_BECKMANN = 2   # microfacet distribution: Beckmann, else GGX
 MAT_FLAG_SMOOTH = 4     # a conductor so smooth it is a delta reflection
+MAT_FLAG_THIN = 8       # a dielectric sheet: inter-reflections, light passes straight on
 
 # -- textures (clcache/render/textures.py, cl/render/textures.h) -------------------------------
 TEX_STRIDE = 4          # float4 rows a texture record

@@ -31,8 +31,8 @@ import warnings
 
 import numpy as np
 
-from ..core.layouts import (MAT_FLAG_BECKMANN, MAT_FLAG_SMOOTH, MAT_FLAG_TWOSIDED, MAT_KINDS,
-                            MAT_SLOT_A, MAT_SLOT_B, MAT_SLOT_C, MAT_SLOT_HEADER, MAT_STRIDE)
+from ..core.layouts import (MAT_FLAG_BECKMANN, MAT_FLAG_SMOOTH, MAT_FLAG_THIN,
+                            MAT_FLAG_TWOSIDED, MAT_KINDS, MAT_SLOT_A, MAT_SLOT_B, MAT_SLOT_C, MAT_SLOT_HEADER, MAT_STRIDE)
 from ..scene.model import Material, Scene, Texture
 from .textures import texture_indices, texture_key
 from ..core.errors import UserError
@@ -67,8 +67,12 @@ def material_defines(scene: Scene) -> dict[str, int]:
     if unknown:
         raise UserError(f"{scene.source or scene.name}: unsupported material kind(s) "
                          f"{', '.join(unknown)} (supported: {', '.join(KIND_IDS)})")
+    used = {int(i) for i in np.unique(scene.face_material)} if len(scene.face_material) else set()
+    thin = any(scene.materials[i].kind == "dielectric" and scene.materials[i].params.get("thin")
+               for i in used)
     return {**{f"MAT_{k.upper()}": 1 for k in kinds},
-            **({"MAT_ANISOTROPIC": 1} if anisotropic(scene) else {})}
+            **({"MAT_ANISOTROPIC": 1} if anisotropic(scene) else {}),
+            **({"MAT_THIN_DIELECTRIC": 1} if thin else {})}
 
 
 def _rgb(v) -> tuple[float, float, float]:
@@ -138,6 +142,8 @@ def material_record(m: Material, tex_ids: dict | None = None) -> np.ndarray:
             raise UserError(f"{where}: eta must be positive, got {eta}")
         rec[MAT_SLOT_B, :3] = (eta, eta, eta)
         flags |= MAT_FLAG_TWOSIDED  # a dielectric has two sides by nature (Mitsuba too)
+        if p.get("thin"):
+            flags |= MAT_FLAG_THIN
     elif m.kind == "conductor":
         rec[MAT_SLOT_A] = _slot(p.get("reflectance", (1.0, 1.0, 1.0)), tex_ids, where,
                             "reflectance")

@@ -589,6 +589,10 @@ class MitsubaLoader(LoaderBase):
             bd.kind = "dielectric"
             bd.params = {"eta": float(ior_i / ior_e), "roughness": float(alpha),
                          "distribution": dist}
+        elif btype == "thindielectric":
+            ior_i = self._ior(props, "int_ior", 1.5046, n)
+            ior_e = self._ior(props, "ext_ior", 1.000277, n)
+            bd.kind, bd.params = "dielectric", {"eta": float(ior_i / ior_e), "thin": True}
         elif btype in ("conductor", "roughconductor"):
             mat = props.string("material", "Cu")
             if mat not in CONDUCTORS:

@@ -126,8 +126,8 @@ _V3_MATERIALS = {"matte", "glass", "metal", "substrate", "uber", "plastic", "tra
 _V4_MATERIALS = {"diffuse", "dielectric", "conductor", "coateddiffuse", "coatedconductor",
                  "diffusetransmission", "thindielectric", "measured"}
 _NONE_MATERIALS = {"", "none", "interface"}
-_SUPPORTED_MATERIALS = {"matte", "diffuse", "glass", "dielectric", "mirror", "metal",
-                        "conductor", "substrate", "uber"}
+_SUPPORTED_MATERIALS = {"matte", "diffuse", "glass", "dielectric", "thindielectric", "mirror",
+                        "metal", "conductor", "substrate", "uber"}
 _UNSUPPORTED_SHAPES_NOTE = ("not supported (only trianglemesh, plymesh, sphere, disk and "
                             "cylinder): skipped")
 
@@ -830,6 +830,8 @@ class PbrtLoader(LoaderBase):
             md.kind = "dielectric"
             md.params = {"eta": float(eta), "roughness": float(0.5 * (ur + vr)),
                          "distribution": "ggx"}
+        elif mtype == "thindielectric":
+            md.kind, md.params = "dielectric", {"eta": ps.float("eta", 1.5), "thin": True}
         elif mtype == "mirror":
             md.kind, md.params = "mirror", {"reflectance": ps.rgb("Kr", (0.9, 0.9, 0.9))}
         elif mtype in ("metal", "conductor"):
