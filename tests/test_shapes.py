@@ -29,9 +29,9 @@ def surface_distance(md, kind, r, z=(0, 0)):
 
 @pytest.mark.parametrize("tol", [1e-2, 1e-3])
 def test_tessellations_stay_within_their_tolerance(tol):
-    cases = [("sphere", shapes.sphere(2.0, -2.0, 2.0, 360, tol), 2.0, 4 * math.pi * 4),
-             ("cylinder", shapes.cylinder(1.5, -1, 2, 360, tol), 1.5, 2 * math.pi * 1.5 * 3),
-             ("disk", shapes.disk(0.5, 1.0, 0.25, 360, tol), 1.0, math.pi * (1 - 0.0625))]
+    cases = [("sphere", shapes.sphere_mesh(2.0, -2.0, 2.0, 360, tol), 2.0, 4 * math.pi * 4),
+             ("cylinder", shapes.cylinder_mesh(1.5, -1, 2, 360, tol), 1.5, 2 * math.pi * 1.5 * 3),
+             ("disk", shapes.disk_mesh(0.5, 1.0, 0.25, 360, tol), 1.0, math.pi * (1 - 0.0625))]
     for kind, md, r, area in cases:
         assert surface_distance(md, kind, r, (0.5, 0)) <= tol * 1.001, kind
         V, F = md.vertices, md.faces

@@ -33,7 +33,7 @@ import numpy as np
 
 from ..core.checks import MAX_DEPTH
 from .errors import SceneError
-from . import shapes
+from .shapes import disk_mesh, silhouette_tolerance, sphere_mesh
 from .reads import read_scene_file
 from .meshes import (IMAGE_EXTS, LINEAR_IMAGE_EXTS, angle_weighted_normals, LoaderBase,
                      resolve_file, reverse_faces, rotate, scale, scene_name, swaps_handedness,
@@ -755,12 +755,12 @@ class MitsubaLoader(LoaderBase):
 
         def tessellate(camera, fov, axis, resolution):
             c = transform_points(m, centre[None])[0]
-            tol = shapes.tolerance(camera, fov, axis, resolution, c, scale * radius) / scale
+            tol = silhouette_tolerance(camera, fov, axis, resolution, c, scale * radius) / scale
             if stype == "sphere":
-                md = shapes.sphere(radius, -radius, radius, 360.0, tol, uv_rule="mitsuba")
+                md = sphere_mesh(radius, -radius, radius, 360.0, tol, uv_rule="mitsuba")
                 md.vertices += centre
             else:
-                md = shapes.disk(0.0, 1.0, 0.0, 360.0, tol)
+                md = disk_mesh(0.0, 1.0, 0.0, 360.0, tol)
             V, N, F = transform_points(m, md.vertices), transform_normals(m, md.normals), \
                 md.faces
             if swaps_handedness(m):

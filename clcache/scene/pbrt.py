@@ -37,7 +37,7 @@ import numpy as np
 
 from ..core.checks import MAX_DEPTH
 from .errors import SceneError
-from . import shapes
+from .shapes import cylinder_mesh, disk_mesh, silhouette_tolerance, sphere_mesh
 from .reads import read_scene_file
 from .meshes import (IMAGE_EXTS, LINEAR_IMAGE_EXTS, LoaderBase, MeshData,
                      orient_to_normals, resolve_file, reverse_faces, rotate, scale, scene_name,
@@ -1024,12 +1024,12 @@ class PbrtLoader(LoaderBase):
         scale = float(np.linalg.norm(m[:3, :3], 2))
         cam, fov = (self.camera[0], self.camera[1]) if self.camera else (np.eye(4), 90.0)
         res = self.resolution or ((1280, 720) if self.v4 else (640, 480))
-        tol = shapes.tolerance(cam, fov, "smaller", res, m[:3, 3], scale * bound) / scale
+        tol = silhouette_tolerance(cam, fov, "smaller", res, m[:3, 3], scale * bound) / scale
         if stype == "sphere":
-            return shapes.sphere(r, z0, z1, phimax, tol)
+            return sphere_mesh(r, z0, z1, phimax, tol)
         if stype == "cylinder":
-            return shapes.cylinder(r, z0, z1, phimax, tol)
-        return shapes.disk(z0, r, inner, phimax, tol)
+            return cylinder_mesh(r, z0, z1, phimax, tol)
+        return disk_mesh(z0, r, inner, phimax, tol)
 
     def _plymesh(self, ps: ParamSet, d) -> MeshData | None:
         fname = ps.string("filename", None)

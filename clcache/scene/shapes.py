@@ -20,7 +20,7 @@ MIN_SEGMENTS = 8
 PIXEL_ERROR = 0.5
 
 
-def tolerance(camera_to_world, fov: float, axis: str, resolution, centre, radius) -> float:
+def silhouette_tolerance(camera_to_world, fov: float, axis: str, resolution, centre, radius) -> float:
     """The largest distance (world units) a tessellated surface of a shape of bounding
     ``radius`` about ``centre`` may stray from the true one, so that at the nearest distance
     the camera can see it from it stays within PIXEL_ERROR pixels."""
@@ -49,7 +49,7 @@ def _grid(nu: int, nv: int) -> np.ndarray:
     return np.concatenate([np.stack([a, b, d], 1), np.stack([a, d, c], 1)]).astype(np.int64)
 
 
-def sphere(radius: float, zmin: float, zmax: float, phimax_deg: float, tol: float,
+def sphere_mesh(radius: float, zmin: float, zmax: float, phimax_deg: float, tol: float,
            uv_rule: str = "pbrt") -> MeshData:
     """pbrt's sphere (z in [zmin, zmax], phi in [0, phimax]); normals outward. uv: pbrt's
     (phi / phimax, (theta - theta_min) / (theta_max - theta_min)) or Mitsuba's (phi / 2pi,
@@ -71,7 +71,7 @@ def sphere(radius: float, zmin: float, zmax: float, phimax_deg: float, tol: floa
     return _mesh(r * n, _grid(nu, nv), uv, n)
 
 
-def disk(height: float, radius: float, inner: float, phimax_deg: float, tol: float
+def disk_mesh(height: float, radius: float, inner: float, phimax_deg: float, tol: float
          ) -> MeshData:
     """pbrt's disk at z = height between the radii, facing +z; uv (phi / phimax,
     (radius - r) / (radius - inner))."""
@@ -86,7 +86,7 @@ def disk(height: float, radius: float, inner: float, phimax_deg: float, tol: flo
     return _mesh(V.reshape(-1, 3), _grid(nu, nv), np.stack([u, v], -1).reshape(-1, 2), N)
 
 
-def cylinder(radius: float, zmin: float, zmax: float, phimax_deg: float, tol: float
+def cylinder_mesh(radius: float, zmin: float, zmax: float, phimax_deg: float, tol: float
              ) -> MeshData:
     """pbrt's cylinder about z between zmin and zmax, normals outward; uv (phi / phimax,
     (z - zmin) / (zmax - zmin))."""
