@@ -311,16 +311,18 @@ def equal_time_section(name: str, runs: list[dict], meta: dict, c: int) -> list[
                 ratios.append((b, a / f))
             if fa is not None and ff is not None:
                 flips.append(fa < ff)
-        pts = prog["curve"]
-        slope = (math.log(max(pts[-1][key], 1e-12) / max(pts[-2][key], 1e-12))
-                 / math.log(pts[-1]["time_s"] / pts[-2]["time_s"])) if len(pts) >= 2 and \
-            pts[-1].get(key) is not None and pts[-2].get(key) is not None else None
+        # the rate between the last two budgets the curve reaches
+        last = [b for b in budgets if value_at(prog["curve"], b, key)][-2:]
+        slope = None
+        if len(last) == 2:
+            y0, y1 = (max(value_at(prog["curve"], b, key), 1e-12) for b in last)
+            slope = math.log(y1 / y0) / math.log(last[1] / last[0])
         met = [b for b, q in ratios if q <= 0.5]
         falls = f"t^{slope:.2f}" if slope is not None else "–"
         lines += ["", "Progressive cache against the full-depth path tracer: MSE ratio "
                   + ", ".join(f"{q:.2f} at {b} s" for b, q in ratios)
                   + f" (target <= 0.5: met at {len(met)} of {len(ratios)} budgets); FLIP "
-                  f"lower at {sum(flips)} of {len(flips)}; between its last two points its "
+                  f"lower at {sum(flips)} of {len(flips)}; between the last two budgets its "
                   f"MSE falls as {falls} (target: t^-0.5 or steeper)."]
     return lines + [""]
 
