@@ -175,7 +175,7 @@ class Pipeline:
         prog = ProgressiveCache(self.dscene, cs, s.seed) if cs and cs.progressive else None
         if cs is not None and prog is None:
             log.add_cache(self.build_cache(cs, s.seed))
-        k, last = first_pass, None
+        last = None  # the last pass's seconds
         while log.spp < s.spp:
             n = min(per, s.spp - log.spp)
             if budget_s is not None and last is not None and \
@@ -183,7 +183,7 @@ class Pipeline:
                 break
             t0 = log.elapsed_s
             if prog is not None:
-                log.add_cache(prog.cache(k))
+                log.add_cache(prog.cache(first_pass + log.passes))
             base = log.elapsed_s if budget_s is not None else log.spp * npix
             t_start = time.perf_counter()
 
@@ -199,7 +199,6 @@ class Pipeline:
             log.spp += n
             log.passes += 1
             last = log.elapsed_s - t0
-            k += 1
             if on_pass:
                 on_pass(log)
         return log

@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 import time
 from pathlib import Path
@@ -40,6 +39,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "scripts"))
 
 from bench_noise import emitter_pixels  # noqa: E402
+from reproduce_paper import value_at  # noqa: E402  (log-log, extrapolated a pass past the end)
 from clcache.cache.settings import (DEFAULT_VOXELS_PER_EXTENT, CacheSettings,  # noqa: E402
                                     PHOTONS_PER_SAMPLE, pass_spp)
 from clcache.core.images import read_image  # noqa: E402
@@ -108,7 +108,7 @@ def measure_run(pipe, md, cs, res, seed, budget, ref, ref_var, mask):
     def point(log):
         img = film.image()
         err = (img - ref) ** 2
-        points.append({"passes": log.passes, "spp": log.spp, "t": log.elapsed_s,
+        points.append({"passes": log.passes, "spp": log.spp, "time_s": log.elapsed_s,
                        "mse": float(err.mean() - ref_var),
                        "mse_no_em": float(err[~mask].mean() - ref_var * 1.0)})
 
@@ -125,20 +125,6 @@ def measure_run(pipe, md, cs, res, seed, budget, ref, ref_var, mask):
     return {"points": points, "flip": f, "passes": log.passes, "spp": log.spp,
             "rebuild_share": log.rebuild_s / max(log.elapsed_s, 1e-9),
             "photons": cs.photons if cs else 0}
-
-
-def at(points, t, key="mse"):
-    """log-log interpolation of a curve at time t, extrapolated along its last segment up to
-    a pass past its end (a budget's run stops before a pass that would not fit); None
-    outside that."""
-    ts = [p["t"] for p in points]
-    ys = [max(p[key], 1e-12) for p in points]
-    if t < ts[0] * 0.999 or t > ts[-1] * 1.3:
-        return None
-    if t <= ts[-1] or len(ts) < 2:
-        return float(math.exp(np.interp(math.log(t), np.log(ts), np.log(ys))))
-    slope = math.log(ys[-1] / ys[-2]) / math.log(ts[-1] / ts[-2])
-    return float(ys[-1] * (t / ts[-1]) ** slope)
 
 
 def main() -> None:
@@ -188,9 +174,9 @@ def main() -> None:
             out.setdefault(name, {})[cfg] = runs
             vals = []
             for b in budgets:
-                v = [at(r["points"], b) for r in runs]
+                v = [value_at(r["points"], b, "mse") for r in runs]
                 vals.append(np.median(v) if None not in v else None)
-            ne = np.median([at(r["points"], budgets[-1], "mse_no_em") or np.nan for r in runs])
+            ne = np.median([value_at(r["points"], budgets[-1], "mse_no_em") or np.nan for r in runs])
             print(f"{cfg:<26}" + "".join(f"{v:>10.4g}" if v is not None else f"{'-':>10}"
                                          for v in vals)
                   + f"{ne:>12.4g}{np.median([r['flip'] for r in runs]):>8.4f}"

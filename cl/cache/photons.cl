@@ -58,10 +58,7 @@ ALWAYS_INLINE void photon_emit(PhotonPath *p, int i, int depth, ulong seed, floa
 #endif
 #if LIGHT_INFINITE
     if (ls.infinite) { /* through the disk of the bounding sphere facing its direction */
-        float3 s, t;
-        onb(ls.axis, &s, &t);
-        float2 k = ls.cone.x * sample_disk_concentric(rng_float2(&st));
-        ls.p += k.x * s + k.y * t + ls.cone.x * ls.axis;
+        ls.p = disk_facing(ls.p, ls.axis, ls.cone.x, rng_float2(&st));
         ls.distant = true; /* from here on, the same as a distant light's */
     }
 #endif

@@ -110,6 +110,19 @@ ALWAYS_INLINE float2 cos_sin_2pi(float u)
     return cs;
 }
 
+/* A direction uniform in the cone of cosine cos_max about unit axis (-1: the whole sphere)
+ * and its solid-angle pdf. */
+ALWAYS_INLINE float3 sample_cone(float3 axis, float cos_max, float2 u, float *pdf)
+{
+    float ct = 1.0f - u.x * (1.0f - cos_max);
+    float st = SQRT(mx(0.0f, 1.0f - ct * ct));
+    float2 cs = cos_sin_2pi(u.y);
+    float3 s, t;
+    onb(axis, &s, &t);
+    *pdf = 1.0f / (2.0f * PI_F * (1.0f - cos_max));
+    return st * cs.x * s + st * cs.y * t + ct * axis;
+}
+
 /* -- microfacet distributions (local frame, z = macro normal) -----------------------------
  * Anisotropic Trowbridge-Reitz/GGX and Beckmann with roughness alpha_x, alpha_y along x, y
  * (pbrt-v3 sec. 8.4; Heitz 2014 "Understanding the masking-shadowing function"). Compiled

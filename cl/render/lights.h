@@ -25,6 +25,18 @@ ALWAYS_INLINE float3 emitted(__global const float4 *emitters, int e, float3 ng, 
 }
 
 
+#if LIGHT_DELTA
+/* A uniform point of the disk of radius r about centre, facing axis, r beyond it: where light
+ * from afar along -axis enters a bounding sphere of radius r. */
+ALWAYS_INLINE float3 disk_facing(float3 centre, float3 axis, float r, float2 u)
+{
+    float3 s, t;
+    onb(axis, &s, &t);
+    float2 k = r * sample_disk_concentric(u);
+    return centre + k.x * s + k.y * t + r * axis;
+}
+#endif
+
 typedef struct {
     float3 p, n, le;
     float pdf_area; /* a point light's: the probability it was chosen */
@@ -64,23 +76,17 @@ ALWAYS_INLINE bool sample_light(__global const float4 *light_rec, __global const
     ls->axis = e1.xyz;
     ls->cone = e2;
 #if LIGHT_INFINITE
-    if (ls->infinite) {
-        float z = 1.0f - 2.0f * ut.x, rr = SQRT(mx(0.0f, 1.0f - z * z));
-        float2 cs = cos_sin_2pi(ut.y);
-        ls->axis = (float3)(rr * cs.x, rr * cs.y, z);
-        ls->pdf_area = v0.w * (0.25f * INV_PI_F);
+    if (ls->infinite) { /* a uniform direction; p: the scene's centre (see disk_facing) */
+        float pdf_dir;
+        ls->axis = sample_cone((float3)(0.0f, 0.0f, 1.0f), -1.0f, ut, &pdf_dir);
+        ls->pdf_area = v0.w * pdf_dir;
+        ls->p = v0.xyz;
     }
 #endif
     if (ls->point)
         ls->p = v0.xyz;
-    if (ls->distant) { /* uniform on the disk of the bounding sphere that faces the light */
-        float3 s, t;
-        onb(ls->axis, &s, &t);
-        float2 k = e2.x * sample_disk_concentric(ut);
-        ls->p = v0.xyz + k.x * s + k.y * t + e2.x * ls->axis;
-    }
-    if (ls->infinite)
-        ls->p = v0.xyz; /* the scene's centre: a photon pass picks its disk point */
+    if (ls->distant)
+        ls->p = disk_facing(v0.xyz, ls->axis, e2.x, ut);
 #endif
     return true;
 }
@@ -115,19 +121,6 @@ ALWAYS_INLINE float spot_falloff(const LightSample *ls, float3 w)
         return t * t * (3.0f - 2.0f * t);
     float at = acos(ct);
     return (at - acos(c)) / (at - acos(cs));
-}
-
-/* A direction uniform in the cone of cosine cos_max about axis (-1: the sphere) and its
- * solid-angle pdf. */
-ALWAYS_INLINE float3 sample_cone(float3 axis, float cos_max, float2 u, float *pdf)
-{
-    float ct = 1.0f - u.x * (1.0f - cos_max);
-    float st = SQRT(mx(0.0f, 1.0f - ct * ct));
-    float2 cs = cos_sin_2pi(u.y);
-    float3 s, t;
-    onb(axis, &s, &t);
-    *pdf = 1.0f / (2.0f * PI_F * (1.0f - cos_max));
-    return st * cs.x * s + st * cs.y * t + ct * axis;
 }
 #endif
 

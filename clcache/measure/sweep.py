@@ -21,7 +21,7 @@ What runs (``plan``):
   baseline cache configuration at c (a fixed cache), the progressive cache at c (README's
   default cache, clcache/cache/progressive.py), and the path tracer at c, c + 1 and the cache
   runs' max depth (the full-depth path tracer) render in passes (Pipeline.render_passes:
-  ~2^17 samples each) until the next pass would pass ``time_budget`` seconds; the error after
+  ~2^18 samples each) until the next pass would pass ``time_budget`` seconds; the error after
   1, 2, 4, ... passes and after the last is the error-vs-time curve.
 
 The baseline configuration is the first value of every list (photons, voxel, photon depth,

@@ -514,90 +514,67 @@ class PbrtLoader(LoaderBase):
     def d_LightSource(self, d):
         ltype = self._string(d, "a light type")
         ps = self._params(d, f'LightSource "{ltype}"')
-        if ltype == "distant":
-            self._distant(ps, d)
-            return
-        if ltype == "infinite" and not ps.has("mapname") and not ps.has("filename"):
-            L = ps.rgb("L", (1.0, 1.0, 1.0), allow_texture=False)
-            sc = ps.float("scale", 1.0)
-            ps.mark("samples", "nsamples")
-            if ps.has("illuminance"):
-                self.warn("light-illuminance", d.where, 'LightSource "infinite": '
-                          '"illuminance" is not supported (ignored; "L" is used)')
-                ps.mark("illuminance")
-            self.report_unused(ps)
-            radiance = tuple(float(x * sc) for x in L)
-            problem = emission_problem(radiance)
-            if problem:
-                raise SceneError(f'{d.where}: LightSource "infinite": "L" x "scale": {problem}')
-            self.builder.infinite_lights.append(InfiniteLight(radiance, d.where))
-            return
-        if ltype == "infinite":
+        what = f'LightSource "{ltype}"'
+        if ltype == "infinite" and (ps.has("mapname") or ps.has("filename")):
             for p in ps.params.values():
                 p.used = True
-            self.drop_light(d.where, 'LightSource "infinite" (image)',
-                            'LightSource "infinite" with an image map is not supported (only '
-                            'a constant one): ignored')
+            self.drop_light(d.where, f"{what} (image)", f"{what} with an image map is not "
+                                                        f"supported (only a constant one): ignored")
             return
-        if ltype not in ("point", "spot"):
-            self.drop_light(d.where, f'LightSource "{ltype}"',
-                            f'LightSource "{ltype}" is not supported (only area, point, spot '
-                            f'and distant lights): ignored')
+        if ltype not in ("point", "spot", "distant", "infinite"):
+            self.drop_light(d.where, what, f"{what} is not supported (only area, point, spot, "
+                                           f"distant and constant infinite lights): ignored")
             return
-        what = f'LightSource "{ltype}"'
-        intensity = ps.rgb("I", (1.0, 1.0, 1.0), allow_texture=False)
-        sc = ps.float("scale", 1.0)
-        if ps.has("power"):
-            self.warn("light-power", d.where, f'{what}: "power" is not supported (ignored; '
-                                              f'"I" is used)')
-            ps.mark("power")
+        if ltype == "infinite":
+            ps.mark("samples", "nsamples")
+            radiance = self._light_emission(ps, d, what, "L", "illuminance", "radiance")
+            self.report_unused(ps)
+            self.builder.infinite_lights.append(InfiniteLight(radiance, d.where))
+            return
         m = self.gs.ctm
-        frm = ps.floats("from")
-        frm = np.zeros(3) if frm is None else frm
-        pos = transform_points(m, frm.reshape(1, 3))[0]
-        light = {"position": tuple(float(x) for x in pos)}
-        if ltype == "spot":
-            to = ps.floats("to")
-            to = np.array([0.0, 0.0, 1.0]) if to is None else to
-            axis = m[:3, :3] @ (to - frm)
-            cone, delta = ps.float("coneangle", 30.0), ps.float("conedelta", 5.0)
-            if not (np.linalg.norm(axis) > 0 and 0 < cone <= 180 and 0 <= delta <= cone):
-                raise SceneError(f"{d.where}: {what}: needs from != to, coneangle in (0, "
-                                 f"180] and conedelta in [0, coneangle], got coneangle "
-                                 f"{cone!r}, conedelta {delta!r}")
-            light.update(direction=tuple(float(x) for x in axis / np.linalg.norm(axis)),
-                         cos_total=math.cos(math.radians(cone)),
-                         cos_start=math.cos(math.radians(cone - delta)),
-                         falloff="pbrt4" if self.v4 else "pbrt3")
-        self.report_unused(ps)
-        intensity = tuple(float(x * sc) for x in intensity)
-        problem = emission_problem(intensity)
-        if problem:
-            raise SceneError(f'{d.where}: {what}: "I" x "scale": '
-                             f'{problem.replace("radiance", "intensity")}')
-        self.builder.point_lights.append(PointLight(intensity=intensity, where=d.where,
-                                                    **light))
-
-    def _distant(self, ps: ParamSet, d) -> None:
-        """pbrt's distant light: "L" x "scale" arriving along to - from."""
-        L = ps.rgb("L", (1.0, 1.0, 1.0), allow_texture=False)
-        sc = ps.float("scale", 1.0)
-        if ps.has("illuminance"):
-            self.warn("light-illuminance", d.where, 'LightSource "distant": "illuminance" is '
-                                                    'not supported (ignored; "L" is used)')
-            ps.mark("illuminance")
         frm, to = ps.floats("from"), ps.floats("to")
         frm = np.zeros(3) if frm is None else frm
         to = np.array([0.0, 0.0, 1.0]) if to is None else to
+        axis = m[:3, :3] @ (to - frm)  # a spot's, and the direction a distant light travels
+        if ltype != "point" and not np.linalg.norm(axis) > 0:
+            raise SceneError(f"{d.where}: {what}: from and to coincide")
+        unit = tuple(float(x) for x in axis / max(np.linalg.norm(axis), 1e-300))
+        if ltype == "distant":
+            e = self._light_emission(ps, d, what, "L", "illuminance", "irradiance")
+            self.report_unused(ps)
+            self.builder.distant_lights.append(DistantLight(unit, e, d.where))
+            return
+        intensity = self._light_emission(ps, d, what, "I", "power", "intensity")
+        light = {"position": tuple(float(x) for x in transform_points(m, frm.reshape(1, 3))[0])}
+        if ltype == "spot":
+            cone, delta = ps.float("coneangle", 30.0), ps.float("conedelta", 5.0)
+            if not (0 < cone <= 180 and 0 <= delta <= cone):
+                raise SceneError(f"{d.where}: {what}: needs coneangle in (0, 180] and "
+                                 f"conedelta in [0, coneangle], got coneangle {cone!r}, "
+                                 f"conedelta {delta!r}")
+            light.update(direction=unit, cos_total=math.cos(math.radians(cone)),
+                         cos_start=math.cos(math.radians(cone - delta)),
+                         falloff="pbrt4" if self.v4 else "pbrt3")
         self.report_unused(ps)
-        travel = self.gs.ctm[:3, :3] @ (to - frm)
-        e = tuple(float(x * sc) for x in L)
-        problem = emission_problem(e)
-        if not np.linalg.norm(travel) > 0 or problem:
-            raise SceneError(f'{d.where}: LightSource "distant": ' + (
-                problem.replace("radiance", "L x scale") if problem else "from and to coincide"))
-        self.builder.distant_lights.append(DistantLight(
-            tuple(float(x) for x in travel / np.linalg.norm(travel)), e, d.where))
+        self.builder.point_lights.append(PointLight(intensity=intensity, where=d.where,
+                                                    **light))
+
+    def _light_emission(self, ps: ParamSet, d, what: str, name: str, normaliser: str,
+                        noun: str) -> tuple[float, float, float]:
+        """A light's ``name`` x "scale" (its ``normaliser``, pbrt-v4's power or illuminance,
+        is warned about and ignored), checked as an emitter's radiance is."""
+        c = ps.rgb(name, (1.0, 1.0, 1.0), allow_texture=False)
+        sc = ps.float("scale", 1.0)
+        if ps.has(normaliser):
+            self.warn(("light-" + normaliser,), d.where, f'{what}: "{normaliser}" is not '
+                                                        f'supported (ignored; "{name}" is used)')
+            ps.mark(normaliser)
+        value = tuple(float(x * sc) for x in c)
+        problem = emission_problem(value)
+        if problem:
+            raise SceneError(f'{d.where}: {what}: "{name}" x "scale": '
+                             f'{problem.replace("radiance", noun)}')
+        return value
 
     # -- textures ------------------------------------------------------------------------------
 
