@@ -346,6 +346,20 @@ ALWAYS_INLINE float uber_p_diffuse(Material m)
 }
 #endif
 
+#if MAT_PASS_THROUGH
+/* Does light pass straight through this kind in part (a shadow ray goes on through it)? */
+ALWAYS_INLINE bool bsdf_passes(int kind)
+{
+    return kind == MAT_KIND_UBER;
+}
+
+/* The fraction of light that passes straight through a bsdf_passes material. */
+ALWAYS_INLINE float3 bsdf_pass_through(Material m)
+{
+    return 1.0f - clamp01_3(m.b);
+}
+#endif
+
 /* ---- the interface --------------------------------------------------------------------- */
 
 /* f(wo, wi) (no cosine) and the solid-angle pdf of bsdf_sample choosing wi; 0 and pdf 0 for

@@ -224,6 +224,13 @@ ALWAYS_INLINE int shade_path(int pid, int depth, int max_depth, float scene_eps,
 #endif
     float4 acc = L[pid];
 
+#if MAT_PASS_THROUGH
+    /* the distance from the vertex whose BSDF sample b4.w is to this ray's origin: the
+     * surfaces passed straight through since (their shadow rays go on through them too) */
+    float t_mis = ray_o[pid].w + h.x;
+#else
+    float t_mis = h.x;
+#endif
     if (emitter >= 0) {
         float3 le = emitted(emitters, emitter, ng, wo);
         float w = 1.0f;
@@ -231,7 +238,8 @@ ALWAYS_INLINE int shade_path(int pid, int depth, int max_depth, float scene_eps,
             float cos_l = absf(dot3(ng, wo));
             /* the light's solid-angle pdf pdf_area t^2 / cos over the BSDF's (b4.w); edge-on
              * (cos 0) the light could not have sampled this point: weight 1 */
-            float r = cos_l > 0.0f ? emitters[EMITTER_ROWS * emitter + 1].x * h.x * h.x / (cos_l * b4.w)
+            float r = cos_l > 0.0f ? emitters[EMITTER_ROWS * emitter + 1].x * t_mis * t_mis /
+                                         (cos_l * b4.w)
                                    : 0.0f;
             w = power_heuristic_ratio(r);
         }
@@ -309,7 +317,14 @@ ALWAYS_INLINE int shade_path(int pid, int depth, int max_depth, float scene_eps,
                 float3 tgt = offset_ray_origin(ls.p, dot3(ls.n, wi) > 0.0f ? -ls.n : ls.n,
                                                scene_eps);
                 shadow_o[pid] = (float4)(o, 1.0f - SHADOW_EPSILON);
+#if MAT_PASS_THROUGH
+                /* w: the surfaces it may pass straight through, as many as the BSDF's path
+                 * to the light could (each a scattering event); none from a cache vertex,
+                 * whose BSDF ray stops at the first surface */
+                shadow_d[pid] = (float4)(tgt - o, at_cache ? 0.0f : (float)(max_depth - depth - 1));
+#else
                 shadow_d[pid] = (float4)(tgt - o, 0.0f);
+#endif
                 shadow_c[pid] = (float4)(c, 0.0f);
                 out |= 2;
             }
@@ -355,7 +370,16 @@ ALWAYS_INLINE int shade_path(int pid, int depth, int max_depth, float scene_eps,
     if (!(bmax > 0.0f))
         return out;
     float3 side = dot3(ng, wi) < 0.0f ? -ng : ng;
-    ray_o[pid] = (float4)(offset_ray_origin(p, side, scene_eps), 0.0f);
+    float t0 = 0.0f;
+#if MAT_PASS_THROUGH
+    if (bsdf_passes(m.kind) && (flags & BSDF_TRANSMISSION)) {
+        /* straight through: the MIS of the vertex before it carries on (pdf and distance),
+         * as its NEE's shadow ray passes here too */
+        pdf = b4.w;
+        t0 = t_mis;
+    }
+#endif
+    ray_o[pid] = (float4)(offset_ray_origin(p, side, scene_eps), t0);
     /* NEE alone at a cache vertex (all the MIS weight on the light) gave pixels six times a
        light's radiance on surfaces beside it (its 1/d^2): the emission-only ray takes the
        BSDF's share */
@@ -424,6 +448,91 @@ void shade(__global const int *queue, int n, int depth, int max_depth, float sce
         shadow_queue[wg_base[1] + (ofs >> 16)] = pid;
 }
 
+#if MAT_PASS_THROUGH
+/* Shadow rays in a scene whose surfaces may let light straight through (bsdf_passes): each
+ * goes from hit to hit (closest hits, trace8 on this work-item's rays) and carries the
+ * product of what the surfaces it meets let through, up to shadow_d.w of them (the BSDF's
+ * path could pass no more within the depth); any other surface blocks it. Exact, no
+ * sampling: the same transmittance the BSDF's pass-through lobe has in expectation. */
+ALWAYS_INLINE void shadow_through(const int *pid, int count, SHADOW_PARAMS,
+                                  __global const float8 *nodes, const SceneData *sd,
+                                  float scene_eps, __global float4 *L)
+{
+    float3 o[8], tgt[8], tr[8];
+    int left[8];
+    bool live[8];
+    for (int l = 0; l < count; ++l) {
+        float4 o4 = shadow_o[pid[l]], d4 = shadow_d[pid[l]];
+        o[l] = o4.xyz;
+        tgt[l] = o4.xyz + d4.xyz;
+        left[l] = (int)d4.w;
+        tr[l] = (float3)(1.0f);
+        live[l] = true;
+    }
+    for (;;) {
+        int lane[8], m = 0;
+        for (int l = 0; l < count; ++l)
+            if (live[l])
+                lane[m++] = l;
+        if (m == 0)
+            return;
+        Ray r[8];
+        Hit h[8];
+        for (int k = 0; k < 8; ++k) {
+            int l = lane[mni(k, m - 1)];
+            r[k] = make_ray(o[l], tgt[l] - o[l]);
+            h[k].t = 1.0f - SHADOW_EPSILON;
+            h[k].slot = -1;
+        }
+        trace8(nodes, sd->tris, r, h, m);
+        for (int k = 0; k < m; ++k) {
+            int l = lane[k];
+            if (h[k].slot < 0) { /* reached the light */
+                L[pid[l]].xyz += tr[l] * shadow_c[pid[l]].xyz;
+                live[l] = false;
+                continue;
+            }
+            int kind, flags;
+            material_kind(sd->materials, sd->tri_info[h[k].slot].x, &kind, &flags);
+            Surface sf;
+            float3 e1, e2;
+            if (!bsdf_passes(kind) || left[l]-- <= 0 ||
+                !surface_geometry(sd, h[k].slot, h[k].bary, &sf, &e1, &e2)) {
+                live[l] = false;
+                continue;
+            }
+            surface_material(sd, h[k].slot, h[k].bary, &sf, e1, e2);
+            tr[l] *= bsdf_pass_through(sf.m);
+            float3 d = tgt[l] - o[l];
+            o[l] = offset_ray_origin(sf.p, dot3(sf.ng, d) < 0.0f ? -sf.ng : sf.ng, scene_eps);
+            live[l] = max3(tr[l]) > 0.0f;
+        }
+    }
+}
+
+/* Shadow rays of queued paths, two per work-item as in extend (eight in a small scene). */
+__kernel FLAT_WG void shadow(__global const int *shadow_queue, int n, SHADOW_PARAMS,
+                             __global const float8 *nodes, __global float4 *L,
+                             float scene_eps, SCENE_PARAMS)
+{
+    SceneData sd = {SCENE_NAMES};
+    int pid[8], count = 0;
+#if BVH_FLAT
+    for (int b = 8 * get_global_id(0); count < 8 && b + count < n; ++count)
+        pid[count] = shadow_queue[b + count];
+#else
+    int i, j;
+    bool two;
+    if (ray_pair(n, &i, &j, &two)) {
+        pid[count++] = shadow_queue[i];
+        if (two)
+            pid[count++] = shadow_queue[j];
+    }
+#endif
+    if (count > 0)
+        shadow_through(pid, count, SHADOW_NAMES, nodes, &sd, scene_eps, L);
+}
+#else
 /* Shadow rays of queued paths, two per work-item as in extend; in a small scene (BVH_FLAT)
  * eight, by occluded8, in the work-group's order of their dominant axes. */
 __kernel FLAT_WG void shadow(__global const int *shadow_queue, int n, SHADOW_PARAMS,
@@ -461,6 +570,7 @@ __kernel FLAT_WG void shadow(__global const int *shadow_queue, int n, SHADOW_PAR
         L[p1] += shadow_c[p1];
 #endif
 }
+#endif
 
 /* Per pixel of the wave: Kahan-compensated sum of its ns samples, in sample order. The
  * correction is fed back into every addition, so it stays below an ulp of the sum (kept

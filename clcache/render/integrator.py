@@ -126,8 +126,14 @@ class Renderer:
                         *(cache.kernel_args() if cache else []))
 
     def _shadow(self, g, n):
-        self.device.run(self._k("shadow"), g, self.shadow_queue, np.int32(n),
-                        *self.shadow_args, self.accel.nodes, self.accel.tris, self.L)
+        if "MAT_PASS_THROUGH" in self._defines:  # it reads the materials of what it meets
+            ds = self.dscene
+            self.device.run(self._k("shadow"), g, self.shadow_queue, np.int32(n),
+                            *self.shadow_args, self.accel.nodes, self.L, ds.scene_eps,
+                            *ds.args("SCENE"))
+        else:
+            self.device.run(self._k("shadow"), g, self.shadow_queue, np.int32(n),
+                            *self.shadow_args, self.accel.nodes, self.accel.tris, self.L)
 
     def _accumulate(self, g, nw, ns):
         self.device.run(self._k("accumulate"), g, np.int32(nw), np.int32(ns), self.L,

@@ -72,7 +72,20 @@ def material_defines(scene: Scene) -> dict[str, int]:
                for i in used)
     return {**{f"MAT_{k.upper()}": 1 for k in kinds},
             **({"MAT_ANISOTROPIC": 1} if anisotropic(scene) else {}),
-            **({"MAT_THIN_DIELECTRIC": 1} if thin else {})}
+            **({"MAT_THIN_DIELECTRIC": 1} if thin else {}),
+            **({"MAT_PASS_THROUGH": 1} if passes_light(scene, used) else {})}
+
+
+def passes_light(scene: Scene, used: set[int]) -> bool:
+    """Does some face's material let light straight through in part (an uber whose opacity
+    is below 1 or a texture)? Only then do shadow rays look past the surfaces they meet."""
+    tex_ids = texture_indices(scene)
+    for i in used:
+        if scene.materials[i].kind == "uber":
+            rec = material_record(scene.materials[i], tex_ids)
+            if rec[MAT_SLOT_B, 3] >= 0 or rec[MAT_SLOT_B, :3].min() < 1.0:
+                return True
+    return False
 
 
 def _rgb(v) -> tuple[float, float, float]:
