@@ -478,7 +478,7 @@ PBRT_SCOPES = [
     'ObjectBegin "o"', 'ObjectInstance "o"', 'ObjectBegin "o"\nObjectInstance "o"\nObjectEnd',
     "WorldBegin", "WorldEnd", "ReverseOrientation", "AttributeBegin\n" * 5000,
     "AttributeEnd\n" * 3, 'MakeNamedMaterial "x"', 'NamedMaterial "nope"', 'Material ""',
-    'Material "plastic"', 'Material "interface"', 'Camera "orthographic"',
+    'Material "translucent"', 'Material "interface"', 'Camera "orthographic"',
     'Camera "perspective" "float fov" [ 180 ]', 'Film "image" "integer xresolution" [ 0 ]',
     'Sampler "halton" "integer pixelsamples" [ 0 ]',
     'Integrator "path" "integer maxdepth" [ -1 ]',

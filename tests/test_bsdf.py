@@ -38,7 +38,7 @@ class Bsdf:
     def __init__(self, device, materials, defines=ALL, records=None, texels=None):
         self.d = device
         self.defines = defines
-        self.mats = device.to_device(np.concatenate([material_record(m) for m in materials])
+        self.mats = device.to_device(pack_materials(scene_of(materials))
                                      if records is None else records)
         self.recs = device.to_device(np.zeros((4, 4), np.float32) if texels is None
                                      else texels[0])
@@ -149,6 +149,17 @@ GLOSSY_CASES = {
     "substrate-aniso": substrate(0.1, 0.35),
     "substrate-beckmann": substrate(0.25, dist="beckmann"),
     "uber": Material("u", "uber", params=dict(Kd=(0.9, 0.8, 0.7), opacity=(0.6, 0.5, 0.4))),
+    "plastic": Material("p", "plastic", params=dict(Kd=(0.5, 0.4, 0.3), Ks=(0.3, 0.3, 0.3),
+                                                    uroughness=0.2)),
+    "plastic-ks-only": Material("p", "plastic", params=dict(Kd=(0, 0, 0), Ks=(0.5, 0.5, 0.5),
+                                                            uroughness=0.3)),
+    "roughplastic-ggx": Material("r", "roughplastic", params=dict(
+        Kd=(0.6, 0.5, 0.4), Ks=(1.0, 1.0, 1.0), eta=1.49, alpha=0.2, distribution="ggx")),
+    "roughplastic-beckmann": Material("r", "roughplastic", params=dict(
+        Kd=(0.3, 0.5, 0.7), Ks=(0.8, 0.8, 0.8), eta=1.6, alpha=0.35, distribution="beckmann",
+        nonlinear=True)),
+    "smoothplastic": Material("r", "roughplastic", params=dict(
+        Kd=(0.6, 0.5, 0.4), Ks=(1.0, 1.0, 1.0), eta=1.49, alpha=0.0)),
 }
 NAMES = list(GLOSSY_CASES)
 WO = {"normal": (0.02, 0.3), "45": (np.radians(45), 1.0), "75": (np.radians(75), -2.0),
@@ -590,7 +601,7 @@ def test_defines_compile_only_used_kinds(device):
     for kind in KIND_IDS:
         device.program("render/bsdf_test.cl", {f"MAT_{kind.upper()}": 1}).sample_bsdf  # noqa: B018
     with pytest.raises(ValueError, match="unsupported material kind"):
-        material_defines(scene_of([Material("x", "plastic")]))
+        material_defines(scene_of([Material("x", "measured")]))
 
 
 def test_cos_sin_2pi(device):

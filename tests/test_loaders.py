@@ -295,7 +295,7 @@ MakeNamedMaterial "wood" "string type" "substrate" "bool remaproughness" false
 MakeNamedMaterial "curtain" "string type" "uber" "rgb Kd" [1 1 1] "rgb Ks" [0 0 0]
   "rgb opacity" [0.5 0.5 0.5]
 MakeNamedMaterial "shiny" "string type" "uber"
-MakeNamedMaterial "unused" "string type" "plastic"
+MakeNamedMaterial "unused" "string type" "kdsubsurface"
 '''
     for name in ("red", "glass", "rough", "raw", "v4", "mirror", "wood", "curtain", "shiny"):
         body += f'NamedMaterial "{name}"\n{QUAD}\n'
@@ -323,7 +323,7 @@ MakeNamedMaterial "unused" "string type" "plastic"
     assert m["shiny"].params["Kd"] == (0.25,) * 3
     uber = [x for x in s.warnings if "lobe is not modelled" in x]
     assert len(uber) == 1 and "shiny" in uber[0] and '"Ks"' in uber[0]   # default Ks 0.25
-    assert any("'plastic' is not supported" in x for x in s.warnings)   # unused: just a warning
+    assert any("'kdsubsurface' is not supported" in x for x in s.warnings)  # unused: a warning
     assert s.features() == ["conductor", "dielectric", "diffuse", "mirror", "substrate", "uber"]
 
 
@@ -335,10 +335,10 @@ def test_anonymous_materials_stay_distinct(tmp_path):
 
 
 def test_unsupported_material_on_geometry(tmp_path):
-    body = 'Material "plastic" "rgb Kd" [1 0 0]\n\n' + QUAD
+    body = 'Material "translucent" "rgb Kd" [1 0 0]\n\n' + QUAD
     with pytest.raises(SceneError) as e:
         pbrt(tmp_path, body)
-    assert str(e.value).startswith(f"{tmp_path / 'scene.pbrt'}:5: ") and "plastic" in str(e.value)
+    assert str(e.value).startswith(f"{tmp_path / 'scene.pbrt'}:5: ") and "translucent" in str(e.value)
     s = pbrt(tmp_path, body, substitute_unsupported=True)
     assert s.materials[0].kind == "diffuse" and s.materials[0].reflectance == (0.5, 0.5, 0.5)
     assert any("replaced by diffuse 0.5" in w for w in s.warnings)
@@ -580,7 +580,7 @@ def test_mitsuba_bsdfs_and_checkerboard(tmp_path, xform):
   </texture></bsdf></bsdf>
 <bsdf type="dielectric" id="glass"><float name="int_ior" value="1.5"/>
   <string name="ext_ior" value="water"/></bsdf>
-<bsdf type="plastic" id="plastic"/>
+<bsdf type="blendbsdf" id="blend"/>
 <shape type="rectangle"><ref id="floor"/></shape>
 <shape type="rectangle"><ref id="glass"/></shape>
 <shape type="rectangle"><bsdf type="conductor"/></shape>'''
@@ -591,7 +591,7 @@ def test_mitsuba_bsdfs_and_checkerboard(tmp_path, xform):
     assert glass.kind == "dielectric" and not glass.twosided
     assert glass.params["eta"] == pytest.approx(1.5 / 1.333)
     assert smooth.params["uroughness"] == 0 and smooth.params["eta"][0] == pytest.approx(0.200438)
-    assert any("'plastic' is not supported" in w for w in s.warnings)
+    assert any("'blendbsdf' is not supported" in w for w in s.warnings)
     tex = floor.params["reflectance"]
     assert tex.kind == "checkerboard"
     m = {'<scale x="20" y="80"/>': (20, 80, 0, 0)}.get(xform, (3, 2.5, 0.1, 0.3))
@@ -634,8 +634,8 @@ def test_mitsuba_meshes_sibling_missing_and_unsupported(tmp_path):
         load_scene(str(p))
     assert load_scene(str(p), skip_missing=True).num_triangles == 0
     p = write(tmp_path, "u.xml", '<scene version="3.0.0">\n<shape type="rectangle">\n'
-                                 '<bsdf type="roughplastic"/></shape></scene>\n')
-    with pytest.raises(SceneError, match=rf"^{p}:2: .*roughplastic"):
+                                 '<bsdf type="blendbsdf"/></shape></scene>\n')
+    with pytest.raises(SceneError, match=rf"^{p}:2: .*blendbsdf"):
         load_scene(str(p))
     assert load_scene(str(p), substitute_unsupported=True).materials[0].kind == "diffuse"
 
@@ -800,4 +800,5 @@ def test_shared_scene_renders_finite(request, device, fixture):
     from clcache.render.materials import anisotropic
     kinds = {f"MAT_{k.upper()}" for k in scene.features()}
     kinds |= {"MAT_ANISOTROPIC"} if anisotropic(scene) else set()
+    kinds |= {"MAT_PASS_THROUGH"} if fixture == "bedroom" else set()  # its curtains
     assert {f for f in r.features if f.startswith("MAT_")} == kinds

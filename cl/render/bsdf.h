@@ -47,11 +47,17 @@
  *   mirror:     a = reflectance
  *   conductor:  a = reflectance multiplier, b = eta, c = k, ax, ay = alpha_u, alpha_v
  *   substrate:  a = Kd, b = Ks, ax, ay = alpha_u, alpha_v
- *   uber:       a = Kd, b = opacity */
+ *   uber:       a = Kd, b = opacity
+ *   plastic:    a = Kd, b = Ks, c.x = eta (1.5), ax = ay = alpha
+ *   roughplastic: a = Kd, b = Ks, c = (eta, internal reflectance, specular sampling weight),
+ *               ax = ay = alpha, table: its coating's transmittance (64 values) */
 typedef struct {
     int kind, flags;
     float ax, ay;
     float3 a, b, c;
+#if MAT_ROUGHPLASTIC
+    __global const float *table;
+#endif
 } Material;
 
 /* ---- shading frame --------------------------------------------------------------------- */
@@ -130,7 +136,11 @@ ALWAYS_INLINE Material material_load(__global const float4 *materials, int id, f
     m.ay = h.w;
     m.a = material_slot(p[MAT_SLOT_A], uv, tex_records, texels);
     m.b = material_slot(p[MAT_SLOT_B], uv, tex_records, texels);
-    m.c = p[MAT_SLOT_C].xyz;
+    float4 c = p[MAT_SLOT_C];
+    m.c = c.xyz;
+#if MAT_ROUGHPLASTIC
+    m.table = (__global const float *)(materials + (c.w >= 0.0f ? (int)c.w : 0));
+#endif
     return m;
 }
 
@@ -188,7 +198,7 @@ ALWAYS_INLINE float3 reflect_z(float3 w)
     return (float3)(-w.x, -w.y, w.z);
 }
 
-#if MAT_DIELECTRIC
+#if MAT_DIELECTRIC || MAT_PLASTIC || MAT_ROUGHPLASTIC
 /* Unpolarised Fresnel reflectance of a dielectric interface (pbrt-v3 FrDielectric):
  * cos_i >= 0 on the incident side, eta = eta_t / eta_i. Sets *cos_t >= 0 of the refracted
  * direction; total internal reflection: returns 1, *cos_t = 0. */
@@ -229,7 +239,7 @@ ALWAYS_INLINE float3 fresnel_conductor(float cos_i, float3 eta, float3 k)
 }
 #endif
 
-#if MAT_CONDUCTOR || MAT_SUBSTRATE
+#if MAT_CONDUCTOR || MAT_SUBSTRATE || MAT_PLASTIC || MAT_ROUGHPLASTIC
 /* Solid-angle pdf of the microfacet normal m chosen for wo (wo.z > 0, wo.m > 0): GGX samples
  * visible normals, Beckmann normals by D cos (sampling.h). */
 ALWAYS_INLINE float mf_pdf_m(float3 wo, float3 m, float ax, float ay, bool beckmann)
@@ -337,6 +347,85 @@ ALWAYS_INLINE float3 substrate_sample(Material m, float3 wo, float3 u, float3 *w
 }
 #endif
 
+#if MAT_PLASTIC
+/* pbrt-v3 plastic: Lambertian Kd plus Ks times GGX reflection (height-correlated Smith) with
+ * pbrt-v3's FresnelDielectric(1.5, 1), the reflectance of light leaving a 1.5 medium (the
+ * index order pbrt-v3 passes: 1 past 41.8 degrees between wi and h). pbrt-v3 picks one of
+ * the non-black lobes uniformly: probability of the glossy one. */
+ALWAYS_INLINE float plastic_p_glossy(Material m)
+{
+    return max3(m.b) > 0.0f ? (max3(m.a) > 0.0f ? 0.5f : 1.0f) : 0.0f;
+}
+
+ALWAYS_INLINE float3 plastic_eval(Material m, float3 wo, float3 wi, float *pdf)
+{
+    float pg = plastic_p_glossy(m);
+    float3 f = m.a * INV_PI_F;
+    *pdf = (1.0f - pg) * wi.z * INV_PI_F;
+    float3 h = unit3(wo + wi);
+    float c = dot3(wo, h);
+    if (pg > 0.0f && c > 0.0f) {
+        float ct;
+        float fr = fresnel_dielectric(c, 1.0f / m.c.x, &ct);
+        float d = mf_d(h, m.ax, m.ay, false);
+        float g = 1.0f / (1.0f + mf_lambda(wo, m.ax, m.ay, false) + mf_lambda(wi, m.ax, m.ay, false));
+        f += m.b * (fr * d * g / (4.0f * wo.z * wi.z));
+        *pdf += pg * mf_pdf_m(wo, h, m.ax, m.ay, false) / (4.0f * c);
+    }
+    return f;
+}
+#endif
+
+#if MAT_ROUGHPLASTIC
+/* Mitsuba 3's plastic and roughplastic: a dielectric coating (relative index c.x) over a
+ * Lambertian base. Light refracts in with the coating's transmittance t(cos) (smooth: 1 - F;
+ * rough: its table), bounces in the base, whose albedo the internal reflectance c.y scales
+ * by 1 / (1 - c.y) (nonlinear: 1 / (1 - Kd c.y)), and leaves with t again and 1 / eta^2;
+ * the coating reflects Ks F D G / (4 cos cos) (Smith G1 G1, as Mitsuba) or, smooth, a delta
+ * lobe with F. Sampling: the coating with Mitsuba's probability ps below. */
+ALWAYS_INLINE float coating_t(Material m, float c)
+{
+    if (m.flags & MAT_FLAG_SMOOTH) {
+        float ct;
+        return 1.0f - fresnel_dielectric(c, m.c.x, &ct);
+    }
+    float x = mn(mx(c, 0.0f), 1.0f) * (float)(4 * MAT_TABLE_ROWS - 1);
+    int i = mni((int)x, 4 * MAT_TABLE_ROWS - 2);
+    float f = x - (float)i;
+    return m.table[i] + f * (m.table[i + 1] - m.table[i]);
+}
+
+ALWAYS_INLINE float coating_p_glossy(Material m, float t_o)
+{
+    float ps = (1.0f - t_o) * m.c.z, pd = t_o * (1.0f - m.c.z);
+    return ps + pd > 0.0f ? ps / (ps + pd) : 0.0f;
+}
+
+ALWAYS_INLINE float3 roughplastic_eval(Material m, float3 wo, float3 wi, float *pdf)
+{
+    float t_o = coating_t(m, wo.z), t_i = coating_t(m, wi.z);
+    float ps = coating_p_glossy(m, t_o);
+    float3 kd = m.a;
+    float3 inner = (m.flags & MAT_FLAG_NONLINEAR) ? kd * m.c.y : (float3)(m.c.y);
+    float3 f = kd / (1.0f - inner) * (t_o * t_i * INV_PI_F / (m.c.x * m.c.x));
+    *pdf = (1.0f - ps) * wi.z * INV_PI_F;
+    if (m.flags & MAT_FLAG_SMOOTH)
+        return f;
+    float3 h = unit3(wo + wi);
+    float c = dot3(wo, h);
+    if (c > 0.0f) {
+        bool bk = (m.flags & MAT_FLAG_BECKMANN) != 0;
+        float ct;
+        float fr = fresnel_dielectric(c, m.c.x, &ct);
+        float g = 1.0f / ((1.0f + mf_lambda(wo, m.ax, m.ay, bk)) *
+                          (1.0f + mf_lambda(wi, m.ax, m.ay, bk)));
+        f += m.b * (fr * mf_d(h, m.ax, m.ay, bk) * g / (4.0f * wo.z * wi.z));
+        *pdf += ps * mf_pdf_m(wo, h, m.ax, m.ay, bk) / (4.0f * c);
+    }
+    return f;
+}
+#endif
+
 #if MAT_UBER
 /* Probability of the diffuse lobe: the mean opacity (the pass-through takes the rest). */
 ALWAYS_INLINE float uber_p_diffuse(Material m)
@@ -357,6 +446,60 @@ ALWAYS_INLINE bool bsdf_passes(int kind)
 ALWAYS_INLINE float3 bsdf_pass_through(Material m)
 {
     return 1.0f - clamp01_3(m.b);
+}
+#endif
+
+#if MAT_PLASTIC || MAT_ROUGHPLASTIC
+/* Both plastics on the upper side: the glossy (or delta) lobe with its probability, else
+ * the cosine lobe; the weight from eval's f and pdf (the delta lobe's: Ks F / ps). */
+ALWAYS_INLINE float3 plastics_sample(Material m, float3 wo, float3 u, float3 *wi, float *pdf,
+                                     int *flags)
+{
+    float pg = 0.0f;
+#if MAT_ROUGHPLASTIC
+    if (m.kind == MAT_KIND_ROUGHPLASTIC) {
+        pg = coating_p_glossy(m, coating_t(m, wo.z));
+        if ((m.flags & MAT_FLAG_SMOOTH) && u.z < pg) {
+            *wi = reflect_z(wo);
+            *flags = BSDF_SPECULAR | BSDF_REFLECTION;
+            return m.b * ((1.0f - coating_t(m, wo.z)) / pg);
+        }
+    }
+#endif
+#if MAT_PLASTIC
+    if (m.kind == MAT_KIND_PLASTIC)
+        pg = plastic_p_glossy(m);
+#endif
+    float3 w;
+    if (u.z < pg) {
+        bool bk = (m.flags & MAT_FLAG_BECKMANN) != 0;
+        float3 h = mf_sample_m(wo, m.ax, m.ay, bk, u.xy);
+        float c = dot3(wo, h);
+        w = (2.0f * c) * h - wo;
+        if (!(c > 0.0f))
+            w.z = 0.0f;
+    } else {
+        float p;
+        w = sample_cosine_local(u.xy, &p);
+    }
+    *wi = w;
+    if (!(w.z > 0.0f))
+        return (float3)(0.0f);
+    float p = 0.0f;
+    float3 f = (float3)(0.0f);
+#if MAT_PLASTIC
+    if (m.kind == MAT_KIND_PLASTIC)
+        f = plastic_eval(m, wo, w, &p);
+#endif
+#if MAT_ROUGHPLASTIC
+    if (m.kind == MAT_KIND_ROUGHPLASTIC)
+        f = roughplastic_eval(m, wo, w, &p);
+#endif
+    if (!(p > 0.0f))
+        return (float3)(0.0f);
+    *pdf = p;
+    *flags = (pg > 0.0f ? BSDF_GLOSSY : BSDF_DIFFUSE) | BSDF_REFLECTION;
+    return f * (w.z / p);
 }
 #endif
 
@@ -400,6 +543,14 @@ ALWAYS_INLINE float3 bsdf_eval(Material m, float3 wo, float3 wi, float *pdf)
         *pdf = uber_p_diffuse(m) * wi.z * INV_PI_F;
         return clamp01_3(m.b) * m.a * INV_PI_F;
     }
+#endif
+#if MAT_PLASTIC
+    if (m.kind == MAT_KIND_PLASTIC)
+        return plastic_eval(m, wo, wi, pdf);
+#endif
+#if MAT_ROUGHPLASTIC
+    if (m.kind == MAT_KIND_ROUGHPLASTIC)
+        return roughplastic_eval(m, wo, wi, pdf);
 #endif
     return zero;
 }
@@ -483,6 +634,10 @@ ALWAYS_INLINE float3 bsdf_sample(Material m, float3 wo, float3 u, float3 *wi, fl
 #if MAT_SUBSTRATE
     if (m.kind == MAT_KIND_SUBSTRATE)
         r = substrate_sample(m, w, u, &v, pdf, flags);
+#endif
+#if MAT_PLASTIC || MAT_ROUGHPLASTIC
+    if (m.kind == MAT_KIND_PLASTIC || m.kind == MAT_KIND_ROUGHPLASTIC)
+        r = plastics_sample(m, w, u, &v, pdf, flags);
 #endif
 #if MAT_UBER
     if (m.kind == MAT_KIND_UBER) {

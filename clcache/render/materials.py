@@ -14,9 +14,15 @@ slot  lanes                                    meaning per kind
                                                reflectance multiplier (Mitsuba's
                                                specular_reflectance); substrate/uber: Kd
 2     B = (r, g, b, texture index or -1)       dielectric: (eta, -, -); conductor: eta;
-                                               substrate: Ks; uber: opacity
-3     C = (r, g, b, 0)                         conductor: k
+                                               substrate/plastics: Ks; uber: opacity
+3     C = (r, g, b, w)                         conductor: k; plastic: (eta, -, -);
+                                               roughplastic: (eta, internal reflectance,
+                                               specular sampling weight, first table row)
 ====  =======================================  ==============================================
+
+A rough ``roughplastic`` has a table: the ``MAT_TABLE_ROWS`` float4 (64 floats) of its
+coating's transmittance at cos theta = i / 63 (clcache/render/microfacet.py), after every
+record, at the row its C.w names (-1: none).
 
 Integers (kind, flags, texture indices) are stored as float values (exact below 2**24). A slot
 that is a texture holds rgb = 1 and the index into ``clcache.render.textures``' records; the
@@ -31,8 +37,10 @@ import warnings
 
 import numpy as np
 
-from ..core.layouts import (MAT_FLAG_BECKMANN, MAT_FLAG_SMOOTH, MAT_FLAG_THIN,
-                            MAT_FLAG_TWOSIDED, MAT_KINDS, MAT_SLOT_A, MAT_SLOT_B, MAT_SLOT_C, MAT_SLOT_HEADER, MAT_STRIDE)
+from ..core.layouts import (MAT_FLAG_BECKMANN, MAT_FLAG_NONLINEAR, MAT_FLAG_SMOOTH,
+                            MAT_FLAG_THIN, MAT_FLAG_TWOSIDED, MAT_KINDS, MAT_SLOT_A, MAT_SLOT_B,
+                            MAT_SLOT_C, MAT_SLOT_HEADER, MAT_STRIDE, MAT_TABLE_ROWS)
+from .microfacet import coating_tables, fresnel_diffuse_reflectance
 from ..scene.model import Material, Scene, Texture
 from .textures import texture_indices, texture_key
 from ..core.errors import UserError
@@ -182,6 +190,34 @@ def material_record(m: Material, tex_ids: dict | None = None) -> np.ndarray:
         rec[MAT_SLOT_A] = _slot(p.get("Kd", (0.25, 0.25, 0.25)), tex_ids, where, "Kd")
         rec[MAT_SLOT_B] = _slot(p.get("opacity", (1.0, 1.0, 1.0)), tex_ids, where, "opacity",
                             most=1.0)
+    elif m.kind == "plastic":
+        rec[MAT_SLOT_A] = _slot(p.get("Kd", (0.25, 0.25, 0.25)), tex_ids, where, "Kd")
+        rec[MAT_SLOT_B] = _slot(p.get("Ks", (0.25, 0.25, 0.25)), tex_ids, where, "Ks")
+        au = av = max(float(p.get("uroughness", 0.1)), MIN_SUBSTRATE_ALPHA)
+        rec[MAT_SLOT_C, 0] = 1.5
+    elif m.kind == "roughplastic":
+        kd, ks = p.get("Kd", (0.5, 0.5, 0.5)), p.get("Ks", (1.0, 1.0, 1.0))
+        rec[MAT_SLOT_A] = _slot(kd, tex_ids, where, "Kd")
+        rec[MAT_SLOT_B] = _slot(ks, tex_ids, where, "Ks")
+        eta = float(p.get("eta", 1.49 / 1.000277))
+        if not 1.0 < eta < 1e3:
+            raise UserError(f"{where}: the coating's relative index must be in (1, 1000), "
+                            f"got {eta}")
+        alpha = float(p.get("alpha", 0.0))
+        flags |= _distribution_flag(p, where)
+        if p.get("nonlinear"):
+            flags |= MAT_FLAG_NONLINEAR
+        if alpha < SMOOTH_ALPHA:
+            flags |= MAT_FLAG_SMOOTH
+            internal = fresnel_diffuse_reflectance(1.0 / eta)
+        else:
+            au = av = alpha
+            internal = coating_tables(alpha, eta, bool(flags & MAT_FLAG_BECKMANN))[1]
+        # Mitsuba's share of samples for the coating's reflection: the lobes' mean albedos
+        # (a texture's counted as 1/2; only the noise depends on it)
+        d_mean, s_mean = (_slot_mean(v) for v in (kd, ks))
+        weight = s_mean / (d_mean + s_mean) if d_mean + s_mean > 0 else 0.5
+        rec[MAT_SLOT_C] = (eta, internal, weight, -1.0)
     rec[MAT_SLOT_HEADER] = (kind, flags, au, av)
     if not np.isfinite(rec).all():
         raise UserError(f"{where}: a parameter (roughness, eta, k) is beyond float32's range, "
@@ -189,13 +225,37 @@ def material_record(m: Material, tex_ids: dict | None = None) -> np.ndarray:
     return rec
 
 
+def _slot_mean(value) -> float:
+    if isinstance(value, Texture):
+        return float(np.mean(_rgb(value.value))) * value.scale if value.kind == "constant" \
+            else 0.5 * value.scale
+    return float(np.mean(_rgb(value)))
+
+
+def material_table(m: Material) -> np.ndarray | None:
+    """The ``(MAT_TABLE_ROWS, 4)`` float32 table a record points to, or None."""
+    if m.kind != "roughplastic" or float(m.params.get("alpha", 0.0)) < SMOOTH_ALPHA:
+        return None
+    beckmann = str(m.params.get("distribution", "ggx")).lower() == "beckmann"
+    t, _ = coating_tables(float(m.params["alpha"]),
+                          float(m.params.get("eta", 1.49 / 1.000277)), beckmann)
+    return t.reshape(MAT_TABLE_ROWS, 4).astype(np.float32)
+
+
 def pack_materials(scene: Scene) -> np.ndarray:
-    """``(MAT_STRIDE * N, 4)`` float32: every material's record, material i at rows
-    ``MAT_STRIDE * i ...``; texture indices agree with
-    ``clcache.render.textures.pack_textures``."""
+    """``(MAT_STRIDE * N + MAT_TABLE_ROWS * T, 4)`` float32: every material's record,
+    material i at rows ``MAT_STRIDE * i ...``, then the T tables some of them point to;
+    texture indices agree with ``clcache.render.textures.pack_textures``."""
     tex_ids = texture_indices(scene)
     with np.errstate(over="ignore"):  # a value past float32: refused by name in the record
         recs = [material_record(m, tex_ids) for m in scene.materials]
     if not recs:
         recs = [material_record(Material("none"))]
-    return np.concatenate(recs).astype(np.float32)
+    row = MAT_STRIDE * len(recs)
+    tables = []
+    for rec, m in zip(recs, scene.materials):
+        t = material_table(m)
+        if t is not None:
+            rec[MAT_SLOT_C, 3] = row + MAT_TABLE_ROWS * len(tables)
+            tables.append(t)
+    return np.concatenate(recs + tables).astype(np.float32)

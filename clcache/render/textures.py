@@ -45,7 +45,8 @@ from ..core.errors import UserError
 # material params that may hold a texture, per kind, in slot order (see render/materials.py)
 TEXTURED_PARAMS = {"diffuse": ("reflectance",), "mirror": ("reflectance",),
                    "conductor": ("reflectance",), "substrate": ("Kd", "Ks"),
-                   "uber": ("Kd", "opacity")}
+                   "uber": ("Kd", "opacity"), "plastic": ("Kd", "Ks"),
+                   "roughplastic": ("Kd", "Ks")}
 
 
 def srgb_to_linear(c: np.ndarray) -> np.ndarray:

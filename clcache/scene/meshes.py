@@ -382,7 +382,7 @@ def summary_reflectance(kind: str, params: dict) -> tuple[float, float, float]:
     """The constant RGB stored in ``Material.reflectance`` for any kind."""
     if kind in ("diffuse", "mirror"):
         return texture_mean(params["reflectance"])
-    if kind in ("substrate", "uber"):
+    if kind in ("substrate", "uber", "plastic", "roughplastic"):
         return texture_mean(params["Kd"])
     if kind == "conductor":
         f = conductor_reflectance(params["eta"], params["k"])

@@ -7,8 +7,8 @@ Supported: ``<default>`` and ``$name`` substitution, ``<include>``; ``sensor`` p
 ``sampler`` (sample_count); ``integrator`` (max_depth; ours = Mitsuba's - 1, -1 -> 1000);
 shapes ``obj``, ``ply``, ``rectangle``, ``cube`` (``to_world``, ``face_normals``,
 ``flip_normals``, ``flip_tex_coords``) with a nested ``bsdf``/``<ref id>`` and an ``area``
-emitter; BSDFs ``diffuse``, ``dielectric``/``roughdielectric``, ``conductor``/``roughconductor``,
-``twosided``; textures ``bitmap`` and ``checkerboard`` (with ``to_uv``). Everything else is
+emitter; BSDFs ``diffuse``, ``dielectric``/``roughdielectric``, ``thindielectric``,
+``conductor``/``roughconductor``, ``plastic``/``roughplastic``, ``twosided``; textures ``bitmap`` and ``checkerboard`` (with ``to_uv``). Everything else is
 listed once in ``Scene.warnings`` with file:line; an unsupported BSDF on geometry is a
 SceneError unless ``substitute_unsupported``.
 
@@ -589,6 +589,18 @@ class MitsubaLoader(LoaderBase):
             bd.kind = "dielectric"
             bd.params = {"eta": float(ior_i / ior_e), "roughness": float(alpha),
                          "distribution": dist}
+        elif btype in ("plastic", "roughplastic"):
+            ior_i = self._ior(props, "int_ior", 1.49, n)
+            ior_e = self._ior(props, "ext_ior", 1.000277, n)
+            alpha, dist = 0.0, "beckmann"
+            if btype == "roughplastic":
+                alpha, dist = self._alpha(props, n, btype)
+                props.mark("sample_visible")  # a sampling choice: the same expected image
+            bd.kind = "roughplastic"
+            bd.params = {"Kd": props.color("diffuse_reflectance", (0.5, 0.5, 0.5)),
+                         "Ks": props.color("specular_reflectance", (1.0, 1.0, 1.0)),
+                         "eta": float(ior_i / ior_e), "alpha": float(alpha),
+                         "distribution": dist, "nonlinear": props.bool("nonlinear", False)}
         elif btype == "thindielectric":
             ior_i = self._ior(props, "int_ior", 1.5046, n)
             ior_e = self._ior(props, "ext_ior", 1.000277, n)
@@ -616,7 +628,8 @@ class MitsubaLoader(LoaderBase):
             props.used.update(props.items)
             self.warn(("bsdf-type", btype), n.where,
                       f"bsdf type {btype!r} is not supported (supported: diffuse, dielectric, "
-                      f"roughdielectric, conductor, roughconductor, twosided)")
+                      f"roughdielectric, thindielectric, conductor, roughconductor, plastic, "
+                      f"roughplastic, twosided)")
         self.report_unused(props)
         if "id" in n.attrs:
             self.ids[self.attr(n, "id")] = ("bsdf", bd)

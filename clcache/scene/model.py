@@ -48,6 +48,10 @@ class Material:
     - substrate (pbrt-v3 FresnelBlend): Kd, Ks, uroughness, vroughness (alpha)
     - uber (pbrt-v3, as the bedroom uses it): Kd, opacity (rgb; 1 - opacity passes straight
       through)
+    - plastic (pbrt-v3): Kd, Ks, uroughness (alpha, remapped; GGX)
+    - roughplastic (Mitsuba 3's plastic, alpha 0, and roughplastic): Kd, Ks (its
+      diffuse_ and specular_reflectance), eta (interior / exterior), alpha, distribution,
+      nonlinear
     ``twosided``: Mitsuba's twosided wrapper (the back face shades like the front); pbrt
     materials are two-sided already. ``reflectance`` is kept for the diffuse case."""
     name: str

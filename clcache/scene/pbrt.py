@@ -9,7 +9,7 @@ CoordinateSystem CoordSysTransform ActiveTransform(All) AttributeBegin/End Trans
 ObjectBegin/End ObjectInstance ReverseOrientation WorldBegin/End Include Import Camera
 "perspective" Film Sampler Integrator Texture Material MakeNamedMaterial NamedMaterial
 AreaLightSource "diffuse" Shape "trianglemesh"/"plymesh"``; materials (v3) matte glass mirror
-metal substrate uber, (v4) diffuse dielectric conductor; textures imagemap checkerboard scale
+metal substrate uber plastic, (v4) diffuse dielectric conductor thindielectric; textures imagemap checkerboard scale
 constant. Everything else (directives, shape/material/texture types, parameters) is listed
 once in ``Scene.warnings`` with the file:line where it first appears. ``PixelFilter`` box,
 triangle, gaussian and mitchell are read with each version's radii and defaults (no
@@ -127,7 +127,7 @@ _V4_MATERIALS = {"diffuse", "dielectric", "conductor", "coateddiffuse", "coatedc
                  "diffusetransmission", "thindielectric", "measured"}
 _NONE_MATERIALS = {"", "none", "interface"}
 _SUPPORTED_MATERIALS = {"matte", "diffuse", "glass", "dielectric", "thindielectric", "mirror",
-                        "metal", "conductor", "substrate", "uber"}
+                        "metal", "conductor", "substrate", "uber", "plastic"}
 _UNSUPPORTED_SHAPES_NOTE = ("not supported (only trianglemesh, plymesh, sphere, disk and "
                             "cylinder): skipped")
 
@@ -832,6 +832,12 @@ class PbrtLoader(LoaderBase):
             md.kind = "substrate"
             md.params = {"Kd": kd, "Ks": ks, "uroughness": u, "vroughness": v,
                          "distribution": "ggx"}
+        elif mtype == "plastic":
+            kd = ps.rgb("Kd", (0.25, 0.25, 0.25))
+            ks = ps.rgb("Ks", (0.25, 0.25, 0.25))
+            u, _ = self._rough(ps, mtype, 0.1, True)
+            md.kind = "plastic"
+            md.params = {"Kd": kd, "Ks": ks, "uroughness": u, "vroughness": u}
         elif mtype == "uber":
             kd = ps.rgb("Kd", (0.25, 0.25, 0.25))
             op = ps.rgb("opacity", (1.0, 1.0, 1.0))
