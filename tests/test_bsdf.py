@@ -16,7 +16,8 @@ from clcache.render.materials import KIND_IDS, material_defines, material_record
 from clcache.scene.model import Camera, Material, Scene, Texture
 
 CL = Path(__file__).resolve().parents[1] / "cl"
-ALL = {**{f"MAT_{k.upper()}": 1 for k in KIND_IDS}, "TEX_IMAGE": 1, "TEX_CHECKER": 1}
+ALL = {**{f"MAT_{k.upper()}": 1 for k in KIND_IDS}, "MAT_ROUGH_DIELECTRIC": 1, "TEX_IMAGE": 1,
+       "TEX_CHECKER": 1}
 REFLECTION, TRANSMISSION, DIFFUSE, GLOSSY, SPECULAR = 1, 2, 4, 8, 16
 RADIANCE, IMPORTANCE = 0, 1
 AL_ETA, AL_K = (1.65746, 0.880369, 0.521229), (9.22387, 6.26952, 4.837)
@@ -160,6 +161,10 @@ GLOSSY_CASES = {
         nonlinear=True)),
     "smoothplastic": Material("r", "roughplastic", params=dict(
         Kd=(0.6, 0.5, 0.4), Ks=(1.0, 1.0, 1.0), eta=1.49, alpha=0.0)),
+    "roughglass-ggx": Material("g", "dielectric", params=dict(eta=1.5, roughness=0.3,
+                                                              distribution="ggx")),
+    "roughglass-beckmann": Material("g", "dielectric", params=dict(
+        eta=1.33, roughness=0.15, distribution="beckmann")),
 }
 NAMES = list(GLOSSY_CASES)
 WO = {"normal": (0.02, 0.3), "45": (np.radians(45), 1.0), "75": (np.radians(75), -2.0),
@@ -177,24 +182,24 @@ def glossy(device):
 NT, NP, SUB = 24, 48, 8
 
 
-def grid_dirs():
-    """Sub-sample midpoints of each (theta, phi) bin: directions (NT, NP, SUB*SUB, 3) and their
+def grid_dirs(sub=SUB):
+    """Sub-sample midpoints of each (theta, phi) bin: directions (NT, NP, sub*sub, 3) and their
     solid-angle weights sin(theta) dtheta dphi."""
-    t = (np.arange(NT * SUB) + 0.5) / (NT * SUB) * np.pi
-    p = (np.arange(NP * SUB) + 0.5) / (NP * SUB) * 2 * np.pi - np.pi
+    t = (np.arange(NT * sub) + 0.5) / (NT * sub) * np.pi
+    p = (np.arange(NP * sub) + 0.5) / (NP * sub) * 2 * np.pi - np.pi
     tt, pp = np.meshgrid(t, p, indexing="ij")
     d = sph(tt, pp)
-    w = np.sin(tt) * (np.pi / (NT * SUB)) * (2 * np.pi / (NP * SUB))
+    w = np.sin(tt) * (np.pi / (NT * sub)) * (2 * np.pi / (NP * sub))
 
     def bins(a):
-        return a.reshape(NT, SUB, NP, SUB, -1).transpose(0, 2, 1, 3, 4).reshape(
-            NT, NP, SUB * SUB, -1)
+        return a.reshape(NT, sub, NP, sub, -1).transpose(0, 2, 1, 3, 4).reshape(
+            NT, NP, sub * sub, -1)
     return bins(d), bins(w[..., None])[..., 0]
 
 
-def integrate(bsdf, mid, wo):
+def integrate(bsdf, mid, wo, sub=SUB):
     """Per-bin integrals of the pdf, and the integral of f |cos| (rgb), over the sphere."""
-    d, w = grid_dirs()
+    d, w = grid_dirs(sub)
     f, pdf = bsdf.eval(mid, wo, d.reshape(-1, 3))
     w = w.reshape(-1)
     cos = np.abs(d.reshape(-1, 3)[:, 2])
@@ -239,7 +244,9 @@ def test_sampling_matches_pdf(glossy, name, wo_name):
     s = glossy.sample(mid, wo, uniforms(N_CHI2, 7 + mid))
     ok = (s["flags"] & SPECULAR == 0) & (s["flags"] != 0)
     obs = histogram(s["wi"][ok])
-    pdf_bins, _ = integrate(glossy, mid, wo)
+    # rough glass's transmission pdf steps from a finite value to 0 at the edge of the cone
+    # refraction reaches (GGX's D is finite at the horizon): the bins there need more points
+    pdf_bins, _ = integrate(glossy, mid, wo, 32 if name.startswith("roughglass") else SUB)
     total = pdf_bins.sum()
     assert total <= 1.0 + 2e-3, total
     if name == "diffuse":
@@ -269,8 +276,11 @@ def test_weight_is_f_cos_over_pdf(glossy, name):
     np.testing.assert_allclose(s["pdf"][ok], s["pdf_eval"][ok], rtol=2e-3)
     expect = s["f"][ok] * np.abs(s["wi"][ok, 2:3]) / s["pdf_eval"][ok, None]
     np.testing.assert_allclose(s["w"][ok], expect, rtol=2e-3, atol=1e-6)
-    # reflection lobes stay on the side of wo
-    assert (np.sign(s["wi"][ok, 2]) == np.sign(wo[ok, 2])).all()
+    # reflection lobes stay on the side of wo, transmission crosses
+    refl = ok & ((s["flags"] & REFLECTION) != 0)
+    assert (np.sign(s["wi"][refl, 2]) == np.sign(wo[refl, 2])).all()
+    trans = ok & ((s["flags"] & TRANSMISSION) != 0)
+    assert (np.sign(s["wi"][trans, 2]) == -np.sign(wo[trans, 2])).all()
     np.testing.assert_allclose(np.linalg.norm(s["wi"][ok], axis=1), 1, atol=1e-5)
 
 

@@ -441,6 +441,15 @@ SENSOR = '''<sensor type="perspective">
 </sensor>'''
 
 
+def test_mitsuba_default_bsdfs(tmp_path):
+    """A shape without a BSDF is diffuse 0.5, an emitter's shape without one reflects nothing
+    (as Mitsuba 3: a 0.5 light surface over a floor added 0.8 % to a test image's mean)."""
+    body = ('<shape type="rectangle"/>\n<shape type="rectangle"><emitter type="area">'
+            '<rgb name="radiance" value="1"/></emitter></shape>')
+    s = mitsuba(tmp_path, body)
+    assert [m.params["reflectance"] for m in s.materials] == [(0.5,) * 3, (0.0,) * 3]
+
+
 def test_mitsuba_defaults_camera_flip_and_depth(tmp_path):
     body = ('<default name="fov" value="40"/><default name="spp" value="16"/>'
             '<default name="spp" value="99"/>\n'
@@ -800,5 +809,6 @@ def test_shared_scene_renders_finite(request, device, fixture):
     from clcache.render.materials import anisotropic
     kinds = {f"MAT_{k.upper()}" for k in scene.features()}
     kinds |= {"MAT_ANISOTROPIC"} if anisotropic(scene) else set()
-    kinds |= {"MAT_PASS_THROUGH"} if fixture == "bedroom" else set()  # its curtains
+    # the bedroom's curtains let light through, its lamp's glass is rough (alpha 0.1)
+    kinds |= {"MAT_PASS_THROUGH", "MAT_ROUGH_DIELECTRIC"} if fixture == "bedroom" else set()
     assert {f for f in r.features if f.startswith("MAT_")} == kinds

@@ -126,8 +126,10 @@ ALWAYS_INLINE float3 sample_cone(float3 axis, float cos_max, float2 u, float *pd
 /* -- microfacet distributions (local frame, z = macro normal) -----------------------------
  * Anisotropic Trowbridge-Reitz/GGX and Beckmann with roughness alpha_x, alpha_y along x, y
  * (pbrt-v3 sec. 8.4; Heitz 2014 "Understanding the masking-shadowing function"). Compiled
- * for the materials that use them: conductor and substrate (clcache/render/materials.py). */
-#if MAT_CONDUCTOR || MAT_SUBSTRATE || MAT_PLASTIC || MAT_ROUGHPLASTIC
+ * for the materials that use them (MAT_MICROFACET: the kinds of bsdf.h with such lobes). */
+#define MAT_MICROFACET \
+    (MAT_CONDUCTOR || MAT_SUBSTRATE || MAT_PLASTIC || MAT_ROUGHPLASTIC || MAT_ROUGH_DIELECTRIC)
+#if MAT_MICROFACET
 
 /* m.x^2/ax^2 + m.y^2/ay^2: the slope term, over cos^2 theta_m, of both distributions */
 ALWAYS_INLINE float mf_slope2(float3 m, float ax, float ay)
@@ -209,6 +211,6 @@ ALWAYS_INLINE float pdf_beckmann_normal(float3 m, float ax, float ay)
     return mf_d(m, ax, ay, true) * m.z;
 }
 
-#endif /* MAT_CONDUCTOR || MAT_SUBSTRATE || MAT_PLASTIC || MAT_ROUGHPLASTIC */
+#endif /* MAT_MICROFACET */
 
 #endif

@@ -165,6 +165,10 @@ ALWAYS_INLINE float3 bsdf_diffuse_reflectance(Material m)
  * Uber has a diffuse lobe beside its pass-through, so it is not. */
 ALWAYS_INLINE bool bsdf_is_delta(Material m)
 {
+#if MAT_ROUGH_DIELECTRIC
+    if (m.kind == MAT_KIND_DIELECTRIC && m.ax > 0.0f)
+        return false;
+#endif
     return m.kind == MAT_KIND_MIRROR || m.kind == MAT_KIND_DIELECTRIC ||
            (m.kind == MAT_KIND_CONDUCTOR && (m.flags & MAT_FLAG_SMOOTH) != 0);
 }
@@ -239,7 +243,7 @@ ALWAYS_INLINE float3 fresnel_conductor(float cos_i, float3 eta, float3 k)
 }
 #endif
 
-#if MAT_CONDUCTOR || MAT_SUBSTRATE || MAT_PLASTIC || MAT_ROUGHPLASTIC
+#if MAT_MICROFACET
 /* Solid-angle pdf of the microfacet normal m chosen for wo (wo.z > 0, wo.m > 0): GGX samples
  * visible normals, Beckmann normals by D cos (sampling.h). */
 ALWAYS_INLINE float mf_pdf_m(float3 wo, float3 m, float ax, float ay, bool beckmann)
@@ -251,15 +255,22 @@ ALWAYS_INLINE float3 mf_sample_m(float3 wo, float ax, float ay, bool beckmann, f
 {
     return beckmann ? sample_beckmann_normal(ax, ay, u) : sample_ggx_visible(wo, ax, ay, u);
 }
+
+/* Smith's masking-shadowing from the two directions' Lambdas: height-correlated
+ * 1 / (1 + lo + li) as pbrt, or Mitsuba 3's separable G1 G1 (MAT_FLAG_SEPARABLE; a few per
+ * cent apart at grazing angles). */
+ALWAYS_INLINE float mf_g(int flags, float lo, float li)
+{
+    return (flags & MAT_FLAG_SEPARABLE) ? 1.0f / ((1.0f + lo) * (1.0f + li))
+                                        : 1.0f / (1.0f + lo + li);
+}
 #endif
 
 /* ---- per-kind lobes, on the upper side (wo.z > 0) -------------------------------------- */
 
 #if MAT_CONDUCTOR
 /* Rough conductor (pbrt-v3 MicrofacetReflection, Mitsuba 3 roughconductor):
- * f = R F(wi.h) D(h) G(wo, wi) / (4 cos_o cos_i), G height-correlated Smith
- * 1 / (1 + Lambda(wo) + Lambda(wi)) as pbrt (Mitsuba's separable G1 G1 differs by a few
- * per cent at grazing angles). */
+ * f = R F(wi.h) D(h) G(wo, wi) / (4 cos_o cos_i), G by mf_g (the file format's). */
 ALWAYS_INLINE float3 conductor_eval(Material m, float3 wo, float3 wi, float *pdf)
 {
     float3 h = unit3(wo + wi);
@@ -269,7 +280,7 @@ ALWAYS_INLINE float3 conductor_eval(Material m, float3 wo, float3 wi, float *pdf
     bool bk = (m.flags & MAT_FLAG_BECKMANN) != 0;
     float d = mf_d(h, m.ax, m.ay, bk);
     *pdf = mf_pdf_m(wo, h, m.ax, m.ay, bk) / (4.0f * c);
-    float g = 1.0f / (1.0f + mf_lambda(wo, m.ax, m.ay, bk) + mf_lambda(wi, m.ax, m.ay, bk));
+    float g = mf_g(m.flags, mf_lambda(wo, m.ax, m.ay, bk), mf_lambda(wi, m.ax, m.ay, bk));
     float3 fr = m.a * fresnel_conductor(c, m.b, m.c);
     return fr * (d * g / (4.0f * wo.z * wi.z));
 }
@@ -289,11 +300,11 @@ ALWAYS_INLINE float3 conductor_sample(Material m, float3 wo, float2 u, float3 *w
     if (bk) {
         /* pdf = D cos_m / (4 wo.h); weight = f cos_i / pdf = F G (wo.h) / (cos_o cos_m) */
         *pdf = d * h.z / (4.0f * c);
-        return fr * (c / ((1.0f + lo + li) * wo.z * h.z));
+        return fr * (c * mf_g(m.flags, lo, li) / (wo.z * h.z));
     }
     /* pdf = G1(wo) D / (4 cos_o); weight = F G / G1(wo) */
     *pdf = d / ((1.0f + lo) * 4.0f * wo.z);
-    return fr * ((1.0f + lo) / (1.0f + lo + li));
+    return fr * ((1.0f + lo) * mf_g(m.flags, lo, li));
 }
 #endif
 
@@ -344,6 +355,62 @@ ALWAYS_INLINE float3 substrate_sample(Material m, float3 wo, float3 u, float3 *w
     *pdf = p;
     *flags = BSDF_GLOSSY | BSDF_REFLECTION;
     return f * (w.z / p);
+}
+#endif
+
+#if MAT_ROUGH_DIELECTRIC
+/* Rough dielectric (Walter et al. 2007: pbrt-v4 DielectricBxDF, pbrt-v3 rough glass, Mitsuba 3
+ * roughdielectric), wo on the upper side (callers mirror both directions), etap the index
+ * beyond the surface relative to wo's side. Half vector h = unit(wo + wi) in reflection,
+ * unit(wo + etap wi) in transmission, turned up; facets whose back either direction sees
+ * are excluded. Reflection F D G / (4 cos_o cos_i); transmission (1 - F) D G |wi.h| wo.h /
+ * (cos_o |cos_i| (wi.h + wo.h / etap)^2) / etap^2 (radiance), G by mf_g; pdf: F or 1 - F
+ * times the normal's pdf (mf_pdf_m) over dh/dwi. */
+ALWAYS_INLINE float3 rough_dielectric_eval(Material m, float3 wo, float3 wi, float etap,
+                                           float *pdf)
+{
+    bool refl = wi.z > 0.0f, bk = (m.flags & MAT_FLAG_BECKMANN) != 0;
+    float3 h = unit3(refl ? wo + wi : wo + etap * wi);
+    h = h.z < 0.0f ? -h : h;
+    float co = dot3(wo, h), ci = dot3(wi, h);
+    if (!(h.z > 0.0f) || !(co > 0.0f) || !(refl ? ci > 0.0f : ci < 0.0f))
+        return (float3)(0.0f);
+    float ct;
+    float fr = fresnel_dielectric(co, etap, &ct);
+    float d = mf_d(h, m.ax, m.ay, bk);
+    float g = mf_g(m.flags, mf_lambda(wo, m.ax, m.ay, bk), mf_lambda(wi, m.ax, m.ay, bk));
+    float pm = mf_pdf_m(wo, h, m.ax, m.ay, bk);
+    if (refl) {
+        *pdf = fr * pm / (4.0f * co);
+        return (float3)(fr * d * g / (4.0f * wo.z * wi.z));
+    }
+    float den = ci + co / etap;
+    den *= den;
+    *pdf = (1.0f - fr) * pm * -ci / den;
+    return (float3)((1.0f - fr) * d * g * -ci * co / (wo.z * -wi.z * den * etap * etap));
+}
+
+/* Samples the rough dielectric for wo on the upper side: a visible (GGX) or D cos (Beckmann)
+ * normal, then reflection with probability F, else refraction through it. */
+ALWAYS_INLINE float3 rough_dielectric_sample(Material m, float3 wo, float etap, float3 u,
+                                             float3 *wi, float *pdf, int *flags, int mode)
+{
+    bool bk = (m.flags & MAT_FLAG_BECKMANN) != 0;
+    float3 h = mf_sample_m(wo, m.ax, m.ay, bk, u.xy);
+    float co = dot3(wo, h), ct;
+    float fr = fresnel_dielectric(co, etap, &ct);
+    bool refl = u.z < fr;
+    float3 v = refl ? (2.0f * co) * h - wo : (co / etap - ct) * h - wo * (1.0f / etap);
+    *wi = v;
+    float p = 0.0f;
+    float3 f = (co > 0.0f && (refl ? v.z > 0.0f : v.z < 0.0f))
+                   ? rough_dielectric_eval(m, wo, v, etap, &p) : (float3)(0.0f);
+    if (!(p > 0.0f))
+        return (float3)(0.0f);
+    *pdf = p;
+    *flags = BSDF_GLOSSY | (refl ? BSDF_REFLECTION : BSDF_TRANSMISSION);
+    /* importance (photons) carries no 1 / etap^2 */
+    return f * (absf(v.z) / p * (!refl && mode == BSDF_IMPORTANCE ? etap * etap : 1.0f));
 }
 #endif
 
@@ -511,6 +578,14 @@ ALWAYS_INLINE float3 bsdf_eval(Material m, float3 wo, float3 wi, float *pdf)
 {
     *pdf = 0.0f;
     float3 zero = (float3)(0.0f);
+#if MAT_ROUGH_DIELECTRIC
+    if (m.kind == MAT_KIND_DIELECTRIC && m.ax > 0.0f && wo.z != 0.0f) {
+        float etap = wo.z > 0.0f ? m.b.x : 1.0f / m.b.x;
+        float sg = wo.z > 0.0f ? 1.0f : -1.0f;
+        return rough_dielectric_eval(m, (float3)(wo.x, wo.y, sg * wo.z),
+                                     (float3)(wi.x, wi.y, sg * wi.z), etap, pdf);
+    }
+#endif
     if (m.kind == MAT_KIND_DIELECTRIC || m.kind == MAT_KIND_MIRROR)
         return zero;
     if (!(wo.z * wi.z > 0.0f))
@@ -570,6 +645,15 @@ ALWAYS_INLINE float3 bsdf_sample(Material m, float3 wo, float3 u, float3 *wi, fl
         /* smooth dielectric (pbrt-v3 FresnelSpecular, Mitsuba 3 dielectric) */
         bool entering = wo.z > 0.0f;
         float eta = entering ? m.b.x : 1.0f / m.b.x;
+#if MAT_ROUGH_DIELECTRIC
+        if (m.ax > 0.0f) {
+            float sg = entering ? 1.0f : -1.0f;
+            float3 r = rough_dielectric_sample(m, (float3)(wo.x, wo.y, sg * wo.z), eta, u, wi,
+                                               pdf, flags, mode);
+            wi->z *= sg;
+            return r;
+        }
+#endif
         float cos_t;
         float fr = fresnel_dielectric(absf(wo.z), eta, &cos_t);
 #if MAT_THIN_DIELECTRIC

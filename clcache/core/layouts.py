@@ -25,6 +25,7 @@ MAT_FLAG_BECKMANN = 2   # microfacet distribution: Beckmann, else GGX
 MAT_FLAG_SMOOTH = 4     # a conductor so smooth it is a delta reflection
 MAT_FLAG_THIN = 8       # a dielectric sheet: inter-reflections, light passes straight on
 MAT_FLAG_NONLINEAR = 16  # roughplastic: the base's colour shifts with internal scattering
+MAT_FLAG_SEPARABLE = 32  # Smith masking G1(wo) G1(wi), as Mitsuba 3 (else pbrt's correlated)
 MAT_TABLE_ROWS = 16     # float4 rows of a roughplastic's transmittance table (64 values)
 
 # -- textures (clcache/render/textures.py, cl/render/textures.h) -------------------------------

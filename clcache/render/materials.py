@@ -9,7 +9,9 @@ material, material ``i`` at rows ``4 i .. 4 i + 3`` of a float32 ``(4 N, 4)`` ar
 slot  lanes                                    meaning per kind
 ====  =======================================  ==============================================
 0     (kind, flags, alpha_u, alpha_v)          kind: ``KIND_IDS``; flags: ``MAT_FLAG_*``; alphas:
-                                               conductor, substrate (microfacet roughness)
+                                               the microfacet roughness of conductor,
+                                               substrate, plastics, rough dielectric (0:
+                                               smooth)
 1     A = (r, g, b, texture index or -1)       diffuse/mirror: reflectance; conductor:
                                                reflectance multiplier (Mitsuba's
                                                specular_reflectance); substrate/uber: Kd
@@ -37,8 +39,8 @@ import warnings
 
 import numpy as np
 
-from ..core.layouts import (MAT_FLAG_BECKMANN, MAT_FLAG_NONLINEAR, MAT_FLAG_SMOOTH,
-                            MAT_FLAG_THIN, MAT_FLAG_TWOSIDED, MAT_KINDS, MAT_SLOT_A, MAT_SLOT_B,
+from ..core.layouts import (MAT_FLAG_BECKMANN, MAT_FLAG_NONLINEAR, MAT_FLAG_SEPARABLE,
+                            MAT_FLAG_SMOOTH, MAT_FLAG_THIN, MAT_FLAG_TWOSIDED, MAT_KINDS, MAT_SLOT_A, MAT_SLOT_B,
                             MAT_SLOT_C, MAT_SLOT_HEADER, MAT_STRIDE, MAT_TABLE_ROWS)
 from .microfacet import coating_tables, fresnel_diffuse_reflectance
 from ..scene.model import Material, Scene, Texture
@@ -78,10 +80,18 @@ def material_defines(scene: Scene) -> dict[str, int]:
     used = {int(i) for i in np.unique(scene.face_material)} if len(scene.face_material) else set()
     thin = any(scene.materials[i].kind == "dielectric" and scene.materials[i].params.get("thin")
                for i in used)
+    rough = any(rough_dielectric(scene.materials[i]) for i in used)
     return {**{f"MAT_{k.upper()}": 1 for k in kinds},
             **({"MAT_ANISOTROPIC": 1} if anisotropic(scene) else {}),
             **({"MAT_THIN_DIELECTRIC": 1} if thin else {}),
+            **({"MAT_ROUGH_DIELECTRIC": 1} if rough else {}),
             **({"MAT_PASS_THROUGH": 1} if passes_light(scene, used) else {})}
+
+
+def rough_dielectric(m: Material) -> bool:
+    """A dielectric with a microfacet roughness (a thin sheet has none, as in pbrt-v4)."""
+    return (m.kind == "dielectric" and not m.params.get("thin") and
+            float(m.params.get("roughness", 0.0)) >= SMOOTH_ALPHA)
 
 
 def passes_light(scene: Scene, used: set[int]) -> bool:
@@ -136,11 +146,13 @@ def _slot(value, tex_ids: dict, where: str, name: str,
 
 
 def _distribution_flag(p: dict, where: str) -> int:
+    """The microfacet distribution's flag, and Mitsuba's separable masking where asked."""
+    sep = MAT_FLAG_SEPARABLE if p.get("masking") == "separable" else 0
     dist = str(p.get("distribution", "ggx")).lower()
     if dist in ("ggx", "trowbridgereitz", "tr"):
-        return 0
+        return sep
     if dist == "beckmann":
-        return MAT_FLAG_BECKMANN
+        return MAT_FLAG_BECKMANN | sep
     raise UserError(f"{where}: unsupported microfacet distribution {dist!r} "
                      f"(ggx or beckmann)")
 
@@ -165,6 +177,9 @@ def material_record(m: Material, tex_ids: dict | None = None) -> np.ndarray:
         flags |= MAT_FLAG_TWOSIDED  # a dielectric has two sides by nature (Mitsuba too)
         if p.get("thin"):
             flags |= MAT_FLAG_THIN
+        elif rough_dielectric(m):
+            au = av = float(p["roughness"])
+            flags |= _distribution_flag(p, where)
     elif m.kind == "conductor":
         rec[MAT_SLOT_A] = _slot(p.get("reflectance", (1.0, 1.0, 1.0)), tex_ids, where,
                             "reflectance")

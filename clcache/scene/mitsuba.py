@@ -199,6 +199,10 @@ class BsdfDef:
 
 DEFAULT_BSDF = BsdfDef("default", "diffuse", "(default)", "diffuse",
                        {"reflectance": (0.5, 0.5, 0.5)}, False)
+#: an emitter's shape without a BSDF reflects nothing in Mitsuba 3 (its default diffuse BSDF
+#: has reflectance 0 there)
+DEFAULT_EMITTER_BSDF = BsdfDef("default-emitter", "diffuse", "(default)", "diffuse",
+                               {"reflectance": (0.0, 0.0, 0.0)}, False)
 
 
 class Props:
@@ -588,7 +592,7 @@ class MitsubaLoader(LoaderBase):
                 alpha, dist = self._alpha(props, n, btype)
             bd.kind = "dielectric"
             bd.params = {"eta": float(ior_i / ior_e), "roughness": float(alpha),
-                         "distribution": dist}
+                         "distribution": dist, "masking": "separable"}
         elif btype in ("plastic", "roughplastic"):
             ior_i = self._ior(props, "int_ior", 1.49, n)
             ior_e = self._ior(props, "ext_ior", 1.000277, n)
@@ -622,7 +626,8 @@ class MitsubaLoader(LoaderBase):
                 dist = "ggx"
             bd.kind = "conductor"
             bd.params = {"eta": tuple(eta), "k": tuple(k), "uroughness": float(au),
-                         "vroughness": float(av), "distribution": dist, "reflectance": refl}
+                         "vroughness": float(av), "distribution": dist, "reflectance": refl,
+                         "masking": "separable"}
         else:
             bd.reason = f"bsdf type {btype!r} is not supported"
             props.used.update(props.items)
@@ -742,7 +747,7 @@ class MitsubaLoader(LoaderBase):
         self.report_unused(props)
         if mesh is None:
             return
-        bd = bsdf or DEFAULT_BSDF
+        bd = bsdf or (DEFAULT_BSDF if emitter is None else DEFAULT_EMITTER_BSDF)
         mat = self._material_index(bd, n.where)
         where = f'{n.where}: shape "{stype}"'
         if callable(mesh):  # tessellated once the sensor is known (_add_analytic)

@@ -41,7 +41,9 @@ class Material:
     """A surface. ``kind`` and its ``params`` (pbrt-v4 names; colours are RGB tuples or
     Textures):
     - diffuse: reflectance
-    - dielectric: eta (float), roughness (float, 0 = smooth)
+    - dielectric: eta (float), roughness (alpha, 0 = smooth), distribution
+    - (conductor, rough dielectric) masking: "separable" for Mitsuba 3's Smith G1 G1, else
+      pbrt's height-correlated form
     - mirror: reflectance
     - conductor: eta (rgb), k (rgb), uroughness, vroughness (alpha, already remapped),
       distribution ("ggx" | "beckmann"), reflectance (multiplier, default 1)
