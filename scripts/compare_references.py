@@ -26,7 +26,8 @@ from clcache.scene.model import PixelFilter
 ROOT = Path(__file__).resolve().parents[1]
 SCENES = ROOT / "scenes"
 FILES = ["cornell-box/scene.pbrt", "cornell-box/scene.xml", "veach-bidir/scene.xml",
-         "veach-ajar/scene.pbrt", "veach-ajar/scene.xml", "bedroom/scene.pbrt"]
+         "veach-ajar/scene.pbrt", "veach-ajar/scene.xml", "bedroom/scene.pbrt",
+         "spaceship/scene.pbrt", "coffee/scene.pbrt"]
 
 
 def main() -> int:

@@ -278,7 +278,7 @@ def test_a_pocl_that_cannot_compile_is_passed_over_then_named(monkeypatch):
 @pytest.mark.parametrize("name,text", [
     ("p.pbrt", 'Camera "perspective"\nWorldBegin\nLightSource "goniometric" "rgb I" [1 1 1]\n'
                'Shape "trianglemesh" "point P" [0 0 1 1 0 1 1 1 1] "integer indices" [0 1 2]\n'),
-    ("m.xml", '<scene version="3.0.0"><emitter type="envmap"/><shape type="rectangle"/>'
+    ("m.xml", '<scene version="3.0.0"><emitter type="projector"/><shape type="rectangle"/>'
               '</scene>')])
 def test_a_scene_whose_every_light_is_unsupported_fails_unless_allowed(tmp_path, capsys, name,
                                                                         text):

@@ -209,11 +209,3 @@ Shape "sphere" "float radius" [ 1 ]
     pts = np.array([[0.0, 0, -1], [1.0, 0, 0], [0, 1.0, 0]])  # on the sphere
     got = c.lookup(pts, pts, (0.5,) * 3)[:, 0]  # (the kernel blurs the curved surface a bit)
     np.testing.assert_allclose(got, 1.0, rtol=0.08)
-
-
-def test_an_image_environment_is_dropped(tmp_path):
-    path = tmp_path / "e.pbrt"
-    path.write_text('WorldBegin\nLightSource "infinite" "string mapname" [ "sky.exr" ]\n'
-                    'Shape "sphere"\n')
-    s = load_scene(str(path))
-    assert not s.has_light and "(image)" in s.dropped_lights[0]

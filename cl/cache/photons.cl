@@ -30,7 +30,7 @@ typedef struct {
 ALWAYS_INLINE void photon_emit(PhotonPath *p, int i, int depth, ulong seed, float scene_eps,
                                __global const float4 *light_rec,
                                __global const float *light_cdf, int num_lights,
-                               __global uint *ph_key)
+                               __global const float *env, __global uint *ph_key)
 {
     p->i = i;
     p->stored = 0;
@@ -41,7 +41,7 @@ ALWAYS_INLINE void photon_emit(PhotonPath *p, int i, int depth, ulong seed, floa
     float ul = rng_float(&st);
     float2 ut = rng_float2(&st);
     LightSample ls;
-    if (!sample_light(light_rec, light_cdf, num_lights, ul, ut, &ls))
+    if (!sample_light(light_rec, light_cdf, num_lights, env, ul, ut, &ls))
         return;
 #if LIGHT_POINTS
     if (ls.point) { /* uniform in a spot's cone (a point light's sphere), flux I f / pdfs */
@@ -263,7 +263,7 @@ void trace_photons(int n, int depth, ulong seed, float scene_eps,
         p[l].o = p[l].d = (float3)(0.0f);
         if (idx[l] >= 0)
             photon_emit(&p[l], idx[l], depth, seed, scene_eps, light_rec, light_cdf,
-                        num_lights, ph_key);
+                        num_lights, env, ph_key);
     }
     for (int k = 0; k < depth; ++k) {
         Hit h[PHOTON_LANES];

@@ -52,12 +52,90 @@ typedef struct {
 #endif
 } LightSample;
 
+#if LIGHT_ENVMAP
+/* The environment map (clcache/render/environment.py: its layout). A direction d (world) in
+ * the map's frame: u = phi / 2 pi, v = theta / pi. */
+ALWAYS_INLINE float2 env_uv(__global const float *env, float3 d, float *sin_theta)
+{
+    float3 m = (float3)(env[0] * d.x + env[1] * d.y + env[2] * d.z,
+                        env[3] * d.x + env[4] * d.y + env[5] * d.z,
+                        env[6] * d.x + env[7] * d.y + env[8] * d.z);
+    float r = SQRT(m.x * m.x + m.y * m.y);
+    *sin_theta = r;
+    float phi = atan2(m.y, m.x);
+    phi = phi < 0.0f ? phi + 2.0f * PI_F : phi;
+    return (float2)(phi * (0.5f * INV_PI_F), atan2(r, m.z) * INV_PI_F);
+}
+
+/* The map's bilinear lookup at (u, v), times its multiplier. */
+ALWAYS_INLINE float3 env_texel_lookup(__global const float *env, float2 uv)
+{
+    int w = (int)env[9], h = (int)env[10];
+    __global const float *tex = env + ENV_HEADER + (h + 1) + h * (w + 1);
+    float fx = uv.x * (float)w - 0.5f, fy;
+    bool pbrt = (int)env[11] == ENV_LAYOUT_PBRT;
+    fy = pbrt ? uv.y * (float)h - 0.5f : uv.y * (float)(h - 1);
+    float x0f = floor(fx), y0f = floor(fy);
+    float tx = fx - x0f, ty = fy - y0f;
+    int x0 = (int)x0f, y0 = (int)y0f;
+    int xa = ((x0 % w) + w) % w, xb = (xa + 1) % w;
+    int ya, yb;
+    if (pbrt) {
+        ya = ((y0 % h) + h) % h;
+        yb = (ya + 1) % h;
+    } else {
+        ya = mni(mxi(y0, 0), h - 1);
+        yb = mni(mxi(y0 + 1, 0), h - 1);
+    }
+    __global const float *a = tex + 3 * (ya * w + xa), *b = tex + 3 * (ya * w + xb),
+                         *c = tex + 3 * (yb * w + xa), *e = tex + 3 * (yb * w + xb);
+    float3 top = (1.0f - tx) * (float3)(a[0], a[1], a[2]) + tx * (float3)(b[0], b[1], b[2]);
+    float3 bot = (1.0f - tx) * (float3)(c[0], c[1], c[2]) + tx * (float3)(e[0], e[1], e[2]);
+    return ((1.0f - ty) * top + ty * bot) * (float3)(env[12], env[13], env[14]);
+}
+
+/* Solid-angle pdf with which env_sample picks direction uv: p(u, v) / (2 pi^2 sin theta),
+ * p piecewise constant on the W x H cells. */
+ALWAYS_INLINE float env_pdf(__global const float *env, float2 uv, float sin_theta)
+{
+    int w = (int)env[9], h = (int)env[10];
+    __global const float *marg = env + ENV_HEADER, *cond = marg + h + 1;
+    int x = mni((int)(uv.x * (float)w), w - 1), y = mni((int)(uv.y * (float)h), h - 1);
+    float p = (marg[y + 1] - marg[y]) * (float)h *
+              (cond[y * (w + 1) + x + 1] - cond[y * (w + 1) + x]) * (float)w;
+    return sin_theta > 0.0f ? p / (2.0f * PI_F * PI_F * sin_theta) : 0.0f;
+}
+
+/* A direction towards the environment by its distribution, and its solid-angle pdf. */
+ALWAYS_INLINE float3 env_sample(__global const float *env, float2 u, float *pdf)
+{
+    int w = (int)env[9], h = (int)env[10];
+    __global const float *marg = env + ENV_HEADER, *cond = marg + h + 1;
+    int y = sample_cdf(marg, h, u.y);
+    __global const float *row = cond + y * (w + 1);
+    int x = sample_cdf(row, w, u.x);
+    float dy = (u.y - marg[y]) / mx(marg[y + 1] - marg[y], 1e-30f);
+    float dx = (u.x - row[x]) / mx(row[x + 1] - row[x], 1e-30f);
+    float theta = PI_F * ((float)y + mn(dy, 1.0f)) / (float)h;
+    float2 cs = cos_sin_2pi(((float)x + mn(dx, 1.0f)) / (float)w);
+    float st = sin(theta), ct = cos(theta);
+    float3 m = (float3)(st * cs.x, st * cs.y, ct);
+    float p = (marg[y + 1] - marg[y]) * (float)h * (row[x + 1] - row[x]) * (float)w;
+    *pdf = st > 0.0f ? p / (2.0f * PI_F * PI_F * st) : 0.0f;
+    /* back to the world: the rotation's transpose */
+    return (float3)(env[0] * m.x + env[3] * m.y + env[6] * m.z,
+                    env[1] * m.x + env[4] * m.y + env[7] * m.z,
+                    env[2] * m.x + env[5] * m.y + env[8] * m.z);
+}
+#endif
+
 /* Samples a point on an emissive triangle chosen by power; false when the scene has no
  * usable light. light_rec: per light LIGHT_ROWS float4, (v0, pdf_area), (v1 - v0, twosided),
  * (v2 - v0, 0), (unit normal, 0), (L, 0) (clcache/render/lights.py: one record instead of nine
  * scattered vertex loads and the emitter's). */
 ALWAYS_INLINE bool sample_light(__global const float4 *light_rec, __global const float *light_cdf,
-                                int num_lights, float u, float2 ut, LightSample *ls)
+                                int num_lights, __global const float *env, float u, float2 ut,
+                                LightSample *ls)
 {
     if (num_lights <= 0)
         return false;
@@ -76,9 +154,16 @@ ALWAYS_INLINE bool sample_light(__global const float4 *light_rec, __global const
     ls->axis = e1.xyz;
     ls->cone = e2;
 #if LIGHT_INFINITE
-    if (ls->infinite) { /* a uniform direction; p: the scene's centre (see disk_facing) */
+    if (ls->infinite) { /* a direction (uniform, or by the map); p: the scene's centre
+                         * (see disk_facing) */
         float pdf_dir;
+#if LIGHT_ENVMAP
+        ls->axis = env_sample(env, ut, &pdf_dir);
+        float s;
+        ls->le += env_texel_lookup(env, env_uv(env, ls->axis, &s));
+#else
         ls->axis = sample_cone((float3)(0.0f, 0.0f, 1.0f), -1.0f, ut, &pdf_dir);
+#endif
         ls->pdf_area = v0.w * pdf_dir;
         ls->p = v0.xyz;
     }
@@ -92,13 +177,21 @@ ALWAYS_INLINE bool sample_light(__global const float4 *light_rec, __global const
 }
 
 #if LIGHT_INFINITE
-/* The environment's radiance and the solid-angle pdf with which NEE picks a direction
- * towards it (its record is the last: clcache/render/lights.py). */
-ALWAYS_INLINE float3 environment(__global const float4 *light_rec, int num_lights, float *pdf)
+/* The environment's radiance towards unit d and the solid-angle pdf with which NEE picks d
+ * (its record is the last: clcache/render/lights.py). */
+ALWAYS_INLINE float3 environment(__global const float4 *light_rec, int num_lights,
+                                 __global const float *env, float3 d, float *pdf)
 {
     __global const float4 *r = light_rec + LIGHT_ROWS * (num_lights - 1);
+#if LIGHT_ENVMAP
+    float s;
+    float2 uv = env_uv(env, d, &s);
+    *pdf = r[0].w * env_pdf(env, uv, s);
+    return r[4].xyz + env_texel_lookup(env, uv);
+#else
     *pdf = r[0].w * (0.25f * INV_PI_F);
     return r[4].xyz;
+#endif
 }
 #endif
 

@@ -194,7 +194,7 @@ ALWAYS_INLINE int shade_path(int pid, int depth, int max_depth, float scene_eps,
         /* escaped: the environment's radiance, MIS-weighted against its NEE (beta.w: the
          * last BSDF sample's pdf, 0 for a camera ray) */
         float pdf_l;
-        float3 le = environment(light_rec, num_lights, &pdf_l);
+        float3 le = environment(light_rec, num_lights, env, ray_d[pid].xyz, &pdf_l);
         float4 b4 = beta[pid], acc = L[pid];
         acc.xyz += b4.xyz * le * (b4.w > 0.0f ? power_heuristic_ratio(pdf_l / b4.w) : 1.0f);
         L[pid] = acc;
@@ -273,7 +273,7 @@ ALWAYS_INLINE int shade_path(int pid, int depth, int max_depth, float scene_eps,
     float2 ut = rng_float2(&st);
     LightSample ls;
     if (nee &&
-        sample_light(light_rec, light_cdf, num_lights, ul, ut, &ls)) {
+        sample_light(light_rec, light_cdf, num_lights, env, ul, ut, &ls)) {
         float3 to = ls.p - p;
 #if LIGHT_DISTANT || LIGHT_INFINITE
         if (ls.distant || ls.infinite) { /* the shadow ray leaves the scene's bounding sphere */

@@ -15,6 +15,12 @@ import OpenImageIO as oiio
 META_KEY = "clcache:settings"
 
 
+def srgb_to_linear(c) -> np.ndarray:
+    """The inverse sRGB transfer function (IEC 61966-2-1) on values in [0, 1]."""
+    c = np.asarray(c, np.float64)
+    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+
+
 @contextmanager
 def quiet_stderr():
     """Discard what C libraries write to stderr in the block (libpng prints "Not enough image

@@ -46,6 +46,13 @@ LIGHT_KIND_POINT = 1    # a record's row 3 w: 0 a triangle, 1 a point or spot li
 LIGHT_KIND_DISTANT = 2  # 2 a distant light, 3 the environment (always the last record)
 LIGHT_KIND_INFINITE = 3
 
+# -- environment maps (clcache/render/environment.py, cl/render/lights.h) ----------------------
+#: floats before an environment's distributions: the world-to-map rotation (9, row-major),
+#: width, height, layout (ENV_LAYOUT_*), the image's rgb multiplier (3), 1 reserved
+ENV_HEADER = 16
+ENV_LAYOUT_PBRT = 0     # texel centres at ((x + 1/2) / W, (y + 1/2) / H), repeat in both
+ENV_LAYOUT_MITSUBA = 1  # rows on theta = y pi / (H - 1), clamped at the poles
+
 # -- BVH (clcache/accel/bvh8.py, clcache/accel/accel.py; cl/accel/traverse.h, geometry.h) ------
 NODE_ROWS = 8           # float8 rows an 8-wide node: lo x y z, hi x y z, refs, counts
 NODE_WIDTH = 8          # children a node: the float8 lanes
@@ -80,7 +87,8 @@ ARG_GROUPS = {
               ("tex_records", "__global const float4 *"),
               ("texels", "__global const tex_texel_t *")),
     "LIGHTS": (("light_rec", "__global const float4 *"),
-               ("light_cdf", "__global const float *"), ("num_lights", "int")),
+               ("light_cdf", "__global const float *"), ("num_lights", "int"),
+               ("env", "__global const float *")),
     "PATH": (("ray_o", "__global float4 *"), ("ray_d", "__global float4 *"),
              ("beta", "__global float4 *"), ("L", "__global float4 *"),
              ("rng", "__global ulong *")),
@@ -99,7 +107,8 @@ CONSTANTS = {
        and isinstance(v, int)},
     "EMITTER_ROWS": EMITTER_ROWS, "LIGHT_ROWS": LIGHT_ROWS, "LIGHT_KIND_POINT": LIGHT_KIND_POINT,
     "LIGHT_KIND_DISTANT": LIGHT_KIND_DISTANT, "LIGHT_KIND_INFINITE": LIGHT_KIND_INFINITE,
-    "GRID_EMPTY": GRID_EMPTY,
+    "GRID_EMPTY": GRID_EMPTY, "ENV_HEADER": ENV_HEADER, "ENV_LAYOUT_PBRT": ENV_LAYOUT_PBRT,
+    "ENV_LAYOUT_MITSUBA": ENV_LAYOUT_MITSUBA,
 }
 
 _C_TYPES = {np.dtype(np.float32): "float", np.dtype(np.int32): "int",

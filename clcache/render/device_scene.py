@@ -46,11 +46,7 @@ class DeviceScene:
         self.emitters = d.to_device(self.lights.emitters)
         self.light_rec = d.to_device(self.lights.records)
         self.light_cdf = d.to_device(self.lights.cdf)
-        rough = sorted({m.name for m in scene.materials if m.kind == "dielectric" and
-                        float(m.params.get("roughness", 0) or 0) > 0})
-        if rough:
-            scene.warnings.append("rough dielectrics rendered as smooth glass (roughness not "
-                                  f"modelled): {', '.join(rough)}")
+        self.env = d.to_device(self.lights.env)
         if self.lights.count == 0:
             scene.warnings.append("the scene has no emitter with positive power: "
                                   "the image will be black")
@@ -58,7 +54,8 @@ class DeviceScene:
                         **attr_defines, "DEBUG_NAN": int(debug_nan),
                         **({"LIGHT_POINTS": 1} if self.lights.points else {}),
                         **({"LIGHT_DISTANT": 1} if self.lights.distant else {}),
-                        **({"LIGHT_INFINITE": 1} if self.lights.infinite else {})}
+                        **({"LIGHT_INFINITE": 1} if self.lights.infinite else {}),
+                        **({"LIGHT_ENVMAP": 1} if self.lights.envmap else {})}
         # the device's coordinates are the scene's less accel.origin times accel.unit (a
         # power of two, see clcache/accel/accel.py): bounds, extent and scene_eps are in them
         self.bounds = tuple(self.accel.to_device_units(b) for b in scene.bounds())
@@ -91,7 +88,7 @@ class DeviceScene:
                   "tri_n": self.tri_n, "materials": self.materials,
                   "tex_records": self.tex_records, "texels": self.texels,
                   "light_rec": self.light_rec, "light_cdf": self.light_cdf,
-                  "num_lights": np.int32(self.lights.count)}
+                  "num_lights": np.int32(self.lights.count), "env": self.env}
         return [values[name] for name, _ in ARG_GROUPS[group]]
 
     @property

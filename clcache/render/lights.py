@@ -1,19 +1,22 @@
 """Emitter packing and the power-proportional light-selection cdf (see ``cl/render/lights.h``),
 built by render/device_scene.py. Point and spot lights, then distant lights, follow the
 emissive triangles in the records and the cdf (kind LIGHT_KIND_POINT or LIGHT_KIND_DISTANT in a
-record's row 3), then the environment (the constant infinite lights, summed: the last
-record). A distant light's photons leave a disk as wide as the scene's bounding sphere, so
-its power is its irradiance times that disk's area; the environment's enter through such a
-disk from every direction: 4 pi^2 R^2 L."""
+record's row 3), then the environment (the constant infinite lights, summed, and at most
+one image map: the last record; its map and distribution: render/environment.py). A distant
+light's photons leave a disk as wide as the scene's bounding sphere, so its power is its
+irradiance times that disk's area; the environment's enter through such a disk from every
+direction: pi R^2 times the integral of its radiance over the sphere (4 pi^2 R^2 L for a
+constant one)."""
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from ..core.layouts import (EMITTER_ROWS, LIGHT_KIND_DISTANT, LIGHT_KIND_INFINITE,
                             LIGHT_KIND_POINT, LIGHT_ROWS)
 from ..scene.model import FALLOFFS, Scene
+from .environment import _NO_MAP, environment, pack_environment
 
 LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
 
@@ -35,6 +38,8 @@ class LightTable:
     points: int = 0          # point and spot lights after the triangles
     distant: int = 0         # distant lights after those
     infinite: int = 0        # 1 where the environment is the last record
+    env: np.ndarray = field(default_factory=lambda: _NO_MAP)  # its map (render/environment.py)
+    envmap: bool = False     # whether it has a map
 
     @property
     def count(self) -> int:
@@ -80,9 +85,13 @@ def build_light_table(scene: Scene, slot_face: np.ndarray, slot_tris: np.ndarray
     centre, radius = np.asarray(sphere[0], np.float64), float(sphere[1])
     dpow = np.array([np.dot(d.irradiance, LUMINANCE) * np.pi * radius ** 2 for d in dl])
     dkeep = np.flatnonzero(dpow > 0)
-    env = np.sum([i.radiance for i in scene.infinite_lights], axis=0) \
-        if scene.infinite_lights else np.zeros(3)
-    epow = float(np.dot(env, LUMINANCE)) * 4 * np.pi ** 2 * radius ** 2
+    envmap, env = environment(scene.infinite_lights)
+    env_buf = _NO_MAP
+    if envmap is not None:
+        env_buf, integral = pack_environment(envmap, env)
+        epow = integral * np.pi * radius ** 2
+    else:
+        epow = float(np.dot(env, LUMINANCE)) * 4 * np.pi ** 2 * radius ** 2
     ekeep = [epow] if epow > 0 else []
     total = float(power.sum() + ppow[pkeep].sum() + dpow[dkeep].sum() + sum(ekeep))
     if total > 0:
@@ -129,7 +138,8 @@ def build_light_table(scene: Scene, slot_face: np.ndarray, slot_tris: np.ndarray
         records = np.concatenate([records, rec])
         power = np.concatenate([power, ekeep])
     return LightTable(emit, slots, records, cdf.astype(np.float32), power, total,
-                      len(pkeep), len(dkeep), len(ekeep))
+                      len(pkeep), len(dkeep), len(ekeep), env_buf,
+                      bool(ekeep) and envmap is not None)
 
 
 def light_records(tris: np.ndarray, emit: np.ndarray, emitter: np.ndarray) -> np.ndarray:

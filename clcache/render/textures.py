@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..core.images import first_set, quiet_stderr
+from ..core.images import first_set, quiet_stderr, srgb_to_linear
 from ..core.layouts import TEX_FLAG_SRGB, TEX_KIND_CHECKER, TEX_KIND_IMAGE, TEX_STRIDE
 from ..scene.errors import SceneError
 from ..scene.reads import check_file
@@ -47,12 +47,6 @@ TEXTURED_PARAMS = {"diffuse": ("reflectance",), "mirror": ("reflectance",),
                    "conductor": ("reflectance",), "substrate": ("Kd", "Ks"),
                    "uber": ("Kd", "opacity"), "plastic": ("Kd", "Ks"),
                    "roughplastic": ("Kd", "Ks")}
-
-
-def srgb_to_linear(c: np.ndarray) -> np.ndarray:
-    """The inverse sRGB transfer function (IEC 61966-2-1) on values in [0, 1]."""
-    c = np.asarray(c, np.float64)
-    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
 
 
 def texture_key(t: Texture) -> tuple:

@@ -28,6 +28,7 @@ from .reads import check_file
 from .model import Camera, Emitter, Material, Scene, Texture
 from ..core.checks import MAX_COORD
 from ..core.errors import UserError, shorten
+from ..core.images import read_image, srgb_to_linear
 
 IMAGE_EXTS = (".tga", ".png", ".jpg", ".jpeg", ".exr", ".hdr", ".pfm", ".tif", ".tiff", ".bmp",
               ".gif")
@@ -297,11 +298,6 @@ class MeshCache:
 # ---------------------------------------------------------------------------------------------
 # Textures and colours
 
-def srgb_to_linear(c):
-    c = np.asarray(c, np.float64)
-    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
-
-
 _image_means: dict[tuple[str, bool], tuple[float, float, float]] = {}
 
 
@@ -549,6 +545,33 @@ class LoaderBase:
         """``name`` relative to the scene file's folder (absolute names unchanged)."""
         p = Path(name)
         return p if p.is_absolute() else self.base / p
+
+    def load_environment(self, fname: str, where: str, what: str) -> np.ndarray | None:
+        """The environment image ``fname`` (relative to the scene) as (H, W, 3) float32 linear
+        RGB (8-bit formats sRGB-decoded); a missing one is None when skipping missing files
+        (and listed), an unreadable one an error naming ``where`` and ``what``."""
+        path = self._resolve(fname)
+        real = resolve_file(path, IMAGE_EXTS, where, self.diag, "image")
+        if real is None:
+            if self.skip_missing:
+                self.diag.skipped.append(f"{fname} ({where}; the environment is left out)")
+                return None
+            raise SceneError(f"{where}: {what}: image file {fname!r} not found (looked for "
+                             f"{path}; --skip-missing leaves the environment out)")
+        check_file(real, "image", where=where)
+        try:
+            px, _ = read_image(real)
+        except OSError as e:
+            raise SceneError(f"{where}: {what}: {e}") from None
+        if px.shape[2] < 3:
+            px = np.repeat(px[:, :, :1], 3, axis=2)
+        px = px[:, :, :3].astype(np.float32)
+        if real.suffix.lower() not in LINEAR_IMAGE_EXTS:
+            px = srgb_to_linear(np.clip(px, 0, 1)).astype(np.float32)
+        if not np.isfinite(px).all() or (px < 0).any():
+            raise SceneError(f"{where}: {what}: image {fname!r} has negative or non-finite "
+                             f"texels")
+        return px
 
     def load_mesh(self, fname: str, where: str, what: str) -> "MeshData | None":
         """The mesh file ``fname`` (relative to the scene), through the sibling-extension rule;

@@ -1006,11 +1006,14 @@ class MitsubaLoader(LoaderBase):
                     raise SceneError(f'{c.where}: emitter "constant": {problem}')
                 self.builder.infinite_lights.append(
                     InfiniteLight(tuple(float(x) for x in L), c.where))
+            elif c.tag == "emitter" and self.attr(c, "type", "?") == "envmap":
+                self.envmap(c)
             elif c.tag == "emitter":
                 etype = self.attr(c, "type", "?")
                 self.drop_light(c.where, f'emitter "{etype}"',
                                 f'emitter "{etype}" is not supported (only area emitters on '
-                                f'shapes, point, spot, directional and constant): ignored')
+                                f'shapes, point, spot, directional, constant and envmap): '
+                                f'ignored')
             elif c.tag in ("medium", "phase", "path", "alias"):
                 self.warn(("tag", c.tag), c.where, f"<{c.tag}> is not supported (ignored)")
             else:
@@ -1066,6 +1069,29 @@ class MitsubaLoader(LoaderBase):
         self.builder.distant_lights.append(DistantLight(
             tuple(float(x) for x in travel / np.linalg.norm(travel)),
             tuple(float(x) for x in e), n.where))
+
+    def envmap(self, n: Node) -> None:
+        """Mitsuba's envmap: a latitude-longitude image (``filename``) times ``scale``, its
+        frame ``to_world``; Mitsuba looks up direction v (local) at u = atan2(v.x, -v.z) /
+        2 pi, v = acos(v.y) / pi, which is pbrt's convention in the frame (-v.z, v.x, v.y)."""
+        props = Props(n, self, 'emitter "envmap"')
+        fname = props.string("filename", None)
+        if fname is None:
+            raise SceneError(f'{n.where}: emitter "envmap" without a filename')
+        scale = props.float("scale", 1.0)
+        m = props.transform("to_world")
+        props.mark("mis_compensation")  # a sampling choice: the same expected image
+        self.report_unused(props)
+        problem = emission_problem((scale,) * 3)
+        if problem:
+            raise SceneError(f'{n.where}: emitter "envmap": scale: {problem}')
+        img = self.load_environment(fname, n.where, 'emitter "envmap"')
+        if img is None:
+            return
+        local = np.linalg.inv((np.eye(4) if m is None else m)[:3, :3])
+        to_pbrt = np.array([[0.0, 0.0, -1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+        self.builder.infinite_lights.append(InfiniteLight(
+            (float(scale),) * 3, n.where, image=img, to_map=to_pbrt @ local, layout="mitsuba"))
 
     def include(self, n: Node) -> None:
         fname = self.attr(n, "filename")

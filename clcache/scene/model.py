@@ -222,10 +222,18 @@ class DistantLight:
 
 @dataclass
 class InfiniteLight:
-    """A constant environment: ``radiance`` arriving from every direction (pbrt's infinite
-    light without a map, Mitsuba's constant emitter), the file's scale applied."""
+    """An environment: light arriving from every direction, ``radiance`` (the file's scale
+    applied) alone (pbrt's infinite light without a map, Mitsuba's constant emitter) or times
+    an ``image``: a latitude-longitude map, (H, W, 3) float32 linear RGB, row 0 at the map's
+    +z (theta 0), columns phi = 0 .. 2 pi from its +x towards +y (pbrt-v3's convention);
+    ``to_map`` (3x3, orthogonal) turns a world direction into the map's frame; ``layout``
+    places the texels: "pbrt" (texel centres at ((x + 1/2) / W, (y + 1/2) / H), wrapping in
+    both) or "mitsuba" (rows on theta = y pi / (H - 1), clamped at the poles)."""
     radiance: tuple[float, float, float]
     where: str = ""
+    image: np.ndarray | None = None
+    to_map: np.ndarray | None = None
+    layout: str = "pbrt"
 
 
 @dataclass

@@ -515,21 +515,33 @@ class PbrtLoader(LoaderBase):
         ltype = self._string(d, "a light type")
         ps = self._params(d, f'LightSource "{ltype}"')
         what = f'LightSource "{ltype}"'
-        if ltype == "infinite" and (ps.has("mapname") or ps.has("filename")):
-            for p in ps.params.values():
-                p.used = True
-            self.drop_light(d.where, f"{what} (image)", f"{what} with an image map is not "
-                                                        f"supported (only a constant one): ignored")
-            return
         if ltype not in ("point", "spot", "distant", "infinite"):
             self.drop_light(d.where, what, f"{what} is not supported (only area, point, spot, "
-                                           f"distant and constant infinite lights): ignored")
+                                           f"distant and infinite lights): ignored")
             return
         if ltype == "infinite":
             ps.mark("samples", "nsamples")
+            fname = ps.string("mapname", None) if ps.has("mapname") else \
+                ps.string("filename", None)
+            if fname is not None and ps.has("filename"):
+                # pbrt-v4's maps are equal-area squares, not latitude-longitude
+                for p in ps.params.values():
+                    p.used = True
+                self.drop_light(d.where, f"{what} (equal-area image)",
+                                f"{what} with a pbrt-v4 \"filename\" (an equal-area square "
+                                f"map) is not supported (pbrt-v3's \"mapname\", lat-long, "
+                                f"is): ignored")
+                return
             radiance = self._light_emission(ps, d, what, "L", "illuminance", "radiance")
             self.report_unused(ps)
-            self.builder.infinite_lights.append(InfiniteLight(radiance, d.where))
+            light = InfiniteLight(radiance, d.where)
+            if fname is not None:
+                img = self.load_environment(fname, d.where, what)
+                if img is None:
+                    return
+                light.image = img
+                light.to_map = np.linalg.inv(self.gs.ctm[:3, :3])
+            self.builder.infinite_lights.append(light)
             return
         m = self.gs.ctm
         frm, to = ps.floats("from"), ps.floats("to")
