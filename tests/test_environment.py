@@ -10,7 +10,7 @@ import pytest
 
 from clcache import CacheSettings, Pipeline, RenderSettings, load_scene
 from clcache.core.images import write_exr
-from clcache.render.environment import env_radiance
+from clcache.render.environment import env_radiance, equal_area_to_square, square_to_equal_area
 from clcache.scene.errors import SceneError
 from clcache.scene.model import screen_scale
 
@@ -51,14 +51,17 @@ def upper_irradiance(buf, n=600):
     return (L * w).sum(axis=0)
 
 
-@pytest.mark.parametrize("rotate", ["", "Rotate -90 1 0 0\n", "Rotate 70 0 0 1\n"])
-def test_floor_irradiance_and_sun_noise(tmp_path, rotate):
+@pytest.mark.parametrize("rotate, param", [("", "mapname"), ("Rotate -90 1 0 0\n", "mapname"),
+                                           ("Rotate 70 0 0 1\n", "mapname"),
+                                           ("Rotate 30 1 1 0\n", "filename")])
+def test_floor_irradiance_and_sun_noise(tmp_path, rotate, param):
     """The floor's radiance is rho / pi E (NEE by the map with MIS against the BSDF), and a
     sun of 4 texels in 2048 leaves little noise (uniform directions gave a relative spread of
     about 1.5 per pixel at these samples, the map's sampling 0.1)."""
-    light = f'AttributeBegin\n{rotate}LightSource "infinite" "string mapname" [ "sky.exr" ]\n' \
-            f'AttributeEnd'
-    p = Pipeline(load_scene(str(write_scene(tmp_path, light, sky()))))
+    light = f'AttributeBegin\n{rotate}LightSource "infinite" "string {param}" [ "sky.exr" ]' \
+            f'\nAttributeEnd'
+    img = sky() if param == "mapname" else sky(32, 32)  # (pbrt-v4: an equal-area square)
+    p = Pipeline(load_scene(str(write_scene(tmp_path, light, img))))
     assert "LIGHT_ENVMAP" in p.dscene.defines
     want = RHO / math.pi * upper_irradiance(p.dscene.lights.env)
     imgs = [p.render(RenderSettings(256, 1, (16, 16), s)).image() for s in (1, 2, 3)]
@@ -96,7 +99,21 @@ def directions(n, camera, sub=4):
     return d / np.linalg.norm(d, axis=-1, keepdims=True)
 
 
-@pytest.mark.parametrize("fmt", ["pbrt", "pbrt-rotated", "mitsuba", "mitsuba-rotated"])
+def test_equal_area_mapping_round_trip_and_area():
+    """pbrt-v4's square to sphere and back is the identity, and uniform square points are
+    uniform directions (equal area: mean z 0, mean z^2 1/3, each octant 1/8)."""
+    rng = np.random.default_rng(1)
+    p = rng.random((200000, 2))
+    d = square_to_equal_area(p)
+    np.testing.assert_allclose(np.linalg.norm(d, axis=1), 1, atol=1e-12)
+    np.testing.assert_allclose(equal_area_to_square(d), p, atol=1e-9)
+    assert abs(d[:, 2].mean()) < 0.005 and abs((d[:, 2] ** 2).mean() - 1 / 3) < 0.005
+    octant = (d[:, 0] > 0) * 4 + (d[:, 1] > 0) * 2 + (d[:, 2] > 0)
+    np.testing.assert_allclose(np.bincount(octant) / len(d), 1 / 8, atol=0.004)
+
+
+@pytest.mark.parametrize("fmt", ["pbrt", "pbrt-rotated", "pbrt-v4", "mitsuba",
+                                 "mitsuba-rotated"])
 def test_the_map_seen_directly_in_each_format(tmp_path, fmt):
     """Camera rays that escape show the map as the format defines it: our image, pixel by
     pixel, against env_radiance averaged over each pixel (the loader's frame and layout)."""
@@ -107,12 +124,19 @@ def test_the_map_seen_directly_in_each_format(tmp_path, fmt):
     img[..., 1] = (np.arange(h) + 0.5)[:, None] / h
     img[..., 2] = 0.5 + 0.4 * np.sin(u)
     write_exr(tmp_path / "sky.exr", img)
+    if fmt == "pbrt-v4":  # a square: the equal-area map (red, blue turn about its centre)
+        c = np.linspace(-1, 1, w)
+        img = np.zeros((w, w, 3), np.float32)
+        img[..., 0], img[..., 1] = 0.5 + 0.4 * c[None, :], 0.5 + 0.4 * c[:, None]
+        img[..., 2] = 0.5 + 0.4 * c[None, :] * c[:, None]
+        write_exr(tmp_path / "sky.exr", img)
     if fmt.startswith("pbrt"):
         rot = "Rotate -90 1 0 0\n" if "rotated" in fmt else ""
+        param = "filename" if fmt == "pbrt-v4" else "mapname"
         path = tmp_path / "d.pbrt"
         path.write_text('LookAt 0 0 0  0.3 1 0.4  0 0 1\nCamera "perspective" "float fov" [ 100 ]\n'
                         f'WorldBegin\nAttributeBegin\n{rot}LightSource "infinite" '
-                        '"string mapname" [ "sky.exr" ]\nAttributeEnd\n'
+                        f'"string {param}" [ "sky.exr" ]\nAttributeEnd\n'
                         'Translate 0 0 -50\nShape "sphere" "float radius" [ 0.001 ]\n')
     else:
         rot = '<rotate x="1" angle="-90"/>' if "rotated" in fmt else ""

@@ -53,57 +53,93 @@ typedef struct {
 } LightSample;
 
 #if LIGHT_ENVMAP
-/* The environment map (clcache/render/environment.py: its layout). A direction d (world) in
- * the map's frame: u = phi / 2 pi, v = theta / pi. */
-ALWAYS_INLINE float2 env_uv(__global const float *env, float3 d, float *sin_theta)
+/* The environment map (clcache/render/environment.py: its layout and conventions). A world
+ * direction's map coordinates (u, v) in [0, 1]^2 and *jac, its texel area's factor in the
+ * direction's pdf: lat-long (u, v) = (phi / 2 pi, theta / pi), jac = 1 / (2 pi^2 sin theta);
+ * pbrt-v4's equal-area square, jac = 1 / 4 pi. */
+ALWAYS_INLINE float2 env_uv(__global const float *env, float3 d, float *jac)
 {
     float3 m = (float3)(env[0] * d.x + env[1] * d.y + env[2] * d.z,
                         env[3] * d.x + env[4] * d.y + env[5] * d.z,
                         env[6] * d.x + env[7] * d.y + env[8] * d.z);
+    m = unit3(m);
+    if ((int)env[11] == ENV_LAYOUT_EQUAL_AREA) { /* Clarberg's mapping, atan exact */
+        *jac = 0.25f * INV_PI_F;
+        float x = absf(m.x), y = absf(m.y);
+        float r = SQRT(mx(1.0f - absf(m.z), 0.0f));
+        float a = mx(x, y), b = mn(x, y);
+        float phi = a > 0.0f ? atan(b / a) * (2.0f * INV_PI_F) : 0.0f;
+        phi = x < y ? 1.0f - phi : phi;
+        float v = phi * r, u = r - v;
+        if (m.z < 0.0f) {
+            float t = u;
+            u = 1.0f - v;
+            v = 1.0f - t;
+        }
+        u = m.x < 0.0f ? -u : u;
+        v = m.y < 0.0f ? -v : v;
+        return (float2)(0.5f * (u + 1.0f), 0.5f * (v + 1.0f));
+    }
     float r = SQRT(m.x * m.x + m.y * m.y);
-    *sin_theta = r;
+    *jac = r > 0.0f ? 1.0f / (2.0f * PI_F * PI_F * r) : 0.0f;
     float phi = atan2(m.y, m.x);
     phi = phi < 0.0f ? phi + 2.0f * PI_F : phi;
     return (float2)(phi * (0.5f * INV_PI_F), atan2(r, m.z) * INV_PI_F);
 }
 
+/* Texel (x, y) of the w x h map, wrapped as the layout's lookup wraps: lat-long repeats in
+ * x (pbrt's in y too, Mitsuba's clamps y); the equal-area square mirrors across its edges'
+ * midpoints. Returns the texel's index. */
+ALWAYS_INLINE int env_texel(int layout, int w, int h, int x, int y)
+{
+    if (layout == ENV_LAYOUT_EQUAL_AREA) {
+        if (x < 0 || x >= w) {
+            x = x < 0 ? -x - 1 : 2 * w - 1 - x;
+            y = h - 1 - y;
+        }
+        if (y < 0 || y >= h) {
+            y = y < 0 ? -y - 1 : 2 * h - 1 - y;
+            x = w - 1 - x;
+        }
+        return mni(mxi(y, 0), h - 1) * w + mni(mxi(x, 0), w - 1);
+    }
+    x = ((x % w) + w) % w;
+    y = layout == ENV_LAYOUT_PBRT ? ((y % h) + h) % h : mni(mxi(y, 0), h - 1);
+    return y * w + x;
+}
+
+ALWAYS_INLINE float3 env_rgb(__global const float *tex, int i)
+{
+    return (float3)(tex[3 * i], tex[3 * i + 1], tex[3 * i + 2]);
+}
+
 /* The map's bilinear lookup at (u, v), times its multiplier. */
 ALWAYS_INLINE float3 env_texel_lookup(__global const float *env, float2 uv)
 {
-    int w = (int)env[9], h = (int)env[10];
+    int w = (int)env[9], h = (int)env[10], layout = (int)env[11];
     __global const float *tex = env + ENV_HEADER + (h + 1) + h * (w + 1);
-    float fx = uv.x * (float)w - 0.5f, fy;
-    bool pbrt = (int)env[11] == ENV_LAYOUT_PBRT;
-    fy = pbrt ? uv.y * (float)h - 0.5f : uv.y * (float)(h - 1);
+    float fx = uv.x * (float)w - 0.5f;
+    float fy = layout == ENV_LAYOUT_MITSUBA ? uv.y * (float)(h - 1) : uv.y * (float)h - 0.5f;
     float x0f = floor(fx), y0f = floor(fy);
     float tx = fx - x0f, ty = fy - y0f;
     int x0 = (int)x0f, y0 = (int)y0f;
-    int xa = ((x0 % w) + w) % w, xb = (xa + 1) % w;
-    int ya, yb;
-    if (pbrt) {
-        ya = ((y0 % h) + h) % h;
-        yb = (ya + 1) % h;
-    } else {
-        ya = mni(mxi(y0, 0), h - 1);
-        yb = mni(mxi(y0 + 1, 0), h - 1);
-    }
-    __global const float *a = tex + 3 * (ya * w + xa), *b = tex + 3 * (ya * w + xb),
-                         *c = tex + 3 * (yb * w + xa), *e = tex + 3 * (yb * w + xb);
-    float3 top = (1.0f - tx) * (float3)(a[0], a[1], a[2]) + tx * (float3)(b[0], b[1], b[2]);
-    float3 bot = (1.0f - tx) * (float3)(c[0], c[1], c[2]) + tx * (float3)(e[0], e[1], e[2]);
+    float3 top = (1.0f - tx) * env_rgb(tex, env_texel(layout, w, h, x0, y0)) +
+                 tx * env_rgb(tex, env_texel(layout, w, h, x0 + 1, y0));
+    float3 bot = (1.0f - tx) * env_rgb(tex, env_texel(layout, w, h, x0, y0 + 1)) +
+                 tx * env_rgb(tex, env_texel(layout, w, h, x0 + 1, y0 + 1));
     return ((1.0f - ty) * top + ty * bot) * (float3)(env[12], env[13], env[14]);
 }
 
-/* Solid-angle pdf with which env_sample picks direction uv: p(u, v) / (2 pi^2 sin theta),
- * p piecewise constant on the W x H cells. */
-ALWAYS_INLINE float env_pdf(__global const float *env, float2 uv, float sin_theta)
+/* Solid-angle pdf with which env_sample picks the direction at uv: p(u, v) jac, p piecewise
+ * constant on the W x H cells. */
+ALWAYS_INLINE float env_pdf(__global const float *env, float2 uv, float jac)
 {
     int w = (int)env[9], h = (int)env[10];
     __global const float *marg = env + ENV_HEADER, *cond = marg + h + 1;
     int x = mni((int)(uv.x * (float)w), w - 1), y = mni((int)(uv.y * (float)h), h - 1);
     float p = (marg[y + 1] - marg[y]) * (float)h *
               (cond[y * (w + 1) + x + 1] - cond[y * (w + 1) + x]) * (float)w;
-    return sin_theta > 0.0f ? p / (2.0f * PI_F * PI_F * sin_theta) : 0.0f;
+    return p * jac;
 }
 
 /* A direction towards the environment by its distribution, and its solid-angle pdf. */
@@ -116,12 +152,26 @@ ALWAYS_INLINE float3 env_sample(__global const float *env, float2 u, float *pdf)
     int x = sample_cdf(row, w, u.x);
     float dy = (u.y - marg[y]) / mx(marg[y + 1] - marg[y], 1e-30f);
     float dx = (u.x - row[x]) / mx(row[x + 1] - row[x], 1e-30f);
-    float theta = PI_F * ((float)y + mn(dy, 1.0f)) / (float)h;
-    float2 cs = cos_sin_2pi(((float)x + mn(dx, 1.0f)) / (float)w);
-    float st = sin(theta), ct = cos(theta);
-    float3 m = (float3)(st * cs.x, st * cs.y, ct);
+    float2 uv = (float2)(((float)x + mn(dx, 1.0f)) / (float)w, ((float)y + mn(dy, 1.0f)) / (float)h);
     float p = (marg[y + 1] - marg[y]) * (float)h * (row[x + 1] - row[x]) * (float)w;
-    *pdf = st > 0.0f ? p / (2.0f * PI_F * PI_F * st) : 0.0f;
+    float3 m;
+    if ((int)env[11] == ENV_LAYOUT_EQUAL_AREA) { /* Clarberg's inverse */
+        float a = 2.0f * uv.x - 1.0f, b = 2.0f * uv.y - 1.0f;
+        float ap = absf(a), bp = absf(b);
+        float sd = 1.0f - (ap + bp), r = 1.0f - absf(sd);
+        float phi = (r == 0.0f ? 1.0f : (bp - ap) / r + 1.0f) * (0.25f * PI_F);
+        float s = r * SQRT(mx(2.0f - r * r, 0.0f));
+        float c = cos(phi), sn = sin(phi);
+        m = (float3)(a < 0.0f ? -c * s : c * s, b < 0.0f ? -sn * s : sn * s,
+                     sd < 0.0f ? -(1.0f - r * r) : 1.0f - r * r);
+        *pdf = p * (0.25f * INV_PI_F);
+    } else {
+        float theta = PI_F * uv.y;
+        float2 cs = cos_sin_2pi(uv.x);
+        float st = sin(theta), ct = cos(theta);
+        m = (float3)(st * cs.x, st * cs.y, ct);
+        *pdf = st > 0.0f ? p / (2.0f * PI_F * PI_F * st) : 0.0f;
+    }
     /* back to the world: the rotation's transpose */
     return (float3)(env[0] * m.x + env[3] * m.y + env[6] * m.z,
                     env[1] * m.x + env[4] * m.y + env[7] * m.z,
@@ -159,8 +209,8 @@ ALWAYS_INLINE bool sample_light(__global const float4 *light_rec, __global const
         float pdf_dir;
 #if LIGHT_ENVMAP
         ls->axis = env_sample(env, ut, &pdf_dir);
-        float s;
-        ls->le += env_texel_lookup(env, env_uv(env, ls->axis, &s));
+        float jac;
+        ls->le += env_texel_lookup(env, env_uv(env, ls->axis, &jac));
 #else
         ls->axis = sample_cone((float3)(0.0f, 0.0f, 1.0f), -1.0f, ut, &pdf_dir);
 #endif
@@ -184,9 +234,9 @@ ALWAYS_INLINE float3 environment(__global const float4 *light_rec, int num_light
 {
     __global const float4 *r = light_rec + LIGHT_ROWS * (num_lights - 1);
 #if LIGHT_ENVMAP
-    float s;
-    float2 uv = env_uv(env, d, &s);
-    *pdf = r[0].w * env_pdf(env, uv, s);
+    float jac;
+    float2 uv = env_uv(env, d, &jac);
+    *pdf = r[0].w * env_pdf(env, uv, jac);
     return r[4].xyz + env_texel_lookup(env, uv);
 #else
     *pdf = r[0].w * (0.25f * INV_PI_F);

@@ -52,6 +52,7 @@ LIGHT_KIND_INFINITE = 3
 ENV_HEADER = 16
 ENV_LAYOUT_PBRT = 0     # texel centres at ((x + 1/2) / W, (y + 1/2) / H), repeat in both
 ENV_LAYOUT_MITSUBA = 1  # rows on theta = y pi / (H - 1), clamped at the poles
+ENV_LAYOUT_EQUAL_AREA = 2  # pbrt-v4's equal-area octahedral square (Clarberg), texel centres
 
 # -- BVH (clcache/accel/bvh8.py, clcache/accel/accel.py; cl/accel/traverse.h, geometry.h) ------
 NODE_ROWS = 8           # float8 rows an 8-wide node: lo x y z, hi x y z, refs, counts
@@ -108,7 +109,7 @@ CONSTANTS = {
     "EMITTER_ROWS": EMITTER_ROWS, "LIGHT_ROWS": LIGHT_ROWS, "LIGHT_KIND_POINT": LIGHT_KIND_POINT,
     "LIGHT_KIND_DISTANT": LIGHT_KIND_DISTANT, "LIGHT_KIND_INFINITE": LIGHT_KIND_INFINITE,
     "GRID_EMPTY": GRID_EMPTY, "ENV_HEADER": ENV_HEADER, "ENV_LAYOUT_PBRT": ENV_LAYOUT_PBRT,
-    "ENV_LAYOUT_MITSUBA": ENV_LAYOUT_MITSUBA,
+    "ENV_LAYOUT_MITSUBA": ENV_LAYOUT_MITSUBA, "ENV_LAYOUT_EQUAL_AREA": ENV_LAYOUT_EQUAL_AREA,
 }
 
 _C_TYPES = {np.dtype(np.float32): "float", np.dtype(np.int32): "int",

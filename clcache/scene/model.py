@@ -228,7 +228,9 @@ class InfiniteLight:
     +z (theta 0), columns phi = 0 .. 2 pi from its +x towards +y (pbrt-v3's convention);
     ``to_map`` (3x3, orthogonal) turns a world direction into the map's frame; ``layout``
     places the texels: "pbrt" (texel centres at ((x + 1/2) / W, (y + 1/2) / H), wrapping in
-    both) or "mitsuba" (rows on theta = y pi / (H - 1), clamped at the poles)."""
+    both), "mitsuba" (rows on theta = y pi / (H - 1), clamped at the poles) or "equal-area"
+    (pbrt-v4: a square in Clarberg's equal-area octahedral mapping of the map's frame, not
+    lat-long)."""
     radiance: tuple[float, float, float]
     where: str = ""
     image: np.ndarray | None = None

@@ -521,17 +521,13 @@ class PbrtLoader(LoaderBase):
             return
         if ltype == "infinite":
             ps.mark("samples", "nsamples")
-            fname = ps.string("mapname", None) if ps.has("mapname") else \
-                ps.string("filename", None)
-            if fname is not None and ps.has("filename"):
-                # pbrt-v4's maps are equal-area squares, not latitude-longitude
-                for p in ps.params.values():
-                    p.used = True
-                self.drop_light(d.where, f"{what} (equal-area image)",
-                                f"{what} with a pbrt-v4 \"filename\" (an equal-area square "
-                                f"map) is not supported (pbrt-v3's \"mapname\", lat-long, "
-                                f"is): ignored")
-                return
+            # pbrt-v3's "mapname" is a lat-long map, pbrt-v4's "filename" an equal-area square
+            v4_map = ps.has("filename")
+            fname = ps.string("filename" if v4_map else "mapname", None)
+            if ps.has("portal"):
+                ps.mark("portal")
+                self.warn(("portal",), d.where, f'{what}: "portal" is not supported (the '
+                                                f'whole map is sampled)')
             radiance = self._light_emission(ps, d, what, "L", "illuminance", "radiance")
             self.report_unused(ps)
             light = InfiniteLight(radiance, d.where)
@@ -539,8 +535,12 @@ class PbrtLoader(LoaderBase):
                 img = self.load_environment(fname, d.where, what)
                 if img is None:
                     return
+                if v4_map and img.shape[0] != img.shape[1]:
+                    raise SceneError(f"{d.where}: {what}: {fname!r} is {img.shape[1]} x "
+                                     f"{img.shape[0]}: pbrt-v4's equal-area maps are square")
                 light.image = img
                 light.to_map = np.linalg.inv(self.gs.ctm[:3, :3])
+                light.layout = "equal-area" if v4_map else "pbrt"
             self.builder.infinite_lights.append(light)
             return
         m = self.gs.ctm
