@@ -9,6 +9,7 @@ import OpenImageIO as oiio
 import pyopencl as cl
 import pytest
 
+from clcache.core.layouts import MAT_SLOT_A, MAT_STRIDE
 from clcache.render.materials import material_defines, pack_materials
 from clcache.scene import SceneError
 from clcache.scene.model import Camera, Material, Scene, Texture
@@ -241,7 +242,7 @@ def test_no_textures_no_texture_code(device):
     records, texels, defines = pack_textures(scene)
     assert defines == {} == texture_defines(scene)
     assert records.shape == (0, 4) and len(texels) == 0
-    assert pack_materials(scene)[4 + 1, 3] == -1.0
+    assert pack_materials(scene)[MAT_STRIDE + MAT_SLOT_A, 3] == -1.0  # (b: no texture)
     d = {**material_defines(scene), **defines}
     assert d == {"MAT_DIFFUSE": 1}
     k = device.kernel("render/bsdf_test.cl", "compiled_code", d)

@@ -96,6 +96,22 @@ ALWAYS_INLINE void photon_bounce(PhotonPath *p, int k, int depth, const Hit *h,
         p->live = false;
         return;
     }
+#if MAT_MASK
+    { /* an alpha mask's hole: on straight, unstored (a photon step spent, unlike a camera
+       * path's, which passes for free: photon paths are rarely that deep) */
+        int mk, mf, mid = sd->tri_info[h->slot].x;
+        material_kind(sd->materials, mid, &mk, &mf);
+        if (mf & MAT_FLAG_MASKED) {
+            surface_material(sd, h->slot, h->bary, &sf, e1, e2);
+            float a = material_alpha(sd->materials, mid, sf.uv, sd->tex_records, sd->texels);
+            if (!(rng_float(&p->st) < a)) {
+                p->o = offset_ray_origin(sf.p, dot3(sf.ng, p->d) < 0.0f ? -sf.ng : sf.ng,
+                                         scene_eps);
+                return;
+            }
+        }
+    }
+#endif
     bool last = k + 1 >= depth;
     int kind, mflags;
     if (last) {

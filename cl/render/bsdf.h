@@ -112,6 +112,19 @@ ALWAYS_INLINE float3 material_slot(float4 slot, float2 uv, __global const float4
     return slot.xyz;
 }
 
+#if MAT_MASK
+/* An alpha-masked material's opacity at uv (MAT_FLAG_MASKED): the luminance of its mask slot
+ * (a texture's rgb, as pbrt-v3 reads a float image texture). */
+ALWAYS_INLINE float material_alpha(__global const float4 *materials, int id, float2 uv,
+                                   __global const float4 *tex_records,
+                                   __global const tex_texel_t *texels)
+{
+    float3 a = material_slot(materials[MAT_STRIDE * id + MAT_SLOT_MASK], uv, tex_records,
+                             texels);
+    return mn(mx(0.2126f * a.x + 0.7152f * a.y + 0.0722f * a.z, 0.0f), 1.0f);
+}
+#endif
+
 /* A material's kind and flags, which no texture changes. */
 ALWAYS_INLINE void material_kind(__global const float4 *materials, int id, int *kind,
                                  int *flags)

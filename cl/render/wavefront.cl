@@ -162,6 +162,68 @@ __kernel void extend_coherent(__global const int *queue, int n, __global const f
     extend8(pid, count, ray_o, ray_d, nodes, tris, hit);
 }
 
+#if MAT_MASK
+/* After extend, where a scene has alpha masks (MAT_FLAG_MASKED): a queued path whose hit is
+ * masked passes it with probability 1 - alpha (its own random numbers) and is traced on from
+ * just beyond, as pbrt-v4's stochastic alpha test: no scattering event, no depth, the path's
+ * direction and MIS unchanged (ray_o.w takes the distance passed, as for pass-through
+ * surfaces). At most MASK_PASSES masked surfaces a bounce (foliage is rarely deeper); one
+ * path a work-item. */
+#define MASK_PASSES 64
+__kernel void skip_masked(__global const int *queue, int n, float scene_eps, SCENE_PARAMS,
+                          __global const float8 *nodes, __global float4 *ray_o,
+                          __global const float4 *ray_d, __global float4 *hit,
+                          __global ulong *rng)
+{
+    int i = get_global_id(0);
+    if (i >= n)
+        return;
+    int pid = queue[i];
+    SceneData sd = {SCENE_NAMES};
+    float4 h = hit[pid];
+    int slot = as_int(h.w);
+    if (slot < 0)
+        return;
+    int kind, flags;
+    material_kind(materials, tri_info[slot].x, &kind, &flags);
+    if (!(flags & MAT_FLAG_MASKED))
+        return;
+    ulong st = rng[pid];
+    float4 o = ray_o[pid];
+    float3 d = ray_d[pid].xyz;
+    for (int k = 0; k < MASK_PASSES; ++k) {
+        Surface sf;
+        float3 e1, e2;
+        if (!surface_geometry(&sd, slot, h.yz, &sf, &e1, &e2))
+            break;
+        surface_material(&sd, slot, h.yz, &sf, e1, e2);
+        float a = material_alpha(materials, tri_info[slot].x, sf.uv, tex_records, texels);
+        if (rng_float(&st) < a)
+            break; /* the surface is there: shade it */
+        o = (float4)(offset_ray_origin(sf.p, dot3(sf.ng, d) < 0.0f ? -sf.ng : sf.ng, scene_eps),
+                     o.w + h.x);
+        Ray r[8];
+        Hit hh[8];
+        for (int l = 0; l < 8; ++l) {
+            r[l] = make_ray(o.xyz, d);
+            hh[l].t = INFINITY;
+            hh[l].slot = -1;
+        }
+        trace8(nodes, tris, r, hh, 1);
+        h = (float4)(hh[0].t, hh[0].bary.x, hh[0].bary.y, as_float(hh[0].slot));
+        slot = hh[0].slot;
+        if (slot < 0)
+            break;
+        material_kind(materials, tri_info[slot].x, &kind, &flags);
+        if (!(flags & MAT_FLAG_MASKED))
+            break;
+    }
+    hit[pid] = h;
+    ray_o[pid] = o;
+    rng[pid] = st;
+}
+#endif
+
 #if CACHE
 /* The cache's radiance leaving a diffuse hit toward wo. Its plane test works on geometric
  * normals turned to the viewer; a one-sided material seen from behind reflects nothing. */
@@ -492,16 +554,28 @@ ALWAYS_INLINE void shadow_through(const int *pid, int count, SHADOW_PARAMS,
                 live[l] = false;
                 continue;
             }
-            int kind, flags;
-            material_kind(sd->materials, sd->tri_info[h[k].slot].x, &kind, &flags);
+            int kind, flags, mid = sd->tri_info[h[k].slot].x;
+            material_kind(sd->materials, mid, &kind, &flags);
+            bool mask = false;
+#if MAT_MASK
+            mask = (flags & MAT_FLAG_MASKED) != 0;
+#endif
             Surface sf;
             float3 e1, e2;
-            if (!bsdf_passes(kind) || left[l]-- <= 0 ||
+            if (!(mask || bsdf_passes(kind)) || (!mask && left[l]-- <= 0) ||
                 !surface_geometry(sd, h[k].slot, h[k].bary, &sf, &e1, &e2)) {
                 live[l] = false;
                 continue;
             }
             surface_material(sd, h[k].slot, h[k].bary, &sf, e1, e2);
+#if MAT_MASK
+            if (mask) { /* through the holes, or through the surface if it passes light (its
+                         * pass-through taken as the mask's, free of the depth: an
+                         * approximation where the depth binds) */
+                float a = material_alpha(sd->materials, mid, sf.uv, sd->tex_records, sd->texels);
+                tr[l] *= (1.0f - a) + (bsdf_passes(kind) ? a * bsdf_pass_through(sf.m) : 0.0f);
+            } else
+#endif
             tr[l] *= bsdf_pass_through(sf.m);
             float3 d = tgt[l] - o[l];
             o[l] = offset_ray_origin(sf.p, dot3(sf.ng, d) < 0.0f ? -sf.ng : sf.ng, scene_eps);

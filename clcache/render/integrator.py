@@ -55,7 +55,8 @@ class Renderer:
         self._buffers_for = 0
         self._kernels: dict = {}
         t0 = time.perf_counter()
-        for k in ("generate", "extend", "shade", "shadow", "accumulate"):
+        for k in ("generate", "extend", "shade", "shadow", "accumulate") + \
+                (("skip_masked",) if "MAT_MASK" in self._defines else ()):
             self._k(k)
         self.build_kernels_s = time.perf_counter() - t0
 
@@ -113,6 +114,11 @@ class Renderer:
         self.device.run(self._k("extend_coherent" if coherent else "extend"), g, qin,
                         np.int32(n), self.ray_o, self.ray_d, self.accel.nodes,
                         self.accel.tris, self.hit)
+        if "MAT_MASK" in self._defines:  # alpha masks: past the holes the hits fall in
+            ds = self.dscene
+            self.device.run(self._k("skip_masked"), max(n, 1), qin, np.int32(n),
+                            ds.scene_eps, *ds.args("SCENE"), self.accel.nodes, self.ray_o,
+                            self.ray_d, self.hit, self.rng)
 
     def _shade(self, g, qin, n, depth, max_depth, qout, cache=None):
         """The path tracer's shade, or the cache's build where ``cache`` is read; the queue

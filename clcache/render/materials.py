@@ -2,8 +2,8 @@
 (render/device_scene.py packs them).
 
 Layout (its constants are clcache/core/layouts.py's ``MAT_*``, which the kernels see through
-the generated ``core/layouts.h``): ``MAT_STRIDE`` = 4 float4 (64 bytes) per
-material, material ``i`` at rows ``4 i .. 4 i + 3`` of a float32 ``(4 N, 4)`` array:
+the generated ``core/layouts.h``): ``MAT_STRIDE`` = 5 float4 (80 bytes) per
+material, material ``i`` at rows ``5 i .. 5 i + 4`` of a float32 ``(5 N, 4)`` array:
 
 ====  =======================================  ==============================================
 slot  lanes                                    meaning per kind
@@ -20,6 +20,9 @@ slot  lanes                                    meaning per kind
 3     C = (r, g, b, w)                         conductor: k; plastic: (eta, -, -);
                                                roughplastic: (eta, internal reflectance,
                                                specular sampling weight, first table row)
+4     M = (a, a, a, texture index or -1)       an alpha mask's opacity a (MAT_FLAG_MASKED:
+                                               pbrt's shape "alpha", Mitsuba's mask; the
+                                               device takes a texture's luminance)
 ====  =======================================  ==============================================
 
 A rough ``roughplastic`` has a table: the ``MAT_TABLE_ROWS`` float4 (64 floats) of its
@@ -39,9 +42,10 @@ import warnings
 
 import numpy as np
 
-from ..core.layouts import (MAT_FLAG_BECKMANN, MAT_FLAG_NONLINEAR, MAT_FLAG_SEPARABLE,
-                            MAT_FLAG_SMOOTH, MAT_FLAG_THIN, MAT_FLAG_TWOSIDED, MAT_KINDS, MAT_SLOT_A, MAT_SLOT_B,
-                            MAT_SLOT_C, MAT_SLOT_HEADER, MAT_STRIDE, MAT_TABLE_ROWS)
+from ..core.layouts import (MAT_FLAG_BECKMANN, MAT_FLAG_MASKED, MAT_FLAG_NONLINEAR,
+                            MAT_FLAG_SEPARABLE, MAT_FLAG_SMOOTH, MAT_FLAG_THIN, MAT_FLAG_TWOSIDED, MAT_KINDS, MAT_SLOT_A, MAT_SLOT_B,
+                            MAT_SLOT_C, MAT_SLOT_HEADER, MAT_SLOT_MASK, MAT_STRIDE,
+                            MAT_TABLE_ROWS)
 from .microfacet import coating_tables, fresnel_diffuse_reflectance
 from ..scene.model import Material, Scene, Texture
 from .textures import texture_indices, texture_key
@@ -85,7 +89,8 @@ def material_defines(scene: Scene) -> dict[str, int]:
             **({"MAT_ANISOTROPIC": 1} if anisotropic(scene) else {}),
             **({"MAT_THIN_DIELECTRIC": 1} if thin else {}),
             **({"MAT_ROUGH_DIELECTRIC": 1} if rough else {}),
-            **({"MAT_PASS_THROUGH": 1} if passes_light(scene, used) else {})}
+            **({"MAT_PASS_THROUGH": 1} if passes_light(scene, used) else {}),
+            **({"MAT_MASK": 1} if any(masked(scene.materials[i]) for i in used) else {})}
 
 
 def rough_dielectric(m: Material) -> bool:
@@ -94,11 +99,25 @@ def rough_dielectric(m: Material) -> bool:
             float(m.params.get("roughness", 0.0)) >= SMOOTH_ALPHA)
 
 
+def masked(m: Material) -> bool:
+    """Has the material an alpha mask that lets light through somewhere (below 1, or a
+    texture)?"""
+    a = m.params.get("alpha")
+    if a is None:
+        return False
+    if isinstance(a, Texture):
+        return a.kind != "constant" or min(_rgb(a.value)) * a.scale < 1.0
+    return float(a) < 1.0
+
+
 def passes_light(scene: Scene, used: set[int]) -> bool:
     """Does some face's material let light straight through in part (an uber whose opacity
-    is below 1 or a texture)? Only then do shadow rays look past the surfaces they meet."""
+    is below 1 or a texture, an alpha mask)? Only then do shadow rays look past the surfaces
+    they meet."""
     tex_ids = texture_indices(scene)
     for i in used:
+        if masked(scene.materials[i]):
+            return True
         if scene.materials[i].kind == "uber":
             rec = material_record(scene.materials[i], tex_ids)
             if rec[MAT_SLOT_B, 3] >= 0 or rec[MAT_SLOT_B, :3].min() < 1.0:
@@ -161,7 +180,7 @@ def material_record(m: Material, tex_ids: dict | None = None) -> np.ndarray:
     """The ``(MAT_STRIDE, 4)`` float32 record of one material (layout in the module doc)."""
     tex_ids = tex_ids or {}
     rec = np.zeros((MAT_STRIDE, 4), np.float32)
-    rec[MAT_SLOT_A, 3] = rec[MAT_SLOT_B, 3] = -1.0
+    rec[MAT_SLOT_A, 3] = rec[MAT_SLOT_B, 3] = rec[MAT_SLOT_MASK, 3] = -1.0
     p = m.params
     where = f"{m.where + ': ' if m.where else ''}material {m.name!r} ({m.kind})"
     kind = KIND_IDS.get(m.kind, -1)
@@ -233,6 +252,9 @@ def material_record(m: Material, tex_ids: dict | None = None) -> np.ndarray:
         d_mean, s_mean = (_slot_mean(v) for v in (kd, ks))
         weight = s_mean / (d_mean + s_mean) if d_mean + s_mean > 0 else 0.5
         rec[MAT_SLOT_C] = (eta, internal, weight, -1.0)
+    if masked(m):
+        flags |= MAT_FLAG_MASKED
+        rec[MAT_SLOT_MASK] = _slot(p["alpha"], tex_ids, where, "alpha", most=1.0)
     rec[MAT_SLOT_HEADER] = (kind, flags, au, av)
     if not np.isfinite(rec).all():
         raise UserError(f"{where}: a parameter (roughness, eta, k) is beyond float32's range, "

@@ -8,7 +8,7 @@ Supported: ``<default>`` and ``$name`` substitution, ``<include>``; ``sensor`` p
 shapes ``obj``, ``ply``, ``rectangle``, ``cube`` (``to_world``, ``face_normals``,
 ``flip_normals``, ``flip_tex_coords``) with a nested ``bsdf``/``<ref id>`` and an ``area``
 emitter; BSDFs ``diffuse``, ``dielectric``/``roughdielectric``, ``thindielectric``,
-``conductor``/``roughconductor``, ``plastic``/``roughplastic``, ``twosided``; textures ``bitmap`` and ``checkerboard`` (with ``to_uv``). Everything else is
+``conductor``/``roughconductor``, ``plastic``/``roughplastic``, ``mask``, ``twosided``; textures ``bitmap`` and ``checkerboard`` (with ``to_uv``). Everything else is
 listed once in ``Scene.warnings`` with file:line; an unsupported BSDF on geometry is a
 SceneError unless ``substitute_unsupported``.
 
@@ -576,6 +576,22 @@ class MitsubaLoader(LoaderBase):
             inner = self._bsdf_or_ref(kids[0], twosided=True)
             bd = BsdfDef(name, inner.type, inner.where, inner.kind, inner.params, True,
                          inner.reason)
+        elif btype == "mask":
+            kids = [c for c in props.objects if c.tag in ("bsdf", "ref")]
+            if len(kids) != 1:
+                raise SceneError(f'{n.where}: bsdf "mask" needs one nested bsdf, got {len(kids)}')
+            inner = self._bsdf_or_ref(kids[0], twosided=twosided)
+            op = props.color("opacity", (0.5, 0.5, 0.5))
+            if not isinstance(op, Texture):
+                op = float(np.dot(op, (0.2126, 0.7152, 0.0722)))
+                if not 0.0 <= op <= 1.0:
+                    raise SceneError(f'{n.where}: bsdf "mask": opacity must be in [0, 1], '
+                                     f'got {op}')
+            params = dict(inner.params)
+            if isinstance(op, Texture) or op < 1.0:
+                params["alpha"] = op
+            bd = BsdfDef(name, inner.type, inner.where, inner.kind, params, inner.twosided,
+                         inner.reason)
         elif btype == "diffuse":
             bd.kind, bd.params = "diffuse", {"reflectance": props.color("reflectance",
                                                                         (0.5, 0.5, 0.5))}
@@ -634,7 +650,7 @@ class MitsubaLoader(LoaderBase):
             self.warn(("bsdf-type", btype), n.where,
                       f"bsdf type {btype!r} is not supported (supported: diffuse, dielectric, "
                       f"roughdielectric, thindielectric, conductor, roughconductor, plastic, "
-                      f"roughplastic, twosided)")
+                      f"roughplastic, mask, twosided)")
         self.report_unused(props)
         if "id" in n.attrs:
             self.ids[self.attr(n, "id")] = ("bsdf", bd)

@@ -150,6 +150,7 @@ class PbrtLoader(LoaderBase):
         self.objects: dict[str, list[ShapeRecord]] = {}
         self.current_object: list[ShapeRecord] | None = None
         self.reoriented = [0, 0, ""]   # faces reversed to follow N, meshes, first shape
+        self.masked: dict = {}  # (material, alpha mask) -> its MatDef (kept: ids stay valid)
         self.include_depth = 0
         self.textures_missing_fallback = (0.5, 0.5, 0.5)
 
@@ -940,15 +941,36 @@ class PbrtLoader(LoaderBase):
                 p.used = True
             self.warn(("shape", stype), d.where, f'Shape "{stype}" is '
                                                  f'{_UNSUPPORTED_SHAPES_NOTE}')
-        for n in ("alpha", "shadowalpha"):
-            if ps.has(n):
-                ps.mark(n)
-                self.warn(("alpha", n), d.where, f'Shape: "{n}" (cut-outs) is not supported '
-                                                 f'(ignored: the surface is opaque)')
+        alpha = self._alpha_mask(ps, d)
         ps.mark("faceIndices")
         self.report_unused(ps)
         if mesh is not None:
-            self._add_shape(mesh, d)
+            self._add_shape(mesh, d, alpha)
+
+    def _alpha_mask(self, ps: ParamSet, d):
+        """A shape's "alpha" (a float or a float texture; 1, opaque, is None): camera rays,
+        shadow rays and photons pass where it is below 1, with probability 1 - alpha (pbrt-v4;
+        pbrt-v3 cuts out only alpha 0 and renders a partial alpha opaque). "shadowalpha"
+        (pbrt-v3's for shadow rays alone) is the same mask in every file seen."""
+        if ps.has("shadowalpha"):
+            ps.mark("shadowalpha")
+            self.warn(("shadowalpha",), d.where, 'Shape: "shadowalpha" is not supported '
+                                                 '(shadow rays use "alpha")')
+        p = ps.find("alpha")
+        if p is None:
+            return None
+        if p.type == "texture":
+            p.used = True
+            name = p.values[0] if p.values else None
+            t = self.gs.textures.get(("float", name))
+            if t is None:
+                raise SceneError(f"{p.where}: {ps.owner}: unknown float texture {name!r} for "
+                                 f"\"alpha\"")
+            return t
+        a = ps.float("alpha", 1.0)
+        if not 0.0 <= a <= 1.0:
+            raise SceneError(f"{d.where}: {ps.owner}: \"alpha\" must be in [0, 1], got {a}")
+        return None if a >= 1.0 else a
 
     def _trianglemesh(self, ps: ParamSet, d) -> MeshData:
         P = ps.floats("P")
@@ -1058,8 +1080,15 @@ class PbrtLoader(LoaderBase):
                 F = reverse_faces(F)
         return V, F, mesh.uv, N
 
-    def _add_shape(self, mesh: MeshData, d) -> None:
+    def _add_shape(self, mesh: MeshData, d, alpha=None) -> None:
         md = self.gs.material
+        if alpha is not None and md.kind not in (None, "none"):
+            # the material with this shape's mask: one declaration per (material, mask)
+            key = (id(md), id(alpha) if isinstance(alpha, Texture) else alpha)
+            if key not in self.masked:
+                self.masked[key] = MatDef(md.name, md.type, md.where, md.kind,
+                                          {**md.params, "alpha": alpha}, md.reason)
+            md = self.masked[key]
         if md.kind == "none":
             self.warn(("interface", md.name), d.where,
                       f"shapes with the interface/none material {md.name!r} are invisible in "
