@@ -599,7 +599,9 @@ def test_mitsuba_bsdfs_and_checkerboard(tmp_path, xform):
     assert floor.params["distribution"] == "ggx"
     assert glass.kind == "dielectric" and not glass.twosided
     assert glass.params["eta"] == pytest.approx(1.5 / 1.333)
-    assert smooth.params["uroughness"] == 0 and smooth.params["eta"][0] == pytest.approx(0.200438)
+    # Mitsuba 3's conductor without a material is its "none": a perfect mirror (eta 0, k 1)
+    assert smooth.params["uroughness"] == 0 and smooth.params["eta"] == (0.0, 0.0, 0.0)
+    assert smooth.params["k"] == (1.0, 1.0, 1.0)
     assert any("'blendbsdf' is not supported" in w for w in s.warnings)
     tex = floor.params["reflectance"]
     assert tex.kind == "checkerboard"

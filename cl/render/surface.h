@@ -59,12 +59,77 @@ ALWAYS_INLINE bool surface_geometry(const SceneData *sd, int slot, float2 bary, 
     return true;
 }
 
+#if MAT_BUMP || MAT_NORMALMAP
+ALWAYS_INLINE float luminance3(float3 c)
+{
+    return 0.2126f * c.x + 0.7152f * c.y + 0.0722f * c.z;
+}
+
+/* The shading normal a bump or normal map gives (MAT_FLAG_BUMP / MAT_FLAG_NORMALMAP, slot
+ * MAT_SLOT_BUMP), turned to the geometric normal's side (as pbrt and Mitsuba do).
+ *   normal map (pbrt-v4, Mitsuba): rgb = 2 n - 1 in the frame (s, n x s, n), s = dp/du made
+ *     tangent;
+ *   bump map: the height d (luminance x scale) by differences at du = dv = 5e-4 (pbrt's step
+ *     without ray differentials; Mitsuba's analytic gradient of its bilinear lookup agrees
+ *     within a texel), n' = (a + n dd/du) x (b + n dd/dv) with (a, b) = pbrt's dp/du, dp/dv
+ *     (unit tangents where the mesh has shading normals, as pbrt-v3's triangle gives them) or
+ *     Mitsuba's (dp/du, dp/dv made tangent: MAT_FLAG_BUMP_PROJECT); pbrt's d dn/du term,
+ *     which needs the normals' derivatives, is left out. */
+ALWAYS_INLINE void surface_perturb(const SceneData *sd, int slot_id, int mid, Surface *s,
+                                   float3 dpdu, float3 dpdv)
+{
+    __global const float4 *p = sd->materials + MAT_STRIDE * mid;
+    int flags = (int)p[MAT_SLOT_HEADER].y;
+    float4 slot = p[MAT_SLOT_BUMP];
+    int t = (int)slot.w;
+    if (t < 0 || !(flags & (MAT_FLAG_BUMP | MAT_FLAG_NORMALMAP)))
+        return;
+    float3 n = s->ns;
+    float3 su = unit3(dpdu - n * dot3(n, dpdu));
+    if (!(dot3(su, su) > 0.5f)) {
+        float3 tv;
+        onb(n, &su, &tv);
+    }
+    float3 ns;
+    if (flags & MAT_FLAG_NORMALMAP) {
+        float3 c = 2.0f * tex_eval(sd->tex_records, sd->texels, t, s->uv) - 1.0f;
+        ns = c.x * su + c.y * cross3(n, su) + c.z * n;
+    } else {
+        const float du = 5e-4f;
+        float d0 = luminance3(tex_eval(sd->tex_records, sd->texels, t, s->uv));
+        float d1 = luminance3(tex_eval(sd->tex_records, sd->texels, t,
+                                       s->uv + (float2)(du, 0.0f)));
+        float d2 = luminance3(tex_eval(sd->tex_records, sd->texels, t,
+                                       s->uv + (float2)(0.0f, du)));
+        /* heights are scene lengths, dp/du device ones: slot.y converts */
+        float3 a = dpdu, b = dpdv;
+        float g = slot.x * slot.y / du;
+        if (flags & MAT_FLAG_BUMP_PROJECT) {
+            a = dpdu - n * dot3(n, dpdu);
+            b = dpdv - n * dot3(n, dpdv);
+        }
+#if HAS_NORMALS
+        else if (dot3(sd->tri_n[3 * slot_id].xyz, sd->tri_n[3 * slot_id].xyz) > 0.0f) {
+            a = su; /* pbrt-v3's shading frame of a mesh with normals: unit tangents, with */
+            b = cross3(n, su); /* the height's derivative as it is (pbrt mixes the units) */
+            g = slot.x / du;
+        }
+#endif
+        ns = cross3(a + n * (g * (d1 - d0)), b + n * (g * (d2 - d0)));
+    }
+    ns = unit3(ns);
+    if (!(dot3(ns, ns) > 0.5f))
+        return;
+    s->ns = dot3(ns, s->ng) < 0.0f ? -ns : ns;
+}
+#endif
+
 /* uv and the material after surface_geometry; returns dp/du for the shading frame
  * (surface_frame), which a path ending at the cache (wavefront.cl) does without. */
 ALWAYS_INLINE float3 surface_material(const SceneData *sd, int slot, float2 bary, Surface *s,
                                       float3 e1, float3 e2)
 {
-    float3 dpdu = e1;
+    float3 dpdu = e1, dpdv = e2;
     s->uv = (float2)(0.0f);
 #if HAS_UV
     float b0 = 1.0f - bary.x - bary.y;
@@ -73,11 +138,16 @@ ALWAYS_INLINE float3 surface_material(const SceneData *sd, int slot, float2 bary
     s->uv = b0 * uv0 + bary.x * uv1 + bary.y * uv2;
     float2 d1 = uv1 - uv0, d2 = uv2 - uv0;
     float det = d1.x * d2.y - d1.y * d2.x;
-    if (det != 0.0f)
+    if (det != 0.0f) {
         dpdu = (d2.y * e1 - d1.y * e2) * (1.0f / det);
+        dpdv = (d1.x * e2 - d2.x * e1) * (1.0f / det);
+    }
 #endif
-    s->m = material_load(sd->materials, sd->tri_info[slot].x, s->uv, sd->tex_records,
-                         sd->texels);
+    int mid = sd->tri_info[slot].x;
+    s->m = material_load(sd->materials, mid, s->uv, sd->tex_records, sd->texels);
+#if MAT_BUMP || MAT_NORMALMAP
+    surface_perturb(sd, slot, mid, s, dpdu, dpdv);
+#endif
     return dpdu;
 }
 

@@ -15,12 +15,13 @@ import numpy as np
 #: Material kinds in the order of their ids (MAT_KIND_<NAME> on the device).
 MAT_KINDS = ("diffuse", "dielectric", "mirror", "conductor", "substrate", "uber", "plastic",
              "roughplastic")
-MAT_STRIDE = 5          # float4 rows a material
+MAT_STRIDE = 6          # float4 rows a material
 MAT_SLOT_HEADER = 0     # (kind, flags, alpha_u, alpha_v)
 MAT_SLOT_A = 1          # (rgb, texture index or -1)
 MAT_SLOT_B = 2          # (rgb, texture index or -1)
 MAT_SLOT_C = 3          # (rgb, a table's first row or unused)
 MAT_SLOT_MASK = 4       # (alpha as rgb, texture index or -1): an alpha mask's opacity
+MAT_SLOT_BUMP = 5       # (scale as rgb, texture index or -1): a bump or normal map
 MAT_FLAG_TWOSIDED = 1
 MAT_FLAG_BECKMANN = 2   # microfacet distribution: Beckmann, else GGX
 MAT_FLAG_SMOOTH = 4     # a conductor so smooth it is a delta reflection
@@ -28,6 +29,9 @@ MAT_FLAG_THIN = 8       # a dielectric sheet: inter-reflections, light passes st
 MAT_FLAG_NONLINEAR = 16  # roughplastic: the base's colour shifts with internal scattering
 MAT_FLAG_SEPARABLE = 32  # Smith masking G1(wo) G1(wi), as Mitsuba 3 (else pbrt's correlated)
 MAT_FLAG_MASKED = 64    # an alpha mask (slot MAT_SLOT_MASK): light passes where it is not
+MAT_FLAG_BUMP = 128     # a bump map (slot MAT_SLOT_BUMP: a height texture, its scale)
+MAT_FLAG_NORMALMAP = 256  # a normal map (slot MAT_SLOT_BUMP: rgb = 2 n - 1, tangent space)
+MAT_FLAG_BUMP_PROJECT = 512  # the bump's tangents: Mitsuba's (dp/du, dp/dv projected), not pbrt's
 MAT_TABLE_ROWS = 16     # float4 rows of a roughplastic's transmittance table (64 values)
 
 # -- textures (clcache/render/textures.py, cl/render/textures.h) -------------------------------

@@ -31,7 +31,7 @@ class DeviceScene:
         order = self.accel.prim_order
         info = np.stack([scene.face_material[order], scene.face_emitter[order]], axis=1)
         self.tri_info = d.to_device(info.astype(np.int32))
-        self.materials = d.to_device(pack_materials(scene))
+        self.materials = d.to_device(pack_materials(scene, self.accel.unit))
         records, texels, tex_defines = pack_textures(scene)
         self.tex_records, self.texels = d.to_device(records), d.to_device(texels)
         mat_defines = material_defines(scene)

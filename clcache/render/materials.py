@@ -23,6 +23,10 @@ slot  lanes                                    meaning per kind
 4     M = (a, a, a, texture index or -1)       an alpha mask's opacity a (MAT_FLAG_MASKED:
                                                pbrt's shape "alpha", Mitsuba's mask; the
                                                device takes a texture's luminance)
+5     N = (s, u, 0, texture index or -1)       a bump map's height texture (luminance), its
+                                               scale s and the device's length per scene
+                                               unit u (MAT_FLAG_BUMP), or a normal map
+                                               (MAT_FLAG_NORMALMAP: (1, 1, 1, index))
 ====  =======================================  ==============================================
 
 A rough ``roughplastic`` has a table: the ``MAT_TABLE_ROWS`` float4 (64 floats) of its
@@ -42,9 +46,11 @@ import warnings
 
 import numpy as np
 
-from ..core.layouts import (MAT_FLAG_BECKMANN, MAT_FLAG_MASKED, MAT_FLAG_NONLINEAR,
+from ..core.layouts import (MAT_FLAG_BECKMANN, MAT_FLAG_BUMP, MAT_FLAG_BUMP_PROJECT,
+                            MAT_FLAG_MASKED, MAT_FLAG_NONLINEAR, MAT_FLAG_NORMALMAP,
                             MAT_FLAG_SEPARABLE, MAT_FLAG_SMOOTH, MAT_FLAG_THIN, MAT_FLAG_TWOSIDED, MAT_KINDS, MAT_SLOT_A, MAT_SLOT_B,
-                            MAT_SLOT_C, MAT_SLOT_HEADER, MAT_SLOT_MASK, MAT_STRIDE,
+                            MAT_SLOT_BUMP, MAT_SLOT_C, MAT_SLOT_HEADER, MAT_SLOT_MASK,
+                            MAT_STRIDE,
                             MAT_TABLE_ROWS)
 from .microfacet import coating_tables, fresnel_diffuse_reflectance
 from ..scene.model import Material, Scene, Texture
@@ -90,7 +96,19 @@ def material_defines(scene: Scene) -> dict[str, int]:
             **({"MAT_THIN_DIELECTRIC": 1} if thin else {}),
             **({"MAT_ROUGH_DIELECTRIC": 1} if rough else {}),
             **({"MAT_PASS_THROUGH": 1} if passes_light(scene, used) else {}),
-            **({"MAT_MASK": 1} if any(masked(scene.materials[i]) for i in used) else {})}
+            **({"MAT_MASK": 1} if any(masked(scene.materials[i]) for i in used) else {}),
+            **{f"MAT_{k.upper()}": 1 for k in ("bump", "normalmap")
+               if any(shading_map(scene.materials[i]) == k for i in used)}}
+
+
+def shading_map(m: Material) -> str | None:
+    """"normalmap" or "bump" where the material perturbs its shading normal by a texture (a
+    normal map wins where both are given, as in pbrt-v4), else None."""
+    for k in ("normalmap", "bump"):
+        t = m.params.get(k)
+        if isinstance(t, Texture) and t.kind != "constant":
+            return k
+    return None
 
 
 def rough_dielectric(m: Material) -> bool:
@@ -176,11 +194,12 @@ def _distribution_flag(p: dict, where: str) -> int:
                      f"(ggx or beckmann)")
 
 
-def material_record(m: Material, tex_ids: dict | None = None) -> np.ndarray:
+def material_record(m: Material, tex_ids: dict | None = None, unit: float = 1.0) -> np.ndarray:
     """The ``(MAT_STRIDE, 4)`` float32 record of one material (layout in the module doc)."""
     tex_ids = tex_ids or {}
     rec = np.zeros((MAT_STRIDE, 4), np.float32)
     rec[MAT_SLOT_A, 3] = rec[MAT_SLOT_B, 3] = rec[MAT_SLOT_MASK, 3] = -1.0
+    rec[MAT_SLOT_BUMP, 3] = -1.0
     p = m.params
     where = f"{m.where + ': ' if m.where else ''}material {m.name!r} ({m.kind})"
     kind = KIND_IDS.get(m.kind, -1)
@@ -255,6 +274,18 @@ def material_record(m: Material, tex_ids: dict | None = None) -> np.ndarray:
     if masked(m):
         flags |= MAT_FLAG_MASKED
         rec[MAT_SLOT_MASK] = _slot(p["alpha"], tex_ids, where, "alpha", most=1.0)
+    bump, nmap = p.get("bump"), p.get("normalmap")
+    if isinstance(nmap, Texture) and nmap.kind != "constant":
+        flags |= MAT_FLAG_NORMALMAP
+        rec[MAT_SLOT_BUMP] = _slot(nmap, tex_ids, where, "normalmap")
+    elif isinstance(bump, Texture) and bump.kind != "constant":
+        flags |= MAT_FLAG_BUMP | (MAT_FLAG_BUMP_PROJECT if p.get("bump_rule") == "mitsuba"
+                                  else 0)
+        scale = float(p.get("bump_scale", 1.0))
+        if not math.isfinite(scale):
+            raise UserError(f"{where}: bump map scale must be finite, got {scale}")
+        idx = tex_ids.get(texture_key(bump), -1)
+        rec[MAT_SLOT_BUMP] = (scale, unit, 0.0, float(idx))
     rec[MAT_SLOT_HEADER] = (kind, flags, au, av)
     if not np.isfinite(rec).all():
         raise UserError(f"{where}: a parameter (roughness, eta, k) is beyond float32's range, "
@@ -279,13 +310,14 @@ def material_table(m: Material) -> np.ndarray | None:
     return t.reshape(MAT_TABLE_ROWS, 4).astype(np.float32)
 
 
-def pack_materials(scene: Scene) -> np.ndarray:
+def pack_materials(scene: Scene, unit: float = 1.0) -> np.ndarray:
     """``(MAT_STRIDE * N + MAT_TABLE_ROWS * T, 4)`` float32: every material's record,
     material i at rows ``MAT_STRIDE * i ...``, then the T tables some of them point to;
-    texture indices agree with ``clcache.render.textures.pack_textures``."""
+    texture indices agree with ``clcache.render.textures.pack_textures``. ``unit``: the
+    device's length per scene unit (clcache/accel/accel.py), which bump heights follow."""
     tex_ids = texture_indices(scene)
     with np.errstate(over="ignore"):  # a value past float32: refused by name in the record
-        recs = [material_record(m, tex_ids) for m in scene.materials]
+        recs = [material_record(m, tex_ids, unit) for m in scene.materials]
     if not recs:
         recs = [material_record(Material("none"))]
     row = MAT_STRIDE * len(recs)

@@ -8,7 +8,8 @@ Supported: ``<default>`` and ``$name`` substitution, ``<include>``; ``sensor`` p
 shapes ``obj``, ``ply``, ``rectangle``, ``cube`` (``to_world``, ``face_normals``,
 ``flip_normals``, ``flip_tex_coords``) with a nested ``bsdf``/``<ref id>`` and an ``area``
 emitter; BSDFs ``diffuse``, ``dielectric``/``roughdielectric``, ``thindielectric``,
-``conductor``/``roughconductor``, ``plastic``/``roughplastic``, ``mask``, ``twosided``; textures ``bitmap`` and ``checkerboard`` (with ``to_uv``). Everything else is
+``conductor``/``roughconductor``, ``plastic``/``roughplastic``, ``mask``, ``bumpmap``,
+``normalmap``, ``twosided``; textures ``bitmap`` and ``checkerboard`` (with ``to_uv``). Everything else is
 listed once in ``Scene.warnings`` with file:line; an unsupported BSDF on geometry is a
 SceneError unless ``substitute_unsupported``.
 
@@ -576,6 +577,34 @@ class MitsubaLoader(LoaderBase):
             inner = self._bsdf_or_ref(kids[0], twosided=True)
             bd = BsdfDef(name, inner.type, inner.where, inner.kind, inner.params, True,
                          inner.reason)
+        elif btype in ("bumpmap", "normalmap"):
+            # Mitsuba 3: the nested bsdf, its shading normal bent by the nested texture (a
+            # height field times "scale", or tangent-space normals 2 rgb - 1)
+            bsdfs = [c for c in props.objects if c.tag == "bsdf" or (
+                c.tag == "ref" and self.ids.get(self.attr(c, "id"), ("",))[0] == "bsdf")]
+            if len(bsdfs) != 1:
+                raise SceneError(f'{n.where}: bsdf "{btype}" needs one nested bsdf, got '
+                                 f'{len(bsdfs)}')
+            texs = [c for c in props.objects if c not in bsdfs] + \
+                [c for c in props.items.values() if c.tag == "texture"]
+            props.used.update(k for k, c in props.items.items() if c.tag == "texture")
+            if len(texs) != 1:
+                raise SceneError(f'{n.where}: bsdf "{btype}" needs one nested texture, got '
+                                 f'{len(texs)}')
+            tex = self.color(texs[0], f'bsdf "{btype}"')
+            inner = self._bsdf_or_ref(bsdfs[0], twosided=twosided)
+            params = dict(inner.params)
+            if isinstance(tex, Texture):
+                if btype == "normalmap":  # (decoded as the texture says: Mitsuba's docs
+                    params["normalmap"] = tex  # ask for raw="true")
+                else:
+                    params.update(bump=tex, bump_scale=props.float("scale", 1.0),
+                                  bump_rule="mitsuba")
+            else:
+                self.warn(("flat-bump", btype), n.where, f'bsdf "{btype}" with a constant '
+                                                         f'texture bends nothing (ignored)')
+            bd = BsdfDef(name, inner.type, inner.where, inner.kind, params, inner.twosided,
+                         inner.reason)
         elif btype == "mask":
             kids = [c for c in props.objects if c.tag in ("bsdf", "ref")]
             if len(kids) != 1:
@@ -626,7 +655,7 @@ class MitsubaLoader(LoaderBase):
             ior_e = self._ior(props, "ext_ior", 1.000277, n)
             bd.kind, bd.params = "dielectric", {"eta": float(ior_i / ior_e), "thin": True}
         elif btype in ("conductor", "roughconductor"):
-            mat = props.string("material", "Cu")
+            mat = props.string("material", "none")  # Mitsuba 3's default: a perfect mirror
             if mat not in CONDUCTORS:
                 self.warn(("conductor-material", mat), n.where,
                           f'bsdf "{btype}": material {mat!r} is not tabulated: Cu is used')
@@ -650,7 +679,7 @@ class MitsubaLoader(LoaderBase):
             self.warn(("bsdf-type", btype), n.where,
                       f"bsdf type {btype!r} is not supported (supported: diffuse, dielectric, "
                       f"roughdielectric, thindielectric, conductor, roughconductor, plastic, "
-                      f"roughplastic, mask, twosided)")
+                      f"roughplastic, mask, bumpmap, normalmap, twosided)")
         self.report_unused(props)
         if "id" in n.attrs:
             self.ids[self.attr(n, "id")] = ("bsdf", bd)

@@ -773,11 +773,7 @@ class PbrtLoader(LoaderBase):
         md = MatDef(name, mtype, where)
         if mtype in _V4_MATERIALS:
             self.v4 = True
-        for bump in ("bumpmap", "displacement", "normalmap"):
-            if ps.has(bump):
-                ps.mark(bump)
-                self.warn(("bump", bump), ps.params[bump].where,
-                          f"{ps.owner}: \"{bump}\" is not supported (ignored)")
+        shading = self._shading_maps(ps)
         if mtype in _NONE_MATERIALS:
             md.kind, md.reason = "none", "interface"
         elif mtype in ("matte", "diffuse"):
@@ -871,8 +867,43 @@ class PbrtLoader(LoaderBase):
             self.warn(("material-type", mtype), where,
                       f"Material type {mtype!r} is not supported (supported: "
                       f"{', '.join(sorted(_SUPPORTED_MATERIALS))})")
+        if md.kind not in (None, "none"):
+            md.params.update(shading)
         self.report_unused(ps)
         return md
+
+    def _shading_maps(self, ps: ParamSet) -> dict:
+        """A material's bump map (pbrt-v3 "bumpmap", pbrt-v4 "displacement": float textures)
+        or pbrt-v4 normal map ("normalmap": an image file, linear), as Material params."""
+        out = {}
+        for name in ("bumpmap", "displacement"):
+            p = ps.find(name)
+            if p is None:
+                continue
+            p.used = True
+            if p.type != "texture":
+                self.warn(("bump-const", name), p.where, f'{ps.owner}: a constant "{name}" '
+                                                         f'does not bend the normal (ignored)')
+                continue
+            tname = p.values[0] if p.values else None
+            t = self.gs.textures.get(("float", tname))
+            if t is None:
+                raise SceneError(f"{p.where}: {ps.owner}: unknown float texture {tname!r} for "
+                                 f"\"{name}\"")
+            out["bump"] = t
+        fname = ps.string("normalmap", None)
+        if fname:
+            p = ps.find("normalmap")
+            real = resolve_file(self._resolve(fname), IMAGE_EXTS, p.where, self.diag, "image")
+            if real is None:
+                if not self.skip_missing:
+                    raise SceneError(f"{p.where}: {ps.owner}: normal map {fname!r} not found "
+                                     f"(--skip-missing leaves the normals unbent)")
+                self.diag.skipped.append(f"{fname} ({p.where}; normals left unbent)")
+            else:  # pbrt-v4 looks it up at (u, 1 - v), as an image texture: our uv already
+                out["normalmap"] = Texture("image", filename=str(real.resolve()), srgb=False,
+                                           where=p.where)
+        return out
 
     def d_Material(self, d):
         mtype = self._string(d, "a material type")
