@@ -150,6 +150,9 @@ GLOSSY_CASES = {
     "substrate-aniso": substrate(0.1, 0.35),
     "substrate-beckmann": substrate(0.25, dist="beckmann"),
     "uber": Material("u", "uber", params=dict(Kd=(0.9, 0.8, 0.7), opacity=(0.6, 0.5, 0.4))),
+    "uber-full": Material("u", "uber", params=dict(Kd=(0.5, 0.4, 0.3), Ks=(0.3, 0.3, 0.2),
+                                                   Kr=(0.2, 0.2, 0.2), opacity=(0.8, 0.7, 0.9),
+                                                   uroughness=0.2, eta=1.5)),
     "plastic": Material("p", "plastic", params=dict(Kd=(0.5, 0.4, 0.3), Ks=(0.3, 0.3, 0.3),
                                                     uroughness=0.2)),
     "plastic-ks-only": Material("p", "plastic", params=dict(Kd=(0, 0, 0), Ks=(0.5, 0.5, 0.5),
@@ -367,7 +370,21 @@ def np_substrate_f(wo, wi, ax, ay, kd, ks, beckmann=False):
     return diff + spec
 
 
+def np_uber_f(wo, wi, kd, ks, op, a, eta):
+    """pbrt-v3 uber's non-delta lobes: op Kd / pi + op Ks F_dielectric(wo.h; 1 -> eta) D G /
+    (4 cos cos), GGX, height-correlated G."""
+    op = np.asarray(op)
+    h = wo + wi
+    h /= np.linalg.norm(h, axis=-1, keepdims=True)
+    fr, _ = np_fresnel_dielectric(np.sum(wo * h, -1), eta)
+    g = 1 / (1 + np_lambda(wo, a, a, False) + np_lambda(wi, a, a, False))
+    spec = fr * np_d(h, a, a, False) * g / (4 * wo[..., 2] * wi[..., 2])
+    return op * np.asarray(kd) / np.pi + op * np.asarray(ks) * spec[..., None]
+
+
 @pytest.mark.parametrize("name,ref", [
+    ("uber-full", lambda o, i: np_uber_f(o, i, (0.5, 0.4, 0.3), (0.3, 0.3, 0.2),
+                                          (0.8, 0.7, 0.9), 0.2, 1.5)),
     ("ggx-0.3", lambda o, i: np_conductor_f(o, i, 0.3, 0.3, False)),
     ("ggx-aniso", lambda o, i: np_conductor_f(o, i, 0.1, 0.4, False)),
     ("beckmann-aniso", lambda o, i: np_conductor_f(o, i, 0.4, 0.15, True)),
@@ -437,7 +454,9 @@ def test_furnace_delta_and_diffuse(energy):
         through = s["flags"] == (SPECULAR | TRANSMISSION)
         np.testing.assert_allclose(s["wi"][through], np.broadcast_to(-wo, s["wi"][through].shape),
                                    atol=1e-6)
-        assert abs(through.mean() - (1 - np.mean(op))) < 0.005
+        # lobes are chosen by their mean albedos: the pass-through's 1 - op against op Kd
+        w_pass, w_d = np.mean(1 - op), np.mean(op * np.asarray(kd))
+        assert abs(through.mean() - w_pass / (w_pass + w_d)) < 0.005
         assert (s["pdf"][through] == 0).all()
     # dielectric: every sample carries weight 1 for importance, 1/eta^2 on refraction into
     # the denser side for radiance (and eta^2 out of it)

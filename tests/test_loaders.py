@@ -321,8 +321,9 @@ MakeNamedMaterial "unused" "string type" "kdsubsurface"
     assert m["wood"].kind == "substrate" and w["Kd"] == (0.5,) * 3 and w["uroughness"] == 0.1
     assert m["curtain"].kind == "uber" and m["curtain"].params["opacity"] == (0.5,) * 3
     assert m["shiny"].params["Kd"] == (0.25,) * 3
-    uber = [x for x in s.warnings if "lobe is not modelled" in x]
-    assert len(uber) == 1 and "shiny" in uber[0] and '"Ks"' in uber[0]   # default Ks 0.25
+    assert m["shiny"].params["Ks"] == (0.25,) * 3   # pbrt-v3's default Ks, now modelled
+    assert m["shiny"].params["uroughness"] == pytest.approx(roughness_to_alpha_v3(0.1))
+    assert not [x for x in s.warnings if "not modelled" in x]
     assert any("'kdsubsurface' is not supported" in x for x in s.warnings)  # unused: a warning
     assert s.features() == ["conductor", "dielectric", "diffuse", "mirror", "substrate", "uber"]
 

@@ -18,7 +18,7 @@
  * f |cos wi| / pdf directly (delta lobes: the weight, pdf = 0 meaning "no MIS"), so a caller
  * never divides by a pdf; flags say which lobe was sampled; a failed sample returns weight 0,
  * pdf 0, flags 0. u.xy place the direction, u.z picks the lobe (dielectric reflect/refract,
- * substrate diffuse/glossy, uber diffuse/pass-through).
+ * substrate diffuse/glossy, uber pass-through/mirror/diffuse/glossy).
  *
  * Material record (MAT_STRIDE float4 per material; its constants are defined once, in
  * clcache/core/layouts.py, and the layout documented in clcache/render/materials.py, which
@@ -47,7 +47,7 @@
  *   mirror:     a = reflectance
  *   conductor:  a = reflectance multiplier, b = eta, c = k, ax, ay = alpha_u, alpha_v
  *   substrate:  a = Kd, b = Ks, ax, ay = alpha_u, alpha_v
- *   uber:       a = Kd, b = opacity
+ *   uber:       a = Kd, b = opacity, c = Ks, d = (Kr, eta), ax, ay = alpha (Ks's GGX)
  *   plastic:    a = Kd, b = Ks, c.x = eta (1.5), ax = ay = alpha
  *   roughplastic: a = Kd, b = Ks, c = (eta, internal reflectance, specular sampling weight),
  *               ax = ay = alpha, table: its coating's transmittance (64 values) */
@@ -57,6 +57,9 @@ typedef struct {
     float3 a, b, c;
 #if MAT_ROUGHPLASTIC
     __global const float *table;
+#endif
+#if MAT_UBER
+    float4 d;
 #endif
 } Material;
 
@@ -151,6 +154,12 @@ ALWAYS_INLINE Material material_load(__global const float4 *materials, int id, f
     m.b = material_slot(p[MAT_SLOT_B], uv, tex_records, texels);
     float4 c = p[MAT_SLOT_C];
     m.c = c.xyz;
+#if MAT_UBER
+    if (m.kind == MAT_KIND_UBER) { /* Ks may be a texture */
+        m.c = material_slot(c, uv, tex_records, texels);
+        m.d = p[MAT_SLOT_D];
+    }
+#endif
 #if MAT_ROUGHPLASTIC
     m.table = (__global const float *)(materials + (c.w >= 0.0f ? (int)c.w : 0));
 #endif
@@ -215,7 +224,7 @@ ALWAYS_INLINE float3 reflect_z(float3 w)
     return (float3)(-w.x, -w.y, w.z);
 }
 
-#if MAT_DIELECTRIC || MAT_PLASTIC || MAT_ROUGHPLASTIC
+#if MAT_DIELECTRIC || MAT_PLASTIC || MAT_ROUGHPLASTIC || MAT_UBER
 /* Unpolarised Fresnel reflectance of a dielectric interface (pbrt-v3 FrDielectric):
  * cos_i >= 0 on the incident side, eta = eta_t / eta_i. Sets *cos_t >= 0 of the refracted
  * direction; total internal reflection: returns 1, *cos_t = 0. */
@@ -507,11 +516,43 @@ ALWAYS_INLINE float3 roughplastic_eval(Material m, float3 wo, float3 wi, float *
 #endif
 
 #if MAT_UBER
-/* Probability of the diffuse lobe: the mean opacity (the pass-through takes the rest). */
-ALWAYS_INLINE float uber_p_diffuse(Material m)
+/* pbrt-v3 uber: with opacity op, a straight pass-through (1 - op) and, scaled by op, Kd
+ * Lambertian, Ks GGX reflection (height-correlated G) with the Fresnel of a dielectric of
+ * index eta (FresnelDielectric(1, eta)) and Kr a mirror with that Fresnel. Lobes are sampled
+ * by their mean albedo bounds (pass, diffuse, glossy, mirror); uber_probs gives them. */
+ALWAYS_INLINE float mean3(float3 a)
+{
+    return (a.x + a.y + a.z) * (1.0f / 3.0f);
+}
+
+ALWAYS_INLINE float4 uber_probs(Material m)
 {
     float3 op = clamp01_3(m.b);
-    return (op.x + op.y + op.z) * (1.0f / 3.0f);
+    float4 w = (float4)(mean3(1.0f - op), mean3(op * clamp01_3(m.a)),
+                        mean3(op * clamp01_3(m.c)), mean3(op * clamp01_3(m.d.xyz)));
+    float s = w.x + w.y + w.z + w.w;
+    return s > 0.0f ? w * (1.0f / s) : (float4)(0.0f, 1.0f, 0.0f, 0.0f);
+}
+
+/* The non-delta lobes' f and the pdf of uber_sample choosing wi (wo, wi upper side). */
+ALWAYS_INLINE float3 uber_eval(Material m, float3 wo, float3 wi, float *pdf)
+{
+    float4 pr = uber_probs(m);
+    float3 op = clamp01_3(m.b);
+    float3 f = op * clamp01_3(m.a) * INV_PI_F;
+    *pdf = pr.y * wi.z * INV_PI_F;
+    float3 ks = op * clamp01_3(m.c);
+    float3 h = unit3(wo + wi);
+    float c = dot3(wo, h);
+    if (pr.z > 0.0f && c > 0.0f) {
+        float ct;
+        float fr = fresnel_dielectric(c, m.d.w, &ct);
+        float d = mf_d(h, m.ax, m.ay, false);
+        float g = 1.0f / (1.0f + mf_lambda(wo, m.ax, m.ay, false) + mf_lambda(wi, m.ax, m.ay, false));
+        f += ks * (fr * d * g / (4.0f * wo.z * wi.z));
+        *pdf += pr.z * pdf_ggx_visible(wo, h, m.ax, m.ay) / (4.0f * c);
+    }
+    return f;
 }
 #endif
 
@@ -627,10 +668,8 @@ ALWAYS_INLINE float3 bsdf_eval(Material m, float3 wo, float3 wi, float *pdf)
         return substrate_eval(m, wo, wi, pdf);
 #endif
 #if MAT_UBER
-    if (m.kind == MAT_KIND_UBER) {
-        *pdf = uber_p_diffuse(m) * wi.z * INV_PI_F;
-        return clamp01_3(m.b) * m.a * INV_PI_F;
-    }
+    if (m.kind == MAT_KIND_UBER)
+        return uber_eval(m, wo, wi, pdf);
 #endif
 #if MAT_PLASTIC
     if (m.kind == MAT_KIND_PLASTIC)
@@ -737,21 +776,37 @@ ALWAYS_INLINE float3 bsdf_sample(Material m, float3 wo, float3 u, float3 *wi, fl
         r = plastics_sample(m, w, u, &v, pdf, flags);
 #endif
 #if MAT_UBER
-    if (m.kind == MAT_KIND_UBER) {
-        float p = uber_p_diffuse(m);
+    if (m.kind == MAT_KIND_UBER) { /* u.z picks pass-through, mirror, diffuse or glossy */
+        float4 pr = uber_probs(m);
         float3 op = clamp01_3(m.b);
-        if (u.z < p) {
-            float pc;
-            v = sample_cosine_local(u.xy, &pc);
-            if (pc > 0.0f) {
-                *pdf = p * pc;
-                r = op * m.a * (1.0f / p);
-                *flags = BSDF_DIFFUSE | BSDF_REFLECTION;
-            }
-        } else {
+        float uz = u.z;
+        if (uz < pr.x) {
             *wi = -wo; /* straight through: not mirrored below */
             *flags = BSDF_SPECULAR | BSDF_TRANSMISSION;
-            return (1.0f - op) * (1.0f / (1.0f - p));
+            return (1.0f - op) * (1.0f / pr.x);
+        }
+        uz -= pr.x;
+        if (uz < pr.w) {
+            float ct;
+            v = reflect_z(w);
+            r = op * clamp01_3(m.d.xyz) * (fresnel_dielectric(w.z, m.d.w, &ct) / pr.w);
+            *flags = BSDF_SPECULAR | BSDF_REFLECTION;
+        } else {
+            bool glossy = uz - pr.w >= pr.y;
+            if (glossy) {
+                float3 h = sample_ggx_visible(w, m.ax, m.ay, u.xy);
+                v = (2.0f * dot3(w, h)) * h - w;
+            } else {
+                float pc;
+                v = sample_cosine_local(u.xy, &pc);
+            }
+            float p = 0.0f;
+            float3 f = v.z > 0.0f ? uber_eval(m, w, v, &p) : (float3)(0.0f);
+            if (p > 0.0f) {
+                *pdf = p;
+                r = f * (v.z / p);
+                *flags = (glossy ? BSDF_GLOSSY : BSDF_DIFFUSE) | BSDF_REFLECTION;
+            }
         }
     }
 #endif

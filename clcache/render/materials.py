@@ -17,7 +17,8 @@ slot  lanes                                    meaning per kind
                                                specular_reflectance); substrate/uber: Kd
 2     B = (r, g, b, texture index or -1)       dielectric: (eta, -, -); conductor: eta;
                                                substrate/plastics: Ks; uber: opacity
-3     C = (r, g, b, w)                         conductor: k; plastic: (eta, -, -);
+3     C = (r, g, b, w)                         conductor: k; uber: Ks (w: texture index or
+                                               -1); plastic: (eta, -, -);
                                                roughplastic: (eta, internal reflectance,
                                                specular sampling weight, first table row)
 4     M = (a, a, a, texture index or -1)       an alpha mask's opacity a (MAT_FLAG_MASKED:
@@ -27,6 +28,7 @@ slot  lanes                                    meaning per kind
                                                scale s and the device's length per scene
                                                unit u (MAT_FLAG_BUMP), or a normal map
                                                (MAT_FLAG_NORMALMAP: (1, 1, 1, index))
+6     D = (r, g, b, eta)                       uber: Kr and the index of its Ks and Kr lobes
 ====  =======================================  ==============================================
 
 A rough ``roughplastic`` has a table: the ``MAT_TABLE_ROWS`` float4 (64 floats) of its
@@ -49,7 +51,8 @@ import numpy as np
 from ..core.layouts import (MAT_FLAG_BECKMANN, MAT_FLAG_BUMP, MAT_FLAG_BUMP_PROJECT,
                             MAT_FLAG_MASKED, MAT_FLAG_NONLINEAR, MAT_FLAG_NORMALMAP,
                             MAT_FLAG_SEPARABLE, MAT_FLAG_SMOOTH, MAT_FLAG_THIN, MAT_FLAG_TWOSIDED, MAT_KINDS, MAT_SLOT_A, MAT_SLOT_B,
-                            MAT_SLOT_BUMP, MAT_SLOT_C, MAT_SLOT_HEADER, MAT_SLOT_MASK,
+                            MAT_SLOT_BUMP, MAT_SLOT_C, MAT_SLOT_D, MAT_SLOT_HEADER,
+                            MAT_SLOT_MASK,
                             MAT_STRIDE,
                             MAT_TABLE_ROWS)
 from .microfacet import coating_tables, fresnel_diffuse_reflectance
@@ -243,6 +246,13 @@ def material_record(m: Material, tex_ids: dict | None = None, unit: float = 1.0)
         rec[MAT_SLOT_A] = _slot(p.get("Kd", (0.25, 0.25, 0.25)), tex_ids, where, "Kd")
         rec[MAT_SLOT_B] = _slot(p.get("opacity", (1.0, 1.0, 1.0)), tex_ids, where, "opacity",
                             most=1.0)
+        rec[MAT_SLOT_C] = _slot(p.get("Ks", (0.0, 0.0, 0.0)), tex_ids, where, "Ks")
+        eta = float(p.get("eta", 1.5))
+        if not 0.0 < eta < 1e3:
+            raise UserError(f"{where}: eta must be in (0, 1000), got {eta}")
+        rec[MAT_SLOT_D] = (*_slot(p.get("Kr", (0.0, 0.0, 0.0)), {}, where, "Kr")[:3], eta)
+        au = max(float(p.get("uroughness", 0.1)), MIN_SUBSTRATE_ALPHA)
+        av = max(float(p.get("vroughness", au)), MIN_SUBSTRATE_ALPHA)
     elif m.kind == "plastic":
         rec[MAT_SLOT_A] = _slot(p.get("Kd", (0.25, 0.25, 0.25)), tex_ids, where, "Kd")
         rec[MAT_SLOT_B] = _slot(p.get("Ks", (0.25, 0.25, 0.25)), tex_ids, where, "Ks")

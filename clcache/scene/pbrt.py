@@ -42,7 +42,7 @@ from .reads import read_scene_file
 from .meshes import (IMAGE_EXTS, LINEAR_IMAGE_EXTS, LoaderBase, MeshData,
                      orient_to_normals, resolve_file, reverse_faces, rotate, scale, scene_name,
                      swaps_handedness, transform_normals, transform_points, transform_problem,
-                     translate)
+                     texture_mean, translate)
 from .model import (Camera, DistantLight, Emitter, InfiniteLight, PixelFilter, PointLight,
                     Texture, emission_problem, fov_problem, lens_problem)
 from .pbrt_syntax import (METALS, NAMED_GLASS, TYPE_ALIASES, V4_PARAM_TYPES, Param, ParamSet,
@@ -850,15 +850,22 @@ class PbrtLoader(LoaderBase):
         elif mtype == "uber":
             kd = ps.rgb("Kd", (0.25, 0.25, 0.25))
             op = ps.rgb("opacity", (1.0, 1.0, 1.0))
-            for n, dflt in (("Ks", 0.25), ("Kr", 0.0), ("Kt", 0.0)):
-                c = ps.rgb(n, (dflt,) * 3)
-                if isinstance(c, Texture) or any(x != 0 for x in c):
-                    shown = "a texture" if isinstance(c, Texture) else str(c)
-                    self.warn(("uberlobe", name, n), where,
-                              f"{ps.owner}: \"{n}\" is {shown}, not zero, but the uber {n} "
-                              f"lobe is not modelled (only Kd and opacity are)")
-            ps.mark("roughness", "uroughness", "vroughness", "eta", "index", "remaproughness")
-            md.kind, md.params = "uber", {"Kd": kd, "opacity": op}
+            ks = ps.rgb("Ks", (0.25, 0.25, 0.25))
+            kr = ps.rgb("Kr", (0.0, 0.0, 0.0))
+            if isinstance(kr, Texture):
+                self.warn(("uber-kr-tex", name), where, f'{ps.owner}: a textured "Kr" is '
+                                                        f'not supported: its mean is used')
+                kr = texture_mean(kr)
+            kt = ps.rgb("Kt", (0.0, 0.0, 0.0))
+            if isinstance(kt, Texture) or any(x != 0 for x in kt):
+                shown = "a texture" if isinstance(kt, Texture) else str(kt)
+                self.warn(("uberlobe", name, "Kt"), where,
+                          f"{ps.owner}: \"Kt\" is {shown}, not zero, but the uber's "
+                          f"refracting lobe is not modelled (Kd, Ks, Kr and opacity are)")
+            u, v = self._rough(ps, mtype, 0.1, True)
+            eta = ps.float("eta", ps.float("index", 1.5))
+            md.kind, md.params = "uber", {"Kd": kd, "opacity": op, "Ks": ks, "Kr": kr,
+                                          "uroughness": u, "vroughness": v, "eta": eta}
         else:
             md.kind = None
             md.reason = f"material type {mtype!r} is not supported"
