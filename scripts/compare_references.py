@@ -85,8 +85,23 @@ def main() -> int:
               "matches.",
               "- **bedroom: missing carpet.** `models/Mesh019.ply` is absent from the shared scene "
               "and is skipped (`--skip-missing`); the floor shows where it was.",
-              "- **bedroom: LampGlass.** A rough dielectric (roughness 0.1) rendered as smooth glass "
-              "(only smooth dielectrics are modelled; the loader warns).",
+              "- **bedroom.** Its curtains (uber, opacity 0.53) let shadow rays through with "
+              "their transmittance and its LampGlass is rough glass (alpha 0.1): both modelled "
+              "since 2026-12-25 (relMSE 0.12 -> 0.05 at these settings, mostly the curtains' "
+              "noise).",
+              "- **spaceship.** `models/Mesh066.ply` is missing. Its mean is about 1.24x the "
+              "reference's although the median pixel agrees within 1 %: the excess lies in "
+              "the hull's reflections (78 % of it in the reference's brightest 5 % of pixels; "
+              "direct light alone already gives 1.075x the reference's whole image). Rendered "
+              "black, the RoughAluminium hull takes the ratio to 0.71, RoughSteel to 1.16, the "
+              "canopy glass to 1.15; swapping the port's `substrate` plastics for Mitsuba's "
+              "coating model changes nothing (1.242). The port's metal parameters stand for "
+              "Tungsten's materials, which the pbrt file does not record: not resolved.",
+              "- **coffee.** Its median pixel is 1.13x the reference's (direct light alone "
+              "agrees: median 0.997), so the excess is in inter-reflection off its six "
+              "`substrate` (pbrt-v3 FresnelBlend) materials, which its pbrt port uses for "
+              "Tungsten's plastics; Mitsuba's coating model for them gives 1.33x, not "
+              "Tungsten's either. A port difference.",
               "- **Filter and sampler.** Rendered with the unit box filter: the reference is "
               "box-downsampled from its own resolution, where the files' triangle/tent filter "
               "(radius 1 pixel there) is a fraction of a pixel here; rendered with that filter at "
