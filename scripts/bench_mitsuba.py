@@ -1,0 +1,129 @@
+"""Noise of clcache's path tracer against Mitsuba 3's on the same Mitsuba files, over seeds,
+at equal spp, equal time and equal quality (issue 22's protocol).
+
+    python scripts/bench_mitsuba.py [--seeds 12] [--spp 64] [--size 128] [--max-depth 15]
+        [--scenes veach-bidir/scene.xml,veach-ajar/scene.xml]
+
+Per scene and renderer (clcache without the cache; Mitsuba 3 ``llvm_ad_rgb`` ``path``, the
+file's filter for both), ``--seeds`` renders of ``--spp``; each one's relMSE against the
+scene's TungstenRender.exr with both box-filtered to 1/4 of the render's size (32 x 32 at
+128), also without the pixels that see an emitter. The table: median, mean and worst seed,
+the median seconds a render (Mitsuba's JIT compile excluded: a warm-up render first),
+relMSE x s (equal time: lower is better), and the time clcache needs for Mitsuba's median
+relMSE (relMSE falling as 1 / spp). Depth: ``--max-depth`` counts scattering events as pbrt
+does; Mitsuba gets max_depth one more. Mitsuba is installed with ``pip install mitsuba`` and
+Debian's ``libllvm19``; without it the script says so and measures clcache alone.
+"""
+from __future__ import annotations
+
+import argparse
+import warnings
+import math
+import os
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "scripts"))
+
+from _mitsuba_ref import INSTALL_HINT, LLVM_ENV, find_libllvm  # noqa: E402
+from bench_noise import emitter_pixels  # noqa: E402
+from clcache.core.images import read_image  # noqa: E402
+from clcache.measure.metrics import match_resolution  # noqa: E402
+from clcache.pipeline import Pipeline  # noqa: E402
+from clcache.render.settings import RenderSettings  # noqa: E402
+from clcache.scene import load_scene  # noqa: E402
+
+
+def rel_mse(img, ref, mask=None) -> float:
+    e = (img - ref) ** 2 / (ref ** 2 + 1e-2)
+    return float(e.mean() if mask is None else e[mask].mean())
+
+
+def load_mitsuba():
+    if not os.environ.get(LLVM_ENV):
+        lib = find_libllvm()
+        if lib:
+            os.environ[LLVM_ENV] = lib
+    try:
+        import mitsuba as mi
+        mi.set_variant("llvm_ad_rgb")
+        return mi
+    except Exception as e:  # noqa: BLE001 - any import or variant failure: measure without
+        print(f"Mitsuba 3 unavailable ({e}); install: {INSTALL_HINT}")
+        return None
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--seeds", type=int, default=12)
+    ap.add_argument("--spp", type=int, default=64)
+    ap.add_argument("--size", type=int, default=128)
+    ap.add_argument("--max-depth", type=int, default=15,
+                    help="scattering events (pbrt's count; Mitsuba's max_depth is one more)")
+    ap.add_argument("--scenes", default="veach-bidir/scene.xml,veach-ajar/scene.xml")
+    args = ap.parse_args()
+    warnings.filterwarnings("ignore", message="reference is")  # (the box-downsampling note)
+    mi = load_mitsuba()
+    print(f"# {args.seeds} seeds x {args.spp} spp, longer side {args.size}, depth "
+          f"{args.max_depth} (scattering events, pbrt convention; Mitsuba max_depth "
+          f"{args.max_depth + 1}); relMSE against TungstenRender.exr at 1/4 size")
+    print(f"{'scene':22s} {'renderer':9s} {'median':>8s} {'mean':>8s} {'worst':>8s} "
+          f"{'no em.':>8s} {'s':>6s} {'relMSE x s':>10s} {'s to Mitsuba':>12s}")
+    for name in args.scenes.split(","):
+        path = ROOT / "scenes" / name
+        scene = load_scene(str(path))
+        w0, h0 = scene.resolution
+        w = args.size if w0 >= h0 else max(4, round(args.size * w0 / h0))
+        h = args.size if h0 >= w0 else max(4, round(args.size * h0 / w0))
+        w, h = w // 4 * 4, h // 4 * 4
+        ref, _ = read_image(path.parent / "TungstenRender.exr")
+        small = (w // 4, h // 4)
+        refd = match_resolution(ref[..., :3], small)
+        pipe = Pipeline(scene)
+        em = emitter_pixels(pipe, w, h).reshape(h // 4, 4, w // 4, 4).any(axis=(1, 3))
+        rows = {}
+        pipe.render(RenderSettings(1, args.max_depth, (w, h), 0))  # compiles
+        res = []
+        for s in range(1, args.seeds + 1):
+            t0 = time.perf_counter()
+            img = pipe.render(RenderSettings(args.spp, args.max_depth, (w, h), s)).image()
+            dt = time.perf_counter() - t0
+            d = match_resolution(img, small)
+            res.append((rel_mse(d, refd), rel_mse(d, refd, ~em), dt))
+        rows["clcache"] = np.array(res)
+        if mi is not None:
+            kw = dict(resx=w, resy=h, spp=args.spp, max_depth=args.max_depth + 1,
+                      integrator="path")
+            try:
+                sc = mi.load_file(str(path), **kw)
+            except RuntimeError as e:  # (a shared scene's substituted file, say)
+                print(f"{name}: Mitsuba 3 cannot load it: {str(e).splitlines()[-1][:160]}")
+                sc = None
+            res = []
+            if sc is not None:
+                mi.render(sc, spp=args.spp, seed=0)  # JIT compile
+            for s in range(1, args.seeds + 1 if sc is not None else 1):
+                t0 = time.perf_counter()
+                img = np.array(mi.render(sc, spp=args.spp, seed=s))[..., :3]
+                dt = time.perf_counter() - t0
+                d = match_resolution(img, small)
+                res.append((rel_mse(d, refd), rel_mse(d, refd, ~em), dt))
+            if res:
+                rows["mitsuba"] = np.array(res)
+        mits = np.median(rows["mitsuba"][:, 0]) if "mitsuba" in rows else math.nan
+        for r, a in rows.items():
+            med, t = float(np.median(a[:, 0])), float(np.median(a[:, 2]))
+            reach = "" if r != "clcache" or math.isnan(mits) else f"{t * med / mits:12.2f}"
+            print(f"{name:22s} {r:9s} {med:8.4f} {a[:, 0].mean():8.4f} {a[:, 0].max():8.4f} "
+                  f"{np.median(a[:, 1]):8.4f} {t:6.2f} {med * t:10.4f} {reach:>12s}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
