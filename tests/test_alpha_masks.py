@@ -108,8 +108,8 @@ def test_mitsuba_mask_matches_mitsuba(tmp_path):
     path = tmp_path / "m.xml"
     path.write_text(XML)
     s = load_scene(str(path))
-    sheet = next(m for m in s.materials if "alpha" in m.params)
-    assert sheet.params["alpha"] == pytest.approx(0.3)
+    sheet = next(m for m in s.materials if "mask" in m.params)
+    assert sheet.params["mask"] == pytest.approx(0.3)
     ours = Pipeline(s).render(RenderSettings(512, 3, (16, 16), 1)).image()
     mi = pytest.importorskip("mitsuba")
     mi.set_variant("scalar_rgb")

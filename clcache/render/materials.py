@@ -123,7 +123,7 @@ def rough_dielectric(m: Material) -> bool:
 def masked(m: Material) -> bool:
     """Has the material an alpha mask that lets light through somewhere (below 1, or a
     texture)?"""
-    a = m.params.get("alpha")
+    a = m.params.get("mask")
     if a is None:
         return False
     if isinstance(a, Texture):
@@ -283,7 +283,7 @@ def material_record(m: Material, tex_ids: dict | None = None, unit: float = 1.0)
         rec[MAT_SLOT_C] = (eta, internal, weight, -1.0)
     if masked(m):
         flags |= MAT_FLAG_MASKED
-        rec[MAT_SLOT_MASK] = _slot(p["alpha"], tex_ids, where, "alpha", most=1.0)
+        rec[MAT_SLOT_MASK] = _slot(p["mask"], tex_ids, where, "alpha mask", most=1.0)
     bump, nmap = p.get("bump"), p.get("normalmap")
     if isinstance(nmap, Texture) and nmap.kind != "constant":
         flags |= MAT_FLAG_NORMALMAP

@@ -65,7 +65,7 @@ def used_textures(scene: Scene) -> list[Texture]:
     out, seen = [], set()
     for i in used:
         m = scene.materials[int(i)]
-        for name in TEXTURED_PARAMS.get(m.kind, ()) + ("alpha", "bump", "normalmap"):
+        for name in TEXTURED_PARAMS.get(m.kind, ()) + ("mask", "bump", "normalmap"):
             v = m.params.get(name)
             if isinstance(v, Texture) and v.kind != "constant":
                 k = texture_key(v)

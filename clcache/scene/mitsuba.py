@@ -618,7 +618,7 @@ class MitsubaLoader(LoaderBase):
                                      f'got {op}')
             params = dict(inner.params)
             if isinstance(op, Texture) or op < 1.0:
-                params["alpha"] = op
+                params["mask"] = op
             bd = BsdfDef(name, inner.type, inner.where, inner.kind, params, inner.twosided,
                          inner.reason)
         elif btype == "diffuse":

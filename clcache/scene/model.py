@@ -44,6 +44,9 @@ class Material:
     - dielectric: eta (float), roughness (alpha, 0 = smooth), distribution
     - (conductor, rough dielectric) masking: "separable" for Mitsuba 3's Smith G1 G1, else
       pbrt's height-correlated form
+    - (any kind) mask: an alpha mask's opacity (float or Texture: pbrt's shape "alpha",
+      Mitsuba's mask); bump (a height Texture) with bump_scale and bump_rule ("mitsuba" or
+      pbrt's), or normalmap (a Texture of 2 n - 1)
     - mirror: reflectance
     - conductor: eta (rgb), k (rgb), uroughness, vroughness (alpha, already remapped),
       distribution ("ggx" | "beckmann"), reflectance (multiplier, default 1)

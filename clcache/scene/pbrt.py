@@ -1125,7 +1125,7 @@ class PbrtLoader(LoaderBase):
             key = (id(md), id(alpha) if isinstance(alpha, Texture) else alpha)
             if key not in self.masked:
                 self.masked[key] = MatDef(md.name, md.type, md.where, md.kind,
-                                          {**md.params, "alpha": alpha}, md.reason)
+                                          {**md.params, "mask": alpha}, md.reason)
             md = self.masked[key]
         if md.kind == "none":
             self.warn(("interface", md.name), d.where,
