@@ -70,6 +70,7 @@ class Passes:
     timings: dict = field(default_factory=lambda: {"photon_trace": 0.0, "photon_sort": 0.0})
     photons_traced: int = 0
     cache: PhotonCache | None = None  # the latest pass's, or the fixed cache
+    caustic: PhotonCache | None = None  # likewise, the caustic cache (caustic_photons > 0)
 
     @property
     def rebuild_s(self) -> float:
@@ -81,7 +82,10 @@ class Passes:
         return self.render_s + self.rebuild_s
 
     def add_cache(self, cache: PhotonCache) -> None:
-        self.cache = cache
+        if cache.caustic:
+            self.caustic = cache
+        else:
+            self.cache = cache
         self.photons_traced += cache.photons_traced
         for k, v in cache.timings.items():
             self.timings[k] += v
@@ -142,11 +146,14 @@ class Pipeline:
         options, so the render's cache-reading shade compiles too where it reads the cache."""
         t0 = time.perf_counter()
         settings.validate()
-        cache = None
+        cache = caustic = None
         if cache_settings is not None:
             cache = self.build_cache(replace(cache_settings, photons=min(
                 cache_settings.photons, WARM_PHOTONS)), seed)
-        self.renderer.compile_kernels(settings, cache)
+            if cache_settings.caustic_photons:
+                caustic = self.build_caustic_cache(replace(cache_settings, caustic_photons=min(
+                    cache_settings.caustic_photons, WARM_PHOTONS)), seed)
+        self.renderer.compile_kernels(settings, cache, caustic)
         return time.perf_counter() - t0
 
     def render_passes(self, settings: RenderSettings, cache_settings: CacheSettings | None,
@@ -173,8 +180,13 @@ class Pipeline:
         log = log or Passes(pass_spp(cs, w * h), budget_s)  # the image's passes, in any band
         per = log.pass_spp
         prog = ProgressiveCache(self.dscene, cs, s.seed) if cs and cs.progressive else None
+        ccs = cs.caustic() if cs is not None else None
+        cprog = ProgressiveCache(self.dscene, ccs, s.seed, caustic=True) \
+            if ccs is not None and ccs.progressive else None
         if cs is not None and prog is None:
             log.add_cache(self.build_cache(cs, s.seed))
+        if ccs is not None and cprog is None:
+            log.add_cache(PhotonCache(self.dscene, ccs, s.seed ^ 0xC4057C, caustic=True))
         last = None  # the last pass's seconds
         while log.spp < s.spp:
             n = min(per, s.spp - log.spp)
@@ -184,6 +196,8 @@ class Pipeline:
             t0 = log.elapsed_s
             if prog is not None:
                 log.add_cache(prog.cache(first_pass + log.passes))
+            if cprog is not None:
+                log.add_cache(cprog.cache(first_pass + log.passes))
             base = log.elapsed_s if budget_s is not None else log.spp * npix
             t_start = time.perf_counter()
 
@@ -194,7 +208,7 @@ class Pipeline:
                     progress(_b + done, s.spp * npix)
 
             self.renderer.render(replace(s, spp=n), film, wave if progress else None,
-                                 sample_offset + log.spp, log.cache, pixels)
+                                 sample_offset + log.spp, log.cache, pixels, log.caustic)
             log.render_s += time.perf_counter() - t_start
             log.spp += n
             log.passes += 1
@@ -205,6 +219,16 @@ class Pipeline:
 
     def render(self, settings: RenderSettings, film: Film | None = None, progress=None,
                sample_offset: int = 0, cache: PhotonCache | None = None,
-               pixels: tuple[int, int] | None = None) -> Film:
-        """:meth:`Renderer.render`, reading ``cache`` where ``settings`` reach its cut-off."""
-        return self.renderer.render(settings, film, progress, sample_offset, cache, pixels)
+               pixels: tuple[int, int] | None = None,
+               caustic: PhotonCache | None = None) -> Film:
+        """:meth:`Renderer.render`, reading ``cache`` where ``settings`` reach its cut-off
+        and the caustic cache ``caustic`` at the diffuse hits below it."""
+        return self.renderer.render(settings, film, progress, sample_offset, cache, pixels,
+                                    caustic)
+
+    def build_caustic_cache(self, settings: CacheSettings, seed: int = 0) -> PhotonCache:
+        """Trace and sort a fixed caustic cache of ``settings.caustic()``."""
+        ccs = settings.caustic()
+        if ccs is None:
+            raise ValueError("caustic_photons is 0: no caustic cache to build")
+        return PhotonCache(self.dscene, ccs, seed ^ 0xC4057C, caustic=True)

@@ -8,7 +8,15 @@
  * fixed slot i * PHOTON_DEPTH + k (the incident flux, the normal turned towards the arriving
  * photon); unused slots keep the key GRID_EMPTY. Fixed slots make
  * the stored set and its order independent of scheduling, so the cache is deterministic.
- * CACHE_STORE_FIRST (cache mode "full") also stores the first hit from the light. */
+ * CACHE_STORE_FIRST (cache mode "full") also stores the first hit from the light.
+ * CACHE_CAUSTIC (the caustic cache): a path lives only while it bounces off kinds that
+ * bsdf_chains (mirror, dielectrics, conductors; a pass-through surface it crosses is no
+ * bounce), and stores at the diffuse hit after at least one such bounce: the caustic photons
+ * (light -> specular or glossy+ -> diffuse). Only
+ * a direction that meets the specular surfaces' bounding sphere (aim: centre, radius) can
+ * begin one, so an area or point light's photons leave uniformly within the cone that sphere
+ * subtends (flux Le cos / (pdf_area pdf_cone)); a light inside it, and the distant and
+ * environment lights, emit as for the main cache. */
 #include "accel/traverse.h"
 #include "core/rng.h"
 #include "render/surface.h"
@@ -23,6 +31,7 @@ typedef struct {
     float3 o, d, flux;
     int i;        /* the path's index: its slots are i * depth .. i * depth + depth - 1 */
     uint stored;
+    int chain;    /* CACHE_CAUSTIC: the caustic chain's bounces so far */
     bool live;
 } PhotonPath;
 
@@ -30,10 +39,11 @@ typedef struct {
 ALWAYS_INLINE void photon_emit(PhotonPath *p, int i, int depth, ulong seed, float scene_eps,
                                __global const float4 *light_rec,
                                __global const float *light_cdf, int num_lights,
-                               __global const float *env, __global uint *ph_key)
+                               __global const float *env, __global uint *ph_key, float4 aim)
 {
     p->i = i;
     p->stored = 0;
+    p->chain = 0;
     p->live = false;
     for (int k = 0; k < depth; ++k)
         ph_key[i * depth + k] = GRID_EMPTY;
@@ -43,6 +53,34 @@ ALWAYS_INLINE void photon_emit(PhotonPath *p, int i, int depth, ulong seed, floa
     LightSample ls;
     if (!sample_light(light_rec, light_cdf, num_lights, env, ul, ut, &ls))
         return;
+#if CACHE_CAUSTIC
+    float3 to_aim = aim.xyz - ls.p;
+    float d2 = dot3(to_aim, to_aim);
+    bool aimed = aim.w > 0.0f && d2 > aim.w * aim.w;
+#if LIGHT_DELTA
+    aimed = aimed && !ls.distant && !ls.infinite;
+#endif
+    if (aimed) { /* uniform in the cone of the specular surfaces' bounding sphere */
+        float pdf_dir, cos_max = SQRT(mx(0.0f, 1.0f - aim.w * aim.w / d2));
+        p->d = sample_cone(to_aim * (1.0f / SQRT(d2)), cos_max, rng_float2(&st), &pdf_dir);
+        float f = 0.0f;
+#if LIGHT_POINTS
+        if (ls.point) {
+            f = spot_falloff(&ls, p->d);
+            p->o = ls.p;
+        } else
+#endif
+        {
+            float c = dot3(ls.n, p->d);
+            f = ls.twosided ? absf(c) : mx(c, 0.0f);
+            p->o = offset_ray_origin(ls.p, c < 0.0f ? -ls.n : ls.n, scene_eps);
+        }
+        p->flux = ls.le * (f / (ls.pdf_area * pdf_dir));
+        p->st = st;
+        p->live = f > 0.0f;
+        return;
+    }
+#endif
 #if LIGHT_POINTS
     if (ls.point) { /* uniform in a spot's cone (a point light's sphere), flux I f / pdfs */
         float pdf_dir;
@@ -125,7 +163,9 @@ ALWAYS_INLINE void photon_bounce(PhotonPath *p, int k, int depth, const Hit *h,
     float3 pt = sf.p, ng = sf.ng;
     float3 wo = -p->d;
     float3 ns = dot3(ng, wo) < 0.0f ? -ng : ng; /* geometric, towards the arriving photon */
-#if CACHE_STORE_FIRST
+#if CACHE_CAUSTIC
+    bool store = bsdf_is_diffuse(kind) && p->chain > 0;
+#elif CACHE_STORE_FIRST
     bool store = bsdf_is_diffuse(kind);
 #else
     bool store = bsdf_is_diffuse(kind) && k > 0;
@@ -154,6 +194,16 @@ ALWAYS_INLINE void photon_bounce(PhotonPath *p, int k, int depth, const Hit *h,
                              BSDF_IMPORTANCE);
     float3 wi = frame_to_world(sf.frame, wi_l);
     float q = mn(0.95f, max3(wgt));
+#if CACHE_CAUSTIC
+    {
+        bool through = (flags & BSDF_SPECULAR) && (flags & BSDF_TRANSMISSION) &&
+                       kind == MAT_KIND_UBER; /* (straight through: no bounce) */
+        if (!through && !(bsdf_chains(kind) && (flags & (BSDF_SPECULAR | BSDF_GLOSSY))))
+            flags = 0; /* no longer a caustic path */
+        else if (!through)
+            ++p->chain;
+    }
+#endif
     if (!flags || !(rng_float(&p->st) < q)) {
         p->live = false;
         return;
@@ -260,7 +310,7 @@ __kernel __attribute__((reqd_work_group_size(WG_SIZE, 1, 1)))
 void trace_photons(int n, int depth, ulong seed, float scene_eps,
                             __global const float8 *nodes, SCENE_PARAMS, LIGHTS_PARAMS,
                             __global float4 *ph_pos, __global float4 *ph_flux,
-                            __global uint *ph_key, __global uint *stored)
+                            __global uint *ph_key, __global uint *stored, float4 aim)
 {
     __local uint wg_stored[WG_SIZE];
 #if BVH_FLAT
@@ -279,7 +329,7 @@ void trace_photons(int n, int depth, ulong seed, float scene_eps,
         p[l].o = p[l].d = (float3)(0.0f);
         if (idx[l] >= 0)
             photon_emit(&p[l], idx[l], depth, seed, scene_eps, light_rec, light_cdf,
-                        num_lights, env, ph_key);
+                        num_lights, env, ph_key, aim);
     }
     for (int k = 0; k < depth; ++k) {
         Hit h[PHOTON_LANES];

@@ -183,6 +183,14 @@ ALWAYS_INLINE float3 bsdf_diffuse_reflectance(Material m)
     return m.a;
 }
 
+/* The kinds a caustic chain goes on through (light -> these+ -> diffuse: the caustic cache's
+ * photons): the mirror, dielectrics and conductors, whose every lobe is delta or glossy;
+ * mixed kinds (substrate, plastics, uber) end it, as diffuse does. */
+ALWAYS_INLINE bool bsdf_chains(int kind)
+{
+    return kind == MAT_KIND_MIRROR || kind == MAT_KIND_DIELECTRIC || kind == MAT_KIND_CONDUCTOR;
+}
+
 /* Only delta lobes (no next-event estimation possible): mirror, dielectric, smooth conductor.
  * Uber has a diffuse lobe beside its pass-through, so it is not. */
 ALWAYS_INLINE bool bsdf_is_delta(Material m)

@@ -14,7 +14,13 @@
  * A CACHE build of shade is the one the host launches at depths >= the cut-off (the plain
  * build runs below it, so those bounces cost exactly the path tracer's): a diffuse hit ends
  * the path with the cache's outgoing radiance (plus NEE in CACHE_INDIRECT mode); non-diffuse
- * hits scatter on. */
+ * hits scatter on. A CACHE_CAUSTIC build runs below the cut-off instead when a caustic cache
+ * is given: every diffuse hit adds the caustic photons' radiance (light -> a chain of
+ * bsdf_chains kinds -> here) and goes on; so that no light counts twice, what the path
+ * finds through such a chain from that hit is left out: the emission it meets, and the NEE
+ * of the chain's vertices (CAUSTIC_CHAIN, in every build of such a render: beta.w is the
+ * negated pdf of a sample taken at a caustic hit, -inf along the chain after it; a
+ * pass-through surface carries it unchanged, as photons cross it without a bounce). */
 #include "accel/traverse.h"
 #include "core/rng.h"
 #include "render/surface.h"
@@ -258,6 +264,11 @@ ALWAYS_INLINE int shade_path(int pid, int depth, int max_depth, float scene_eps,
         float pdf_l;
         float3 le = environment(light_rec, num_lights, env, ray_d[pid].xyz, &pdf_l);
         float4 b4 = beta[pid], acc = L[pid];
+#if CAUSTIC_CHAIN
+        if (b4.w == -INFINITY) /* through a delta chain from a caustic hit: the cache's */
+            return 0;
+        b4.w = absf(b4.w);
+#endif
         acc.xyz += b4.xyz * le * (b4.w > 0.0f ? power_heuristic_ratio(pdf_l / b4.w) : 1.0f);
         L[pid] = acc;
 #endif
@@ -281,6 +292,13 @@ ALWAYS_INLINE int shade_path(int pid, int depth, int max_depth, float scene_eps,
     float4 b4 = beta[pid];
     float3 b = b4.xyz;
     float3 p = sf.p, ng = sf.ng;
+#if CAUSTIC_CHAIN
+    bool in_chain = b4.w == -INFINITY; /* its emission is the caustic cache's */
+    float pdf_prev = b4.w; /* (negative: sampled at a caustic hit) */
+    b4.w = in_chain ? 0.0f : absf(b4.w);
+    if (in_chain)
+        emitter = -1;
+#endif
 #if CACHE
     cache_prefetch(cache, p);
 #endif
@@ -312,7 +330,12 @@ ALWAYS_INLINE int shade_path(int pid, int depth, int max_depth, float scene_eps,
         return 0;
     }
     float3 dpdu = surface_material(sd, slot, h.yz, &sf, e1, e2);
-#if CACHE
+#if CACHE && CACHE_CAUSTIC
+    bool caustic_here = bsdf_is_diffuse(sf.m.kind);
+    if (caustic_here) /* the caustic photons' light; the path goes on */
+        acc.xyz += b * cache_vertex(cache, &sf, wo);
+    bool at_cache = false;
+#elif CACHE
     bool at_cache = bsdf_is_diffuse(sf.m.kind);
 #if !CACHE_INDIRECT
     if (at_cache) { /* the path ends here, with no NEE: no frame, no random numbers */
@@ -329,6 +352,11 @@ ALWAYS_INLINE int shade_path(int pid, int depth, int max_depth, float scene_eps,
     Material m = sf.m;
     float3 wo_l = frame_to_local(sf.frame, wo);
     bool nee = !bsdf_is_delta(m);
+#if CAUSTIC_CHAIN
+    /* a chain vertex after a caustic hit: light it sends there is the caustic photons' */
+    bool chain_vertex = pdf_prev < 0.0f && bsdf_chains(m.kind);
+    nee = nee && !chain_vertex;
+#endif
 
     /* next-event estimation */
     float ul = rng_float(&st);
@@ -433,13 +461,27 @@ ALWAYS_INLINE int shade_path(int pid, int depth, int max_depth, float scene_eps,
         return out;
     float3 side = dot3(ng, wi) < 0.0f ? -ng : ng;
     float t0 = 0.0f;
+    bool passed = false;
 #if MAT_PASS_THROUGH
     if (bsdf_passes(m.kind) && (flags & BSDF_TRANSMISSION)) {
         /* straight through: the MIS of the vertex before it carries on (pdf and distance),
          * as its NEE's shadow ray passes here too */
         pdf = b4.w;
         t0 = t_mis;
+        passed = true;
     }
+#endif
+#if CAUSTIC_CHAIN
+    if (passed)
+        pdf = pdf_prev; /* (the chain's mark, or the caustic hit's, passes too) */
+#if CACHE && CACHE_CAUSTIC
+    else if (caustic_here)
+        pdf = -pdf; /* sampled at a caustic hit */
+#endif
+    else if (chain_vertex && (flags & (BSDF_SPECULAR | BSDF_GLOSSY)))
+        pdf = -INFINITY; /* the chain from a caustic hit goes on */
+#else
+    (void)passed;
 #endif
     ray_o[pid] = (float4)(offset_ray_origin(p, side, scene_eps), t0);
     /* NEE alone at a cache vertex (all the MIS weight on the light) gave pixels six times a

@@ -38,6 +38,7 @@ from pathlib import Path
 import numpy as np
 import pyopencl as cl
 import pyopencl.array as cla
+import pyopencl.cltypes as clt
 
 from ..core.device import Device
 from ..render.device_scene import DeviceScene
@@ -90,8 +91,12 @@ def check_memory(device: Device, photons: int, depth: int, stored: int | None = 
 class PhotonCache:
     """Photons traced for one DeviceScene and sorted into the hash grid, on the device."""
 
-    def __init__(self, dscene: DeviceScene, settings: CacheSettings, seed: int = 0):
+    def __init__(self, dscene: DeviceScene, settings: CacheSettings, seed: int = 0,
+                 caustic: bool = False):
         self.settings = s = settings.validate()
+        #: a caustic cache (light -> specular+ -> diffuse photons only), read at every diffuse
+        #: vertex of a camera path below the main cache's cut-off (cl/render/wavefront.cl)
+        self.caustic = caustic
         self.dscene = ds = dscene
         d = self.device = ds.device
         q = d.queue
@@ -99,12 +104,12 @@ class PhotonCache:
         # the Accel's unit (a power of two: the same cells, exactly)
         self.accel = ds.accel  # its origin and unit convert positions
         u = self.accel.unit
-        self.voxel = s.voxel_width(ds.extent / u)
+        self.voxel = s.voxel_width(ds.extent / u, caustic and s.voxel is None)
         self.h = math.sqrt(2) * self.voxel if s.gather == "voxel" else 0.5 * self.voxel
         w_dev, h_dev = self.voxel * u, self.h * u
         n, depth = s.photons, s.photon_depth
         slots = n * depth
-        defines = {**ds.defines, **s.defines()}
+        defines = {**ds.defines, **s.defines(), "CACHE_CAUSTIC": int(caustic)}
         k_trace = d.kernel("cache/photons.cl", "trace_photons", defines)  # built before timing
         for name in ("assign_buckets", "partition_count", "scan_chunk_sums", "scan_sums",
                      "scan_chunks", "partition_scatter_photons", "partition_sort_photons",
@@ -116,10 +121,13 @@ class PhotonCache:
         keys = cla.Array(q, max(slots, 1), np.uint32,
                          data=d.scratch("photon_keys", 4 * max(slots, 1)))
         stored = cla.zeros(q, 1, np.uint32)
-        if n:
+        # a caustic cache's photons leave towards the specular surfaces' bounding sphere
+        aim = specular_sphere(ds) if caustic else None
+        aim4 = clt.make_float4(*(aim if aim is not None else (0.0, 0.0, 0.0, 0.0)))
+        if n and (aim is not None or not caustic):
             d.run(k_trace, ds.accel.work_items(n), np.int32(n), np.int32(depth),
                   np.uint64(seed), ds.scene_eps, ds.accel.nodes, *ds.args("SCENE"),
-                  *ds.args("LIGHTS"), pos, flux, keys.data, stored.data)
+                  *ds.args("LIGHTS"), pos, flux, keys.data, stored.data, aim4)
         self.photons_stored = int(stored.get()[0]) if n else 0
         q.finish()
         t1 = time.perf_counter()
@@ -155,7 +163,8 @@ class PhotonCache:
         # formed once: the renderer asks for both at every shade launch that reads the cache
         nb = self.num_buckets
         self.define_key = tuple(sorted({
-            **s.defines(), "CACHE_CELLS_SATURATE": int(self.cells_saturate),
+            **s.defines(), "CACHE_CAUSTIC": int(caustic),
+            "CACHE_CELLS_SATURATE": int(self.cells_saturate),
             "CACHE_CELL_IDS": int(self.box is not None),
             "CACHE_BUCKETS_POW2": int(nb & (nb - 1) == 0)}.items()))
         grid = np.zeros((), CACHE_GRID)
@@ -238,6 +247,24 @@ class PhotonCache:
                   *self.kernel_args(), ob)
             cl.enqueue_copy(d.queue, out, ob)
         return out[:, :3]
+
+
+def specular_sphere(ds: DeviceScene) -> tuple[float, float, float, float] | None:
+    """(centre, radius) in device units bounding every face a caustic chain can bounce off
+    (mirrors, dielectrics, conductors: cl/render/bsdf.h's bsdf_chains), a little enlarged:
+    a caustic photon's first bounce is on one, so it leaves towards this sphere. None where
+    there is none (no caustic)."""
+    sc = ds.scene
+    chains = np.array([m.kind in ("mirror", "dielectric", "conductor") for m in sc.materials],
+                      bool)
+    faces = np.flatnonzero(chains[sc.face_material]) if len(chains) else []
+    if not len(faces):
+        return None
+    v = ds.accel.to_device_units(sc.vertices[np.unique(sc.faces[faces])])
+    lo, hi = v.min(axis=0), v.max(axis=0)
+    c = (lo + hi) / 2
+    r = float(np.sqrt(((v - c) ** 2).sum(axis=1)).max()) * 1.001 + float(ds.scene_eps)
+    return (*(float(x) for x in c), max(r, 1e-30))
 
 
 def _float4(a) -> np.ndarray:

@@ -41,10 +41,12 @@ def pass_seed(seed: int, k: int) -> int:
 class ProgressiveCache:
     """The caches of a progressive render of one DeviceScene, one a pass."""
 
-    def __init__(self, dscene, settings: CacheSettings, seed: int = 0):
+    def __init__(self, dscene, settings: CacheSettings, seed: int = 0, caustic: bool = False):
         self.settings = settings.validate()
-        self.dscene, self.seed = dscene, seed
-        self.voxel = settings.voxel_width(dscene.extent / dscene.accel.unit)  # pass 1's
+        self.dscene, self.seed, self.caustic = dscene, seed, caustic
+        # pass 1's voxel (a caustic cache's: a fraction of the main's, unless given)
+        self.voxel = settings.voxel_width(dscene.extent / dscene.accel.unit,
+                                          caustic and settings.voxel is None)
 
     def voxel_at(self, k: int) -> float:
         """Pass k's voxel width (scene units): the neighbours gather's h is w / 2."""
@@ -53,4 +55,6 @@ class ProgressiveCache:
     def cache(self, k: int) -> PhotonCache:
         """Pass k's cache: its own photons, traced and sorted now."""
         s = replace(self.settings, voxel=self.voxel_at(k))
-        return PhotonCache(self.dscene, s, pass_seed(self.seed, k))
+        # (a caustic cache's photons: a stream of their own)
+        seed = pass_seed(self.seed ^ 0xC4057C, k) if self.caustic else pass_seed(self.seed, k)
+        return PhotonCache(self.dscene, s, seed, self.caustic)

@@ -15,7 +15,7 @@ renders in passes, each against a fresh cache whose kernel shrinks with the pass
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from ..core.checks import MAX_DEPTH, check_int
 from ..render.settings import reads_cache
@@ -53,6 +53,11 @@ PASS_SAMPLES = 1 << 18
 #: Photon paths a pass traces per camera sample it renders: its rebuild then costs about 5 %
 #: of the pass (docs/PERF.md: Progressive cache)
 PHOTONS_PER_SAMPLE = 1 / 80
+#: the caustic cache's voxel, against the main cache's: caustics are sharper than the
+#: ambient light the main cache smooths (docs/PERF.md: Caustic cache)
+CAUSTIC_VOXEL_FRACTION = 1 / 4
+#: slots of a caustic photon path: the specular bounces it may take before its diffuse hit
+CAUSTIC_PHOTON_DEPTH = 16
 #: Most slots a photon path has (CacheSettings' photon_depth limit)
 MAX_PHOTON_DEPTH = 64
 
@@ -90,6 +95,7 @@ class CacheSettings:
     schedule: str = "fixed"
     alpha: float = DEFAULT_ALPHA      # progressive: the radius schedule
     pass_spp: int | None = None       # progressive: samples per pixel a pass; None: auto
+    caustic_photons: int = 0          # caustic cache's photon paths (a pass's); 0: none
 
     @property
     def progressive(self) -> bool:
@@ -131,20 +137,33 @@ class CacheSettings:
             raise UserError(f"alpha must be in (0, 1), got {self.alpha!r}")
         if self.pass_spp is not None:
             check_int("pass_spp", self.pass_spp, 1, 1 << 20)
+        check_int("caustic_photons", self.caustic_photons, 0, 1 << 27)
         if self.progressive and self.gather == "voxel":
             raise UserError("the progressive cache needs the neighbours gather: the voxel "
                             "gather truncates its kernel at the voxel, a bias no pass removes")
         return self
 
+    def caustic(self) -> "CacheSettings | None":
+        """The caustic cache's settings (None without caustic photons): light -> specular+ ->
+        diffuse photons, the neighbours gather, a CAUSTIC_VOXEL_FRACTION of the voxel, the
+        same schedule."""
+        if not self.caustic_photons:
+            return None
+        return replace(self, photons=self.caustic_photons, photon_depth=CAUSTIC_PHOTON_DEPTH,
+                       gather="neighbours", mode="full", caustic_photons=0,
+                       voxel=None if self.voxel is None else self.voxel * CAUSTIC_VOXEL_FRACTION,
+                       buckets=None)
+
     def read_by(self, max_depth: int) -> bool:
         """Whether a render of ``max_depth`` reads a cache of these settings."""
         return reads_cache(self.cutoff, max_depth)
 
-    def voxel_width(self, extent: float) -> float:
-        """The voxel width for a scene of ``extent``; UserError outside VOXEL_RANGE."""
+    def voxel_width(self, extent: float, caustic: bool = False) -> float:
+        """The voxel width for a scene of ``extent`` (of its caustic cache with ``caustic``);
+        UserError outside VOXEL_RANGE."""
         if self.voxel is None:
             per = PROGRESSIVE_VOXELS_PER_EXTENT if self.progressive else DEFAULT_VOXELS_PER_EXTENT
-            return max(extent, 1e-30) / per
+            return max(extent, 1e-30) / per * (CAUSTIC_VOXEL_FRACTION if caustic else 1.0)
         lo, hi = (f * max(extent, 1e-30) for f in VOXEL_RANGE)
         if not lo <= self.voxel <= hi:
             raise UserError(f"voxel width {self.voxel:g} is outside [{lo:.3g}, {hi:.3g}], "

@@ -75,6 +75,11 @@ def register(sub) -> None:
     c.add_argument("--pass-spp", type=positive_int, default=None,
                    help=f"samples per pixel a pass renders (default: about "
                         f"{PASS_SAMPLES:,} samples a pass)")
+    c.add_argument("--caustic-photons", type=nonneg_int, default=0,
+                   help="photon paths (a pass's, progressive) of a caustic cache: light -> "
+                        "specular surfaces -> diffuse, read at every diffuse hit below the "
+                        "cut-off, whose emission found through specular surfaces it then "
+                        "replaces (default 0: none)")
     c.add_argument("--photons", type=nonneg_int, default=None,
                    help="photon paths traced (a pass's, progressive; default: 1000 fixed, "
                         f"1/{round(1 / PHOTONS_PER_SAMPLE)} of a pass's camera samples "
@@ -194,7 +199,8 @@ def cmd_render(args) -> int:
             {"cutoff": args.cutoff, "photons": args.photons, "photon_depth": args.photon_depth,
              "voxel": args.voxel, "gather": args.cache_gather, "mode": args.cache_mode,
              "buckets": args.hash_buckets, "schedule": args.cache_schedule,
-             "alpha": args.alpha, "pass_spp": args.pass_spp},
+             "alpha": args.alpha, "pass_spp": args.pass_spp,
+             "caustic_photons": args.caustic_photons},
             settings.max_depth, w * h, paper=args.paper_cache)
         cs.voxel_width(scene.extent())  # a width out of range is refused now, not later
         if not Pipeline.cache_read(cs, settings.max_depth):
@@ -202,7 +208,7 @@ def cmd_render(args) -> int:
                 print(f"clcache: cut-off {cs.cutoff} >= max depth {settings.max_depth}: the "
                       f"render does not read the cache; it is built for "
                       f"{' and '.join(cache_outputs)}", file=sys.stderr)
-            else:
+            elif not cs.caustic_photons:
                 print(f"clcache: cut-off {cs.cutoff} >= max depth {settings.max_depth}: the "
                       f"cache would never be read; rendering without it", file=sys.stderr)
                 cs = None

@@ -60,10 +60,12 @@ class Renderer:
             self._k(k)
         self.build_kernels_s = time.perf_counter() - t0
 
-    def _k(self, name: str, cache=None) -> cl.Kernel:
-        """The wavefront kernel ``name``, the build that reads ``cache`` if one is given
-        (memoised here: the stage launchers ask for it at every launch)."""
-        extra = cache.define_key if cache else ()
+    def _k(self, name: str, cache=None, chain: bool = False) -> cl.Kernel:
+        """The wavefront kernel ``name``, the build that reads ``cache`` if one is given, and
+        leaves out emission behind a caustic hit's delta chain where ``chain`` (a render that
+        reads a caustic cache: every build of its shade); memoised here: the stage launchers
+        ask for it at every launch."""
+        extra = (cache.define_key if cache else ()) + ((("CAUSTIC_CHAIN", 1),) if chain else ())
         k = self._kernels.get((name, extra))
         if k is None:
             k = self._kernels[(name, extra)] = self.device.kernel(
@@ -120,12 +122,12 @@ class Renderer:
                             ds.scene_eps, *ds.args("SCENE"), self.accel.nodes, self.ray_o,
                             self.ray_d, self.hit, self.rng)
 
-    def _shade(self, g, qin, n, depth, max_depth, qout, cache=None):
+    def _shade(self, g, qin, n, depth, max_depth, qout, cache=None, chain=False):
         """The path tracer's shade, or the cache's build where ``cache`` is read; the queue
         counters are zeroed first."""
         ds = self.dscene
         cl.enqueue_copy(self.device.queue, self.counters, _COUNTERS_ZERO)
-        self.device.run(self._k("shade", cache), g, qin, np.int32(n), np.int32(depth),
+        self.device.run(self._k("shade", cache, chain), g, qin, np.int32(n), np.int32(depth),
                         np.int32(max_depth), ds.scene_eps, *ds.args("SCENE"), ds.emitters,
                         *ds.args("LIGHTS"), self.hit, *self.path_args, qout, self.counters,
                         *self.shadow_args, self.shadow_queue,
@@ -145,7 +147,7 @@ class Renderer:
         self.device.run(self._k("accumulate"), g, np.int32(nw), np.int32(ns), self.L,
                         self.wave_out)
 
-    def compile_kernels(self, settings: RenderSettings, cache=None) -> float:
+    def compile_kernels(self, settings: RenderSettings, cache=None, caustic=None) -> float:
         """Have the device compile every kernel that rendering ``settings`` (reading
         ``cache``, if given and read at that depth) will launch, so that neither its timings
         nor the progress bar's estimate include compiling; returns the seconds it took.
@@ -166,17 +168,18 @@ class Renderer:
             self._generate(g, 0, w, h, 0, 1, 0, 0, cols, clt.make_float2(1, 1))
             self._extend(min(self.accel.work_items(n), g), q, 0)
             self._extend(min(self.accel.work_items(n, True), g), q, 0, coherent=True)
-            self._shade(g, q, 0, 0, s.max_depth, self.queues[1])
+            chain = caustic is not None
+            self._shade(g, q, 0, 0, s.max_depth, self.queues[1], caustic, chain)
             if cache is not None and reads_cache(cache.cutoff, s.max_depth):
-                self._shade(g, q, 0, 0, s.max_depth, self.queues[1], cache)
+                self._shade(g, q, 0, 0, s.max_depth, self.queues[1], cache, chain)
             self._shadow(min(self.accel.work_items(n), g), 0)
             self._accumulate(min(w * h, g), 0, 1)
         self.device.queue.finish()
         return time.perf_counter() - t0
 
     def render(self, settings: RenderSettings, film: Film | None = None, progress=None,
-               sample_offset: int = 0, cache=None, pixels: tuple[int, int] | None = None
-               ) -> Film:
+               sample_offset: int = 0, cache=None, pixels: tuple[int, int] | None = None,
+               caustic=None) -> Film:
         """Render ``settings.spp`` samples per pixel into ``film`` (a new one by default).
 
         ``sample_offset`` starts the sample indices later, so successive calls continue one
@@ -184,6 +187,8 @@ class Renderer:
         the film is complete for every wave that finished, so an interrupt loses only the
         wave in flight. ``cache`` (a PhotonCache of this scene) is read at its cut-off depth;
         one that a render of this depth does not read (:func:`reads_cache`) is not used.
+        ``caustic`` (a caustic PhotonCache of this scene) is read at every diffuse hit below
+        the cut-off (at every depth without ``cache``).
         ``pixels``: only the pixels ``a <= i < b`` (row-major), a band of a larger job.
         """
         s = settings.validate()
@@ -210,10 +215,13 @@ class Renderer:
         screen = clt.make_float2(sx, sy)
         counts = np.zeros(3, np.int32)
         total, done = npix * s.spp, 0
-        if cache is not None and cache.dscene is not self.dscene:  # its photons lie elsewhere
-            raise UserError(f"the cache was built for another scene on the device, not this "
-                             f"renderer's ({self.scene.name!r}): build it from the same "
-                             f"Pipeline (or DeviceScene)")
+        for c in (cache, caustic):
+            if c is not None and c.dscene is not self.dscene:  # its photons lie elsewhere
+                raise UserError(f"the cache was built for another scene on the device, not "
+                                 f"this renderer's ({self.scene.name!r}): build it from the "
+                                 f"same Pipeline (or DeviceScene)")
+        if caustic is not None and not caustic.caustic:
+            raise UserError("caustic: a caustic cache is needed (PhotonCache(caustic=True))")
         if cache is not None and not reads_cache(cache.cutoff, s.max_depth):
             cache = None
         for p0, nw, s0, ns in self.waves(s.spp, npix):
@@ -229,7 +237,7 @@ class Renderer:
                 self._extend(self.accel.work_items(active, camera), qin, active, camera)
                 at_cache = cache is not None and depth >= cache.cutoff
                 self._shade(active, qin, active, depth, s.max_depth, qout,
-                            cache if at_cache else None)
+                            cache if at_cache else caustic, caustic is not None)
                 cl.enqueue_copy(q, counts, self.counters)
                 active, nshadow = int(counts[0]), int(counts[1])
                 if counts[2] != _COUNTERS_ZERO[2] and self.nan_report is None:
