@@ -65,6 +65,25 @@ def test_a_progressive_render_on_the_cluster_is_its_passes(client):
     np.testing.assert_allclose(film.image(), here.image(), rtol=1e-5, atol=1e-7)
 
 
+@pytest.mark.parametrize("schedule", ["fixed", "progressive"])
+def test_caustics_on_the_cluster_are_the_in_process_render(client, tmp_path, schedule):
+    """A caustic cache travels with the cache settings: a worker builds the fixed one once
+    (its own seed stream) or each pass's, as one process does."""
+    from test_caustics import SCENE
+    path = tmp_path / "c.pbrt"
+    path.write_text(SCENE.format(material='Material "dielectric" "float eta" [ 1.5 ]', extra=""))
+    cs = CacheSettings(cutoff=2, photons=2000, photon_depth=2, gather="neighbours",
+                       schedule=schedule, pass_spp=4, caustic_photons=20000)
+    film = Film(*S.resolution)
+    info = render_on_cluster(client, SceneJob.make(str(path)), S, film, cs, task_spp=4)
+    here = Film(*S.resolution)
+    p = Pipeline(load_scene(str(path)))
+    p.render_passes(S, cs, here)
+    assert film.complete_spp == S.spp and info["tasks"] == 3
+    np.testing.assert_allclose(film.image(), here.image(), rtol=1e-5, atol=1e-6)
+    assert np.abs(here.image() - p.render(S).image()).max() > 0  # (the caustics count)
+
+
 def test_a_worker_that_cannot_build_kernels_fails_the_job_once(client):
     def break_builds():
         from clcache.core import device

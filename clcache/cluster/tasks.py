@@ -68,11 +68,15 @@ def pipeline_for(job: SceneJob) -> tuple[Pipeline, float]:
     return p, time.perf_counter() - t0
 
 
-def cache_for(job: SceneJob, p: Pipeline, settings: CacheSettings, seed: int):
-    key = (job, astuple(settings), seed)
+def cache_for(job: SceneJob, p: Pipeline, settings: CacheSettings, seed: int,
+              caustic: bool = False):
+    """The fixed cache (or with ``caustic`` its caustic cache) of these settings, built once
+    a worker."""
+    key = (job, astuple(settings), seed, caustic)
     c = _caches.get(key)
     if c is None:
-        c = _caches[key] = p.build_cache(settings, seed)
+        c = _caches[key] = (p.build_caustic_cache(settings, seed) if caustic
+                            else p.build_cache(settings, seed))
     return c
 
 
@@ -105,7 +109,10 @@ def render_samples(job: SceneJob, settings: RenderSettings, sample_offset: int,
             cache, cache_timings = log.cache, log.timings
         else:
             cache = cache_for(job, p, cache_settings, settings.seed) if cache_settings else None
-            film = p.render(settings, sample_offset=sample_offset, cache=cache, pixels=pixels)
+            caustic = cache_for(job, p, cache_settings, settings.seed, caustic=True) \
+                if cache_settings and cache_settings.caustic_photons else None
+            film = p.render(settings, sample_offset=sample_offset, cache=cache, pixels=pixels,
+                            caustic=caustic)
             cache_timings = cache.timings if cache else None
         dropped = p.dropped_samples - dropped
     a, b = pixels
