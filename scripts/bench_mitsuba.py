@@ -10,7 +10,8 @@ scene's TungstenRender.exr with both box-filtered to 1/4 of the render's size (3
 128), also without the pixels that see an emitter. The table: median, mean and worst seed,
 the median seconds a render (Mitsuba's JIT compile excluded: a warm-up render first),
 relMSE x s (equal time: lower is better), and the time clcache needs for Mitsuba's median
-relMSE (relMSE falling as 1 / spp). Depth: ``--max-depth`` counts scattering events as pbrt
+relMSE (relMSE falling as 1 / spp); with ``--caustic-photons N`` a third row, clcache with a
+progressive caustic cache of N photon paths a pass (photon time included). Depth: ``--max-depth`` counts scattering events as pbrt
 does; Mitsuba gets max_depth one more. Mitsuba is installed with ``pip install mitsuba`` and
 Debian's ``libllvm19``; without it the script says so and measures clcache alone.
 """
@@ -33,7 +34,10 @@ sys.path.insert(0, str(ROOT / "scripts"))
 
 from _mitsuba_ref import INSTALL_HINT, LLVM_ENV, find_libllvm  # noqa: E402
 from bench_noise import emitter_pixels  # noqa: E402
+from clcache.cache.settings import CacheSettings  # noqa: E402
+from clcache.core.checks import MAX_DEPTH  # noqa: E402
 from clcache.core.images import read_image  # noqa: E402
+from clcache.render.film import Film  # noqa: E402
 from clcache.measure.metrics import match_resolution  # noqa: E402
 from clcache.pipeline import Pipeline  # noqa: E402
 from clcache.render.settings import RenderSettings  # noqa: E402
@@ -67,6 +71,10 @@ def main() -> int:
     ap.add_argument("--max-depth", type=int, default=15,
                     help="scattering events (pbrt's count; Mitsuba's max_depth is one more)")
     ap.add_argument("--scenes", default="veach-bidir/scene.xml,veach-ajar/scene.xml")
+    ap.add_argument("--caustic-photons", type=int, default=0,
+                    help="also clcache with a progressive caustic cache of this many photon "
+                         "paths a pass of --pass-spp samples (no main cache)")
+    ap.add_argument("--pass-spp", type=int, default=16)
     args = ap.parse_args()
     warnings.filterwarnings("ignore", message="reference is")  # (the box-downsampling note)
     mi = load_mitsuba()
@@ -97,6 +105,20 @@ def main() -> int:
             d = match_resolution(img, small)
             res.append((rel_mse(d, refd), rel_mse(d, refd, ~em), dt))
         rows["clcache"] = np.array(res)
+        if args.caustic_photons:
+            cs = CacheSettings(cutoff=MAX_DEPTH, photons=0, photon_depth=1,
+                               gather="neighbours", mode="full", schedule="progressive",
+                               pass_spp=args.pass_spp, caustic_photons=args.caustic_photons)
+            res = []
+            for s in range(1, args.seeds + 1):
+                film = Film(w, h)
+                t0 = time.perf_counter()
+                pipe.render_passes(RenderSettings(args.spp, args.max_depth, (w, h), s), cs,
+                                   film)
+                dt = time.perf_counter() - t0
+                d = match_resolution(film.image(), small)
+                res.append((rel_mse(d, refd), rel_mse(d, refd, ~em), dt))
+            rows["+caustic"] = np.array(res)
         if mi is not None:
             kw = dict(resx=w, resy=h, spp=args.spp, max_depth=args.max_depth + 1,
                       integrator="path")
@@ -119,7 +141,7 @@ def main() -> int:
         mits = np.median(rows["mitsuba"][:, 0]) if "mitsuba" in rows else math.nan
         for r, a in rows.items():
             med, t = float(np.median(a[:, 0])), float(np.median(a[:, 2]))
-            reach = "" if r != "clcache" or math.isnan(mits) else f"{t * med / mits:12.2f}"
+            reach = "" if r == "mitsuba" or math.isnan(mits) else f"{t * med / mits:12.2f}"
             print(f"{name:22s} {r:9s} {med:8.4f} {a[:, 0].mean():8.4f} {a[:, 0].max():8.4f} "
                   f"{np.median(a[:, 1]):8.4f} {t:6.2f} {med * t:10.4f} {reach:>12s}")
     return 0
