@@ -85,7 +85,7 @@ def main() -> int:
           f"{'no em.':>8s} {'s':>6s} {'relMSE x s':>10s} {'s to Mitsuba':>12s}")
     for name in args.scenes.split(","):
         path = ROOT / "scenes" / name
-        scene = load_scene(str(path))
+        scene = load_scene(str(path), skip_missing=True)  # (the bedroom's missing carpet)
         w0, h0 = scene.resolution
         w = args.size if w0 >= h0 else max(4, round(args.size * w0 / h0))
         h = args.size if h0 >= w0 else max(4, round(args.size * h0 / w0))
@@ -124,7 +124,7 @@ def main() -> int:
                       integrator="path")
             try:
                 sc = mi.load_file(str(path), **kw)
-            except RuntimeError as e:  # (a shared scene's substituted file, say)
+            except Exception as e:  # noqa: BLE001 - (a substituted file, a pbrt file: Mitsuba's)
                 print(f"{name}: Mitsuba 3 cannot load it: {str(e).splitlines()[-1][:160]}")
                 sc = None
             res = []
