@@ -38,26 +38,31 @@ def pipeline(tmp_path, material, extra=""):
     return Pipeline(load_scene(str(path)))
 
 
-def caustic_settings(photons, schedule="fixed"):
+def caustic_settings(photons, schedule="fixed", glossy=True):
     # cut-off beyond the depth: the main cache is never read, only the caustic one
     return CacheSettings(cutoff=99, photons=0, photon_depth=1, gather="neighbours",
                          mode="full", schedule=schedule, pass_spp=16,
-                         caustic_photons=photons)
+                         caustic_photons=photons, caustic_glossy=glossy)
 
 
-@pytest.mark.parametrize("material, extra", [
-    ('Material "dielectric" "float eta" [ 1.5 ]', ""),
-    ('Material "conductor" "float roughness" [ 0.1 ]', ""),
-    ('Material "dielectric" "float eta" [ 1.5 ]', CURTAIN)])
-def test_no_light_counts_twice(tmp_path, material, extra):
+@pytest.mark.parametrize("material, extra, glossy", [
+    ('Material "dielectric" "float eta" [ 1.5 ]', "", False),
+    ('Material "dielectric" "float eta" [ 1.5 ]', "", True),
+    ('Material "conductor" "float roughness" [ 0.1 ]', "", True),
+    ('Material "conductor" "float roughness" [ 0.1 ]', "", False),
+    ('Material "dielectric" "float eta" [ 1.5 ]', CURTAIN, False)])
+def test_no_light_counts_twice(tmp_path, material, extra, glossy):
+    """(With delta chains alone the rough metal sphere has no caustic photons, and its light is
+    the path tracer's.)"""
     p = pipeline(tmp_path, material, extra)
     pt = np.mean([p.render(RenderSettings(64, DEPTH, RES, s)).image().mean()
                   for s in range(1, 9)])
-    cs = caustic_settings(200000)
+    cs = caustic_settings(200000, glossy=glossy)
     means = []
     for s in range(1, 5):
         cc = p.build_caustic_cache(cs, seed=s)
-        assert cc.caustic and cc.photons_stored > 1000
+        rough = "conductor" in material and not glossy
+        assert cc.caustic and (cc.photons_stored == 0 if rough else cc.photons_stored > 1000)
         means.append(p.render(RenderSettings(128, DEPTH, RES, 100 + s), caustic=cc)
                      .image().mean())
     assert np.mean(means) == pytest.approx(pt, rel=0.02)
@@ -88,7 +93,7 @@ def test_a_glossy_ceilings_light_counts_once(tmp_path):
     path.write_text(CEILING)
     p = Pipeline(load_scene(str(path)))
     pt = np.mean([p.render(RenderSettings(64, 4, RES, s)).image().mean() for s in range(1, 5)])
-    cc = p.build_caustic_cache(caustic_settings(400000), seed=2)
+    cc = p.build_caustic_cache(caustic_settings(400000, glossy=True), seed=2)
     got = p.render(RenderSettings(64, 4, RES, 9), caustic=cc).image().mean()
     assert got == pytest.approx(pt, rel=0.03)
 

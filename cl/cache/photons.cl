@@ -198,7 +198,7 @@ ALWAYS_INLINE void photon_bounce(PhotonPath *p, int k, int depth, const Hit *h,
     {
         bool through = (flags & BSDF_SPECULAR) && (flags & BSDF_TRANSMISSION) &&
                        kind == MAT_KIND_UBER; /* (straight through: no bounce) */
-        if (!through && !(bsdf_chains(kind) && (flags & (BSDF_SPECULAR | BSDF_GLOSSY))))
+        if (!through && !(bsdf_chains(kind) && (flags & CAUSTIC_LOBES)))
             flags = 0; /* no longer a caustic path */
         else if (!through)
             ++p->chain;

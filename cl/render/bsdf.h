@@ -191,6 +191,14 @@ ALWAYS_INLINE bool bsdf_chains(int kind)
     return kind == MAT_KIND_MIRROR || kind == MAT_KIND_DIELECTRIC || kind == MAT_KIND_CONDUCTOR;
 }
 
+/* The lobes a caustic chain goes on by: delta ones, and glossy ones too with CAUSTIC_GLOSSY
+ * (light off rough metal or rough glass onto a diffuse surface). */
+#if CAUSTIC_GLOSSY
+#define CAUSTIC_LOBES (BSDF_SPECULAR | BSDF_GLOSSY)
+#else
+#define CAUSTIC_LOBES BSDF_SPECULAR
+#endif
+
 /* Only delta lobes (no next-event estimation possible): mirror, dielectric, smooth conductor.
  * Uber has a diffuse lobe beside its pass-through, so it is not. */
 ALWAYS_INLINE bool bsdf_is_delta(Material m)

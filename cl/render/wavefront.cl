@@ -355,7 +355,9 @@ ALWAYS_INLINE int shade_path(int pid, int depth, int max_depth, float scene_eps,
 #if CAUSTIC_CHAIN
     /* a chain vertex after a caustic hit: light it sends there is the caustic photons' */
     bool chain_vertex = pdf_prev < 0.0f && bsdf_chains(m.kind);
-    nee = nee && !chain_vertex;
+#if CAUSTIC_GLOSSY
+    nee = nee && !chain_vertex; /* (a delta-only chain's vertices have no NEE) */
+#endif
 #endif
 
     /* next-event estimation */
@@ -478,7 +480,7 @@ ALWAYS_INLINE int shade_path(int pid, int depth, int max_depth, float scene_eps,
     else if (caustic_here)
         pdf = -pdf; /* sampled at a caustic hit */
 #endif
-    else if (chain_vertex && (flags & (BSDF_SPECULAR | BSDF_GLOSSY)))
+    else if (chain_vertex && (flags & CAUSTIC_LOBES))
         pdf = -INFINITY; /* the chain from a caustic hit goes on */
 #else
     (void)passed;

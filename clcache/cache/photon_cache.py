@@ -107,9 +107,13 @@ class PhotonCache:
         self.voxel = s.voxel_width(ds.extent / u, caustic and s.voxel is None)
         self.h = math.sqrt(2) * self.voxel if s.gather == "voxel" else 0.5 * self.voxel
         w_dev, h_dev = self.voxel * u, self.h * u
-        n, depth = s.photons, s.photon_depth
+        # a caustic cache's photons leave towards the specular surfaces' bounding sphere; with
+        # none, there is no caustic photon to trace
+        aim = specular_sphere(ds, s.caustic_glossy) if caustic else None
+        n, depth = (0 if caustic and aim is None else s.photons), s.photon_depth
         slots = n * depth
-        defines = {**ds.defines, **s.defines(), "CACHE_CAUSTIC": int(caustic)}
+        defines = {**ds.defines, **s.defines(), "CACHE_CAUSTIC": int(caustic),
+                   "CAUSTIC_GLOSSY": int(caustic and s.caustic_glossy)}
         k_trace = d.kernel("cache/photons.cl", "trace_photons", defines)  # built before timing
         for name in ("assign_buckets", "partition_count", "scan_chunk_sums", "scan_sums",
                      "scan_chunks", "partition_scatter_photons", "partition_sort_photons",
@@ -121,10 +125,8 @@ class PhotonCache:
         keys = cla.Array(q, max(slots, 1), np.uint32,
                          data=d.scratch("photon_keys", 4 * max(slots, 1)))
         stored = cla.zeros(q, 1, np.uint32)
-        # a caustic cache's photons leave towards the specular surfaces' bounding sphere
-        aim = specular_sphere(ds) if caustic else None
         aim4 = clt.make_float4(*(aim if aim is not None else (0.0, 0.0, 0.0, 0.0)))
-        if n and (aim is not None or not caustic):
+        if n:
             d.run(k_trace, ds.accel.work_items(n), np.int32(n), np.int32(depth),
                   np.uint64(seed), ds.scene_eps, ds.accel.nodes, *ds.args("SCENE"),
                   *ds.args("LIGHTS"), pos, flux, keys.data, stored.data, aim4)
@@ -164,6 +166,7 @@ class PhotonCache:
         nb = self.num_buckets
         self.define_key = tuple(sorted({
             **s.defines(), "CACHE_CAUSTIC": int(caustic),
+            "CAUSTIC_GLOSSY": int(caustic and s.caustic_glossy),
             "CACHE_CELLS_SATURATE": int(self.cells_saturate),
             "CACHE_CELL_IDS": int(self.box is not None),
             "CACHE_BUCKETS_POW2": int(nb & (nb - 1) == 0)}.items()))
@@ -249,14 +252,21 @@ class PhotonCache:
         return out[:, :3]
 
 
-def specular_sphere(ds: DeviceScene) -> tuple[float, float, float, float] | None:
+def specular_sphere(ds: DeviceScene, glossy: bool) -> tuple[float, float, float, float] | None:
     """(centre, radius) in device units bounding every face a caustic chain can bounce off
-    (mirrors, dielectrics, conductors: cl/render/bsdf.h's bsdf_chains), a little enlarged:
-    a caustic photon's first bounce is on one, so it leaves towards this sphere. None where
-    there is none (no caustic)."""
+    (mirrors, dielectrics, conductors: cl/render/bsdf.h's bsdf_chains; only the smooth ones
+    unless ``glossy``), a little enlarged: a caustic photon's first bounce is on one, so it
+    leaves towards this sphere. None where there is none (no caustic)."""
+    from ..render.materials import SMOOTH_ALPHA, rough_dielectric
     sc = ds.scene
-    chains = np.array([m.kind in ("mirror", "dielectric", "conductor") for m in sc.materials],
-                      bool)
+
+    def smooth(m):
+        a = max(float(m.params.get("uroughness", 0) or 0),
+                float(m.params.get("vroughness", 0) or 0))
+        return m.kind == "mirror" or (m.kind == "dielectric" and not rough_dielectric(m)) or \
+            (m.kind == "conductor" and a < SMOOTH_ALPHA)
+    chains = np.array([m.kind in ("mirror", "dielectric", "conductor") and (glossy or smooth(m))
+                       for m in sc.materials], bool)
     faces = np.flatnonzero(chains[sc.face_material]) if len(chains) else []
     if not len(faces):
         return None

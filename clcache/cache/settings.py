@@ -96,6 +96,7 @@ class CacheSettings:
     alpha: float = DEFAULT_ALPHA      # progressive: the radius schedule
     pass_spp: int | None = None       # progressive: samples per pixel a pass; None: auto
     caustic_photons: int = 0          # caustic cache's photon paths (a pass's); 0: none
+    caustic_glossy: bool = True       # its chains go on by glossy lobes too, not delta alone
 
     @property
     def progressive(self) -> bool:

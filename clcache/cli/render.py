@@ -80,6 +80,9 @@ def register(sub) -> None:
                         "specular surfaces -> diffuse, read at every diffuse hit below the "
                         "cut-off, whose emission found through specular surfaces it then "
                         "replaces (default 0: none)")
+    c.add_argument("--caustic-chains", choices=("glossy", "delta"), default="glossy",
+                   help="the caustic cache's chains: through rough metal and glass too "
+                        "(glossy, the default: docs/PERF.md, Caustic cache) or delta lobes alone")
     c.add_argument("--photons", type=nonneg_int, default=None,
                    help="photon paths traced (a pass's, progressive; default: 1000 fixed, "
                         f"1/{round(1 / PHOTONS_PER_SAMPLE)} of a pass's camera samples "
@@ -200,7 +203,8 @@ def cmd_render(args) -> int:
              "voxel": args.voxel, "gather": args.cache_gather, "mode": args.cache_mode,
              "buckets": args.hash_buckets, "schedule": args.cache_schedule,
              "alpha": args.alpha, "pass_spp": args.pass_spp,
-             "caustic_photons": args.caustic_photons},
+             "caustic_photons": args.caustic_photons,
+             "caustic_glossy": args.caustic_chains == "glossy"},
             settings.max_depth, w * h, paper=args.paper_cache)
         cs.voxel_width(scene.extent())  # a width out of range is refused now, not later
         if not Pipeline.cache_read(cs, settings.max_depth):

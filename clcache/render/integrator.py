@@ -38,6 +38,14 @@ PATH_BUFFERS = {"ray_o": 16, "ray_d": 16, "beta": 16, "L": 16, "hit": 16, "rng":
 PATH_BYTES = sum(PATH_BUFFERS.values())
 
 
+def caustic_chain(caustic) -> str | bool:
+    """The chain rule a render reading ``caustic`` compiles into every shade build: "glossy"
+    (chains by glossy lobes too), "delta", or False without a caustic cache."""
+    if caustic is None:
+        return False
+    return "glossy" if caustic.settings.caustic_glossy else "delta"
+
+
 class Renderer:
     """The wavefront path tracer over one scene on a device, ready to render any number of
     times; it reads a photon cache (clcache/cache) at the cut-off where it is given one."""
@@ -65,7 +73,8 @@ class Renderer:
         leaves out emission behind a caustic hit's delta chain where ``chain`` (a render that
         reads a caustic cache: every build of its shade); memoised here: the stage launchers
         ask for it at every launch."""
-        extra = (cache.define_key if cache else ()) + ((("CAUSTIC_CHAIN", 1),) if chain else ())
+        extra = (cache.define_key if cache else ()) + \
+            ((("CAUSTIC_CHAIN", 1), ("CAUSTIC_GLOSSY", int(chain == "glossy"))) if chain else ())
         k = self._kernels.get((name, extra))
         if k is None:
             k = self._kernels[(name, extra)] = self.device.kernel(
@@ -168,7 +177,7 @@ class Renderer:
             self._generate(g, 0, w, h, 0, 1, 0, 0, cols, clt.make_float2(1, 1))
             self._extend(min(self.accel.work_items(n), g), q, 0)
             self._extend(min(self.accel.work_items(n, True), g), q, 0, coherent=True)
-            chain = caustic is not None
+            chain = caustic_chain(caustic)
             self._shade(g, q, 0, 0, s.max_depth, self.queues[1], caustic, chain)
             if cache is not None and reads_cache(cache.cutoff, s.max_depth):
                 self._shade(g, q, 0, 0, s.max_depth, self.queues[1], cache, chain)
@@ -237,7 +246,7 @@ class Renderer:
                 self._extend(self.accel.work_items(active, camera), qin, active, camera)
                 at_cache = cache is not None and depth >= cache.cutoff
                 self._shade(active, qin, active, depth, s.max_depth, qout,
-                            cache if at_cache else caustic, caustic is not None)
+                            cache if at_cache else caustic, caustic_chain(caustic))
                 cl.enqueue_copy(q, counts, self.counters)
                 active, nshadow = int(counts[0]), int(counts[1])
                 if counts[2] != _COUNTERS_ZERO[2] and self.nan_report is None:
