@@ -27,7 +27,7 @@ LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
 LAYOUTS = {"pbrt": ENV_LAYOUT_PBRT, "mitsuba": ENV_LAYOUT_MITSUBA,
            "equal-area": ENV_LAYOUT_EQUAL_AREA}
 #: a uniform environment's stand-in (a constant one alone needs no map)
-_NO_MAP = np.zeros(ENV_HEADER + 4, np.float32)
+NO_MAP = np.zeros(ENV_HEADER + 4, np.float32)
 
 
 def environment(lights: list[InfiniteLight]) -> tuple[InfiniteLight | None, np.ndarray]:
@@ -129,7 +129,7 @@ def pack_environment(light: InfiniteLight, const: np.ndarray) -> tuple[np.ndarra
     integral = float((lum * solid).sum())
     rows = f.sum(axis=1)
     if not rows.sum() > 0:
-        return _NO_MAP, 0.0
+        return NO_MAP, 0.0
     marg = np.concatenate([[0.0], np.cumsum(rows) / rows.sum()])
     marg[-1] = 1.0
     safe = np.where(rows[:, None] > 0, f, 1.0)  # an unlit row (never chosen): uniform

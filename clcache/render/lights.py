@@ -16,7 +16,7 @@ import numpy as np
 from ..core.layouts import (EMITTER_ROWS, LIGHT_KIND_DISTANT, LIGHT_KIND_INFINITE,
                             LIGHT_KIND_POINT, LIGHT_ROWS)
 from ..scene.model import FALLOFFS, Scene
-from .environment import _NO_MAP, environment, pack_environment
+from .environment import NO_MAP, environment, pack_environment
 
 LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
 
@@ -38,7 +38,7 @@ class LightTable:
     points: int = 0          # point and spot lights after the triangles
     distant: int = 0         # distant lights after those
     infinite: int = 0        # 1 where the environment is the last record
-    env: np.ndarray = field(default_factory=lambda: _NO_MAP)  # its map (render/environment.py)
+    env: np.ndarray = field(default_factory=lambda: NO_MAP)  # its map (render/environment.py)
     envmap: bool = False     # whether it has a map
 
     @property
@@ -86,7 +86,7 @@ def build_light_table(scene: Scene, slot_face: np.ndarray, slot_tris: np.ndarray
     dpow = np.array([np.dot(d.irradiance, LUMINANCE) * np.pi * radius ** 2 for d in dl])
     dkeep = np.flatnonzero(dpow > 0)
     envmap, env = environment(scene.infinite_lights)
-    env_buf = _NO_MAP
+    env_buf = NO_MAP
     if envmap is not None:
         env_buf, integral = pack_environment(envmap, env)
         epow = integral * np.pi * radius ** 2
