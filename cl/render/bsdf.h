@@ -452,6 +452,27 @@ ALWAYS_INLINE float3 rough_dielectric_sample(Material m, float3 wo, float etap, 
 }
 #endif
 
+#if MAT_PLASTIC || MAT_ROUGHPLASTIC || MAT_UBER
+/* Microfacet reflection off a dielectric of relative index eta (the plastics' and uber's
+ * glossy lobes): F(wo.h) D G / (4 cos_o cos_i), G by mf_g with ``flags``, and the pdf of
+ * choosing wi through the normal (mf_pdf_m over 4 wo.h) in *pdf_h; 0 where wo.h <= 0. */
+ALWAYS_INLINE float dielectric_reflection(Material m, float3 wo, float3 wi, float eta,
+                                          int flags, float *pdf_h)
+{
+    float3 h = unit3(wo + wi);
+    float c = dot3(wo, h);
+    *pdf_h = 0.0f;
+    if (!(c > 0.0f))
+        return 0.0f;
+    bool bk = (flags & MAT_FLAG_BECKMANN) != 0;
+    float ct;
+    float fr = fresnel_dielectric(c, eta, &ct);
+    float g = mf_g(flags, mf_lambda(wo, m.ax, m.ay, bk), mf_lambda(wi, m.ax, m.ay, bk));
+    *pdf_h = mf_pdf_m(wo, h, m.ax, m.ay, bk) / (4.0f * c);
+    return fr * mf_d(h, m.ax, m.ay, bk) * g / (4.0f * wo.z * wi.z);
+}
+#endif
+
 #if MAT_PLASTIC
 /* pbrt-v3 plastic: Lambertian Kd plus Ks times GGX reflection (height-correlated Smith) with
  * pbrt-v3's FresnelDielectric(1.5, 1), the reflectance of light leaving a 1.5 medium (the
@@ -467,15 +488,10 @@ ALWAYS_INLINE float3 plastic_eval(Material m, float3 wo, float3 wi, float *pdf)
     float pg = plastic_p_glossy(m);
     float3 f = m.a * INV_PI_F;
     *pdf = (1.0f - pg) * wi.z * INV_PI_F;
-    float3 h = unit3(wo + wi);
-    float c = dot3(wo, h);
-    if (pg > 0.0f && c > 0.0f) {
-        float ct;
-        float fr = fresnel_dielectric(c, 1.0f / m.c.x, &ct);
-        float d = mf_d(h, m.ax, m.ay, false);
-        float g = 1.0f / (1.0f + mf_lambda(wo, m.ax, m.ay, false) + mf_lambda(wi, m.ax, m.ay, false));
-        f += m.b * (fr * d * g / (4.0f * wo.z * wi.z));
-        *pdf += pg * mf_pdf_m(wo, h, m.ax, m.ay, false) / (4.0f * c);
+    if (pg > 0.0f) { /* (GGX, height-correlated: pbrt-v3's; no flag picks another) */
+        float ph;
+        f += m.b * dielectric_reflection(m, wo, wi, 1.0f / m.c.x, 0, &ph);
+        *pdf += pg * ph;
     }
     return f;
 }
@@ -516,17 +532,9 @@ ALWAYS_INLINE float3 roughplastic_eval(Material m, float3 wo, float3 wi, float *
     *pdf = (1.0f - ps) * wi.z * INV_PI_F;
     if (m.flags & MAT_FLAG_SMOOTH)
         return f;
-    float3 h = unit3(wo + wi);
-    float c = dot3(wo, h);
-    if (c > 0.0f) {
-        bool bk = (m.flags & MAT_FLAG_BECKMANN) != 0;
-        float ct;
-        float fr = fresnel_dielectric(c, m.c.x, &ct);
-        float g = 1.0f / ((1.0f + mf_lambda(wo, m.ax, m.ay, bk)) *
-                          (1.0f + mf_lambda(wi, m.ax, m.ay, bk)));
-        f += m.b * (fr * mf_d(h, m.ax, m.ay, bk) * g / (4.0f * wo.z * wi.z));
-        *pdf += ps * mf_pdf_m(wo, h, m.ax, m.ay, bk) / (4.0f * c);
-    }
+    float ph; /* (Mitsuba's separable masking) */
+    f += m.b * dielectric_reflection(m, wo, wi, m.c.x, m.flags | MAT_FLAG_SEPARABLE, &ph);
+    *pdf += ps * ph;
     return f;
 }
 #endif
@@ -557,16 +565,10 @@ ALWAYS_INLINE float3 uber_eval(Material m, float3 wo, float3 wi, float *pdf)
     float3 op = clamp01_3(m.b);
     float3 f = op * clamp01_3(m.a) * INV_PI_F;
     *pdf = pr.y * wi.z * INV_PI_F;
-    float3 ks = op * clamp01_3(m.c);
-    float3 h = unit3(wo + wi);
-    float c = dot3(wo, h);
-    if (pr.z > 0.0f && c > 0.0f) {
-        float ct;
-        float fr = fresnel_dielectric(c, m.d.w, &ct);
-        float d = mf_d(h, m.ax, m.ay, false);
-        float g = 1.0f / (1.0f + mf_lambda(wo, m.ax, m.ay, false) + mf_lambda(wi, m.ax, m.ay, false));
-        f += ks * (fr * d * g / (4.0f * wo.z * wi.z));
-        *pdf += pr.z * pdf_ggx_visible(wo, h, m.ax, m.ay) / (4.0f * c);
+    if (pr.z > 0.0f) { /* (GGX, height-correlated, as pbrt-v3) */
+        float ph;
+        f += op * clamp01_3(m.c) * dielectric_reflection(m, wo, wi, m.d.w, 0, &ph);
+        *pdf += pr.z * ph;
     }
     return f;
 }

@@ -546,18 +546,29 @@ class LoaderBase:
         p = Path(name)
         return p if p.is_absolute() else self.base / p
 
+    def find_asset(self, fname: str, kind: str, where: str, what: str,
+                   skipped: str) -> Path | None:
+        """The ``kind`` ("mesh" or "image") file ``fname`` relative to the scene, through the
+        sibling-extension rule; a missing one is None when skipping missing files (listed
+        with what ``skipped`` says happens then), else an error naming ``where`` and
+        ``what``."""
+        path = self._resolve(fname)
+        real = resolve_file(path, MESH_EXTS if kind == "mesh" else IMAGE_EXTS, where,
+                            self.diag, kind)
+        if real is None:
+            if not self.skip_missing:
+                raise SceneError(f"{where}: {what}: {kind} file {fname!r} not found (looked "
+                                 f"for {path}; with --skip-missing {skipped})")
+            self.diag.skipped.append(f"{fname} ({where}; {skipped})")
+        return real
+
     def load_environment(self, fname: str, where: str, what: str) -> np.ndarray | None:
         """The environment image ``fname`` (relative to the scene) as (H, W, 3) float32 linear
         RGB (8-bit formats sRGB-decoded); a missing one is None when skipping missing files
         (and listed), an unreadable one an error naming ``where`` and ``what``."""
-        path = self._resolve(fname)
-        real = resolve_file(path, IMAGE_EXTS, where, self.diag, "image")
+        real = self.find_asset(fname, "image", where, what, "the environment is left out")
         if real is None:
-            if self.skip_missing:
-                self.diag.skipped.append(f"{fname} ({where}; the environment is left out)")
-                return None
-            raise SceneError(f"{where}: {what}: image file {fname!r} not found (looked for "
-                             f"{path}; --skip-missing leaves the environment out)")
+            return None
         check_file(real, "image", where=where)
         try:
             px, _ = read_image(real)
@@ -577,14 +588,9 @@ class LoaderBase:
         """The mesh file ``fname`` (relative to the scene), through the sibling-extension rule;
         a missing one is None when skipping missing files (and listed), else an error naming
         ``where`` (file:line) and ``what`` (the shape)."""
-        path = self._resolve(fname)
-        real = resolve_file(path, MESH_EXTS, where, self.diag, "mesh")
+        real = self.find_asset(fname, "mesh", where, what, "it is skipped")
         if real is None:
-            if self.skip_missing:
-                self.diag.skipped.append(f"{fname} ({where})")
-                return None
-            raise SceneError(f"{where}: {what}: mesh file {fname!r} not found "
-                             f"(looked for {path}; --skip-missing skips it)")
+            return None
         try:
             return self.meshes.get(real)
         except UserError as e:  # our own checks of what the reader returned

@@ -26,7 +26,7 @@ from __future__ import annotations
 import math
 import re
 import xml.parsers.expat as expat
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 import os
 from pathlib import Path
 
@@ -603,8 +603,7 @@ class MitsubaLoader(LoaderBase):
             else:
                 self.warn(("flat-bump", btype), n.where, f'bsdf "{btype}" with a constant '
                                                          f'texture bends nothing (ignored)')
-            bd = BsdfDef(name, inner.type, inner.where, inner.kind, params, inner.twosided,
-                         inner.reason)
+            bd = replace(inner, name=name, params=params)
         elif btype == "mask":
             kids = [c for c in props.objects if c.tag in ("bsdf", "ref")]
             if len(kids) != 1:
@@ -619,8 +618,7 @@ class MitsubaLoader(LoaderBase):
             params = dict(inner.params)
             if isinstance(op, Texture) or op < 1.0:
                 params["mask"] = op
-            bd = BsdfDef(name, inner.type, inner.where, inner.kind, params, inner.twosided,
-                         inner.reason)
+            bd = replace(inner, name=name, params=params)
         elif btype == "diffuse":
             bd.kind, bd.params = "diffuse", {"reflectance": props.color("reflectance",
                                                                         (0.5, 0.5, 0.5))}

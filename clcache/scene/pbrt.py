@@ -727,6 +727,15 @@ class PbrtLoader(LoaderBase):
             return tuple(v * t.scale for v in t.value)
         return t
 
+    def _float_texture_ref(self, p: Param, ps: ParamSet) -> Texture:
+        """The float texture a "texture" parameter names, as a Texture (masks, bump maps)."""
+        name = p.values[0] if p.values else None
+        t = self.gs.textures.get(("float", name))
+        if t is None:
+            raise SceneError(f"{p.where}: {ps.owner}: unknown float texture {name!r} for "
+                             f"\"{p.name}\"")
+        return t
+
     def float_texture_value(self, p: Param, ps: ParamSet, default):
         name = p.values[0] if p.values else None
         t = self.gs.textures.get(("float", name))
@@ -892,22 +901,13 @@ class PbrtLoader(LoaderBase):
                 self.warn(("bump-const", name), p.where, f'{ps.owner}: a constant "{name}" '
                                                          f'does not bend the normal (ignored)')
                 continue
-            tname = p.values[0] if p.values else None
-            t = self.gs.textures.get(("float", tname))
-            if t is None:
-                raise SceneError(f"{p.where}: {ps.owner}: unknown float texture {tname!r} for "
-                                 f"\"{name}\"")
-            out["bump"] = t
+            out["bump"] = self._float_texture_ref(p, ps)
         fname = ps.string("normalmap", None)
         if fname:
             p = ps.find("normalmap")
-            real = resolve_file(self._resolve(fname), IMAGE_EXTS, p.where, self.diag, "image")
-            if real is None:
-                if not self.skip_missing:
-                    raise SceneError(f"{p.where}: {ps.owner}: normal map {fname!r} not found "
-                                     f"(--skip-missing leaves the normals unbent)")
-                self.diag.skipped.append(f"{fname} ({p.where}; normals left unbent)")
-            else:  # pbrt-v4 looks it up at (u, 1 - v), as an image texture: our uv already
+            real = self.find_asset(fname, "image", p.where, f"{ps.owner}: normal map",
+                                   "the normals are left unbent")
+            if real is not None:  # pbrt-v4 looks it up at (u, 1 - v), as an image texture
                 out["normalmap"] = Texture("image", filename=str(real.resolve()), srgb=False,
                                            where=p.where)
         return out
@@ -999,12 +999,7 @@ class PbrtLoader(LoaderBase):
             return None
         if p.type == "texture":
             p.used = True
-            name = p.values[0] if p.values else None
-            t = self.gs.textures.get(("float", name))
-            if t is None:
-                raise SceneError(f"{p.where}: {ps.owner}: unknown float texture {name!r} for "
-                                 f"\"alpha\"")
-            return t
+            return self._float_texture_ref(p, ps)
         a = ps.float("alpha", 1.0)
         if not 0.0 <= a <= 1.0:
             raise SceneError(f"{d.where}: {ps.owner}: \"alpha\" must be in [0, 1], got {a}")
