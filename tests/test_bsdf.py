@@ -18,7 +18,7 @@ from clcache.scene.model import Camera, Material, Scene, Texture
 CL = Path(__file__).resolve().parents[1] / "cl"
 ALL = {**{f"MAT_{k.upper()}": 1 for k in KIND_IDS}, "MAT_ROUGH_DIELECTRIC": 1, "TEX_IMAGE": 1,
        "TEX_CHECKER": 1}
-REFLECTION, TRANSMISSION, DIFFUSE, GLOSSY, SPECULAR = 1, 2, 4, 8, 16
+REFLECTION, TRANSMISSION, DIFFUSE, GLOSSY, SPECULAR, STRAIGHT = 1, 2, 4, 8, 16, 32
 RADIANCE, IMPORTANCE = 0, 1
 AL_ETA, AL_K = (1.65746, 0.880369, 0.521229), (9.22387, 6.26952, 4.837)
 PERFECT = dict(eta=(0.0, 0.0, 0.0), k=(1e4, 1e4, 1e4))  # F = 1: the furnace conductor
@@ -423,7 +423,10 @@ def energy(device):
             Material("u", "uber", params=dict(Kd=(0.9, 0.5, 0.1), opacity=(0.53, 0.53, 0.53))),
             Material("u2", "uber", params=dict(Kd=(1, 1, 1), opacity=(0.2, 0.5, 0.9))),
             Material("g", "dielectric", params=dict(eta=1.5)),
-            conductor(0.0, **PERFECT), conductor(0.0)]
+            conductor(0.0, **PERFECT), conductor(0.0),
+            Material("ut", "uber", params=dict(Kd=(0, 0, 0), Ks=(0, 0, 0), Kr=(0.5, 0.5, 0.5),
+                                               Kt=(0.9, 0.6, 0.3), opacity=(0.7, 0.7, 0.7),
+                                               eta=1.5))]
     return Bsdf(device, mats)
 
 
@@ -451,7 +454,7 @@ def test_furnace_delta_and_diffuse(energy):
     for mid, kd, op in [(7, (0.9, 0.5, 0.1), 0.53), (8, (1, 1, 1), np.array([0.2, 0.5, 0.9]))]:
         mean, se, s = furnace(energy, mid, wo)
         np.testing.assert_allclose(mean, op * np.asarray(kd) + (1 - op), atol=5 * se.max() + 1e-6)
-        through = s["flags"] == (SPECULAR | TRANSMISSION)
+        through = s["flags"] == (SPECULAR | TRANSMISSION | STRAIGHT)
         np.testing.assert_allclose(s["wi"][through], np.broadcast_to(-wo, s["wi"][through].shape),
                                    atol=1e-6)
         # lobes are chosen by their mean albedos: the pass-through's 1 - op against op Kd
@@ -536,6 +539,38 @@ def test_delta_directions(energy):
         assert (s["flags"][~t] == SPECULAR | REFLECTION).all()
     f, p = energy.eval(9, wo, wo * [-1, -1, 1])
     assert (f == 0).all() and (p == 0).all()
+
+
+def test_uber_refraction(energy):
+    """uber's Kt (pbrt-v3 SpecularTransmission(Kt, 1, eta)) and Kr on either side: Snell
+    directions with the indices swapped below, weights op Kr F and op Kt (1 - F) (over eta^2
+    for radiance) in expectation, total internal reflection black for Kt, and only the
+    pass-through flagged straight."""
+    op, kr, kt = 0.7, 0.5, np.array([0.9, 0.6, 0.3])
+    for theta in (0.3, 0.9, 1.2):
+        for side, eta in ((1, 1.5), (-1, 1 / 1.5)):
+            wo = sph(theta, 0.4) * [1, 1, side]
+            fr, ct = np_fresnel_dielectric(np.cos(theta), eta)
+            for mode, scale in ((RADIANCE, 1 / eta ** 2), (IMPORTANCE, 1.0)):
+                mean, se, s = furnace(energy, 12, wo, mode=mode)
+                expect = op * (kr * fr + kt * (1 - fr) * scale) + (1 - op)
+                np.testing.assert_allclose(mean, expect, atol=5 * se.max() + 1e-6)
+            fl, wi = s["flags"], s["wi"]
+            assert (s["pdf"] == 0).all()
+            straight = fl == SPECULAR | TRANSMISSION | STRAIGHT
+            refr = fl == SPECULAR | TRANSMISSION
+            refl = fl == SPECULAR | REFLECTION
+            assert (straight | refr | refl | (fl == 0)).all()
+            np.testing.assert_allclose(wi[straight], np.broadcast_to(-wo, wi[straight].shape),
+                                       atol=1e-6)
+            np.testing.assert_allclose(wi[refl], np.broadcast_to(wo * [-1, -1, 1],
+                                                                 wi[refl].shape), atol=1e-6)
+            if fr >= 1:                          # past the critical angle, leaving the glass
+                assert side < 0 and not refr.any() and (fl == 0).any()
+                continue
+            assert refr.any()
+            w_ = np.broadcast_to([-wo[0] / eta, -wo[1] / eta, -side * ct], wi[refr].shape)
+            np.testing.assert_allclose(wi[refr], w_, atol=2e-5)
 
 
 def test_one_sided_is_black_from_behind(device):

@@ -56,3 +56,29 @@ def test_the_sheet_is_a_scattering_event(tmp_path):
 def test_only_scenes_with_pass_through_compile_it(tmp_path):
     p, _ = render(tmp_path, SHEET.format(op="1 1 1"), 1)
     assert "MAT_PASS_THROUGH" not in p.dscene.defines
+
+
+SLAB = """AttributeBegin
+{material}
+Shape "trianglemesh" "point P" [ -5 -5 -1  5 -5 -1  5 5 -1  -5 5 -1 ] "integer indices" [ 0 1 2 0 2 3 ]
+Shape "trianglemesh" "point P" [ -5 -5 -1.3  5 -5 -1.3  5 5 -1.3  -5 5 -1.3 ] "integer indices" [ 0 2 1 0 3 2 ]
+AttributeEnd"""
+
+
+def test_uber_with_kr_and_kt_one_is_glass(tmp_path):
+    """pbrt-v3's uber with Kr = Kt = 1 and opacity 1 is its glass (FresnelSpecular is Kr F
+    plus Kt (1 - F) with the same Fresnel): a slab of either lights the floor alike, with
+    the light found through it by BSDF sampling alone (refraction bends: no shadow ray
+    passes)."""
+    glass = 'Material "glass" "float eta" [ 1.5 ]'
+    uber = ('Material "uber" "rgb Kd" [ 0 0 0 ] "rgb Ks" [ 0 0 0 ] "rgb Kr" [ 1 1 1 ] '
+            '"rgb Kt" [ 1 1 1 ] "float eta" [ 1.5 ]')
+    half = ('Material "uber" "rgb Kd" [ 0 0 0 ] "rgb Ks" [ 0 0 0 ] "rgb Kr" [ 0 0 0 ] '
+            '"rgb Kt" [ 0.5 0.5 0.5 ] "float eta" [ 1.5 ]')
+    imgs = [render(tmp_path, SLAB.format(material=m), 256, depth=8, name=n)[1].mean()
+            for n, m in (("glass", glass), ("uber", uber), ("half", half))]
+    assert imgs[0] > 0.05
+    assert imgs[1] == pytest.approx(imgs[0], rel=0.04)  # (1.2 % noise per image)
+    # Kt 0.5, Kr 0: light crosses the slab's two faces once each: a quarter of glass's
+    # straight-through part, and none of what glass reflects inside the slab
+    assert 0.2 * imgs[0] < imgs[2] < 0.25 * imgs[0]

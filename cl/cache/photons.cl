@@ -196,8 +196,7 @@ ALWAYS_INLINE void photon_bounce(PhotonPath *p, int k, int depth, const Hit *h,
     float q = mn(0.95f, max3(wgt));
 #if CACHE_CAUSTIC
     {
-        bool through = (flags & BSDF_SPECULAR) && (flags & BSDF_TRANSMISSION) &&
-                       kind == MAT_KIND_UBER; /* (straight through: no bounce) */
+        bool through = (flags & BSDF_STRAIGHT) != 0; /* (no bounce) */
         if (!through && !(bsdf_chains(kind) && (flags & CAUSTIC_LOBES)))
             flags = 0; /* no longer a caustic path */
         else if (!through)

@@ -35,6 +35,7 @@
 #define BSDF_DIFFUSE 4
 #define BSDF_GLOSSY 8
 #define BSDF_SPECULAR 16 /* a delta lobe: pdf = 0, no MIS, no NEE */
+#define BSDF_STRAIGHT 32 /* straight through (wi = -wo: uber's pass-through), no scattering */
 
 /* bsdf_sample's mode: what the path carries (pbrt's TransportMode). Only refraction differs:
  * radiance is scaled by (eta_i / eta_t)^2, importance (photons from lights) is not. */
@@ -47,7 +48,8 @@
  *   mirror:     a = reflectance
  *   conductor:  a = reflectance multiplier, b = eta, c = k, ax, ay = alpha_u, alpha_v
  *   substrate:  a = Kd, b = Ks, ax, ay = alpha_u, alpha_v
- *   uber:       a = Kd, b = opacity, c = Ks, d = (Kr, eta), ax, ay = alpha (Ks's GGX)
+ *   uber:       a = Kd, b = opacity, c = Ks, d = (Kr, eta), e = Kt, ax, ay = alpha (Ks's
+ *               GGX)
  *   plastic:    a = Kd, b = Ks, c.x = eta (1.5), ax = ay = alpha
  *   roughplastic: a = Kd, b = Ks, c = (eta, internal reflectance, specular sampling weight),
  *               ax = ay = alpha, table: its coating's transmittance (64 values) */
@@ -60,6 +62,7 @@ typedef struct {
 #endif
 #if MAT_UBER
     float4 d;
+    float3 e;
 #endif
 } Material;
 
@@ -158,6 +161,7 @@ ALWAYS_INLINE Material material_load(__global const float4 *materials, int id, f
     if (m.kind == MAT_KIND_UBER) { /* Ks may be a texture */
         m.c = material_slot(c, uv, tex_records, texels);
         m.d = p[MAT_SLOT_D];
+        m.e = material_slot(p[MAT_SLOT_E], uv, tex_records, texels);
     }
 #endif
 #if MAT_ROUGHPLASTIC
@@ -542,35 +546,100 @@ ALWAYS_INLINE float3 roughplastic_eval(Material m, float3 wo, float3 wi, float *
 #if MAT_UBER
 /* pbrt-v3 uber: with opacity op, a straight pass-through (1 - op) and, scaled by op, Kd
  * Lambertian, Ks GGX reflection (height-correlated G) with the Fresnel of a dielectric of
- * index eta (FresnelDielectric(1, eta)) and Kr a mirror with that Fresnel. Lobes are sampled
- * by their mean albedo bounds (pass, diffuse, glossy, mirror); uber_probs gives them. */
+ * index eta (FresnelDielectric(1, eta)), Kr a mirror and Kt a refraction (pbrt-v3's
+ * SpecularTransmission(Kt, 1, eta)) with that Fresnel, whose indices swap when wo is below.
+ * Lobes are sampled by their mean albedo bounds; uber_probs gives them. */
+typedef struct {
+    float pass, diffuse, glossy, mirror, refract;
+} UberProbs;
+
 ALWAYS_INLINE float mean3(float3 a)
 {
     return (a.x + a.y + a.z) * (1.0f / 3.0f);
 }
 
-ALWAYS_INLINE float4 uber_probs(Material m)
+ALWAYS_INLINE UberProbs uber_probs(Material m)
 {
     float3 op = clamp01_3(m.b);
-    float4 w = (float4)(mean3(1.0f - op), mean3(op * clamp01_3(m.a)),
-                        mean3(op * clamp01_3(m.c)), mean3(op * clamp01_3(m.d.xyz)));
-    float s = w.x + w.y + w.z + w.w;
-    return s > 0.0f ? w * (1.0f / s) : (float4)(0.0f, 1.0f, 0.0f, 0.0f);
+    UberProbs w = {mean3(1.0f - op), mean3(op * clamp01_3(m.a)), mean3(op * clamp01_3(m.c)),
+                   mean3(op * clamp01_3(m.d.xyz)), mean3(op * clamp01_3(m.e))};
+    float s = w.pass + w.diffuse + w.glossy + w.mirror + w.refract;
+    if (!(s > 0.0f)) {
+        UberProbs d = {0.0f, 1.0f, 0.0f, 0.0f, 0.0f};
+        return d;
+    }
+    float k = 1.0f / s;
+    UberProbs r = {w.pass * k, w.diffuse * k, w.glossy * k, w.mirror * k, w.refract * k};
+    return r;
 }
 
 /* The non-delta lobes' f and the pdf of uber_sample choosing wi (wo, wi upper side). */
 ALWAYS_INLINE float3 uber_eval(Material m, float3 wo, float3 wi, float *pdf)
 {
-    float4 pr = uber_probs(m);
+    UberProbs pr = uber_probs(m);
     float3 op = clamp01_3(m.b);
     float3 f = op * clamp01_3(m.a) * INV_PI_F;
-    *pdf = pr.y * wi.z * INV_PI_F;
-    if (pr.z > 0.0f) { /* (GGX, height-correlated, as pbrt-v3) */
+    *pdf = pr.diffuse * wi.z * INV_PI_F;
+    if (pr.glossy > 0.0f) { /* (GGX, height-correlated, as pbrt-v3) */
         float ph;
         f += op * clamp01_3(m.c) * dielectric_reflection(m, wo, wi, m.d.w, 0, &ph);
-        *pdf += pr.z * ph;
+        *pdf += pr.glossy * ph;
     }
     return f;
+}
+
+/* uber's lobes for wo on the upper side (w; below: sgn = -1, the frame mirrored). */
+ALWAYS_INLINE float3 uber_sample(Material m, float3 wo, float3 w, float sgn, float3 u,
+                                 float3 *wi, float *pdf, int *flags, int mode)
+{
+    UberProbs pr = uber_probs(m);
+    float3 op = clamp01_3(m.b);
+    float uz = u.z;
+    *wi = (float3)(0.0f, 0.0f, sgn);
+    if (uz < pr.pass) {
+        *wi = -wo; /* straight through: not mirrored */
+        *flags = BSDF_SPECULAR | BSDF_TRANSMISSION | BSDF_STRAIGHT;
+        return (1.0f - op) * (1.0f / pr.pass);
+    }
+    uz -= pr.pass;
+    float eta = sgn > 0.0f ? m.d.w : 1.0f / m.d.w, ct;
+    if (uz < pr.mirror + pr.refract) {
+        float fr = fresnel_dielectric(w.z, eta, &ct);
+        float3 v;
+        float3 r;
+        if (uz < pr.mirror) {
+            v = reflect_z(w);
+            r = op * clamp01_3(m.d.xyz) * (fr / pr.mirror);
+            *flags = BSDF_SPECULAR | BSDF_REFLECTION;
+        } else {
+            if (!(fr < 1.0f))
+                return (float3)(0.0f); /* total internal reflection: Kt is black */
+            v = (float3)(-w.x / eta, -w.y / eta, -ct);
+            r = op * clamp01_3(m.e) *
+                ((1.0f - fr) / pr.refract * (mode == BSDF_RADIANCE ? 1.0f / (eta * eta) : 1.0f));
+            *flags = BSDF_SPECULAR | BSDF_TRANSMISSION;
+        }
+        *wi = (float3)(v.x, v.y, v.z * sgn);
+        return r;
+    }
+    uz -= pr.mirror + pr.refract;
+    bool glossy = uz >= pr.diffuse;
+    float3 v;
+    if (glossy) {
+        float3 h = sample_ggx_visible(w, m.ax, m.ay, u.xy);
+        v = (2.0f * dot3(w, h)) * h - w;
+    } else {
+        float pc;
+        v = sample_cosine_local(u.xy, &pc);
+    }
+    float p = 0.0f;
+    float3 f = v.z > 0.0f ? uber_eval(m, w, v, &p) : (float3)(0.0f);
+    *wi = (float3)(v.x, v.y, v.z * sgn);
+    if (!(p > 0.0f))
+        return (float3)(0.0f);
+    *pdf = p;
+    *flags = (glossy ? BSDF_GLOSSY : BSDF_DIFFUSE) | BSDF_REFLECTION;
+    return f * (v.z / p);
 }
 #endif
 
@@ -794,43 +863,35 @@ ALWAYS_INLINE float3 bsdf_sample(Material m, float3 wo, float3 u, float3 *wi, fl
         r = plastics_sample(m, w, u, &v, pdf, flags);
 #endif
 #if MAT_UBER
-    if (m.kind == MAT_KIND_UBER) { /* u.z picks pass-through, mirror, diffuse or glossy */
-        float4 pr = uber_probs(m);
-        float3 op = clamp01_3(m.b);
-        float uz = u.z;
-        if (uz < pr.x) {
-            *wi = -wo; /* straight through: not mirrored below */
-            *flags = BSDF_SPECULAR | BSDF_TRANSMISSION;
-            return (1.0f - op) * (1.0f / pr.x);
-        }
-        uz -= pr.x;
-        if (uz < pr.w) {
-            float ct;
-            v = reflect_z(w);
-            r = op * clamp01_3(m.d.xyz) * (fresnel_dielectric(w.z, m.d.w, &ct) / pr.w);
-            *flags = BSDF_SPECULAR | BSDF_REFLECTION;
-        } else {
-            bool glossy = uz - pr.w >= pr.y;
-            if (glossy) {
-                float3 h = sample_ggx_visible(w, m.ax, m.ay, u.xy);
-                v = (2.0f * dot3(w, h)) * h - w;
-            } else {
-                float pc;
-                v = sample_cosine_local(u.xy, &pc);
-            }
-            float p = 0.0f;
-            float3 f = v.z > 0.0f ? uber_eval(m, w, v, &p) : (float3)(0.0f);
-            if (p > 0.0f) {
-                *pdf = p;
-                r = f * (v.z / p);
-                *flags = (glossy ? BSDF_GLOSSY : BSDF_DIFFUSE) | BSDF_REFLECTION;
-            }
-        }
-    }
+    if (m.kind == MAT_KIND_UBER) /* (sets the side itself: its pass-through is not mirrored) */
+        return uber_sample(m, wo, w, sgn, u, wi, pdf, flags, mode);
 #endif
     v.z *= sgn;
     *wi = v;
     return r;
+}
+
+/* (eta_t / eta_i)^2 of a sampled refraction that bends the ray (pbrt-v4's BSDFSample eta,
+ * squared), else 1: the factor the path's eta_scale takes on for Russian roulette. */
+ALWAYS_INLINE float bsdf_eta2(Material m, float3 wo, int flags)
+{
+    if (!(flags & BSDF_TRANSMISSION) || (flags & BSDF_STRAIGHT))
+        return 1.0f;
+    float eta = 1.0f;
+#if MAT_DIELECTRIC
+    if (m.kind == MAT_KIND_DIELECTRIC
+#if MAT_THIN_DIELECTRIC
+        && !(m.flags & MAT_FLAG_THIN) /* a sheet: the light leaves into the same medium */
+#endif
+        )
+        eta = m.b.x;
+#endif
+#if MAT_UBER
+    if (m.kind == MAT_KIND_UBER)
+        eta = m.d.w;
+#endif
+    eta = wo.z > 0.0f ? eta : 1.0f / eta;
+    return eta * eta;
 }
 
 #endif

@@ -437,16 +437,7 @@ ALWAYS_INLINE int shade_path(int pid, int depth, int max_depth, float scene_eps,
     float3 wgt = bsdf_sample(m, wo_l, ub, &wi_l, &pdf, &flags, BSDF_RADIANCE);
     float3 wi = frame_to_world(sf.frame, wi_l);
     b *= wgt;
-#if MAT_DIELECTRIC
-    if (m.kind == MAT_KIND_DIELECTRIC && (flags & BSDF_TRANSMISSION)
-#if MAT_THIN_DIELECTRIC
-        && !(m.flags & MAT_FLAG_THIN) /* a sheet: the light leaves into the same medium */
-#endif
-        ) {
-        float e = wo_l.z > 0.0f ? m.b.x : 1.0f / m.b.x; /* eta_t / eta_i */
-        eta_scale *= e * e;
-    }
-#endif
+    eta_scale *= bsdf_eta2(m, wo_l, flags);
     float bmax = flags ? max3(b) : 0.0f;
     if (depth + 1 >= RR_START_DEPTH) {
         float q = mn(RR_MAX_SURVIVAL, bmax * eta_scale);
@@ -465,7 +456,7 @@ ALWAYS_INLINE int shade_path(int pid, int depth, int max_depth, float scene_eps,
     float t0 = 0.0f;
     bool passed = false;
 #if MAT_PASS_THROUGH
-    if (bsdf_passes(m.kind) && (flags & BSDF_TRANSMISSION)) {
+    if (flags & BSDF_STRAIGHT) {
         /* straight through: the MIS of the vertex before it carries on (pdf and distance),
          * as its NEE's shadow ray passes here too */
         pdf = b4.w;

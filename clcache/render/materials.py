@@ -2,8 +2,8 @@
 (render/device_scene.py packs them).
 
 Layout (its constants are clcache/core/layouts.py's ``MAT_*``, which the kernels see through
-the generated ``core/layouts.h``): ``MAT_STRIDE`` = 5 float4 (80 bytes) per
-material, material ``i`` at rows ``5 i .. 5 i + 4`` of a float32 ``(5 N, 4)`` array:
+the generated ``core/layouts.h``): ``MAT_STRIDE`` = 8 float4 (128 bytes) per
+material, material ``i`` at rows ``8 i .. 8 i + 7`` of a float32 ``(8 N, 4)`` array:
 
 ====  =======================================  ==============================================
 slot  lanes                                    meaning per kind
@@ -28,7 +28,9 @@ slot  lanes                                    meaning per kind
                                                scale s and the device's length per scene
                                                unit u (MAT_FLAG_BUMP), or a normal map
                                                (MAT_FLAG_NORMALMAP: (1, 1, 1, index))
-6     D = (r, g, b, eta)                       uber: Kr and the index of its Ks and Kr lobes
+6     D = (r, g, b, eta)                       uber: Kr and the index of its Ks, Kr and Kt
+                                               lobes
+7     E = (r, g, b, texture index or -1)       uber: Kt (its refracting lobe)
 ====  =======================================  ==============================================
 
 A rough ``roughplastic`` has a table: the ``MAT_TABLE_ROWS`` float4 (64 floats) of its
@@ -51,7 +53,7 @@ import numpy as np
 from ..core.layouts import (MAT_FLAG_BECKMANN, MAT_FLAG_BUMP, MAT_FLAG_BUMP_PROJECT,
                             MAT_FLAG_MASKED, MAT_FLAG_NONLINEAR, MAT_FLAG_NORMALMAP,
                             MAT_FLAG_SEPARABLE, MAT_FLAG_SMOOTH, MAT_FLAG_THIN, MAT_FLAG_TWOSIDED, MAT_KINDS, MAT_SLOT_A, MAT_SLOT_B,
-                            MAT_SLOT_BUMP, MAT_SLOT_C, MAT_SLOT_D, MAT_SLOT_HEADER,
+                            MAT_SLOT_BUMP, MAT_SLOT_C, MAT_SLOT_D, MAT_SLOT_E, MAT_SLOT_HEADER,
                             MAT_SLOT_MASK,
                             MAT_STRIDE,
                             MAT_TABLE_ROWS)
@@ -251,6 +253,7 @@ def material_record(m: Material, tex_ids: dict | None = None, unit: float = 1.0)
         if not 0.0 < eta < 1e3:
             raise UserError(f"{where}: eta must be in (0, 1000), got {eta}")
         rec[MAT_SLOT_D] = (*_slot(p.get("Kr", (0.0, 0.0, 0.0)), {}, where, "Kr")[:3], eta)
+        rec[MAT_SLOT_E] = _slot(p.get("Kt", (0.0, 0.0, 0.0)), tex_ids, where, "Kt")
         au = max(float(p.get("uroughness", 0.1)), MIN_SUBSTRATE_ALPHA)
         av = max(float(p.get("vroughness", au)), MIN_SUBSTRATE_ALPHA)
     elif m.kind == "plastic":

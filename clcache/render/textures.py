@@ -45,7 +45,7 @@ from ..core.errors import UserError
 # material params that may hold a texture, per kind, in slot order (see render/materials.py)
 TEXTURED_PARAMS = {"diffuse": ("reflectance",), "mirror": ("reflectance",),
                    "conductor": ("reflectance",), "substrate": ("Kd", "Ks"),
-                   "uber": ("Kd", "opacity", "Ks"), "plastic": ("Kd", "Ks"),
+                   "uber": ("Kd", "opacity", "Ks", "Kt"), "plastic": ("Kd", "Ks"),
                    "roughplastic": ("Kd", "Ks")}
 
 

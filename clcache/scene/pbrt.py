@@ -866,15 +866,10 @@ class PbrtLoader(LoaderBase):
                                                         f'not supported: its mean is used')
                 kr = texture_mean(kr)
             kt = ps.rgb("Kt", (0.0, 0.0, 0.0))
-            if isinstance(kt, Texture) or any(x != 0 for x in kt):
-                shown = "a texture" if isinstance(kt, Texture) else str(kt)
-                self.warn(("uberlobe", name, "Kt"), where,
-                          f"{ps.owner}: \"Kt\" is {shown}, not zero, but the uber's "
-                          f"refracting lobe is not modelled (Kd, Ks, Kr and opacity are)")
             u, v = self._rough(ps, mtype, 0.1, True)
             eta = ps.float("eta", ps.float("index", 1.5))
             md.kind, md.params = "uber", {"Kd": kd, "opacity": op, "Ks": ks, "Kr": kr,
-                                          "uroughness": u, "vroughness": v, "eta": eta}
+                                          "Kt": kt, "uroughness": u, "vroughness": v, "eta": eta}
         else:
             md.kind = None
             md.reason = f"material type {mtype!r} is not supported"
