@@ -129,7 +129,7 @@ ALWAYS_INLINE float3 sample_cone(float3 axis, float cos_max, float2 u, float *pd
  * for the materials that use them (MAT_MICROFACET: the kinds of bsdf.h with such lobes). */
 #define MAT_MICROFACET \
     (MAT_CONDUCTOR || MAT_SUBSTRATE || MAT_PLASTIC || MAT_ROUGHPLASTIC || MAT_ROUGH_DIELECTRIC || \
-     MAT_UBER)
+     MAT_UBER || MAT_COATEDDIFFUSE || MAT_COATEDCONDUCTOR)
 #if MAT_MICROFACET
 
 /* m.x^2/ax^2 + m.y^2/ay^2: the slope term, over cos^2 theta_m, of both distributions */

@@ -29,6 +29,8 @@
 #include "render/textures.h"
 #include "core/layouts.h" /* MAT_*: the material records' layout (clcache/core/layouts.py) */
 
+#define MAT_COATED (MAT_COATEDDIFFUSE || MAT_COATEDCONDUCTOR)
+
 /* bsdf_sample's *flags */
 #define BSDF_REFLECTION 1
 #define BSDF_TRANSMISSION 2
@@ -52,7 +54,8 @@
  *               GGX)
  *   plastic:    a = Kd, b = Ks, c.x = eta (1.5), ax = ay = alpha
  *   roughplastic: a = Kd, b = Ks, c = (eta, internal reflectance, specular sampling weight),
- *               ax = ay = alpha, table: its coating's transmittance (64 values) */
+ *               ax = ay = alpha, table: its coating's transmittance (64 values)
+ *   coateddiffuse / coatedconductor: see render/layered.h */
 typedef struct {
     int kind, flags;
     float ax, ay;
@@ -60,9 +63,11 @@ typedef struct {
 #if MAT_ROUGHPLASTIC
     __global const float *table;
 #endif
-#if MAT_UBER
-    float4 d;
-    float3 e;
+#if MAT_UBER || MAT_COATED
+    float4 d, e;
+#endif
+#if MAT_COATED
+    float base_alpha;
 #endif
 } Material;
 
@@ -161,7 +166,14 @@ ALWAYS_INLINE Material material_load(__global const float4 *materials, int id, f
     if (m.kind == MAT_KIND_UBER) { /* Ks may be a texture */
         m.c = material_slot(c, uv, tex_records, texels);
         m.d = p[MAT_SLOT_D];
-        m.e = material_slot(p[MAT_SLOT_E], uv, tex_records, texels);
+        m.e = (float4)(material_slot(p[MAT_SLOT_E], uv, tex_records, texels), 0.0f);
+    }
+#endif
+#if MAT_COATED
+    if (m.kind == MAT_KIND_COATEDDIFFUSE || m.kind == MAT_KIND_COATEDCONDUCTOR) {
+        m.base_alpha = c.w;
+        m.d = p[MAT_SLOT_D];
+        m.e = p[MAT_SLOT_E];
     }
 #endif
 #if MAT_ROUGHPLASTIC
@@ -211,6 +223,11 @@ ALWAYS_INLINE bool bsdf_is_delta(Material m)
     if (m.kind == MAT_KIND_DIELECTRIC && m.ax > 0.0f)
         return false;
 #endif
+#if MAT_COATEDCONDUCTOR
+    /* smooth coating, smooth metal, a clear slab: every path through it is delta */
+    if (m.kind == MAT_KIND_COATEDCONDUCTOR)
+        return mx(m.ax, m.ay) < 1e-3f && m.base_alpha < 1e-3f && !(max3(m.d.xyz) > 0.0f);
+#endif
     return m.kind == MAT_KIND_MIRROR || m.kind == MAT_KIND_DIELECTRIC ||
            (m.kind == MAT_KIND_CONDUCTOR && (m.flags & MAT_FLAG_SMOOTH) != 0);
 }
@@ -244,7 +261,7 @@ ALWAYS_INLINE float3 reflect_z(float3 w)
     return (float3)(-w.x, -w.y, w.z);
 }
 
-#if MAT_DIELECTRIC || MAT_PLASTIC || MAT_ROUGHPLASTIC || MAT_UBER
+#if MAT_DIELECTRIC || MAT_PLASTIC || MAT_ROUGHPLASTIC || MAT_UBER || MAT_COATED
 /* Unpolarised Fresnel reflectance of a dielectric interface (pbrt-v3 FrDielectric):
  * cos_i >= 0 on the incident side, eta = eta_t / eta_i. Sets *cos_t >= 0 of the refracted
  * direction; total internal reflection: returns 1, *cos_t = 0. */
@@ -264,7 +281,7 @@ ALWAYS_INLINE float fresnel_dielectric(float cos_i, float eta, float *cos_t)
 }
 #endif
 
-#if MAT_CONDUCTOR
+#if MAT_CONDUCTOR || MAT_COATEDCONDUCTOR
 /* Exact Fresnel reflectance of a conductor with complex index eta + i k relative to the
  * outside, per channel (pbrt-v3 FrConductor; equal to Mitsuba 3's fresnel_conductor). */
 ALWAYS_INLINE float3 fresnel_conductor(float cos_i, float3 eta, float3 k)
@@ -310,7 +327,7 @@ ALWAYS_INLINE float mf_g(int flags, float lo, float li)
 
 /* ---- per-kind lobes, on the upper side (wo.z > 0) -------------------------------------- */
 
-#if MAT_CONDUCTOR
+#if MAT_CONDUCTOR || MAT_COATEDCONDUCTOR
 /* Rough conductor (pbrt-v3 MicrofacetReflection, Mitsuba 3 roughconductor):
  * f = R F(wi.h) D(h) G(wo, wi) / (4 cos_o cos_i), G by mf_g (the file format's). */
 ALWAYS_INLINE float3 conductor_eval(Material m, float3 wo, float3 wi, float *pdf)
@@ -562,7 +579,7 @@ ALWAYS_INLINE UberProbs uber_probs(Material m)
 {
     float3 op = clamp01_3(m.b);
     UberProbs w = {mean3(1.0f - op), mean3(op * clamp01_3(m.a)), mean3(op * clamp01_3(m.c)),
-                   mean3(op * clamp01_3(m.d.xyz)), mean3(op * clamp01_3(m.e))};
+                   mean3(op * clamp01_3(m.d.xyz)), mean3(op * clamp01_3(m.e.xyz))};
     float s = w.pass + w.diffuse + w.glossy + w.mirror + w.refract;
     if (!(s > 0.0f)) {
         UberProbs d = {0.0f, 1.0f, 0.0f, 0.0f, 0.0f};
@@ -615,7 +632,7 @@ ALWAYS_INLINE float3 uber_sample(Material m, float3 wo, float3 w, float sgn, flo
             if (!(fr < 1.0f))
                 return (float3)(0.0f); /* total internal reflection: Kt is black */
             v = (float3)(-w.x / eta, -w.y / eta, -ct);
-            r = op * clamp01_3(m.e) *
+            r = op * clamp01_3(m.e.xyz) *
                 ((1.0f - fr) / pr.refract * (mode == BSDF_RADIANCE ? 1.0f / (eta * eta) : 1.0f));
             *flags = BSDF_SPECULAR | BSDF_TRANSMISSION;
         }
@@ -711,6 +728,10 @@ ALWAYS_INLINE float3 plastics_sample(Material m, float3 wo, float3 u, float3 *wi
 }
 #endif
 
+#if MAT_COATED
+#include "render/layered.h"
+#endif
+
 /* ---- the interface --------------------------------------------------------------------- */
 
 /* f(wo, wi) (no cosine) and the solid-angle pdf of bsdf_sample choosing wi; 0 and pdf 0 for
@@ -729,6 +750,12 @@ ALWAYS_INLINE float3 bsdf_eval(Material m, float3 wo, float3 wi, float *pdf)
 #endif
     if (m.kind == MAT_KIND_DIELECTRIC || m.kind == MAT_KIND_MIRROR)
         return zero;
+#if MAT_COATED
+    if (m.kind == MAT_KIND_COATEDDIFFUSE || m.kind == MAT_KIND_COATEDCONDUCTOR) {
+        *pdf = coated_pdf(m, wo, wi); /* (two-sided, as pbrt-v4's) */
+        return coated_f(m, wo, wi, BSDF_RADIANCE);
+    }
+#endif
     if (!(wo.z * wi.z > 0.0f))
         return zero;
     if ((m.flags & MAT_FLAG_TWOSIDED) == 0 && !(wo.z > 0.0f))
@@ -815,6 +842,10 @@ ALWAYS_INLINE float3 bsdf_sample(Material m, float3 wo, float3 u, float3 *wi, fl
         *flags = BSDF_SPECULAR | BSDF_TRANSMISSION;
         return (float3)(mode == BSDF_RADIANCE ? inv * inv : 1.0f);
     }
+#endif
+#if MAT_COATED
+    if (m.kind == MAT_KIND_COATEDDIFFUSE || m.kind == MAT_KIND_COATEDCONDUCTOR)
+        return coated_sample(m, wo, u, wi, pdf, flags, mode);
 #endif
     if ((m.flags & MAT_FLAG_TWOSIDED) == 0 && !(wo.z > 0.0f))
         return zero;

@@ -14,7 +14,7 @@ import numpy as np
 # -- materials (clcache/render/materials.py packs them, cl/render/bsdf.h reads them) ----------
 #: Material kinds in the order of their ids (MAT_KIND_<NAME> on the device).
 MAT_KINDS = ("diffuse", "dielectric", "mirror", "conductor", "substrate", "uber", "plastic",
-             "roughplastic")
+             "roughplastic", "coateddiffuse", "coatedconductor")
 MAT_STRIDE = 8          # float4 rows a material
 MAT_SLOT_HEADER = 0     # (kind, flags, alpha_u, alpha_v)
 MAT_SLOT_A = 1          # (rgb, texture index or -1)
@@ -22,8 +22,8 @@ MAT_SLOT_B = 2          # (rgb, texture index or -1)
 MAT_SLOT_C = 3          # (rgb, a table's first row or unused)
 MAT_SLOT_MASK = 4       # (alpha as rgb, texture index or -1): an alpha mask's opacity
 MAT_SLOT_BUMP = 5       # (scale as rgb, texture index or -1): a bump or normal map
-MAT_SLOT_D = 6          # (rgb, a float): uber's Kr and eta
-MAT_SLOT_E = 7          # (rgb, texture index or -1): uber's Kt
+MAT_SLOT_D = 6          # (rgb, a float): uber's Kr and eta; coated: (albedo, g)
+MAT_SLOT_E = 7          # uber: (Kt, texture index or -1); coated: (eta, thickness, depth, samples)
 MAT_FLAG_TWOSIDED = 1
 MAT_FLAG_BECKMANN = 2   # microfacet distribution: Beckmann, else GGX
 MAT_FLAG_SMOOTH = 4     # a conductor so smooth it is a delta reflection

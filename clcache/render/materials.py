@@ -33,6 +33,12 @@ slot  lanes                                    meaning per kind
 7     E = (r, g, b, texture index or -1)       uber: Kt (its refracting lobe)
 ====  =======================================  ==============================================
 
+pbrt-v4's coated kinds (``coateddiffuse``, ``coatedconductor``; cl/render/layered.h) use the
+slots their own way: header alphas the interface's; A the base's reflectance (diffuse, may be
+a texture) or Fresnel multiplier (conductor); B = (conductor eta, -1); C = (conductor k,
+conductor alpha); D = (medium albedo, Henyey-Greenstein g); E = (interface eta, thickness,
+max depth, samples).
+
 A rough ``roughplastic`` has a table: the ``MAT_TABLE_ROWS`` float4 (64 floats) of its
 coating's transmittance at cos theta = i / 63 (clcache/render/microfacet.py), after every
 record, at the row its C.w names (-1: none).
@@ -284,6 +290,8 @@ def material_record(m: Material, tex_ids: dict | None = None, unit: float = 1.0)
         d_mean, s_mean = (_slot_mean(v) for v in (kd, ks))
         weight = s_mean / (d_mean + s_mean) if d_mean + s_mean > 0 else 0.5
         rec[MAT_SLOT_C] = (eta, internal, weight, -1.0)
+    elif m.kind in ("coateddiffuse", "coatedconductor"):
+        au, av = _coated(rec, p, tex_ids, where, m.kind == "coatedconductor")
     if masked(m):
         flags |= MAT_FLAG_MASKED
         rec[MAT_SLOT_MASK] = _slot(p["mask"], tex_ids, where, "alpha mask", most=1.0)
@@ -304,6 +312,37 @@ def material_record(m: Material, tex_ids: dict | None = None, unit: float = 1.0)
         raise UserError(f"{where}: a parameter (roughness, eta, k) is beyond float32's range, "
                         f"which the kernels hold")
     return rec
+
+
+def _coated(rec, p: dict, tex_ids: dict, where: str, conductor: bool) -> tuple[float, float]:
+    """pbrt-v4's coated materials' slots (cl/render/layered.h): A the base's reflectance
+    (diffuse) or Fresnel multiplier (conductor), B, C the conductor's eta and (k, alpha),
+    D = (albedo, g), E = (interface eta, thickness, max depth, samples); the interface's
+    alphas returned for the header."""
+    def number(name, default, lo, hi):
+        v = float(p.get(name, default))
+        if not lo <= v <= hi:
+            raise UserError(f"{where}: {name} must be in [{lo}, {hi}], got {v}")
+        return v
+    rec[MAT_SLOT_A] = _slot(p.get("reflectance", (1.0, 1.0, 1.0) if conductor else
+                                  (0.5, 0.5, 0.5)), tex_ids, where, "reflectance")
+    if conductor:
+        eta, k = _rgb(p.get("conductor_eta", CU_ETA)), _rgb(p.get("conductor_k", CU_K))
+        if not all(0 <= c < math.inf for c in eta + k):
+            raise UserError(f"{where}: the conductor's eta and k must be finite and >= 0, "
+                            f"got {eta}, {k}")
+        rec[MAT_SLOT_B] = (*eta, -1.0)
+        rec[MAT_SLOT_C] = (*k, number("conductor_alpha", 0.0, 0.0, 1e3))
+    albedo = _rgb(p.get("albedo", (0.0, 0.0, 0.0)))
+    if not all(0.0 <= a <= 1.0 for a in albedo):
+        raise UserError(f"{where}: albedo must be in [0, 1], got {albedo}")
+    rec[MAT_SLOT_D] = (*albedo, number("g", 0.0, -0.999, 0.999))
+    eta = number("eta", 1.5, 1e-3, 1e3)
+    rec[MAT_SLOT_E] = (eta, number("thickness", 0.01, 0.0, 1e6),
+                       round(number("maxdepth", 10, 1, 1000)),
+                       round(number("nsamples", 1, 1, 256)))
+    au = number("uroughness", 0.0, 0.0, 1e3)
+    return au, number("vroughness", au, 0.0, 1e3)
 
 
 def _slot_mean(value) -> float:

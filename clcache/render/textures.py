@@ -46,7 +46,7 @@ from ..core.errors import UserError
 TEXTURED_PARAMS = {"diffuse": ("reflectance",), "mirror": ("reflectance",),
                    "conductor": ("reflectance",), "substrate": ("Kd", "Ks"),
                    "uber": ("Kd", "opacity", "Ks", "Kt"), "plastic": ("Kd", "Ks"),
-                   "roughplastic": ("Kd", "Ks")}
+                   "roughplastic": ("Kd", "Ks"), "coateddiffuse": ("reflectance",)}
 
 
 def texture_key(t: Texture) -> tuple:

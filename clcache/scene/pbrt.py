@@ -127,7 +127,8 @@ _V4_MATERIALS = {"diffuse", "dielectric", "conductor", "coateddiffuse", "coatedc
                  "diffusetransmission", "thindielectric", "measured"}
 _NONE_MATERIALS = {"", "none", "interface"}
 _SUPPORTED_MATERIALS = {"matte", "diffuse", "glass", "dielectric", "thindielectric", "mirror",
-                        "metal", "conductor", "substrate", "uber", "plastic"}
+                        "metal", "conductor", "substrate", "uber", "plastic", "coateddiffuse",
+                        "coatedconductor"}
 _UNSUPPORTED_SHAPES_NOTE = ("not supported (only trianglemesh, plymesh, sphere, disk and "
                             "cylinder): skipped")
 
@@ -856,6 +857,8 @@ class PbrtLoader(LoaderBase):
             u, _ = self._rough(ps, mtype, 0.1, True)
             md.kind = "plastic"
             md.params = {"Kd": kd, "Ks": ks, "uroughness": u, "vroughness": u}
+        elif mtype in ("coateddiffuse", "coatedconductor"):
+            md.kind, md.params = mtype, self._coated(mtype, ps, where)
         elif mtype == "uber":
             kd = ps.rgb("Kd", (0.25, 0.25, 0.25))
             op = ps.rgb("opacity", (1.0, 1.0, 1.0))
@@ -882,6 +885,55 @@ class PbrtLoader(LoaderBase):
             md.params.update(shading)
         self.report_unused(ps)
         return md
+
+    def _coated(self, mtype: str, ps: ParamSet, where: str) -> dict:
+        """pbrt-v4's coateddiffuse / coatedconductor params (cl/render/layered.h): the
+        interface's alphas, index and thickness, the slab's albedo and g, the walk's depth and
+        samples, and the base (a diffuse reflectance, or a conductor's eta, k and alpha)."""
+        remap = ps.bool("remaproughness", True)
+
+        def alphas(prefix):
+            r = ps.float(prefix + "roughness", 0.0)
+            u, v = ps.float(prefix + "uroughness", r), ps.float(prefix + "vroughness", r)
+            return (roughness_to_alpha_v4(u), roughness_to_alpha_v4(v)) if remap else (u, v)
+
+        def scalar_eta(name):
+            e = ps.rgb(name, (1.5, 1.5, 1.5), allow_texture=False)
+            if len(set(e)) > 1:
+                self.warn(("coated-eta", ps.owner), where, f"{ps.owner}: a coloured "
+                          f"\"{name}\" is not supported: its mean is used")
+            return float(np.mean(e))
+
+        top = "interface." if mtype == "coatedconductor" else ""
+        u, v = alphas(top)
+        albedo = ps.rgb("albedo", (0.0, 0.0, 0.0))
+        if isinstance(albedo, Texture):
+            self.warn(("coated-albedo", ps.owner), where, f'{ps.owner}: a textured "albedo" '
+                                                          f'is not supported: its mean is used')
+            albedo = texture_mean(albedo)
+        out = {"uroughness": u, "vroughness": v, "eta": scalar_eta(top + "eta"),
+               "thickness": ps.float("thickness", 0.01), "albedo": albedo,
+               "g": ps.float("g", 0.0), "maxdepth": ps.int("maxdepth", 10),
+               "nsamples": ps.int("nsamples", 1)}
+        if mtype == "coateddiffuse":
+            out["reflectance"] = ps.rgb("reflectance", (0.5, 0.5, 0.5))
+            return out
+        cu, cv = alphas("conductor.")
+        if cu != cv:
+            self.warn(("coated-aniso", ps.owner), where, f"{ps.owner}: an anisotropic "
+                      f"conductor base is not supported: the mean alpha is used")
+        out["conductor_alpha"] = 0.5 * (cu + cv)
+        if ps.has("reflectance"):
+            # pbrt-v4's artist reflectance r: eta 1 and k = 2 sqrt(r) / sqrt(1 - r), whose
+            # normal-incidence Fresnel is r
+            r = ps.rgb("reflectance", (1.0, 1.0, 1.0), allow_texture=False)
+            r = np.clip(np.asarray(r, float), 0.0, 0.9999)
+            out["conductor_eta"] = (1.0, 1.0, 1.0)
+            out["conductor_k"] = tuple(float(x) for x in 2 * np.sqrt(r) / np.sqrt(1 - r))
+        else:
+            out["conductor_eta"] = ps.rgb("conductor.eta", METALS["Cu"][0], allow_texture=False)
+            out["conductor_k"] = ps.rgb("conductor.k", METALS["Cu"][1], allow_texture=False)
+        return out
 
     def _shading_maps(self, ps: ParamSet) -> dict:
         """A material's bump map (pbrt-v3 "bumpmap", pbrt-v4 "displacement": float textures)
