@@ -28,19 +28,28 @@ SCENES = ROOT / "scenes"
 FILES = ["cornell-box/scene.pbrt", "cornell-box/scene.xml", "veach-bidir/scene.xml",
          "veach-ajar/scene.pbrt", "veach-ajar/scene.xml", "bedroom/scene.pbrt",
          "spaceship/scene.pbrt", "coffee/scene.pbrt"]
-# Parameters a port dropped from the scene the reference was rendered from (Bitterli's Tungsten
-# scene.json; scenes/SOURCES.md quotes them): a second row per file renders them restored, so
-# what the port changes is measured apart from what clcache does.
+# What a port changed from the scene the reference was rendered from (Bitterli's Tungsten
+# scene.json; scenes/SOURCES.md quotes both): a second row per file renders it restored (a
+# material's params updated, its kind too where given), so what the port changes is measured
+# apart from what clcache does.
+TUNGSTEN_PLASTIC = {"kind": "roughplastic", "Ks": (1.0, 1.0, 1.0), "eta": 1.5, "alpha": 0.0,
+                    "distribution": "ggx", "nonlinear": True}
 PORT_FIXES = {
     "spaceship/scene.pbrt": ("Tungsten's hull albedo",
                              {"RoughAluminium": {"reflectance": (0.578596,) * 3}}),
+    "coffee/scene.pbrt": ("Tungsten's plastics and mirror",
+                          {"Plastic_Orange": TUNGSTEN_PLASTIC, "Floor": TUNGSTEN_PLASTIC,
+                           "Plastic_Black": {**TUNGSTEN_PLASTIC, "alpha": 0.1},
+                           "Metal": {"reflectance": (1.0, 1.0, 1.0)}}),
 }
 
 
 def restored(scene, fixes: dict):
     """The scene with the named materials' params updated."""
-    mats = [replace(m, params={**m.params, **fixes[m.name]}) if m.name in fixes else m
-            for m in scene.materials]
+    def fix(m, f):
+        f = dict(f)
+        return replace(m, kind=f.pop("kind", m.kind), params={**m.params, **f})
+    mats = [fix(m, fixes[m.name]) if m.name in fixes else m for m in scene.materials]
     missing = set(fixes) - {m.name for m in scene.materials}
     if missing:
         raise SystemExit(f"PORT_FIXES names materials the scene lacks: {sorted(missing)}")
@@ -56,9 +65,12 @@ def main() -> int:
     out = Path(args.out)
     (out / "img").mkdir(parents=True, exist_ok=True)
     rows = []
-    runs = [(rel, rel, None) for rel in FILES]
-    for rel, (what, fixes) in PORT_FIXES.items():
-        runs.insert(FILES.index(rel) + 1, (rel, f"{rel} with {what}", fixes))
+    runs = []
+    for rel in FILES:
+        runs.append((rel, rel, None))
+        if rel in PORT_FIXES:
+            what, fixes = PORT_FIXES[rel]
+            runs.append((rel, f"{rel} with {what}", fixes))
     for rel, label, fixes in runs:
         path = SCENES / rel
         if not path.exists():
@@ -120,11 +132,17 @@ def main() -> int:
               "file with the aluminium's reflectance scaled by 0.578596 (clcache's conductor "
               "multiplier; `PORT_FIXES` in the script). `models/Mesh066.ply` (RoughAluminium "
               "in both files) is missing and skipped.",
-              "- **coffee.** Its median pixel is 1.13x the reference's (direct light alone "
-              "agrees: median 0.997), so the excess is in inter-reflection off its six "
-              "`substrate` (pbrt-v3 FresnelBlend) materials, which its pbrt port uses for "
-              "Tungsten's plastics; Mitsuba's coating model for them gives 1.33x, not "
-              "Tungsten's either. A port difference.",
+              "- **coffee: plastics and mirror (port differences).** Tungsten's scene.json "
+              "gives its Orange and Floor `plastic` (smooth) and its Black `rough_plastic` (ggx, "
+              "roughness 0.1), all ior 1.5: a dielectric coating over a diffuse base whose "
+              "diffuse part is (1 - Fi)(1 - Fo) albedo / (1 - albedo Fdr) / (pi eta^2), which is "
+              "Mitsuba's plastic with `nonlinear` on and Ks 1; the pbrt port has pbrt-v3 "
+              "`substrate` (FresnelBlend, Ks 0.04), up to 2x brighter for mid-range colours. "
+              "Its `Metal` mirror has no Kr, so pbrt-v3's default 0.9 applies where Tungsten's "
+              "albedo is 1. The row *with Tungsten's plastics and mirror* renders both restored "
+              "(`PORT_FIXES`). What remains is a line at the glass pot's bottom, where a mirror "
+              "lies 3.4e-5 scene units behind the glass: Tungsten starts every ray 5e-4 along "
+              "it and skips that surface; clcache's offset (256 ulps, about 1e-5 here) sees it.",
               "- **Filter and sampler.** Rendered with the unit box filter: the reference is "
               "box-downsampled from its own resolution, where the files' triangle/tent filter "
               "(radius 1 pixel there) is a fraction of a pixel here; rendered with that filter at "
