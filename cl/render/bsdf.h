@@ -30,6 +30,8 @@
 #include "core/layouts.h" /* MAT_*: the material records' layout (clcache/core/layouts.py) */
 
 #define MAT_COATED (MAT_COATEDDIFFUSE || MAT_COATEDCONDUCTOR)
+#define LAYER_SMOOTH_ALPHA 1e-3f /* a coating's lobe below this is delta (pbrt-v4's
+                                  * EffectivelySmooth) */
 
 /* bsdf_sample's *flags */
 #define BSDF_REFLECTION 1
@@ -226,7 +228,8 @@ ALWAYS_INLINE bool bsdf_is_delta(Material m)
 #if MAT_COATEDCONDUCTOR
     /* smooth coating, smooth metal, a clear slab: every path through it is delta */
     if (m.kind == MAT_KIND_COATEDCONDUCTOR)
-        return mx(m.ax, m.ay) < 1e-3f && m.base_alpha < 1e-3f && !(max3(m.d.xyz) > 0.0f);
+        return mx(m.ax, m.ay) < LAYER_SMOOTH_ALPHA && m.base_alpha < LAYER_SMOOTH_ALPHA &&
+               !(max3(m.d.xyz) > 0.0f);
 #endif
     return m.kind == MAT_KIND_MIRROR || m.kind == MAT_KIND_DIELECTRIC ||
            (m.kind == MAT_KIND_CONDUCTOR && (m.flags & MAT_FLAG_SMOOTH) != 0);

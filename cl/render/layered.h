@@ -23,8 +23,6 @@ typedef struct {
     int flags;
 } Lobe;
 
-#define LAYER_SMOOTH_ALPHA 1e-3f /* pbrt-v4's EffectivelySmooth */
-
 ALWAYS_INLINE Lobe lobe_none(void)
 {
     Lobe l;
