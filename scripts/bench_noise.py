@@ -2,7 +2,7 @@
 roulette variants (docs/PERF.md: Russian roulette).
 
     python scripts/bench_noise.py [--seeds 8] [--spp 16] [--size 96] [--max-depth 15]
-                                  [--scenes cornell-box,veach-bidir] [--roulette 3:1,5:1]
+                                  [--scenes cornell-box,veach-bidir] [--roulette 3:1,5:1,3:1:0.25]
 
 Per scene and variant (``START:MAX_SURVIVAL``, or ``default`` for the build's own rule: run
 this script in a checkout of an older commit to measure its rule), ``--seeds`` renders of
@@ -89,8 +89,8 @@ def parse_variants(text: str) -> list:
         if item == "default":
             out.append(None)
         else:
-            a, b = item.split(":")
-            out.append((int(a), float(b)))
+            a, b, *c = item.split(":")
+            out.append((int(a), float(b), *(float(x) for x in c)))
     return out
 
 
@@ -103,7 +103,8 @@ def main() -> None:
                     help="scattering events, pbrt's convention (Mitsuba's max_depth - 1)")
     ap.add_argument("--scenes", default=",".join(SCENES))
     ap.add_argument("--roulette", default="3:1,5:1,5:0.95",
-                    help="variants START:MAX_SURVIVAL, or default (the build's own rule)")
+                    help="variants START:MAX_SURVIVAL[:THRESHOLD], or default (the build's "
+                         "own rule)")
     args = ap.parse_args()
     variants = parse_variants(args.roulette)
     print(f"# {args.seeds} seeds x {args.spp} spp, depth {args.max_depth} (scattering events, "
@@ -124,7 +125,8 @@ def main() -> None:
                 renderer, label = Renderer(pipe.dscene), "default"
             else:
                 from clcache.render.settings import Roulette
-                renderer, label = Renderer(pipe.dscene, roulette=Roulette(*v)), f"{v[0]}:{v[1]:g}"
+                renderer = Renderer(pipe.dscene, roulette=Roulette(*v))
+                label = ":".join(f"{x:g}" for x in v)
             r = measure(renderer, settings, args.seeds, mask)
             first = first or r
             eq = r["relvar"] * r["s"] / (first["relvar"] * first["s"])

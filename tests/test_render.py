@@ -225,3 +225,24 @@ def test_roulette_inside_glass_never_brightens_a_sample(device, tmp_path):
     imgs = np.stack([r.render(RenderSettings(1, 20, (32, 32), s)).image() for s in range(8)])
     assert imgs.max() <= 1.0 + 1e-4, imgs.max()
     assert imgs.mean() > 0.5  # most samples do pass
+
+
+def test_roulette_threshold_trades_noise_and_stays_unbiased(device):
+    """Paths survive with min(1, beta / threshold): in the furnace (beta = rho^k) a threshold
+    of 4 ends paths from the first bounce, 0.25 lets them run 3 bounces untouched; both keep
+    the analytic mean, and the lower threshold is the less noisy."""
+    from clcache.render.integrator import Renderer
+    from clcache.render.settings import Roulette
+    p = Pipeline(furnace_box(le=1.5, rho=0.7), device)
+    expect = furnace_radiance(1.5, 0.7, 9)
+    sds = []
+    for threshold in (0.25, 4.0):
+        img = Renderer(p.dscene, roulette=Roulette(start=1, threshold=threshold)).render(
+            RenderSettings(16, 9, (32, 32), 1)).image()
+        m, se = mean_and_se(img)
+        assert abs(m - expect) <= 5 * se, (threshold, m, expect, se)
+        sds.append(se)
+    assert sds[1] > 1.3 * sds[0], sds
+    from clcache.core.errors import UserError
+    with pytest.raises(UserError, match="threshold"):
+        Roulette(threshold=0.0).defines()

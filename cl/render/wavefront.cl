@@ -32,9 +32,10 @@
 #include "cache/cache.h"
 #endif
 
-/* Russian roulette (-DRR_START_DEPTH, -DRR_MAX_SURVIVAL from clcache/render/settings.py:
- * ROULETTE): from RR_START_DEPTH scattering events on, a path survives with probability
- * min(RR_MAX_SURVIVAL, max component of beta x eta_scale). eta_scale (ray_d.w) undoes the
+/* Russian roulette (-DRR_START_DEPTH, -DRR_MAX_SURVIVAL, -DRR_INV_THRESHOLD from
+ * clcache/render/settings.py: Roulette): from RR_START_DEPTH scattering events on, a path
+ * survives with probability min(RR_MAX_SURVIVAL, max component of beta x eta_scale /
+ * threshold). eta_scale (ray_d.w) undoes the
  * (eta_i / eta_t)^2 that refraction divides radiance by, as pbrt-v4's etaScale and Mitsuba's
  * eta do: rolled on beta alone, a path inside glass (beta / 2.25) was rescaled to 1 there and
  * left with 2.25, so it reached a light carrying 2.25 x its emission. */
@@ -440,7 +441,7 @@ ALWAYS_INLINE int shade_path(int pid, int depth, int max_depth, float scene_eps,
     eta_scale *= bsdf_eta2(m, wo_l, flags);
     float bmax = flags ? max3(b) : 0.0f;
     if (depth + 1 >= RR_START_DEPTH) {
-        float q = mn(RR_MAX_SURVIVAL, bmax * eta_scale);
+        float q = mn(RR_MAX_SURVIVAL, bmax * eta_scale * RR_INV_THRESHOLD);
         if (ur >= q)
             bmax = 0.0f;
         else

@@ -14,17 +14,22 @@ MAX_SAMPLE = (1 << 31) - 1
 @dataclass(frozen=True)
 class Roulette:
     """Russian roulette of camera paths (cl/render/wavefront.cl): from ``start`` scattering
-    events on, a path survives with probability min(``max_survival``, max(beta x eta^2)).
-    The defaults are measured (docs/PERF.md: Russian roulette)."""
+    events on, a path survives with probability min(``max_survival``, max(beta x eta^2) /
+    ``threshold``): only paths whose throughput is below the threshold are at risk. The
+    defaults are measured (docs/PERF.md: Russian roulette)."""
     start: int = 3
     max_survival: float = 1.0
+    threshold: float = 1.0
 
     def defines(self) -> dict:
         check_int("roulette start", self.start, 1, MAX_DEPTH)
         if not 0.0 < self.max_survival <= 1.0:
             raise UserError(f"roulette max_survival must be in (0, 1], got "
                             f"{self.max_survival!r}")
-        return {"RR_START_DEPTH": self.start, "RR_MAX_SURVIVAL": f"{self.max_survival!r}f"}
+        if not 0.0 < self.threshold <= 1e3:
+            raise UserError(f"roulette threshold must be in (0, 1000], got {self.threshold!r}")
+        return {"RR_START_DEPTH": self.start, "RR_MAX_SURVIVAL": f"{self.max_survival!r}f",
+                "RR_INV_THRESHOLD": f"{1.0 / self.threshold!r}f"}
 
 
 @dataclass
