@@ -124,7 +124,7 @@ class Pipeline:
 
     @property
     def dropped_samples(self) -> int:
-        """Samples dropped so far as not finite (cl/render/wavefront.cl: accumulate)."""
+        """Samples dropped so far as not finite (cl/render/film.cl: accumulate)."""
         return self.renderer.dropped_samples
 
     @staticmethod

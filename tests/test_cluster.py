@@ -17,7 +17,7 @@ from clcache.cluster.connect import check_address, connect
 from clcache.cluster.render import ClusterError, render_on_cluster, sample_ranges
 from clcache.cluster.tasks import SceneJob
 from clcache.render.film import Film
-from conftest import interrupt_after
+from conftest import SCENES, interrupt_after
 
 S = RenderSettings(spp=12, max_depth=4, resolution=(24, 16), seed=5)
 CS = CacheSettings(cutoff=2, photons=3000)
@@ -35,9 +35,7 @@ def in_process(settings, cache_settings, task_spp):
     cache = p.build_cache(cache_settings, settings.seed) if cache_settings else None
     film = Film(*settings.resolution)
     for s0, n in sample_ranges(settings.spp, task_spp):
-        part = p.render(replace(settings, spp=n), sample_offset=s0, cache=cache)
-        film.sum += part.sum
-        film.count += n
+        film.add_film(p.render(replace(settings, spp=n), sample_offset=s0, cache=cache))
     return film, p.render(settings, cache=cache).image()
 
 
@@ -49,7 +47,7 @@ def test_cluster_render_is_the_in_process_render_of_its_samples(client):
     np.testing.assert_array_equal(film.sum, same.sum)  # bit-identical for the same split
     assert film.complete_spp == S.spp
     np.testing.assert_allclose(film.image(), whole, rtol=1e-5, atol=1e-7)  # float32 waves
-    assert info["cache"]["photons_stored"] > 0 and info["bytes_received"] == 3 * film.sum.nbytes
+    assert info["cache"]["photons_stored"] > 0 and info["bytes_received"] == 3 * (film.sum.nbytes + film.weight.nbytes)
 
 
 def test_a_progressive_render_on_the_cluster_is_its_passes(client):
@@ -188,23 +186,30 @@ def test_ctrl_c_on_the_cluster_writes_the_samples_merged_so_far(tmp_path):
     assert "Traceback" not in rest and out.with_suffix(".png").exists()
 
 
-def test_a_large_image_goes_in_bands_of_pixels(client, monkeypatch):
+@pytest.mark.parametrize("tent", [False, True], ids=["box", "tent"])
+def test_a_large_image_goes_in_bands_of_pixels(client, monkeypatch, tent):
     """Past BAND_BYTES of sums a task renders a band of pixels; the bands tile the image and
-    the merged film is the in-process render of the same (sample range, band) tasks."""
+    the merged film is the in-process render of the same (sample range, band) tasks. A
+    splatting filter's samples reach the rows beside their band: merged, they give the
+    image of one whole render."""
     from clcache.cluster import render as cluster_render
-    monkeypatch.setattr(cluster_render, "BAND_BYTES", 24 * 100)  # 100 pixels a band
+    monkeypatch.setattr(cluster_render, "BAND_BYTES", 32 * 100)  # 100 pixels a band
     s = RenderSettings(spp=4, max_depth=3, resolution=(20, 15), seed=1)
     bands = cluster_render.pixel_bands(300)
     assert len(bands) == 3 and bands[0][0] == 0 and bands[-1][1] == 300
     assert all(a[1] == b[0] for a, b in zip(bands, bands[1:]))
+    spec = str(SCENES / "cornell-box" / "scene.pbrt") if tent else None  # radius 1
     film = Film(*s.resolution)
-    info = render_on_cluster(client, SceneJob.make(None), s, film, None, task_spp=2)
+    info = render_on_cluster(client, SceneJob.make(spec), s, film, None, task_spp=2)
     assert info["bands"] == 3 and info["tasks"] == 6 and (film.count == 4).all()
-    p = Pipeline(load_scene(None))
+    p = Pipeline(load_scene(spec))
+    assert p.scene.pixel_filter.splat and (p.scene.pixel_filter.kind == "tent") == tent
+    reach = s.resolution[0] + 1 if tent else 0
     same = Film(*s.resolution)
     for s0, n in sample_ranges(4, 2):
         for a, b in bands:
             part = p.render(replace(s, spp=n), sample_offset=s0, pixels=(a, b))
-            same.sum[a:b] += part.sum[a:b]
+            same.merge(part.part(a, b, reach))
     np.testing.assert_array_equal(film.sum, same.sum)
+    np.testing.assert_array_equal(film.weight, same.weight)
     np.testing.assert_allclose(film.image(), p.render(s).image(), rtol=1e-5, atol=1e-7)

@@ -1,8 +1,13 @@
-"""cl/render/filter.h on the device (cl/render/filter_test.cl) against numpy: each pixel
-filter's sampled offsets follow |f| (chi-square per axis), carry f's sign, and weigh 1 on
-average, so the expected pixel is the filter-weighted mean; loaders read each format's
-filters with its defaults."""
+"""cl/render/filter.h and the film's accumulate (cl/render/film.cl) on the device against
+numpy: each pixel filter's sampled offsets follow |f| (chi-square per axis), carry f's sign,
+and weigh 1 on average, so the expected pixel is the filter-weighted mean; splatted, each
+pixel is the filter-weighted mean of the samples in reach, at the positions generate gave
+them, whole images and bands alike; loaders read each format's filters with its defaults and
+its way of applying them."""
+from dataclasses import replace
+
 import numpy as np
+import pyopencl as cl
 import pytest
 from scipy import stats
 
@@ -13,6 +18,7 @@ from clcache.scene.model import PixelFilter
 FILTERS = [PixelFilter("box", (1.5, 0.75)), PixelFilter("tent", (1.0, 2.0)),
            PixelFilter("gaussian", (1.5, 1.5), 0.5), PixelFilter("gaussian", (2.0, 2.0), 0.35),
            PixelFilter("mitchell", (2.0, 2.0)), PixelFilter("mitchell", (2.0, 1.0), b=0, c=0.5)]
+SAMPLED = [replace(pf, splat=False) for pf in FILTERS]
 N = 200_000
 
 
@@ -21,12 +27,11 @@ def samples(device, pf, seed=3):
     out = device.empty(16 * N)
     device.run(k, N, np.int32(N), np.uint64(seed), out)
     a = np.empty((N, 4), np.float32)
-    import pyopencl as cl
     cl.enqueue_copy(device.queue, a, out)
     return a
 
 
-@pytest.mark.parametrize("pf", FILTERS, ids=lambda p: f"{p.kind}-{p.radius}")
+@pytest.mark.parametrize("pf", SAMPLED, ids=lambda p: f"{p.kind}-{p.radius}")
 def test_offsets_follow_the_filter(device, pf):
     a = samples(device, pf)
     for axis, r in enumerate(pf.radius):
@@ -49,6 +54,78 @@ def test_offsets_follow_the_filter(device, pf):
 
 def test_the_unit_box_compiles_no_filter():
     assert filter_defines(PixelFilter()) == {}
+    assert filter_defines(PixelFilter(splat=False)) == {}
+
+
+def jitters(device, npix, ns, s0, seed):
+    """(ns, npix, 2): where generate places each camera sample within its pixel."""
+    k = device.kernel("render/filter_test.cl", "pixel_jitters")
+    out = device.empty(8 * npix * ns)
+    device.run(k, npix * ns, np.int32(npix), np.int32(ns), np.int32(s0), np.uint64(seed), out)
+    a = np.empty((ns, npix, 2), np.float32)
+    cl.enqueue_copy(device.queue, a, out)
+    return a
+
+
+def splat_reference(pf, w, h, p0, L, jit):
+    """numpy: every pixel's sum of f(offset) x L and of f(offset) over the samples L (ns,
+    npix, 3) of pixels p0.. at their positions ``jit``; non-finite samples left out."""
+    ns, npix, _ = L.shape
+    q = p0 + np.arange(npix)
+    x = (q % w + jit[..., 0].astype(np.float64)).ravel()
+    y = (q // w + jit[..., 1].astype(np.float64)).ravel()
+    o = np.arange(w * h)
+    f = filter_1d(pf, x[None] - (o % w + 0.5)[:, None], pf.radius[0]) * \
+        filter_1d(pf, y[None] - (o // w + 0.5)[:, None], pf.radius[1])
+    v = L.reshape(-1, 3).astype(np.float64)
+    ok = np.isfinite(v).all(1)
+    return f[:, ok] @ v[ok], f[:, ok].sum(1)
+
+
+def accumulate(device, pf, w, h, p0, L, s0, seed, reach):
+    """film.cl's accumulate of the wave L (ns, npix, 4) over pixels p0.., returned for every
+    pixel it covers (o0 .. o1, with the splats' margin) as float64 (sum, weight, dropped)."""
+    ns, npix, _ = L.shape
+    o0, o1 = max(0, p0 - reach), min(w * h, p0 + npix + reach)
+    k = device.kernel("render/film.cl", "accumulate", filter_defines(pf))
+    buf = device.to_device(np.ascontiguousarray(L, np.float32))
+    out = device.empty(48 * (o1 - o0))
+    device.run(k, o1 - o0, np.int32(w), np.int32(h), np.int32(p0), np.int32(npix),
+               np.int32(s0), np.int32(ns), np.uint64(seed), np.int32(o0), np.int32(o1 - o0),
+               buf, out)
+    a = np.empty((o1 - o0, 3, 4), np.float32)
+    cl.enqueue_copy(device.queue, a, out)
+    total = a[:, 0].astype(np.float64) + a[:, 1]
+    return o0, o1, total[:, :3], total[:, 3], a[:, 2, 0]
+
+
+@pytest.mark.parametrize("pf", FILTERS + [PixelFilter("tent", (1.0, 1.0))],
+                         ids=lambda p: f"{p.kind}-{p.radius}")
+@pytest.mark.parametrize("band", [None, (23, 41)], ids=["image", "band"])
+def test_splatting_is_the_filter_weighted_sum_of_samples_in_reach(device, pf, band):
+    """Every pixel the wave reaches, against numpy over all samples at the positions
+    generate gave them; a band (the pixels of one wave of a large image, or one cluster
+    task) reaches exactly splat_reach's margin; a non-finite sample counts in no pixel and
+    is reported once, by its own."""
+    from clcache.render.filters import splat_reach
+    w, h, ns, s0, seed = 11, 9, 3, 5, 77
+    p0, p1 = band or (0, w * h)
+    rng = np.random.default_rng(1)
+    L = np.ones((ns, p1 - p0, 4), np.float32)
+    L[..., :3] = rng.uniform(0, 2, (ns, p1 - p0, 3))
+    L[1, 4, 1] = np.inf
+    nx, ny = splat_reach(pf)
+    reach = ny * w + nx
+    o0, o1, sums, weights, dropped = accumulate(device, pf, w, h, p0, L, s0, seed, reach)
+    want, want_w = splat_reference(pf, w, h, p0, L[..., :3], jitters(device, w * h, ns, s0,
+                                                                    seed)[:, p0:p1])
+    np.testing.assert_allclose(sums, want[o0:o1], rtol=2e-5, atol=1e-5)
+    np.testing.assert_allclose(weights, want_w[o0:o1], rtol=2e-5, atol=1e-5)
+    assert not want_w[:o0].any() and not want_w[o1:].any()  # nothing beyond the margin
+    assert dropped.sum() == 1 and dropped[p0 + 4 - o0] == 1
+    if band is None:  # a constant image stays constant, edges and corners too
+        const = accumulate(device, pf, w, h, 0, np.ones_like(L), s0, seed, reach)
+        np.testing.assert_allclose(const[2] / const[3][:, None], 1, rtol=1e-5)
 
 
 @pytest.mark.parametrize("text,want", [
@@ -57,7 +134,8 @@ def test_the_unit_box_compiles_no_filter():
     ('PixelFilter "mitchell" "float xradius" [ 1.5 ] "float yradius" [ 1.5 ] "float B" [ 0 ]',
      PixelFilter("mitchell", (1.5, 1.5), b=0.0)),
     ('PixelFilter "box"', PixelFilter()), ("", PixelFilter()),  # pbrt-v3's default: box
-    ('Material "diffuse"', PixelFilter("gaussian", (1.5, 1.5)))])  # pbrt-v4's: gaussian
+    ('Material "diffuse"', PixelFilter("gaussian", (1.5, 1.5), splat=False)),  # pbrt-v4's
+    ('PixelFilter "triangle"\nMaterial "diffuse"', PixelFilter("tent", (2.0, 2.0), splat=False))])
 def test_pbrt_filters(tmp_path, text, want):
     p = tmp_path / "f.pbrt"
     p.write_text(f'Camera "perspective"\nWorldBegin\n{text}\n'
@@ -100,3 +178,29 @@ def test_a_wider_filter_blurs_an_edge_and_keeps_the_mean(device, tmp_path):
     np.testing.assert_allclose(box[:, [7, 8]].mean(axis=0), [0, 1], atol=0.01)
     np.testing.assert_allclose(tent[:, [7, 8]].mean(axis=0), [0.125, 0.875], atol=0.02)
     assert tent.mean() == pytest.approx(box.mean(), abs=0.005)
+
+
+def test_a_render_splats_each_sample_from_where_generate_put_it(device, tmp_path):
+    """End to end: a light filling one half of the view behind a sharp edge at x = 8 pixels;
+    each camera sample sees 1 or 0 by its position, so the splatted image is numpy's
+    filter-weighted mean at the positions generate gave the samples, pixel for pixel (only
+    a shared position makes it exact: a film that re-drew them would agree in mean only)."""
+    from clcache import Pipeline, RenderSettings
+    (tmp_path / "edge.pbrt").write_text(
+        'LookAt 0 0 5 0 0 0 0 1 0\nCamera "perspective" "float fov" [ 30 ]\n'
+        'PixelFilter "triangle" "float xwidth" [1] "float ywidth" [1]\n'
+        'WorldBegin\nMaterial "matte" "rgb Kd" [0 0 0]\n'
+        'AreaLightSource "diffuse" "rgb L" [1 1 1]\n'
+        'Shape "trianglemesh" "point P" [-9 -9 0  0 -9 0  0 9 0  -9 9 0] '
+        '"integer indices" [0 1 2 0 2 3]\n')
+    scene = load_scene(str(tmp_path / "edge.pbrt"))
+    assert scene.pixel_filter == PixelFilter("tent", (1.0, 1.0), splat=True)
+    w = h = 16
+    spp, seed = 8, 3
+    img = Pipeline(scene, device).render(RenderSettings(spp, 1, (w, h), seed)).image()
+    jit = jitters(device, w * h, spp, 0, seed)
+    x = np.arange(w * h) % w + jit[..., 0].astype(np.float64)
+    lit = np.repeat((x >= 8)[..., None], 3, axis=2).astype(np.float64)
+    assert np.abs(x - 8).min() > 1e-4  # no sample on the edge itself, where it could go either way
+    s, wsum = splat_reference(scene.pixel_filter, w, h, 0, lit, jit)
+    np.testing.assert_allclose(img, (s / wsum[:, None]).reshape(h, w, 3), atol=2e-5)

@@ -94,7 +94,7 @@ def test_path_state_beyond_the_device_is_refused(device, limit_device):
     with pytest.raises(ValueError, match=r"max_paths 1048576: a wave of 400 paths.*"
                                          r"use max_paths <= 150$"):
         Pipeline(scene, device).render(s)
-    limit_device(32 * 99, 1 << 30)  # the wave's pixel sums: one buffer of 32 bytes a path
+    limit_device(48 * 99, 1 << 30)  # the wave's pixel sums: one buffer of 48 bytes a path
     with pytest.raises(ValueError, match=r"use max_paths <= 99$"):
         Pipeline(scene, device, max_paths=100).render(s)
     np.testing.assert_allclose(Pipeline(scene, device, max_paths=99).render(s).image(), ref,

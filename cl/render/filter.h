@@ -1,13 +1,19 @@
-/* filter.h - the pixel filter a scene asks for, sampled (clcache/render/filters.py): a camera
- * sample's offset from its pixel's centre is drawn from the filter itself, per axis (every
- * filter here is separable), so each sample carries weight FILTER_WEIGHT x its sign, which is
- * 1 wherever the filter is >= 0 (pbrt-v4's filter importance sampling; Mitsuba splats the same
- * filter, with the same expected image). Compiled only when the filter is not the unit box.
+/* filter.h - the pixel filter a scene asks for (clcache/render/filters.py), applied one of
+ * the two ways the reference renderers do:
+ * - splatting (FILTER_SPLAT: Mitsuba 3, pbrt-v3): a camera sample lies uniformly in its pixel
+ *   (pixel_jitter), and accumulate adds it, weighted by the filter at its offset, to every
+ *   pixel within the radius; a pixel is its weighted sum over its sum of weights.
+ * - sampling (pbrt-v4): the offset from the pixel's centre is drawn from the filter itself,
+ *   per axis (every filter here is separable), so each sample carries weight FILTER_WEIGHT x
+ *   its sign, which is 1 wherever the filter is >= 0, and counts for its own pixel alone.
+ * Both have the filter-weighted mean as their expected pixel; splatting correlates
+ * neighbours and is the less noisy (docs/PERF.md: Pixel filters). Compiled only when the
+ * filter is not the unit box.
  * -D: PIXEL_FILTER (FILTER_BOX / FILTER_TENT / FILTER_GAUSSIAN / FILTER_MITCHELL, from
- * core/layouts.h),
- * FILTER_RX, FILTER_RY (radii in pixels), FILTER_SIGMA, FILTER_B, FILTER_C, FILTER_MAX (the
- * largest |f| of one axis: rejection's bound), FILTER_WEIGHT (the product over both axes of
- * the integral of |f| over that of f). */
+ * core/layouts.h), FILTER_RX, FILTER_RY (radii in pixels), FILTER_SIGMA, FILTER_B, FILTER_C;
+ * splatting: FILTER_SPLAT, FILTER_NX, FILTER_NY (the farthest pixel a sample reaches, per
+ * axis); sampling: FILTER_MAX (the largest |f| of one axis: rejection's bound),
+ * FILTER_WEIGHT (the product over both axes of the integral of |f| over that of f). */
 #ifndef FILTER_H
 #define FILTER_H
 
@@ -15,7 +21,24 @@
 #include "core/math.h"
 #include "core/rng.h"
 
-#if PIXEL_FILTER == FILTER_GAUSSIAN
+/* A camera sample's position within its pixel when the filter does not place it: uniform (the
+ * first two numbers of the sample's stream, so accumulate can find it again). */
+ALWAYS_INLINE float2 pixel_jitter(ulong *st)
+{
+    return rng_float2(st);
+}
+
+#if PIXEL_FILTER == FILTER_BOX
+ALWAYS_INLINE float filter_1d(float x, float r)
+{
+    return absf(x) <= r ? 1.0f : 0.0f;
+}
+#elif PIXEL_FILTER == FILTER_TENT
+ALWAYS_INLINE float filter_1d(float x, float r)
+{
+    return mx(0.0f, r - absf(x));
+}
+#elif PIXEL_FILTER == FILTER_GAUSSIAN
 ALWAYS_INLINE float filter_1d(float x, float r)
 {
     float k = -0.5f / (FILTER_SIGMA * FILTER_SIGMA);
@@ -37,6 +60,7 @@ ALWAYS_INLINE float filter_1d(float x, float r)
 }
 #endif
 
+#if PIXEL_FILTER && !FILTER_SPLAT
 /* One axis: an offset in [-r, r] drawn with density |f| / integral |f|; *sign gets f's. */
 ALWAYS_INLINE float filter_offset(ulong *st, float r, float *sign)
 {
@@ -70,5 +94,6 @@ ALWAYS_INLINE float2 filter_sample(ulong *st, int px, int py, float *weight)
     *weight = FILTER_WEIGHT * sx * sy;
     return (float2)((float)px + 0.5f + dx, (float)py + 0.5f + dy);
 }
+#endif
 
 #endif

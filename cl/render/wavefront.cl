@@ -2,8 +2,8 @@
  *
  * Stages per bounce: generate (once) -> extend (closest hit) -> shade (emission with MIS,
  * NEE with MIS, BSDF sampling, Russian roulette; pushes the next bounce and shadow rays onto
- * queues with atomic counters) -> shadow (any hit, adds the NEE contribution) -> ... ->
- * accumulate (per-pixel compensated sum of the wave's samples).
+ * queues with atomic counters) -> shadow (any hit, adds the NEE contribution) -> ...; the
+ * film's accumulate (cl/render/film.cl) then sums the wave's samples into pixels.
  *
  * Path state is structure-of-arrays, indexed by path id; queues hold path ids. Every path
  * owns its radiance slot L[pid] and at most one shadow ray per bounce, so no two work-items
@@ -25,9 +25,7 @@
 #include "core/rng.h"
 #include "render/surface.h"
 #include "render/lights.h"
-#if PIXEL_FILTER
 #include "render/filter.h"
-#endif
 #if CACHE
 #include "cache/cache.h"
 #endif
@@ -61,13 +59,13 @@ __kernel void generate(int width, int height, int p0, int npix, int s0, int n, u
     int pix = p0 + i % npix;
     int s = s0 + i / npix;
     ulong st = rng_seed(seed, (ulong)pix, (ulong)s);
-#if PIXEL_FILTER
+#if PIXEL_FILTER && !FILTER_SPLAT
     float weight;
     float2 f = filter_sample(&st, pix % width, pix / width, &weight);
     float px = f.x, py = f.y;
-#else /* the unit box: uniform in the pixel */
+#else /* uniform in the pixel: the unit box, or a filter that accumulate splats */
     const float weight = 1.0f;
-    float2 j = rng_float2(&st);
+    float2 j = pixel_jitter(&st);
     float px = (float)(pix % width) + j.x, py = (float)(pix / width) + j.y;
 #endif
     float x = (2.0f * px / (float)width - 1.0f) * screen.x;
@@ -681,37 +679,3 @@ __kernel FLAT_WG void shadow(__global const int *shadow_queue, int n, SHADOW_PAR
 #endif
 }
 #endif
-
-/* Per pixel of the wave: Kahan-compensated sum of its ns samples, in sample order. The
- * correction is fed back into every addition, so it stays below an ulp of the sum (kept
- * apart, as in Neumaier's variant, it grew on long constant runs and lost digits); both words
- * go to the host (out[2i] = sum, out[2i+1] = low part), which adds them in float64: 1e5
- * samples of one pixel in one wave sum exactly. out[2i].w counts the samples dropped as not
- * finite. Each sample's L.w is its pixel-filter weight (generate). */
-__kernel void accumulate(int npix, int ns, __global const float4 *L, __global float4 *out)
-{
-    int i = get_global_id(0);
-    if (i >= npix)
-        return;
-    float4 sum = (float4)(0.0f), c = (float4)(0.0f);
-    int dropped = 0;
-    for (int s = 0; s < ns; ++s) {
-        float4 v = L[s * npix + i];
-        v.xyz *= v.w; /* the pixel filter's weight (1 but for negative lobes) */
-        v.w = 0.0f;
-        float4 y = v - c;
-        float4 t = sum + y;
-        /* a sample that is not finite, or would take the sum past float32's range (a path
-           whose throughput grew past 1e38, emission near FLT_MAX), is dropped and counted:
-           the image stays finite and the host reports how many */
-        if (!(isfinite(t.x) && isfinite(t.y) && isfinite(t.z))) {
-            ++dropped;
-            continue;
-        }
-        c = (t - sum) - y;
-        sum = t;
-    }
-    sum.w = (float)dropped;
-    out[2 * i] = sum;
-    out[2 * i + 1] = -c;
-}

@@ -20,7 +20,7 @@ from . import tasks
 #: the same bits on any cluster): enough to balance a few workers and to lose little when one
 #: dies, few enough that per-task overhead stays small (scripts/bench_distributed.py).
 TASKS = 16
-#: Largest float64 pixel sums a task returns: larger images are split into bands of pixels
+#: Largest float64 pixel sums (radiance and weight) a task returns: larger images are split into bands of pixels
 #: too, so no task ships (or holds) a whole large image.
 BAND_BYTES = 8 << 20
 
@@ -81,7 +81,7 @@ def sample_ranges(spp: int, task_spp: int) -> list[tuple[int, int]]:
 
 def pixel_bands(npix: int) -> list[tuple[int, int]]:
     """(first pixel, end) of each band: one band unless its sums pass BAND_BYTES."""
-    bands = max(1, -(-24 * npix // BAND_BYTES))
+    bands = max(1, -(-32 * npix // BAND_BYTES))
     cuts = [npix * i // bands for i in range(bands + 1)]
     return list(zip(cuts[:-1], cuts[1:]))
 
@@ -119,10 +119,8 @@ def render_on_cluster(client, job: tasks.SceneJob, settings: RenderSettings, fil
         received = 0
         for r in results:  # in task order: the same split sums in the same order
             if r is not None:
-                a, b = r["pixels"]
-                film.sum[a:b] += r["sum"]
-                film.count[a:b] += r["samples"]
-                received += r["sum"].nbytes
+                film.merge(r["film"])
+                received += r["film"]["sum"].nbytes + r["film"]["weight"].nbytes
     first = next(r for r in results if r is not None)
     return {"workers": workers, "tasks": len(ranges), "task_spp": task_spp,
             "bands": len(pixel_bands(npix)),

@@ -15,6 +15,7 @@ from ..cache.settings import CacheSettings, pass_spp
 from ..core.device import get_device
 from ..pipeline import Pipeline
 from ..render.film import Film
+from ..render.filters import splat_reach
 from ..render.integrator import DEFAULT_MAX_PATHS
 from ..render.settings import RenderSettings
 from ..scene.files import digest, load_scene_with, scene_fingerprint
@@ -90,8 +91,8 @@ def log_start(task: str) -> None:
 def render_samples(job: SceneJob, settings: RenderSettings, sample_offset: int,
                    pixels: tuple[int, int], cache_settings: CacheSettings | None,
                    task: str) -> dict:
-    """Samples ``sample_offset ..+ settings.spp`` of the pixels ``pixels`` (a, b): their
-    float64 sums and what the client reports (the worker's pipeline timings, features, cache
+    """Samples ``sample_offset ..+ settings.spp`` of the pixels ``pixels`` (a, b): the film
+    part they make (their float64 sums, and their splats' on the pixels beside) and what the client reports (the worker's pipeline timings, features, cache
     statistics)."""
     log_start(task)
     with _device_lock:
@@ -115,8 +116,9 @@ def render_samples(job: SceneJob, settings: RenderSettings, sample_offset: int,
                             caustic=caustic)
             cache_timings = cache.timings if cache else None
         dropped = p.dropped_samples - dropped
-    a, b = pixels
-    return {"sum": film.sum[a:b], "pixels": pixels, "samples": settings.spp,
+    nx, ny = splat_reach(p.scene.pixel_filter)
+    return {"film": film.part(*pixels, ny * settings.resolution[0] + nx), "pixels": pixels,
+            "samples": settings.spp,
             "render_s": time.perf_counter() - t0,
             "setup_s": setup, "features": p.features, "nan_report": p.nan_report,
             "dropped_samples": dropped,

@@ -238,8 +238,7 @@ def ensure_reference(spec, out, spp: int | None = None, max_depth: int | None = 
     t_render = time.perf_counter() - t0
     film = Film(w, h)
     for f in films:
-        film.sum += f.sum
-        film.count += f.count
+        film.add_film(f)
     img = film.image()
     noise = None
     if len(films) == 2:

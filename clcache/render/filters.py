@@ -1,6 +1,6 @@
 """The pixel filter's kernel options (cl/render/filter.h): the scene's PixelFilter as -D
-values, with the bounds its sampling needs computed here once. The unit box, every scene's
-default, compiles no filter code at all."""
+values, splatted or sampled as it asks, with the reach of its splats and the bounds of its
+sampling computed here once. The unit box, every scene's default, compiles no filter code."""
 from __future__ import annotations
 
 import math
@@ -31,13 +31,35 @@ def filter_1d(pf: PixelFilter, x: np.ndarray, r: float) -> np.ndarray:
     return np.where(a > 2, 0.0, np.where(a > 1, outer, inner))
 
 
+def is_unit_box(pf: PixelFilter) -> bool:
+    return pf.kind == "box" and pf.radius == (0.5, 0.5)
+
+
+def splat_reach(pf: PixelFilter) -> tuple[int, int]:
+    """How many pixels away, per axis, a splatted sample still counts: one uniform in pixel 0
+    lies within (-r, r) of pixel d's centre for |d| < r + 1/2. (0, 0) where nothing splats."""
+    if not pf.splat or is_unit_box(pf):
+        return 0, 0
+    nx, ny = (math.ceil(r + 0.5) - 1 for r in pf.radius)
+    return nx, ny
+
+
 def filter_defines(pf: PixelFilter) -> dict:
     """-D options for ``pf``; none for the unit box (the kernels' default)."""
     problem = pf.problem()
     if problem:
         raise UserError(f"pixel filter: {problem}")
-    if pf.kind == "box" and pf.radius == (0.5, 0.5):
+    if is_unit_box(pf):
         return {}
+    out = {"PIXEL_FILTER": KIND_IDS[pf.kind], "FILTER_RX": _f(pf.radius[0]),
+           "FILTER_RY": _f(pf.radius[1])}
+    if pf.kind == "gaussian":
+        out["FILTER_SIGMA"] = _f(pf.sigma)
+    if pf.kind == "mitchell":
+        out.update(FILTER_B=_f(pf.b), FILTER_C=_f(pf.c))
+    if pf.splat:
+        nx, ny = splat_reach(pf)
+        return {**out, "FILTER_SPLAT": 1, "FILTER_NX": nx, "FILTER_NY": ny}
     weight, peak = 1.0, 0.0
     for r in pf.radius:
         x = np.linspace(-r, r, 20001)
@@ -48,14 +70,9 @@ def filter_defines(pf: PixelFilter) -> dict:
                             f"{r}")
         weight *= mass / area
         peak = max(peak, float(np.abs(f).max()))
-    out = {"PIXEL_FILTER": KIND_IDS[pf.kind], "FILTER_RX": _f(pf.radius[0]),
-           "FILTER_RY": _f(pf.radius[1]), "FILTER_WEIGHT": _f(weight)}
+    out["FILTER_WEIGHT"] = _f(weight)
     if pf.kind in ("gaussian", "mitchell"):  # rejection: its bound, a little above the peak
         out["FILTER_MAX"] = _f(1.0001 * peak)
-    if pf.kind == "gaussian":
-        out["FILTER_SIGMA"] = _f(pf.sigma)
-    if pf.kind == "mitchell":
-        out.update(FILTER_B=_f(pf.b), FILTER_C=_f(pf.c))
     return out
 
 

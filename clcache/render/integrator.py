@@ -19,7 +19,7 @@ from ..core.checks import check_int
 from ..core.layouts import ARG_GROUPS
 from .device_scene import DeviceScene
 from .film import Film
-from .filters import filter_defines
+from .filters import filter_defines, splat_reach
 from ..scene.model import screen_scale
 from .settings import MAX_SAMPLE, RenderSettings, Roulette, reads_cache
 from ..core.errors import UserError
@@ -31,10 +31,11 @@ _COUNTERS_ZERO = np.array([0, 0, np.iinfo(np.int32).max], np.int32)  # shade's q
 #: The path state Renderer._alloc makes, bytes a path in flight: ray origin and direction,
 #: throughput, radiance and hit (a float4 each), the RNG state (ulong), two queues and the
 #: shadow queue (int each), the shadow ray's origin, direction and contribution (float4s),
-#: and the wave's compensated pixel sums (two float4s; at most one pixel a path).
+#: and the wave's compensated pixel sums (three float4s; one pixel a path, and the margin a
+#: splatting filter reaches, allocated apart).
 PATH_BUFFERS = {"ray_o": 16, "ray_d": 16, "beta": 16, "L": 16, "hit": 16, "rng": 8,
                 "queue_a": 4, "queue_b": 4, "shadow_queue": 4, "shadow_o": 16,
-                "shadow_d": 16, "shadow_c": 16, "wave_out": 32}
+                "shadow_d": 16, "shadow_c": 16, "wave_out": 48}
 PATH_BYTES = sum(PATH_BUFFERS.values())
 
 
@@ -59,13 +60,15 @@ class Renderer:
         self.scene, self.device, self.accel = ds.scene, ds.device, ds.accel
         self.max_paths = check_int("max_paths", max_paths, 1, 1 << 26)
         self.nan_report: str | None = None  # DEBUG_NAN kernels: first non-finite path found
-        self.dropped_samples = 0  # samples whose radiance left float32's range (accumulate)
+        self.dropped_samples = 0  # samples whose radiance left float32's range (film.cl)
         self._buffers_for = 0
         self._kernels: dict = {}
         t0 = time.perf_counter()
-        for k in ("generate", "extend", "shade", "shadow", "accumulate") + \
+        for k in ("generate", "extend", "shade", "shadow") + \
                 (("skip_masked",) if "MAT_MASK" in self._defines else ()):
             self._k(k)
+        self._film_kernel = self.device.kernel("render/film.cl", "accumulate",
+                                               filter_defines(ds.scene.pixel_filter))
         self.build_kernels_s = time.perf_counter() - t0
 
     def _k(self, name: str, cache=None, chain: bool = False) -> cl.Kernel:
@@ -99,7 +102,14 @@ class Renderer:
         self.shadow_args = [getattr(self, name) for name, _ in ARG_GROUPS["SHADOW"]]
         self.queues = [self.queue_a, self.queue_b]
         self.counters = d.empty(12)
-        self._buffers_for = n
+        self._buffers_for = self._out_for = n
+
+    def _wave_out(self, nout: int):
+        """The accumulate output of ``nout`` pixels (a wave's, and its splats' margin)."""
+        if nout > self._out_for:
+            self.wave_out = self.device.empty(PATH_BUFFERS["wave_out"] * nout)
+            self._out_for = nout
+        return self.wave_out
 
     def waves(self, spp: int, npix: int):
         """(p0, npix_wave, s0, ns) blocks in sample-major order, each <= max_paths paths."""
@@ -152,9 +162,10 @@ class Renderer:
             self.device.run(self._k("shadow"), g, self.shadow_queue, np.int32(n),
                             *self.shadow_args, self.accel.nodes, self.accel.tris, self.L)
 
-    def _accumulate(self, g, nw, ns):
-        self.device.run(self._k("accumulate"), g, np.int32(nw), np.int32(ns), self.L,
-                        self.wave_out)
+    def _accumulate(self, g, w, h, p0, nw, s0, ns, seed, o0, nout):
+        self.device.run(self._film_kernel, g, np.int32(w), np.int32(h), np.int32(p0),
+                        np.int32(nw), np.int32(s0), np.int32(ns), np.uint64(seed),
+                        np.int32(o0), np.int32(nout), self.L, self._wave_out(nout))
 
     def compile_kernels(self, settings: RenderSettings, cache=None, caustic=None) -> float:
         """Have the device compile every kernel that rendering ``settings`` (reading
@@ -182,7 +193,7 @@ class Renderer:
             if cache is not None and reads_cache(cache.cutoff, s.max_depth):
                 self._shade(g, q, 0, 0, s.max_depth, self.queues[1], cache, chain)
             self._shadow(min(self.accel.work_items(n), g), 0)
-            self._accumulate(min(w * h, g), 0, 1)
+            self._accumulate(min(w * h, g), w, h, 0, 0, 0, 1, 0, 0, 0)
         self.device.queue.finish()
         return time.perf_counter() - t0
 
@@ -233,6 +244,8 @@ class Renderer:
             raise UserError("caustic: a caustic cache is needed (PhotonCache(caustic=True))")
         if cache is not None and not reads_cache(cache.cutoff, s.max_depth):
             cache = None
+        nx, ny = splat_reach(self.scene.pixel_filter)
+        reach = ny * w + nx  # row-major: the farthest pixel a splat reaches
         for p0, nw, s0, ns in self.waves(s.spp, npix):
             p0 += first
             n = nw * ns
@@ -255,11 +268,14 @@ class Renderer:
                                        f"({pix % w}, {pix // w}), sample {smp}, bounce {depth}")
                 self._shadow(self.accel.work_items(nshadow), nshadow)
                 cur = 1 - cur
-            self._accumulate(nw, nw, ns)
-            out = np.empty((nw, 2, 4), np.float32)
+            o0, o1 = max(0, p0 - reach), min(w * h, p0 + nw + reach)
+            self._accumulate(o1 - o0, w, h, p0, nw, s0 + sample_offset, ns, s.seed, o0,
+                             o1 - o0)
+            out = np.empty((o1 - o0, 3, 4), np.float32)
             cl.enqueue_copy(q, out, self.wave_out)
-            film.add(p0, out[:, 0].astype(np.float64) + out[:, 1], ns)
-            self.dropped_samples += int(out[:, 0, 3].sum())
+            sums = out[:, 0].astype(np.float64) + out[:, 1]
+            film.add(o0, sums[:, :3], sums[:, 3], (p0, p0 + nw), ns)
+            self.dropped_samples += int(out[:, 2, 0].sum())
             done += n
             if progress:
                 progress(done, total)

@@ -78,12 +78,16 @@ class Emitter:
 class PixelFilter:
     """The pixel reconstruction filter, separable, in pixels: ``box`` and ``tent`` (pbrt's
     triangle) of ``radius``; ``gaussian`` exp(-x^2 / 2 sigma^2) less its value at the radius
-    (pbrt-v3/v4 and Mitsuba alike); ``mitchell`` with ``b``, ``c`` (Catmull-Rom: b 0, c 0.5)."""
+    (pbrt-v3/v4 and Mitsuba alike); ``mitchell`` with ``b``, ``c`` (Catmull-Rom: b 0, c 0.5).
+    ``splat``: each sample adds to every pixel in reach, weighted, and a pixel is its weighted
+    mean (Mitsuba 3, pbrt-v3); otherwise each sample's offset is drawn from the filter and
+    counts for its own pixel (pbrt-v4). Both converge to the same image."""
     kind: str = "box"
     radius: tuple[float, float] = (0.5, 0.5)
     sigma: float = 0.5
     b: float = 1 / 3
     c: float = 1 / 3
+    splat: bool = True
 
     def problem(self) -> str | None:
         if self.kind not in FILTER_KINDS:

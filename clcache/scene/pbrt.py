@@ -13,7 +13,8 @@ metal substrate uber plastic, (v4) diffuse dielectric conductor thindielectric; 
 constant. Everything else (directives, shape/material/texture types, parameters) is listed
 once in ``Scene.warnings`` with the file:line where it first appears. ``PixelFilter`` box,
 triangle, gaussian and mitchell are read with each version's radii and defaults (no
-directive: pbrt-v3's box, pbrt-v4's gaussian).
+directive: pbrt-v3's box, pbrt-v4's gaussian), and applied as each version does (pbrt-v3
+splats, pbrt-v4 samples).
 
 Orientation: the renderer's geometric normal is cross(v1 - v0, v2 - v0), so the loader sets
 each face's winding to the normal pbrt uses. Without per-vertex ``N``, pbrt flips the winding
@@ -29,7 +30,7 @@ from __future__ import annotations
 import difflib
 import math
 import re
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 import os
 from pathlib import Path
 
@@ -1252,9 +1253,15 @@ class PbrtLoader(LoaderBase):
                                   resolution=self.resolution, spp=self.spp,
                                   max_depth=self.max_depth, source=display,
                                   warnings=self.diag.lines(),
-                                  pixel_filter=self.pixel_filter or (
-                                      PixelFilter("gaussian", (1.5, 1.5)) if self.v4 else
-                                      PixelFilter()))  # pbrt-v4's default, pbrt-v3's
+                                  pixel_filter=self._pixel_filter())
+
+    def _pixel_filter(self) -> PixelFilter:
+        """The file's filter or its version's default (pbrt-v4's gaussian, pbrt-v3's box),
+        applied as that version does: pbrt-v4 samples it, pbrt-v3 splats. The version is
+        known only once the whole file is read."""
+        pf = self.pixel_filter or (PixelFilter("gaussian", (1.5, 1.5)) if self.v4 else
+                                   PixelFilter())
+        return replace(pf, splat=not self.v4)
 
 
 _WORD = re.compile(r"[A-Za-z_][A-Za-z0-9_]{0,39}")
