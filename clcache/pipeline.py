@@ -18,7 +18,7 @@ from .core.memory import MemoryPlan, Part
 from .render.device_scene import DeviceScene
 from .render.film import PIXEL_BYTES, Film
 from .render.integrator import DEFAULT_MAX_PATHS, PATH_BYTES, Renderer
-from .render.settings import RenderSettings
+from .render.settings import RenderSettings, Roulette
 from .render.textures import texel_bytes
 from .scene.model import Scene
 
@@ -100,9 +100,10 @@ class Pipeline:
     """A scene on a device with its renderer; builds photon caches and renders with them."""
 
     def __init__(self, scene: Scene, device: Device | None = None,
-                 max_paths: int = DEFAULT_MAX_PATHS, debug_nan: bool = False):
+                 max_paths: int = DEFAULT_MAX_PATHS, debug_nan: bool = False,
+                 roulette: Roulette = Roulette()):
         self.dscene = DeviceScene(scene, device, debug_nan)
-        self.renderer = Renderer(self.dscene, max_paths)
+        self.renderer = Renderer(self.dscene, max_paths, roulette)
         self.scene, self.device, self.accel = scene, self.dscene.device, self.dscene.accel
         self.timings = {**self.dscene.timings, "build_kernels": self.renderer.build_kernels_s}
 

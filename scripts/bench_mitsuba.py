@@ -2,7 +2,7 @@
 at equal spp, equal time and equal quality (issue 22's protocol).
 
     python scripts/bench_mitsuba.py [--seeds 12] [--spp 64] [--size 128] [--max-depth 15]
-        [--scenes veach-bidir/scene.xml,veach-ajar/scene.xml]
+        [--scenes veach-bidir/scene.xml,veach-ajar/scene.xml] [--roulette default,5:0.95]
 
 Per scene and renderer (clcache without the cache; Mitsuba 3 ``llvm_ad_rgb`` ``path``, the
 file's filter for both), ``--seeds`` renders of ``--spp``; each one's relMSE against the
@@ -10,8 +10,9 @@ scene's TungstenRender.exr with both box-filtered to 1/4 of the render's size (3
 128), also without the pixels that see an emitter. The table: median, mean and worst seed,
 the median seconds a render (Mitsuba's JIT compile excluded: a warm-up render first),
 relMSE x s (equal time: lower is better), and the time clcache needs for Mitsuba's median
-relMSE (relMSE falling as 1 / spp); with ``--caustic-photons N`` a third row, clcache with a
-progressive caustic cache of N photon paths a pass (photon time included). Depth: ``--max-depth`` counts scattering events as pbrt
+relMSE (relMSE falling as 1 / spp); ``--roulette`` gives clcache rows with other roulette rules; with
+``--caustic-photons N`` each clcache row has a "+c" row below, clcache with a progressive
+caustic cache of N photon paths a pass (photon time included). Depth: ``--max-depth`` counts scattering events as pbrt
 does; Mitsuba gets max_depth one more. Mitsuba is installed with ``pip install mitsuba`` and
 Debian's ``libllvm19``; without it the script says so and measures clcache alone.
 """
@@ -33,14 +34,14 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "scripts"))
 
 from _mitsuba_ref import INSTALL_HINT, LLVM_ENV, find_libllvm  # noqa: E402
-from bench_noise import emitter_pixels  # noqa: E402
+from bench_noise import emitter_pixels, parse_variants  # noqa: E402
 from clcache.cache.settings import CacheSettings  # noqa: E402
 from clcache.core.checks import MAX_DEPTH  # noqa: E402
 from clcache.core.images import read_image  # noqa: E402
 from clcache.render.film import Film  # noqa: E402
 from clcache.measure.metrics import match_resolution  # noqa: E402
 from clcache.pipeline import Pipeline  # noqa: E402
-from clcache.render.settings import RenderSettings  # noqa: E402
+from clcache.render.settings import RenderSettings, Roulette  # noqa: E402
 from clcache.scene import load_scene  # noqa: E402
 
 
@@ -75,13 +76,17 @@ def main() -> int:
                     help="also clcache with a progressive caustic cache of this many photon "
                          "paths a pass of --pass-spp samples (no main cache)")
     ap.add_argument("--pass-spp", type=int, default=16)
+    ap.add_argument("--roulette", default="default",
+                    help="clcache's roulette, one row each: START:SURVIVAL[:THRESHOLD] or "
+                         "default, comma-separated (Mitsuba's rule is 5:0.95)")
     args = ap.parse_args()
+    variants = parse_variants(args.roulette)
     warnings.filterwarnings("ignore", message="reference is")  # (the box-downsampling note)
     mi = load_mitsuba()
     print(f"# {args.seeds} seeds x {args.spp} spp, longer side {args.size}, depth "
           f"{args.max_depth} (scattering events, pbrt convention; Mitsuba max_depth "
           f"{args.max_depth + 1}); relMSE against TungstenRender.exr at 1/4 size")
-    print(f"{'scene':22s} {'renderer':9s} {'median':>8s} {'mean':>8s} {'worst':>8s} "
+    print(f"{'scene':22s} {'renderer':11s} {'median':>8s} {'mean':>8s} {'worst':>8s} "
           f"{'no em.':>8s} {'s':>6s} {'relMSE x s':>10s} {'s to Mitsuba':>12s}")
     for name in args.scenes.split(","):
         path = ROOT / "scenes" / name
@@ -96,16 +101,20 @@ def main() -> int:
         pipe = Pipeline(scene)
         em = emitter_pixels(pipe, w, h).reshape(h // 4, 4, w // 4, 4).any(axis=(1, 3))
         rows = {}
-        pipe.render(RenderSettings(1, args.max_depth, (w, h), 0))  # compiles
-        res = []
-        for s in range(1, args.seeds + 1):
-            t0 = time.perf_counter()
-            img = pipe.render(RenderSettings(args.spp, args.max_depth, (w, h), s)).image()
-            dt = time.perf_counter() - t0
-            d = match_resolution(img, small)
-            res.append((rel_mse(d, refd), rel_mse(d, refd, ~em), dt))
-        rows["clcache"] = np.array(res)
-        if args.caustic_photons:
+        for v in variants:
+            rp = pipe if v is None else Pipeline(scene, roulette=Roulette(*v))
+            label = "clcache" if v is None else "rr " + ":".join(f"{x:g}" for x in v)
+            rp.render(RenderSettings(1, args.max_depth, (w, h), 0))  # compiles
+            res = []
+            for s in range(1, args.seeds + 1):
+                t0 = time.perf_counter()
+                img = rp.render(RenderSettings(args.spp, args.max_depth, (w, h), s)).image()
+                dt = time.perf_counter() - t0
+                d = match_resolution(img, small)
+                res.append((rel_mse(d, refd), rel_mse(d, refd, ~em), dt))
+            rows[label] = np.array(res)
+            if not args.caustic_photons:
+                continue
             cs = CacheSettings(cutoff=MAX_DEPTH, photons=0, photon_depth=1,
                                gather="neighbours", mode="full", schedule="progressive",
                                pass_spp=args.pass_spp, caustic_photons=args.caustic_photons)
@@ -113,12 +122,11 @@ def main() -> int:
             for s in range(1, args.seeds + 1):
                 film = Film(w, h)
                 t0 = time.perf_counter()
-                pipe.render_passes(RenderSettings(args.spp, args.max_depth, (w, h), s), cs,
-                                   film)
+                rp.render_passes(RenderSettings(args.spp, args.max_depth, (w, h), s), cs, film)
                 dt = time.perf_counter() - t0
                 d = match_resolution(film.image(), small)
                 res.append((rel_mse(d, refd), rel_mse(d, refd, ~em), dt))
-            rows["+caustic"] = np.array(res)
+            rows[label + " +c"] = np.array(res)
         if mi is not None:
             kw = dict(resx=w, resy=h, spp=args.spp, max_depth=args.max_depth + 1,
                       integrator="path")
@@ -142,7 +150,7 @@ def main() -> int:
         for r, a in rows.items():
             med, t = float(np.median(a[:, 0])), float(np.median(a[:, 2]))
             reach = "" if r == "mitsuba" or math.isnan(mits) else f"{t * med / mits:12.2f}"
-            print(f"{name:22s} {r:9s} {med:8.4f} {a[:, 0].mean():8.4f} {a[:, 0].max():8.4f} "
+            print(f"{name:22s} {r:11s} {med:8.4f} {a[:, 0].mean():8.4f} {a[:, 0].max():8.4f} "
                   f"{np.median(a[:, 1]):8.4f} {t:6.2f} {med * t:10.4f} {reach:>12s}")
     return 0
 

@@ -82,17 +82,18 @@ def splat_reference(pf, w, h, p0, L, jit):
     return f[:, ok] @ v[ok], f[:, ok].sum(1)
 
 
-def accumulate(device, pf, w, h, p0, L, s0, seed, reach):
-    """film.cl's accumulate of the wave L (ns, npix, 4) over pixels p0.., returned for every
-    pixel it covers (o0 .. o1, with the splats' margin) as float64 (sum, weight, dropped)."""
+def accumulate(device, pf, w, h, p0, L, jit, reach):
+    """film.cl's accumulate of the wave L (ns, npix, 4) of pixels p0.. at positions ``jit``,
+    returned for every pixel it covers (o0 .. o1, with the splats' margin) as float64 (sum,
+    weight, dropped)."""
     ns, npix, _ = L.shape
     o0, o1 = max(0, p0 - reach), min(w * h, p0 + npix + reach)
     k = device.kernel("render/film.cl", "accumulate", filter_defines(pf))
-    buf = device.to_device(np.ascontiguousarray(L, np.float32))
     out = device.empty(48 * (o1 - o0))
     device.run(k, o1 - o0, np.int32(w), np.int32(h), np.int32(p0), np.int32(npix),
-               np.int32(s0), np.int32(ns), np.uint64(seed), np.int32(o0), np.int32(o1 - o0),
-               buf, out)
+               np.int32(ns), np.int32(o0), np.int32(o1 - o0),
+               device.to_device(np.ascontiguousarray(L, np.float32)), out,
+               device.to_device(np.ascontiguousarray(jit, np.float32)))
     a = np.empty((o1 - o0, 3, 4), np.float32)
     cl.enqueue_copy(device.queue, a, out)
     total = a[:, 0].astype(np.float64) + a[:, 1]
@@ -103,28 +104,28 @@ def accumulate(device, pf, w, h, p0, L, s0, seed, reach):
                          ids=lambda p: f"{p.kind}-{p.radius}")
 @pytest.mark.parametrize("band", [None, (23, 41)], ids=["image", "band"])
 def test_splatting_is_the_filter_weighted_sum_of_samples_in_reach(device, pf, band):
-    """Every pixel the wave reaches, against numpy over all samples at the positions
-    generate gave them; a band (the pixels of one wave of a large image, or one cluster
+    """Every pixel the wave reaches, against numpy over all samples at their positions; a
+    band (the pixels of one wave of a large image, or one cluster
     task) reaches exactly splat_reach's margin; a non-finite sample counts in no pixel and
     is reported once, by its own."""
     from clcache.render.filters import splat_reach
-    w, h, ns, s0, seed = 11, 9, 3, 5, 77
+    w, h, ns = 11, 9, 3
     p0, p1 = band or (0, w * h)
     rng = np.random.default_rng(1)
     L = np.ones((ns, p1 - p0, 4), np.float32)
     L[..., :3] = rng.uniform(0, 2, (ns, p1 - p0, 3))
     L[1, 4, 1] = np.inf
+    jit = rng.random((ns, p1 - p0, 2), np.float32)
     nx, ny = splat_reach(pf)
     reach = ny * w + nx
-    o0, o1, sums, weights, dropped = accumulate(device, pf, w, h, p0, L, s0, seed, reach)
-    want, want_w = splat_reference(pf, w, h, p0, L[..., :3], jitters(device, w * h, ns, s0,
-                                                                    seed)[:, p0:p1])
+    o0, o1, sums, weights, dropped = accumulate(device, pf, w, h, p0, L, jit, reach)
+    want, want_w = splat_reference(pf, w, h, p0, L[..., :3], jit)
     np.testing.assert_allclose(sums, want[o0:o1], rtol=2e-5, atol=1e-5)
     np.testing.assert_allclose(weights, want_w[o0:o1], rtol=2e-5, atol=1e-5)
     assert not want_w[:o0].any() and not want_w[o1:].any()  # nothing beyond the margin
     assert dropped.sum() == 1 and dropped[p0 + 4 - o0] == 1
     if band is None:  # a constant image stays constant, edges and corners too
-        const = accumulate(device, pf, w, h, 0, np.ones_like(L), s0, seed, reach)
+        const = accumulate(device, pf, w, h, 0, np.ones_like(L), jit, reach)
         np.testing.assert_allclose(const[2] / const[3][:, None], 1, rtol=1e-5)
 
 

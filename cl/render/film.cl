@@ -20,17 +20,21 @@ ALWAYS_INLINE bool kahan_add(float4 *sum, float4 *c, float4 v)
     return true;
 }
 
-/* The wave's samples (pixels p0 ..+ npix, samples s0 ..+ ns of each, radiance in L) as the
+/* The wave's samples (pixels p0 ..+ npix, samples 0 ..+ ns of each, radiance in L) as the
  * film's sums for the pixels o0 ..+ nout: per pixel, out[3i] = (sum of weight x radiance, sum
  * of weights), out[3i + 1] = their compensations' negation, which the host adds in float64
  * (1e5 samples of one pixel in one wave sum exactly), out[3i + 2].x = the pixel's own samples
  * dropped as not finite. Splatting, a pixel sums every sample within the filter's reach
  * (o0 ..+ nout is the wave's pixels and that margin), each weighted by the filter at its
- * offset from the pixel's centre: its position found again from its stream (pixel_jitter).
- * Otherwise a pixel sums its own samples (o0 = p0, nout = npix), each weighted by L.w, the
- * sampled filter's weight (generate), and its weight sum is its sample count. */
-__kernel void accumulate(int width, int height, int p0, int npix, int s0, int ns, ulong seed,
-                         int o0, int nout, __global const float4 *L, __global float4 *out)
+ * offset from the pixel's centre, from the position within its pixel that generate wrote to
+ * jitter. Otherwise a pixel sums its own samples (o0 = p0, nout = npix), each weighted by
+ * L.w, the sampled filter's weight (generate), and its weight sum is its sample count. */
+__kernel void accumulate(int width, int height, int p0, int npix, int ns, int o0, int nout,
+                         __global const float4 *L, __global float4 *out
+#if FILTER_SPLAT
+                         , __global const float2 *jitter
+#endif
+                         )
 {
     int i = get_global_id(0);
     if (i >= nout)
@@ -46,8 +50,7 @@ __kernel void accumulate(int width, int height, int p0, int npix, int s0, int ns
             if (qy < 0 || qy >= height || qx < 0 || qx >= width || q < p0 || q >= p0 + npix)
                 continue;
             for (int s = 0; s < ns; ++s) {
-                ulong st = rng_seed(seed, (ulong)q, (ulong)(s0 + s));
-                float2 j = pixel_jitter(&st);
+                float2 j = jitter[s * npix + q - p0];
                 float w = filter_1d((float)dx + j.x - 0.5f, FILTER_RX) *
                           filter_1d((float)dy + j.y - 0.5f, FILTER_RY);
                 float4 v = L[s * npix + q - p0];
@@ -57,7 +60,7 @@ __kernel void accumulate(int width, int height, int p0, int npix, int s0, int ns
         }
     }
 #else
-    (void)width, (void)height, (void)s0, (void)seed;
+    (void)width, (void)height, (void)o0;
     for (int s = 0; s < ns; ++s) {
         float4 v = L[s * npix + i];
         if (!kahan_add(&sum, &c, (float4)(v.w * v.xyz, 0.0f))) /* v.w: the filter's weight */

@@ -1,8 +1,8 @@
 /* filter.h - the pixel filter a scene asks for (clcache/render/filters.py), applied one of
  * the two ways the reference renderers do:
  * - splatting (FILTER_SPLAT: Mitsuba 3, pbrt-v3): a camera sample lies uniformly in its pixel
- *   (pixel_jitter), and accumulate adds it, weighted by the filter at its offset, to every
- *   pixel within the radius; a pixel is its weighted sum over its sum of weights.
+ *   (pixel_jitter), and the film's accumulate adds it, weighted by the filter at its offset,
+ *   to every pixel within the radius; a pixel is its weighted sum over its sum of weights.
  * - sampling (pbrt-v4): the offset from the pixel's centre is drawn from the filter itself,
  *   per axis (every filter here is separable), so each sample carries weight FILTER_WEIGHT x
  *   its sign, which is 1 wherever the filter is >= 0, and counts for its own pixel alone.
@@ -21,8 +21,8 @@
 #include "core/math.h"
 #include "core/rng.h"
 
-/* A camera sample's position within its pixel when the filter does not place it: uniform (the
- * first two numbers of the sample's stream, so accumulate can find it again). */
+/* A camera sample's position within its pixel when the filter does not place it: uniform, the
+ * first two numbers of the sample's stream. */
 ALWAYS_INLINE float2 pixel_jitter(ulong *st)
 {
     return rng_float2(st);

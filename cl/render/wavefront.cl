@@ -51,7 +51,11 @@
 
 __kernel void generate(int width, int height, int p0, int npix, int s0, int n, ulong seed,
                        float4 cam_x, float4 cam_y, float4 cam_z, float4 cam_p, float2 screen,
-                       PATH_PARAMS, __global int *queue)
+                       PATH_PARAMS, __global int *queue
+#if FILTER_SPLAT
+                       , __global float2 *jitter /* where in its pixel: film.cl splats from it */
+#endif
+                       )
 {
     int i = get_global_id(0);
     if (i >= n)
@@ -67,6 +71,9 @@ __kernel void generate(int width, int height, int p0, int npix, int s0, int n, u
     const float weight = 1.0f;
     float2 j = pixel_jitter(&st);
     float px = (float)(pix % width) + j.x, py = (float)(pix / width) + j.y;
+#if FILTER_SPLAT
+    jitter[i] = j;
+#endif
 #endif
     float x = (2.0f * px / (float)width - 1.0f) * screen.x;
     float y = (1.0f - 2.0f * py / (float)height) * screen.y;

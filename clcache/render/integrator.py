@@ -31,11 +31,12 @@ _COUNTERS_ZERO = np.array([0, 0, np.iinfo(np.int32).max], np.int32)  # shade's q
 #: The path state Renderer._alloc makes, bytes a path in flight: ray origin and direction,
 #: throughput, radiance and hit (a float4 each), the RNG state (ulong), two queues and the
 #: shadow queue (int each), the shadow ray's origin, direction and contribution (float4s),
-#: and the wave's compensated pixel sums (three float4s; one pixel a path, and the margin a
-#: splatting filter reaches, allocated apart).
+#: the wave's compensated pixel sums (three float4s; one pixel a path, and the margin a
+#: splatting filter reaches, allocated apart), and where in its pixel a sample lies (float2:
+#: what a splatting filter weighs it by, cl/render/film.cl).
 PATH_BUFFERS = {"ray_o": 16, "ray_d": 16, "beta": 16, "L": 16, "hit": 16, "rng": 8,
                 "queue_a": 4, "queue_b": 4, "shadow_queue": 4, "shadow_o": 16,
-                "shadow_d": 16, "shadow_c": 16, "wave_out": 48}
+                "shadow_d": 16, "shadow_c": 16, "wave_out": 48, "jitter": 8}
 PATH_BYTES = sum(PATH_BUFFERS.values())
 
 
@@ -102,6 +103,7 @@ class Renderer:
         self.shadow_args = [getattr(self, name) for name, _ in ARG_GROUPS["SHADOW"]]
         self.queues = [self.queue_a, self.queue_b]
         self.counters = d.empty(12)
+        self._jitter = [self.jitter] if "FILTER_SPLAT" in self._defines else []
         self._buffers_for = self._out_for = n
 
     def _wave_out(self, nout: int):
@@ -129,7 +131,7 @@ class Renderer:
     def _generate(self, g, n, w, h, p0, nw, s0, seed, cols, screen):
         self.device.run(self._k("generate"), g, np.int32(w), np.int32(h), np.int32(p0),
                         np.int32(nw), np.int32(s0), np.int32(n), np.uint64(seed), *cols, screen,
-                        *self.path_args, self.queues[0])
+                        *self.path_args, self.queues[0], *self._jitter)
 
     def _extend(self, g, qin, n, coherent=False):
         self.device.run(self._k("extend_coherent" if coherent else "extend"), g, qin,
@@ -162,10 +164,10 @@ class Renderer:
             self.device.run(self._k("shadow"), g, self.shadow_queue, np.int32(n),
                             *self.shadow_args, self.accel.nodes, self.accel.tris, self.L)
 
-    def _accumulate(self, g, w, h, p0, nw, s0, ns, seed, o0, nout):
+    def _accumulate(self, g, w, h, p0, nw, ns, o0, nout):
         self.device.run(self._film_kernel, g, np.int32(w), np.int32(h), np.int32(p0),
-                        np.int32(nw), np.int32(s0), np.int32(ns), np.uint64(seed),
-                        np.int32(o0), np.int32(nout), self.L, self._wave_out(nout))
+                        np.int32(nw), np.int32(ns), np.int32(o0), np.int32(nout), self.L,
+                        self._wave_out(nout), *self._jitter)
 
     def compile_kernels(self, settings: RenderSettings, cache=None, caustic=None) -> float:
         """Have the device compile every kernel that rendering ``settings`` (reading
@@ -193,7 +195,7 @@ class Renderer:
             if cache is not None and reads_cache(cache.cutoff, s.max_depth):
                 self._shade(g, q, 0, 0, s.max_depth, self.queues[1], cache, chain)
             self._shadow(min(self.accel.work_items(n), g), 0)
-            self._accumulate(min(w * h, g), w, h, 0, 0, 0, 1, 0, 0, 0)
+            self._accumulate(min(w * h, g), w, h, 0, 0, 1, 0, 0)
         self.device.queue.finish()
         return time.perf_counter() - t0
 
@@ -269,8 +271,7 @@ class Renderer:
                 self._shadow(self.accel.work_items(nshadow), nshadow)
                 cur = 1 - cur
             o0, o1 = max(0, p0 - reach), min(w * h, p0 + nw + reach)
-            self._accumulate(o1 - o0, w, h, p0, nw, s0 + sample_offset, ns, s.seed, o0,
-                             o1 - o0)
+            self._accumulate(o1 - o0, w, h, p0, nw, ns, o0, o1 - o0)
             out = np.empty((o1 - o0, 3, 4), np.float32)
             cl.enqueue_copy(q, out, self.wave_out)
             sums = out[:, 0].astype(np.float64) + out[:, 1]
