@@ -12,10 +12,10 @@ this script in a checkout of an older commit to measure its rule), ``--seeds`` r
 - relvar: mean over pixels of variance / (mean^2 + 0.01), one render's relative variance,
   and the same without the pixels that see an emitter directly ("no em."), which can carry
   most of an image's error,
-- worst: the largest relative squared error of one seed against the mean of the others
-  (heavy tails: one firefly seed shows here, not in a median),
-- s: seconds a render, and relvar x s relative to the first variant: the relative variance
-  at equal time (lower is better; a variance halved at twice the time is even).
+- median, worst: the median and largest relative squared error of one seed against the mean
+  of the others (heavy tails: one firefly seed shows in the worst, not in the median),
+- s: seconds a render, and relvar x s and median x s relative to the first variant: the
+  error at equal time (lower is better; a variance halved at twice the time is even).
 
 Depth: ``--max-depth`` counts scattering events as pbrt does (Mitsuba's max_depth is one
 more).
@@ -74,13 +74,13 @@ def measure(renderer, settings: RenderSettings, seeds: int, mask: np.ndarray) ->
     a = np.stack(imgs)
     mean, var = a.mean(axis=0), a.var(axis=0, ddof=1)
     rel = var / (mean ** 2 + EPS)
-    worst = 0.0
+    each = []
     for k in range(seeds):
         others = (a.sum(axis=0) - a[k]) / (seeds - 1)
-        worst = max(worst, float(((a[k] - others) ** 2 / (others ** 2 + EPS)).mean()))
+        each.append(float(((a[k] - others) ** 2 / (others ** 2 + EPS)).mean()))
     return {"mean": float(mean.mean()), "relvar": float(rel.mean()),
             "relvar_no_em": float(rel[~mask].mean()) if (~mask).any() else math.nan,
-            "worst": worst, "s": float(np.median(times))}
+            "median": float(np.median(each)), "worst": max(each), "s": float(np.median(times))}
 
 
 def parse_variants(text: str) -> list:
@@ -110,7 +110,7 @@ def main() -> None:
     print(f"# {args.seeds} seeds x {args.spp} spp, depth {args.max_depth} (scattering events, "
           f"pbrt convention), longer side {args.size}")
     print(f"{'scene':12} {'roulette':>9} {'mean':>8} {'relvar':>9} {'no em.':>9} "
-          f"{'worst':>9} {'s':>7} {'eq.time':>8}")
+          f"{'median':>9} {'worst':>9} {'s':>7} {'eq.time':>8} {'eq.t med':>8}")
     for name in args.scenes.split(","):
         scene = load_scene(str(ROOT / "scenes" / name / SCENES[name]), skip_missing=True)
         w0, h0 = scene.resolution
@@ -130,9 +130,10 @@ def main() -> None:
             r = measure(renderer, settings, args.seeds, mask)
             first = first or r
             eq = r["relvar"] * r["s"] / (first["relvar"] * first["s"])
+            eqm = r["median"] * r["s"] / (first["median"] * first["s"])
             print(f"{name:12} {label:>9} {r['mean']:8.4f} {r['relvar']:9.4g} "
-                  f"{r['relvar_no_em']:9.4g} {r['worst']:9.4g} {r['s']:7.2f} {eq:8.3f}",
-                  flush=True)
+                  f"{r['relvar_no_em']:9.4g} {r['median']:9.4g} {r['worst']:9.4g} "
+                  f"{r['s']:7.2f} {eq:8.3f} {eqm:8.3f}", flush=True)
 
 
 if __name__ == "__main__":
