@@ -44,7 +44,10 @@ def exit_code(argv):
                                        (["--resolution", "0x5"], "resolution"),
                                        (["--resolution", "12"], "resolution"),
                                        (["--max-depth", "-2"], "max-depth"),
-                                       (["--device", "no-such-device"], "device")])
+                                       (["--device", "no-such-device"], "device"),
+                                       (["--roulette", "5"], "roulette"),
+                                       (["--roulette", "5:1.5"], "max_survival"),
+                                       (["--roulette", "0:1"], "roulette start")])
 def test_invalid_arguments_exit_2(args, word, capsys, tmp_path):
     assert exit_code(["render", "--quiet", "-o", str(tmp_path / "x.exr")] + args) == 2
     err = capsys.readouterr().err
@@ -190,6 +193,25 @@ def test_cache_options_stats_aov_and_photon_export(tmp_path):
     assert ameta["aov"] == "cache" and np.isfinite(aov).all() and aov.mean() > 0
     import trimesh
     assert len(trimesh.load(ply).vertices) == stats["photons_stored"]
+
+
+def test_roulette_is_chosen_and_recorded(tmp_path):
+    """--roulette reaches the kernels (a later start keeps paths the default ends: another
+    image of the same seed) and the EXR's settings."""
+    base = ["render", "--spp", "2", "--resolution", "16x16", "--max-depth", "8", "--quiet",
+            "--no-cache"]
+    imgs = {}
+    for rule in ("3:1", "6:0.95"):
+        out = tmp_path / f"{rule.replace(':', '_')}.exr"
+        assert cli.main(base + ["--roulette", rule, "-o", str(out)]) == 0
+        imgs[rule], meta = read_image(out)
+        start, survival = rule.split(":")
+        assert meta["roulette"] == {"start": int(start), "max_survival": float(survival),
+                                    "threshold": 1.0}
+    assert not np.array_equal(imgs["3:1"], imgs["6:0.95"])
+    default = tmp_path / "default.exr"
+    assert cli.main(base + ["-o", str(default)]) == 0
+    np.testing.assert_array_equal(read_image(default)[0], imgs["3:1"])
 
 
 def test_no_cache_and_cutoff_beyond_depth_render_the_same(tmp_path):

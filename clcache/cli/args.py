@@ -44,6 +44,24 @@ positive_seconds = _number("positive_seconds", float, lambda v: 0 < v <= MAX_SEC
                            f"seconds in (0, {MAX_SECONDS:g}]")
 
 
+def parse_roulette(text: str):
+    """START:MAX_SURVIVAL[:THRESHOLD] as a Roulette (render/settings.py), checked there."""
+    from ..core.errors import UserError
+    from ..render.settings import Roulette
+    parts = text.split(":")
+    try:
+        if len(parts) not in (2, 3):
+            raise ValueError
+        r = Roulette(int(parts[0]), *(float(x) for x in parts[1:]))
+        r.defines()
+    except (ValueError, UserError) as e:
+        why = f": {e}" if isinstance(e, UserError) else ""
+        raise argparse.ArgumentTypeError(
+            f"invalid roulette {text!r}: expected START:MAX_SURVIVAL[:THRESHOLD], e.g. "
+            f"5:0.95 (Mitsuba's rule){why}") from None
+    return r
+
+
 class Parser(argparse.ArgumentParser):
     """argparse that reports a bad argument in one line (plus where to find help)."""
 

@@ -5,6 +5,7 @@ only); Mitsuba's ``max_depth`` is one more.
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import sys
 import time
@@ -15,8 +16,9 @@ from ..cache.settings import (DEFAULT_ALPHA, DEFAULT_VOXELS_PER_EXTENT, GATHERS,
                               PASS_SAMPLES, PHOTONS_PER_SAMPLE, PROGRESSIVE_VOXELS_PER_EXTENT,
                               RECOMMENDED, SCHEDULES)
 from ..core.errors import UserError
-from .args import (add_cluster_arguments, nonneg_int, parse_resolution, positive_float,
-                   positive_int, positive_seconds)
+from ..render.settings import Roulette
+from .args import (add_cluster_arguments, nonneg_int, parse_resolution, parse_roulette,
+                   positive_float, positive_int, positive_seconds)
 from .console import end, step, warning
 from .outputs import check_distinct, check_output
 
@@ -46,6 +48,10 @@ def register(sub) -> None:
     r.add_argument("--allow-no-light", action="store_true",
                    help="render even when every light the scene declares is of a kind not "
                         "rendered (the image is then black)")
+    r.add_argument("--roulette", type=parse_roulette, default=Roulette(), metavar="S:Q[:T]",
+                   help="Russian roulette of camera paths: from S scattering events on, survive "
+                        "with min(Q, throughput x eta^2 / T) (default 3:1:1, measured in "
+                        "docs/PERF.md; Mitsuba's rule is 5:0.95)")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     r.add_argument("--debug-nan", action="store_true",
                    help="kernels check path throughput for NaN/Inf and report the first "
@@ -268,6 +274,7 @@ def _write_outputs(args, outputs, scene, settings, cs, film, r, memory, aov, t_l
         "max_depth": settings.max_depth,
         "depth_convention": "scattering events (pbrt); Mitsuba max_depth = this + 1",
         "seed": settings.seed,
+        "roulette": dataclasses.asdict(args.roulette),
         "device": r["device"],
         "features": r["features"],
         "triangles": scene.num_triangles,
@@ -337,7 +344,7 @@ def _render_here(args, device, scene, settings, cs, film, head, signals) -> dict
     with step(f"building the BVH of {scene.num_triangles:,} triangles and uploading the "
                f"scene"):
         pipe = Pipeline(scene, device, max_paths=args.max_paths or DEFAULT_MAX_PATHS,
-                        debug_nan=args.debug_nan)
+                        debug_nan=args.debug_nan, roulette=args.roulette)
     end(f"{pipe.timings['bvh']:.2f} s")
     print(f"{head}, device {device.name}, features {' '.join(pipe.features)}", file=sys.stderr)
     with step("compiling kernels (seconds on a feature set's first use, then cached by "
@@ -392,7 +399,7 @@ def _render_on_cluster(args, scene, settings, cs, film, head, signals) -> dict:
     from ..core.progress import Progress
     job = SceneJob.make(args.scene, {"skip_missing": args.skip_missing,
                                      "substitute_unsupported": args.substitute_unsupported},
-                        args.device, args.max_paths, args.debug_nan)
+                        args.device, args.max_paths, args.debug_nan, args.roulette)
     interrupted, info = False, {}
     t0 = time.perf_counter()
     signals.raising()  # a cluster (local:N's processes too) shuts down in order

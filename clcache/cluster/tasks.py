@@ -17,7 +17,7 @@ from ..pipeline import Pipeline
 from ..render.film import Film
 from ..render.filters import splat_reach
 from ..render.integrator import DEFAULT_MAX_PATHS
-from ..render.settings import RenderSettings
+from ..render.settings import RenderSettings, Roulette
 from ..scene.files import digest, load_scene_with, scene_fingerprint
 
 #: The topic of the events a task logs when it starts (a retried task starts twice).
@@ -43,14 +43,15 @@ class SceneJob:
     device: str | None = None
     max_paths: int = DEFAULT_MAX_PATHS
     debug_nan: bool = False
+    roulette: Roulette = Roulette()
 
     @classmethod
     def make(cls, scene, loader_options=None, device=None, max_paths=None,
-             debug_nan=False) -> "SceneJob":
+             debug_nan=False, roulette: Roulette = Roulette()) -> "SceneJob":
         opts = tuple(sorted((k, True) for k, v in (loader_options or {}).items() if v))
         spec = str(Path(scene).resolve()) if scene and Path(scene).is_file() else scene
         return cls(spec, opts, digest(scene_fingerprint(scene, dict(opts))), device,
-                   max_paths or DEFAULT_MAX_PATHS, debug_nan)
+                   max_paths or DEFAULT_MAX_PATHS, debug_nan, roulette)
 
 
 def pipeline_for(job: SceneJob) -> tuple[Pipeline, float]:
@@ -59,7 +60,8 @@ def pipeline_for(job: SceneJob) -> tuple[Pipeline, float]:
     t0 = time.perf_counter()
     if p is None:
         scene = load_scene_with(job.scene, dict(job.loader_options))
-        p = Pipeline(scene, get_device(job.device), job.max_paths, job.debug_nan)
+        p = Pipeline(scene, get_device(job.device), job.max_paths, job.debug_nan,
+                     job.roulette)
     _pipelines[job] = p  # most recently used last
     while len(_pipelines) > KEEP:
         old = next(iter(_pipelines))
