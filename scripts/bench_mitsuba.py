@@ -3,7 +3,8 @@ equal time and equal quality (issue 22's protocol).
 
     python scripts/bench_mitsuba.py [--seeds 12] [--spp 64] [--size 128] [--max-depth 15]
         [--scenes veach-bidir/scene.xml,veach-ajar/scene.xml] [--roulette default,5:0.95]
-        [--caustic-photons 10000] [--cache] [--own-reference 4096]
+        [--caustic-photons 10000] [--cache] [--cache-photons 1/80,1/10] [--sampled-filter]
+        [--own-reference 4096]
 
 Per scene and renderer (clcache's path tracer; Mitsuba 3 ``llvm_ad_rgb`` ``path``; the file's
 filter for both), ``--seeds`` renders of ``--spp``; each one's relMSE against the scene's
@@ -15,7 +16,9 @@ is better), and the time clcache needs for Mitsuba's median relMSE (relMSE falli
 More clcache rows: ``--roulette`` other roulette rules; ``--caustic-photons N`` a "+c" row
 below each, with a progressive caustic cache of N photon paths a pass (photon time included);
 ``--cache`` "cache" rows, with the cache ``clcache render`` uses by default (progressive,
-cut-off 1), and "cache+c" with the caustic cache as well. Depth: ``--max-depth`` counts
+cut-off 1), "cache+c" with the caustic cache as well, and with ``--cache-photons F,..`` rows
+of it with F photon paths a pass per camera sample; ``--sampled-filter`` a "sampled" row,
+the filter drawn per camera sample as pbrt-v4 does instead of splatted as Mitsuba does. Depth: ``--max-depth`` counts
 scattering events as pbrt does; Mitsuba gets max_depth one more. The veach-ajar file names
 .obj meshes stored as .ply (scenes/SOURCES.md): Mitsuba reads a copy that names the .ply.
 Mitsuba is installed with ``pip install mitsuba`` and Debian's ``libllvm19``; without it the
@@ -32,6 +35,7 @@ import tempfile
 import time
 import warnings
 from dataclasses import replace
+from fractions import Fraction
 from pathlib import Path
 
 import numpy as np
@@ -42,7 +46,7 @@ sys.path.insert(0, str(ROOT / "scripts"))
 
 from _mitsuba_ref import INSTALL_HINT, LLVM_ENV, find_libllvm  # noqa: E402
 from bench_noise import emitter_pixels, parse_variants  # noqa: E402
-from clcache.cache.settings import CacheSettings  # noqa: E402
+from clcache.cache.settings import CacheSettings, pass_photons, pass_spp  # noqa: E402
 from clcache.core.checks import MAX_DEPTH  # noqa: E402
 from clcache.core.images import read_image  # noqa: E402
 from clcache.render.film import Film  # noqa: E402
@@ -109,9 +113,15 @@ def main() -> int:
                     help="also clcache with its default cache (as `clcache render` without "
                          "cache flags: progressive, cut-off 1), with the caustic cache too "
                          "where --caustic-photons is given")
+    ap.add_argument("--cache-photons", default="", metavar="F,F",
+                    help="with --cache, also rows of the default cache with F photon paths a "
+                         "pass per camera sample (e.g. 1/80,1/10)")
     ap.add_argument("--roulette", default="default",
                     help="clcache's roulette, one row each: START:SURVIVAL[:THRESHOLD] or "
                          "default, comma-separated (Mitsuba's rule is 5:0.95)")
+    ap.add_argument("--sampled-filter", action="store_true",
+                    help="also clcache's path tracer with the filter sampled per camera "
+                         "sample (pbrt-v4's way) instead of splatted (Mitsuba's)")
     ap.add_argument("--own-reference", type=int, default=0, metavar="SPP",
                     help="measure each renderer against its own render of SPP samples (path "
                          "tracer, seeds of their own) instead of TungstenRender.exr: where a "
@@ -159,9 +169,17 @@ def main() -> int:
             caches[" cache"] = cs
             if args.caustic_photons:
                 caches[" cache+c"] = replace(cs, caustic_photons=args.caustic_photons)
-        for v in variants:
-            rp = pipe if v is None else Pipeline(scene, roulette=Roulette(*v))
-            label = "clcache" if v is None else "rr " + ":".join(f"{x:g}" for x in v)
+            for f in args.cache_photons.split(",") if args.cache_photons else ():
+                caches[f" cache p{f}"] = replace(cs, photons=pass_photons(
+                    w * h, pass_spp(cs, w * h), float(Fraction(f))))
+        runs = [(v, pipe if v is None else Pipeline(scene, roulette=Roulette(*v)))
+                for v in variants]
+        if args.sampled_filter:
+            runs.append(("sampled", Pipeline(replace(scene, pixel_filter=replace(
+                scene.pixel_filter, splat=False)))))
+        for v, rp in runs:
+            label = "clcache" if v is None else v if isinstance(v, str) else \
+                "rr " + ":".join(f"{x:g}" for x in v)
             rp.render(RenderSettings(1, args.max_depth, (w, h), 0))  # compiles
             for suffix, cs in caches.items():
                 res = []

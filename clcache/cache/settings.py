@@ -50,9 +50,9 @@ PAPER = {"schedule": "fixed", "gather": "voxel", "mode": "full", "photons": 1000
 #: even for few photons) stays a few percent of it, few enough that a 2-second budget holds
 #: several passes (docs/PERF.md: Progressive cache)
 PASS_SAMPLES = 1 << 18
-#: Photon paths a pass traces per camera sample it renders: its rebuild then costs about 5 %
-#: of the pass (docs/PERF.md: Progressive cache)
-PHOTONS_PER_SAMPLE = 1 / 80
+#: Photon paths a pass traces per camera sample it renders: fewer left the cache starved of
+#: photons where little light reaches the view (docs/PERF.md: Progressive cache)
+PHOTONS_PER_SAMPLE = 1 / 10
 #: the caustic cache's voxel, against the main cache's: caustics are sharper than the
 #: ambient light the main cache smooths (docs/PERF.md: Caustic cache)
 CAUSTIC_VOXEL_FRACTION = 1 / 4
@@ -69,9 +69,9 @@ def pass_spp(settings: CacheSettings | None, pixels: int) -> int:
     return max(1, round(PASS_SAMPLES / max(pixels, 1)))
 
 
-def pass_photons(pixels: int, spp: int) -> int:
+def pass_photons(pixels: int, spp: int, per_sample: float = PHOTONS_PER_SAMPLE) -> int:
     """Default photon paths of a pass that renders ``spp`` samples of ``pixels`` pixels."""
-    return max(64, round(PHOTONS_PER_SAMPLE * pixels * spp))
+    return max(64, round(per_sample * pixels * spp))
 
 
 def full_photon_depth(max_depth: int, cutoff: int) -> int:
