@@ -3,7 +3,8 @@ equal time and equal quality (issue 22's protocol).
 
     python scripts/bench_mitsuba.py [--seeds 12] [--spp 64] [--size 128] [--max-depth 15]
         [--scenes veach-bidir/scene.xml,veach-ajar/scene.xml] [--roulette default,5:0.95]
-        [--caustic-photons 10000] [--cache] [--cache-photons 1/80,1/10] [--sampled-filter]
+        [--caustic-photons 10000] [--cache] [--cutoffs 1,2] [--cache-photons 1/80,1/10]
+        [--sampled-filter]
         [--own-reference 4096]
 
 Per scene and renderer (clcache's path tracer; Mitsuba 3 ``llvm_ad_rgb`` ``path``; the file's
@@ -16,8 +17,8 @@ is better), and the time clcache needs for Mitsuba's median relMSE (relMSE falli
 More clcache rows: ``--roulette`` other roulette rules; ``--caustic-photons N`` a "+c" row
 below each, with a progressive caustic cache of N photon paths a pass (photon time included);
 ``--cache`` "cache" rows, with the cache ``clcache render`` uses by default (progressive,
-cut-off 1), "cache+c" with the caustic cache as well, and with ``--cache-photons F,..`` rows
-of it with F photon paths a pass per camera sample; ``--sampled-filter`` a "sampled" row,
+cut-off 1, or "cache cC" at each of ``--cutoffs``), "+c" with the caustic cache as well, and
+with ``--cache-photons F,..`` rows of it with F photon paths a pass per camera sample; ``--sampled-filter`` a "sampled" row,
 the filter drawn per camera sample as pbrt-v4 does instead of splatted as Mitsuba does. Depth: ``--max-depth`` counts
 scattering events as pbrt does; Mitsuba gets max_depth one more. The veach-ajar file names
 .obj meshes stored as .ply (scenes/SOURCES.md): Mitsuba reads a copy that names the .ply.
@@ -107,12 +108,15 @@ def main() -> int:
     ap.add_argument("--scenes", default="veach-bidir/scene.xml,veach-ajar/scene.xml")
     ap.add_argument("--caustic-photons", type=int, default=0,
                     help="also clcache with a progressive caustic cache of this many photon "
-                         "paths a pass of --pass-spp samples (no main cache)")
+                         "paths a pass of --pass-spp samples (no main cache), and with it "
+                         "beside each --cache row's main cache")
     ap.add_argument("--pass-spp", type=int, default=16)
     ap.add_argument("--cache", action="store_true",
                     help="also clcache with its default cache (as `clcache render` without "
                          "cache flags: progressive, cut-off 1), with the caustic cache too "
                          "where --caustic-photons is given")
+    ap.add_argument("--cutoffs", default="1", metavar="C,C",
+                    help="with --cache, its rows at these cut-offs (default 1, the CLI's)")
     ap.add_argument("--cache-photons", default="", metavar="F,F",
                     help="with --cache, also rows of the default cache with F photon paths a "
                          "pass per camera sample (e.g. 1/80,1/10)")
@@ -164,13 +168,15 @@ def main() -> int:
                                           gather="neighbours", mode="full",
                                           schedule="progressive", pass_spp=args.pass_spp,
                                           caustic_photons=args.caustic_photons)
-        if args.cache:  # what ``clcache render`` uses without cache flags
-            cs = CacheSettings.chosen({}, args.max_depth, w * h)
-            caches[" cache"] = cs
+        for c in (int(x) for x in args.cutoffs.split(",")) if args.cache else ():
+            # what ``clcache render`` uses without cache flags (but --cutoff)
+            cs = CacheSettings.chosen({"cutoff": c}, args.max_depth, w * h)
+            tag = " cache" if c == 1 else f" cache c{c}"
+            caches[tag] = cs
             if args.caustic_photons:
-                caches[" cache+c"] = replace(cs, caustic_photons=args.caustic_photons)
+                caches[tag + "+c"] = replace(cs, caustic_photons=args.caustic_photons)
             for f in args.cache_photons.split(",") if args.cache_photons else ():
-                caches[f" cache p{f}"] = replace(cs, photons=pass_photons(
+                caches[f"{tag} p{f}"] = replace(cs, photons=pass_photons(
                     w * h, pass_spp(cs, w * h), float(Fraction(f))))
         runs = [(v, pipe if v is None else Pipeline(scene, roulette=Roulette(*v)))
                 for v in variants]

@@ -12,7 +12,7 @@ from clcache import cli
 from clcache.core.device import KernelBuildError, assemble_source
 from clcache.core.images import read_image
 from clcache.render.film import PIXEL_BYTES
-from conftest import interrupt_after
+from conftest import SCENES, interrupt_after
 
 STATS_KEYS = {"scene", "resolution", "spp", "max_depth", "seed", "device", "triangles",
               "samples_per_s", "time_s"}
@@ -212,6 +212,22 @@ def test_roulette_is_chosen_and_recorded(tmp_path):
     default = tmp_path / "default.exr"
     assert cli.main(base + ["-o", str(default)]) == 0
     np.testing.assert_array_equal(read_image(default)[0], imgs["3:1"])
+
+
+@pytest.mark.parametrize("scene,extra,on", [
+    ("veach-bidir", ["--cutoff", "2"], True),        # glass and metal: chains to focus
+    ("veach-bidir", ["--cutoff", "1"], False),       # the main cache holds them at vertex 2
+    ("veach-bidir", ["--cutoff", "2", "--caustic-photons", "0"], False),
+    ("veach-bidir", ["--cutoff", "2", "--paper-cache"], False),  # the seed's method as is
+    (None, ["--cutoff", "2"], False)])               # the Cornell box: nothing to focus
+def test_the_caustic_cache_is_on_where_it_can_help(tmp_path, scene, extra, on):
+    st = tmp_path / "s.json"
+    spec = [str(SCENES / scene / "scene.xml")] if scene else []
+    assert cli.main(["render", *spec, "--spp", "1", "--resolution", "8x8", "--max-depth", "4",
+                     "--quiet", "-o", str(tmp_path / "x.exr"), "--stats", str(st),
+                     *extra]) == 0
+    cache = json.loads(st.read_text())["cache"]
+    assert cache["caustic_photons"] == (cache["photons"] if on else 0)
 
 
 def test_no_cache_and_cutoff_beyond_depth_render_the_same(tmp_path):

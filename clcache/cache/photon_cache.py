@@ -252,13 +252,10 @@ class PhotonCache:
         return out[:, :3]
 
 
-def specular_sphere(ds: DeviceScene, glossy: bool) -> tuple[float, float, float, float] | None:
-    """(centre, radius) in device units bounding every face a caustic chain can bounce off
-    (mirrors, dielectrics, conductors: cl/render/bsdf.h's bsdf_chains; only the smooth ones
-    unless ``glossy``), a little enlarged: a caustic photon's first bounce is on one, so it
-    leaves towards this sphere. None where there is none (no caustic)."""
+def chain_faces(scene, glossy: bool) -> np.ndarray:
+    """The faces a caustic chain can bounce off: mirrors, dielectrics, conductors
+    (cl/render/bsdf.h's bsdf_chains), only the smooth ones unless ``glossy``."""
     from ..render.materials import SMOOTH_ALPHA, rough_dielectric
-    sc = ds.scene
 
     def smooth(m):
         a = max(float(m.params.get("uroughness", 0) or 0),
@@ -266,8 +263,17 @@ def specular_sphere(ds: DeviceScene, glossy: bool) -> tuple[float, float, float,
         return m.kind == "mirror" or (m.kind == "dielectric" and not rough_dielectric(m)) or \
             (m.kind == "conductor" and a < SMOOTH_ALPHA)
     chains = np.array([m.kind in ("mirror", "dielectric", "conductor") and (glossy or smooth(m))
-                       for m in sc.materials], bool)
-    faces = np.flatnonzero(chains[sc.face_material]) if len(chains) else []
+                       for m in scene.materials], bool)
+    return np.flatnonzero(chains[scene.face_material]) if len(chains) else np.zeros(0, int)
+
+
+def specular_sphere(ds: DeviceScene, glossy: bool) -> tuple[float, float, float, float] | None:
+    """(centre, radius) in device units bounding every face a caustic chain can bounce off
+    (mirrors, dielectrics, conductors: cl/render/bsdf.h's bsdf_chains; only the smooth ones
+    unless ``glossy``), a little enlarged: a caustic photon's first bounce is on one, so it
+    leaves towards this sphere. None where there is none (no caustic)."""
+    sc = ds.scene
+    faces = chain_faces(sc, glossy)
     if not len(faces):
         return None
     v = ds.accel.to_device_units(sc.vertices[np.unique(sc.faces[faces])])

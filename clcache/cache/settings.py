@@ -144,6 +144,15 @@ class CacheSettings:
                             "gather truncates its kernel at the voxel, a bias no pass removes")
         return self
 
+    def with_default_caustic(self, scene_has_chains: bool) -> "CacheSettings":
+        """These settings with the caustic cache ``clcache render`` adds unless told: as many
+        photon paths as the main cache's where its cut-off is >= 2 and the scene has surfaces
+        a caustic chain bounces off (chain_faces); none at cut-off 1, where the main cache,
+        read at the second vertex, already holds the photons that came through such chains
+        (docs/PERF.md: Caustic cache)."""
+        on = scene_has_chains and self.cutoff >= 2
+        return replace(self, caustic_photons=self.photons if on else 0)
+
     def caustic(self) -> "CacheSettings | None":
         """The caustic cache's settings (None without caustic photons): light -> specular+ ->
         diffuse photons, the neighbours gather, a CAUSTIC_VOXEL_FRACTION of the voxel, the

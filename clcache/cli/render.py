@@ -81,11 +81,12 @@ def register(sub) -> None:
     c.add_argument("--pass-spp", type=positive_int, default=None,
                    help=f"samples per pixel a pass renders (default: about "
                         f"{PASS_SAMPLES:,} samples a pass)")
-    c.add_argument("--caustic-photons", type=nonneg_int, default=0,
+    c.add_argument("--caustic-photons", type=nonneg_int, default=None,
                    help="photon paths (a pass's, progressive) of a caustic cache: light -> "
                         "specular surfaces -> diffuse, read at every diffuse hit below the "
                         "cut-off, whose emission found through specular surfaces it then "
-                        "replaces (default 0: none)")
+                        "replaces (default: the main cache's photons where the cut-off is "
+                        ">= 2 and the scene has such surfaces, else none; 0: none)")
     c.add_argument("--caustic-chains", choices=("glossy", "delta"), default="glossy",
                    help="the caustic cache's chains: through rough metal and glass too "
                         "(glossy, the default: docs/PERF.md, Caustic cache) or delta lobes alone")
@@ -212,6 +213,9 @@ def cmd_render(args) -> int:
              "caustic_photons": args.caustic_photons,
              "caustic_glossy": args.caustic_chains == "glossy"},
             settings.max_depth, w * h, paper=args.paper_cache)
+        if args.caustic_photons is None and not args.paper_cache:
+            from ..cache.photon_cache import chain_faces
+            cs = cs.with_default_caustic(len(chain_faces(scene, cs.caustic_glossy)) > 0)
         cs.voxel_width(scene.extent())  # a width out of range is refused now, not later
         if not Pipeline.cache_read(cs, settings.max_depth):
             if cache_outputs:
