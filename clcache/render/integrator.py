@@ -97,13 +97,15 @@ class Renderer:
                              f"{widest} of them in one buffer), beyond this device (global "
                              f"memory {d.global_mem} bytes, largest allocation {d.max_alloc} "
                              f"bytes): use max_paths <= {fit}")
+        splat = "FILTER_SPLAT" in self._defines
         for name, size in PATH_BUFFERS.items():
-            setattr(self, name, d.empty(size * n))
+            if name != "jitter" or splat:  # (counted either way: PATH_BYTES bounds)
+                setattr(self, name, d.empty(size * n))
         self.path_args = [getattr(self, name) for name, _ in ARG_GROUPS["PATH"]]
         self.shadow_args = [getattr(self, name) for name, _ in ARG_GROUPS["SHADOW"]]
         self.queues = [self.queue_a, self.queue_b]
         self.counters = d.empty(12)
-        self._jitter = [self.jitter] if "FILTER_SPLAT" in self._defines else []
+        self._jitter = [self.jitter] if splat else []
         self._buffers_for = self._out_for = n
 
     def _wave_out(self, nout: int):
