@@ -15,7 +15,7 @@ from ..cache.settings import CacheSettings, pass_spp
 from ..core.device import get_device
 from ..pipeline import Pipeline
 from ..render.film import Film
-from ..render.filters import splat_reach
+from ..render.filters import splat_margin
 from ..render.integrator import DEFAULT_MAX_PATHS
 from ..render.settings import RenderSettings, Roulette
 from ..scene.files import digest, load_scene_with, scene_fingerprint
@@ -118,8 +118,8 @@ def render_samples(job: SceneJob, settings: RenderSettings, sample_offset: int,
                             caustic=caustic)
             cache_timings = cache.timings if cache else None
         dropped = p.dropped_samples - dropped
-    nx, ny = splat_reach(p.scene.pixel_filter)
-    return {"film": film.part(*pixels, ny * settings.resolution[0] + nx), "pixels": pixels,
+    margin = splat_margin(p.scene.pixel_filter, settings.resolution[0])
+    return {"film": film.part(*pixels, margin), "pixels": pixels,
             "samples": settings.spp,
             "render_s": time.perf_counter() - t0,
             "setup_s": setup, "features": p.features, "nan_report": p.nan_report,

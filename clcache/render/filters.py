@@ -44,6 +44,13 @@ def splat_reach(pf: PixelFilter) -> tuple[int, int]:
     return nx, ny
 
 
+def splat_margin(pf: PixelFilter, width: int) -> int:
+    """How far, in row-major pixel indices, a splatted sample still counts: the pixels
+    a .. b of a wave or a task reach a - margin .. b + margin."""
+    nx, ny = splat_reach(pf)
+    return ny * width + nx
+
+
 def filter_defines(pf: PixelFilter) -> dict:
     """-D options for ``pf``; none for the unit box (the kernels' default)."""
     problem = pf.problem()

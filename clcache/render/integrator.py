@@ -19,7 +19,7 @@ from ..core.checks import check_int
 from ..core.layouts import ARG_GROUPS
 from .device_scene import DeviceScene
 from .film import Film
-from .filters import filter_defines, splat_reach
+from .filters import filter_defines, splat_margin
 from ..scene.model import screen_scale
 from .settings import MAX_SAMPLE, RenderSettings, Roulette, reads_cache
 from ..core.errors import UserError
@@ -248,8 +248,7 @@ class Renderer:
             raise UserError("caustic: a caustic cache is needed (PhotonCache(caustic=True))")
         if cache is not None and not reads_cache(cache.cutoff, s.max_depth):
             cache = None
-        nx, ny = splat_reach(self.scene.pixel_filter)
-        reach = ny * w + nx  # row-major: the farthest pixel a splat reaches
+        reach = splat_margin(self.scene.pixel_filter, w)
         for p0, nw, s0, ns in self.waves(s.spp, npix):
             p0 += first
             n = nw * ns
